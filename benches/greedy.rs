@@ -54,7 +54,7 @@ fn case(dims: IVec3, eval_points: usize) -> Case {
 /// Seconds taken and the luminance SMAPE (against the reference) of the probes `method` keeps.
 fn run(case: &Case, method: Method) -> (f64, f64) {
     let t = Instant::now();
-    let selection = select(&case.grid, &case.light, method, Some(&case.eval), &Silent).unwrap();
+    let selection = select(&case.grid, &case.light, method, Some(&case.eval), None, &Silent).unwrap();
     let seconds = t.elapsed().as_secs_f64();
     let positions: Vec<Vec3> = selection.kept.iter().map(|&i| case.grid.elps[i].position).collect();
     let sh: Vec<Sh9Rgb> = selection.kept.iter().map(|&i| case.light[i].sh).collect();

@@ -28,6 +28,7 @@ pub struct Config {
     pub features: FeaturesConfig,
     pub output: OutputConfig,
     pub eval: EvalConfig,
+    pub select: SelectConfig,
     /// `None` = no sky: rays that escape see black.
     pub sky: Option<SkyConfig>,
     /// Lights added to the scene's own `KHR_lights_punctual` lights.
@@ -84,6 +85,27 @@ pub struct EvalConfig {
     pub reference_rays: u32,
     /// Evaluation points keep at least this distance (metres) from every surface.
     pub clearance: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelectConfig {
+    /// The importance model's file; empty = the built-in one.
+    pub model: String,
+    /// Keep the top `(1 − threshold)` fraction by score.
+    pub threshold: f64,
+    /// See [`crate::select::Spread`].
+    pub min_distance: f64,
+    pub exempt_score: f64,
+}
+
+impl SelectConfig {
+    pub fn model_path(&self) -> Option<&Path> {
+        (!self.model.is_empty()).then(|| Path::new(&self.model))
+    }
+
+    pub fn spread(&self) -> crate::select::Spread {
+        crate::select::Spread { min_distance: self.min_distance, exempt_score: self.exempt_score }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -304,6 +326,12 @@ impl Config {
             return Err("`eval.points` must be 4..=4194304 and `eval.reference_rays` 1..=1048576".into());
         }
         positive("features.occlusion_distance", self.features.occlusion_distance)?;
+        let fraction = |key: &str, v: f64| if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("`{key}` must be within 0..=1, found {v}")) };
+        fraction("select.threshold", self.select.threshold)?;
+        fraction("select.exempt_score", self.select.exempt_score)?;
+        if !(self.select.min_distance.is_finite() && self.select.min_distance >= 0.0) {
+            return Err(format!("`select.min_distance` must be a non-negative number, found {}", self.select.min_distance));
+        }
         if self.features.samples == 0 || self.features.samples > 1 << 12 {
             return Err(format!("`features.samples` must be between 1 and 4096, found {}", self.features.samples));
         }

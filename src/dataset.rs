@@ -4,8 +4,8 @@
 //! Format (read by `training/train.py` with `numpy.load`, no custom parsing):
 //!
 //! ```text
-//! DIR/index.json                 {"layout": "lpnn-30", "budgets": [0.05, 0.1, 0.2], "scenes": [{"name", "source", "split", "elps"}]}
-//! DIR/<name>/features.npy        float32 [N, 30]   the lpnn-30 features of the N valid ELPs, grid order
+//! DIR/index.json                 {"layout": "lpnn-42", "budgets": [0.05, 0.1, 0.2], "scenes": [{"name", "source", "split", "elps"}]}
+//! DIR/<name>/features.npy        float32 [N, 42]   the lpnn-42 features of the N valid ELPs, grid order
 //! DIR/<name>/ids.npy             int32   [N, 3]    their lattice coordinates
 //! DIR/<name>/rank.npy            float32 [N]       greedy importance: normalised position in the removal order (0 = removed first, 1 = kept longest)
 //! DIR/<name>/kept.npy            uint8   [N, B]    1 where the ELP survives greedy decimation to budget b (a fraction of N)

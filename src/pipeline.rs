@@ -8,6 +8,7 @@ use crate::output::{self, DeringReport, ElpCounts, Probe, ProbeFile};
 use crate::sh::Sh9Rgb;
 use crate::scene::{self, gltf::SceneError, Scene};
 use crate::eval::EvalSet;
+use crate::model::{Model, ModelError};
 use crate::select::{self, Method, SelectError, Selection};
 use crate::trace::Tracer;
 use crate::transport::{self, plan::EffectsPlan, Bake};
@@ -25,6 +26,8 @@ pub enum PlaceError {
     NoVolume { scene: String },
     #[error("{scene}: {source}")]
     Select { scene: String, source: SelectError },
+    #[error(transparent)]
+    Model(#[from] ModelError),
 }
 
 /// Everything a placement computed, for callers that want more than the file.
@@ -107,9 +110,23 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
         false => None,
     };
 
-    // Timed alone, so methods compare side by side on the same bake.
+    let mut model = match method {
+        Method::Model { .. } => {
+            let t = Instant::now();
+            let model = Model::open(config.select.model_path())?;
+            stage("model_load", t);
+            Some(model)
+        }
+        _ => None,
+    };
+
+    // Timed alone (inference included), so methods compare side by side on the same bake.
     let t = Instant::now();
-    let selection = select::select(&grid, &bake.elps, method, eval.as_ref(), progress).map_err(|source| PlaceError::Select { scene: scene_name(), source })?;
+    let scores = match &mut model {
+        Some(model) => Some(model.score(&select::candidates(&bake.elps).iter().map(|&i| features[i]).collect::<Vec<_>>())?),
+        None => None,
+    };
+    let selection = select::select(&grid, &bake.elps, method, eval.as_ref(), scores.as_deref(), progress).map_err(|source| PlaceError::Select { scene: scene_name(), source })?;
     stage("placement", t);
     let selected = &selection.kept;
 

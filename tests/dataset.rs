@@ -30,5 +30,5 @@ fn labels_follow_the_greedy_removal_order() {
     let index = dataset::read_index(dir.path()).unwrap();
     assert_eq!(index.len(), 1);
     let features = std::fs::read(dir.path().join("level/features.npy")).unwrap();
-    assert_eq!(features.len() % 64, (n * 30 * 4) % 64, "header is padded to 64 bytes");
+    assert_eq!(features.len() % 64, (n * lpnn::features::FEATURE_COUNT * 4) % 64, "header is padded to 64 bytes");
 }

@@ -82,7 +82,7 @@ fn the_dense_set_is_the_floor_and_a_sparse_set_is_worse() {
         let sh: Vec<_> = selected.iter().map(|&i| dense.bake.elps[i].sh).collect();
         eval.error_of(&positions, &sh).unwrap()
     };
-    let sparse = lpnn::select::select(&dense.grid, &dense.bake.elps, Method::Uniform { budget: 60 }, None, &lpnn::pipeline::Silent).unwrap().kept;
+    let sparse = lpnn::select::select(&dense.grid, &dense.bake.elps, Method::Uniform { budget: 60 }, None, None, &lpnn::pipeline::Silent).unwrap().kept;
     let (floor, coarse) = (error(&dense.selection.kept), error(&sparse));
     assert!(floor.lum_smape < coarse.lum_smape, "dense {floor:?} vs 60 probes {coarse:?}");
     assert!(floor.lum_smape > eval.reference_noise.lum_smape, "the dense set cannot beat the reference's own noise");

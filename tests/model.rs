@@ -106,7 +106,7 @@ fn a_model_whose_output_is_not_one_score_per_elp_is_an_error_not_garbage() {
     let wide = write(dir.path(), "wide.onnx", &identity_model(30, &[("lpnn.feature_layout", "lpnn-30"), ("lpnn.feature_count", "30")]));
     let mut model = Model::load(&wide).unwrap();
     assert!(!model.layout_assumed);
-    let message = model.score(&[[0.5; 30]; 7]).unwrap_err().to_string();
+    let message = model.score(&[[0.5; lpnn::features::FEATURE_COUNT]; 7]).unwrap_err().to_string();
     assert!(message.contains("expected [1, N, 1]"), "{message}");
 }
 
@@ -128,4 +128,76 @@ fn the_published_lpnn_model_scores_lpnnd_features() {
     // Unity SH values around 1e-3); what is checked here is that it runs, one finite score per ELP.
     assert_eq!(model.score(&features[..1]).unwrap().len(), 1);
     assert!(model.score(&[]).unwrap().is_empty());
+}
+
+/// `training/train.py` stores the training framework's scores on a validation input next to the
+/// model it exports; ONNX Runtime through `ort` must reproduce them.
+#[test]
+fn the_shipped_model_reproduces_the_training_frameworks_scores() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let parity: serde_json::Value = serde_json::from_slice(&std::fs::read(root.join("models/lpnn.parity.json")).unwrap()).unwrap();
+    let features: Vec<[f32; lpnn::features::FEATURE_COUNT]> = parity["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|row| {
+            let row: Vec<f32> = row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+            row.try_into().expect("the parity input has the full layout's width")
+        })
+        .collect();
+    let expected: Vec<f64> = parity["scores"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    let mut model = Model::open(None).unwrap();
+    assert_eq!(model.layout, lpnn::features::FEATURE_LAYOUT);
+    let scores = model.score(&features).unwrap();
+    assert_eq!(scores.len(), expected.len());
+    let worst = scores.iter().zip(&expected).map(|(&s, &e)| (s as f64 - e).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-4, "ONNX Runtime differs from JAX by {worst}");
+    let spread = expected.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - expected.iter().cloned().fold(f64::INFINITY, f64::min);
+    assert!(spread > 0.05, "the scores tell ELPs apart (range {spread})");
+}
+
+fn two_rooms_fast() -> (PathBuf, lpnn::config::Config) {
+    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/two_rooms.glb");
+    let fast = Layer { origin: "test".into(), table: "[trace]\nrays = 32\nbounces = 1\n[eval]\npoints = 300\nreference_rays = 64".parse().unwrap() };
+    let (config, _) = config::for_scene(&scene, None, Some(fast)).unwrap();
+    (scene, config)
+}
+
+#[test]
+fn the_model_method_keeps_the_threshold_fraction_with_the_hull_and_is_deterministic() {
+    let (scene, config) = two_rooms_fast();
+    let method = Method::Model { rule: lpnn::select::ModelRule::Threshold(0.9), spread: config.select.spread() };
+    let p = place(&scene, &config, method).unwrap();
+    let valid = p.selection.candidates.len();
+    assert_eq!(p.selection.kept.len(), (valid as f64 * 0.1).ceil() as usize);
+    let anchors = lpnn::select::hull_anchors(&p.grid, &p.selection.candidates);
+    assert!(anchors.iter().all(|a| p.selection.kept.contains(a)), "the hull anchors are kept");
+    let scores = p.selection.scores.as_ref().unwrap();
+    assert!(scores.iter().all(|s| (0.0..=1.0).contains(s)), "normalised scores");
+    assert!(p.file.run.timings_ms.contains_key("placement") && p.file.run.timings_ms.contains_key("model_load"));
+    let again = place(&scene, &config, method).unwrap();
+    assert_eq!(again.selection.kept, p.selection.kept);
+    assert_eq!(again.file.probes.len(), p.file.probes.len());
+}
+
+#[test]
+fn the_target_error_is_met_with_fewer_probes_than_the_dense_set() {
+    let (scene, config) = two_rooms_fast();
+    let dense = place(&scene, &config, Method::All).unwrap();
+    let eval = dense.eval.clone().unwrap_or_else(|| {
+        let tracer = lpnn::trace::Tracer::build(&dense.scene.triangles);
+        lpnn::pipeline::eval_set(&dense.scene, &tracer, &config, &dense.plan).unwrap()
+    });
+    let error_of = |kept: &[usize]| {
+        let positions: Vec<_> = kept.iter().map(|&i| dense.grid.elps[i].position).collect();
+        let sh: Vec<_> = kept.iter().map(|&i| dense.bake.elps[i].sh).collect();
+        eval.error_of(&positions, &sh).unwrap().lum_smape
+    };
+    let floor = error_of(&dense.selection.kept);
+    let target = floor * 1.5;
+    let method = Method::Model { rule: lpnn::select::ModelRule::TargetError(target), spread: config.select.spread() };
+    let p = place(&scene, &config, method).unwrap();
+    assert!(p.selection.kept.len() < dense.selection.kept.len(), "{} of {}", p.selection.kept.len(), dense.selection.kept.len());
+    let reached = error_of(&p.selection.kept);
+    assert!(reached <= target, "luminance SMAPE {reached} above the target {target} (dense {floor})");
 }

@@ -10,16 +10,24 @@ Improvements over the paper, each switchable for comparison (--paper turns them 
   * input normalisation inside the graph (exposure invariance): lighting features are divided
     by the scene's mean luminance and log-compressed, variances become relative standard
     deviations, so a global exposure factor does not change the scores;
-  * soft labels: the greedy teacher's normalised removal rank instead of a 0/1 "kept" flag;
+  * labels from the greedy teacher (kept at 10 % by default; --label rank: its soft removal rank);
   * many more Adam steps (the paper took 50), one scene per step, and a validation split.
 
-Data: the folder written by `lpnnd dataset` (index.json + one folder per scene with
-features.npy [N, 30] f32, rank.npy [N] f32, kept.npy [N, B] u8). Output: an ONNX model
-(opset 17, input "features" [1, N, 30] float32, output "scores" [1, N, 1]) whose metadata
-declares lpnn.feature_layout = lpnn-30, and a parity file with ONNX Runtime's and JAX's
-outputs on the same input (the Rust test suite re-checks it).
+  * half the paper's layer widths by default (--width-scale 1 restores them): a quarter of the
+    arithmetic per ELP, for the inference targets, at the same ROC-AUC on our data;
+  * the neighbourhood features 30-41 of layout lpnn-42 (src/features/context.rs), already
+    scale-free, passed through as they are (--layout lpnn-30 trains on the paper's 30 alone).
 
-Usage: python3 training/train.py DATASET_DIR --out models/lpnn.onnx [--steps 1500] [--paper]
+Data: the folder written by `lpnnd dataset` (index.json + one folder per scene with
+features.npy [N, 42] f32, rank.npy [N] f32, kept.npy [N, B] u8). Output: an ONNX model
+(opset 17, input "features" [1, N, F] float32, output "scores" [1, N, 1]) whose metadata
+declares lpnn.feature_layout and lpnn.feature_count, and a parity file with ONNX Runtime's and
+JAX's outputs on the same input (the Rust test suite re-checks it).
+
+Scenes are padded to a few fixed sizes with a mask (BatchNorm statistics and pooling ignore the
+padding), so JAX compiles the step once per size instead of once per scene.
+
+Usage: python3 training/train.py DATASET_DIR --out models/lpnn.onnx [--steps 3000] [--paper]
 """
 
 import argparse
@@ -32,31 +40,40 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-FEATURES = 30
+LAYOUTS = {"lpnn-30": 30, "lpnn-42": 42}
+PAPER = 30
 LUMINANCE_COLUMNS = [3, 7, 11, 15, 19, 23]
 LIGHT_COLUMNS = list(range(24))
 RELATIVE_STD_COLUMNS = [24, 27, 28, 29]
 BN_EPS = 1e-3
-WIDTHS = [64, 128, 256]
-HEAD = [256, 128, 64]
+# The paper's widths; --width-scale 0.5 halves every layer (a quarter of the arithmetic).
+PAPER_WIDTHS = [64, 128, 256]
+PAPER_HEAD = [256, 128, 64]
 
 
-def normalise(x, enabled):
-    """Exposure-invariant inputs: [N, 30] raw lpnn-30 features -> [N, 30]."""
+def masked_mean(v, mask):
+    """Mean over the real (unpadded) points of v [N, C]; mask [N] is 1 for real points."""
+    return jnp.sum(v * mask[:, None], axis=0) / jnp.maximum(jnp.sum(mask), 1.0)
+
+
+def normalise(x, mask, enabled):
+    """Exposure-invariant inputs: [N, F] raw features -> [N, F] (context columns pass through)."""
     if not enabled:
         return x
-    scale = jnp.mean(x[:, LUMINANCE_COLUMNS]) + 1e-12
+    scale = jnp.mean(masked_mean(x[:, LUMINANCE_COLUMNS], mask)) + 1e-12
     light = jnp.log1p(jnp.maximum(x[:, :24], 0.0) / scale)
     lum_std = jnp.log1p(jnp.sqrt(jnp.maximum(x[:, 24:25], 0.0)) / scale)
     geometry = x[:, 25:27]
     rgb_std = jnp.log1p(jnp.sqrt(jnp.maximum(x[:, 27:30], 0.0)) / scale)
-    return jnp.concatenate([light, lum_std, geometry, rgb_std], axis=1)
+    return jnp.concatenate([light, lum_std, geometry, rgb_std, x[:, PAPER:]], axis=1)
 
 
-def init(key):
+def init(key, features, scale):
+    widths = [int(w * scale) for w in PAPER_WIDTHS]
+    head = [int(w * scale) for w in PAPER_HEAD]
     params = {"enc": [], "head": []}
-    fan_in = FEATURES
-    for width in WIDTHS:
+    fan_in = features
+    for width in widths:
         key, k = jax.random.split(key)
         params["enc"].append({
             "w": jax.random.normal(k, (fan_in, width)) * np.sqrt(2.0 / fan_in),
@@ -65,28 +82,29 @@ def init(key):
             "beta": jnp.zeros(width),
         })
         fan_in = width
-    fan_in = WIDTHS[-1] * 3  # local + global max + global mean
-    for width in HEAD + [1]:
+    fan_in = widths[-1] * 3  # local + global max + global mean
+    for width in head + [1]:
         key, k = jax.random.split(key)
         params["head"].append({"w": jax.random.normal(k, (fan_in, width)) * np.sqrt(2.0 / fan_in), "b": jnp.zeros(width)})
         fan_in = width
-    stats = [{"mean": jnp.zeros(w), "var": jnp.ones(w)} for w in WIDTHS]
+    stats = [{"mean": jnp.zeros(w), "var": jnp.ones(w)} for w in widths]
     return params, stats
 
 
-def forward(params, stats, x, *, normalised, train, key=None):
-    """Scores for one scene's points [N, 30]; returns (scores [N], batch statistics)."""
-    h = normalise(x, normalised)
+def forward(params, stats, x, mask, *, normalised, train, key=None):
+    """Scores for one scene's points [N, F] (mask [N]: 1 = real point); returns (scores [N], batch statistics)."""
+    h = normalise(x, mask, normalised)
     batch_stats = []
     for layer, running in zip(params["enc"], stats):
         h = jax.nn.relu(h @ layer["w"] + layer["b"])
         if train:
-            mean, var = jnp.mean(h, axis=0), jnp.var(h, axis=0)
+            mean = masked_mean(h, mask)
+            var = masked_mean((h - mean) ** 2, mask)
             batch_stats.append({"mean": mean, "var": var})
         else:
             mean, var = running["mean"], running["var"]
         h = layer["gamma"] * (h - mean) / jnp.sqrt(var + BN_EPS) + layer["beta"]
-    glob = jnp.concatenate([jnp.max(h, axis=0), jnp.mean(h, axis=0)])
+    glob = jnp.concatenate([jnp.max(jnp.where(mask[:, None] > 0, h, -jnp.inf), axis=0), masked_mean(h, mask)])
     h = jnp.concatenate([h, jnp.broadcast_to(glob, (h.shape[0], glob.shape[0]))], axis=1)
     for i, layer in enumerate(params["head"]):
         h = h @ layer["w"] + layer["b"]
@@ -99,17 +117,17 @@ def forward(params, stats, x, *, normalised, train, key=None):
     return jax.nn.sigmoid(h[:, 0]), batch_stats
 
 
-def load(dataset):
+def load(dataset, layout):
     with open(os.path.join(dataset, "index.json")) as f:
         index = json.load(f)
-    if index.get("layout") != "lpnn-30":
-        sys.exit(f"{dataset}: layout {index.get('layout')!r}, this trainer reads lpnn-30")
+    if index.get("layout") != "lpnn-42":
+        sys.exit(f"{dataset}: layout {index.get('layout')!r}, this trainer reads lpnn-42 (and its lpnn-30 prefix)")
     scenes = []
     for s in index["scenes"]:
         folder = os.path.join(dataset, s["name"])
         scenes.append({
             **s,
-            "x": np.load(os.path.join(folder, "features.npy")).astype(np.float32),
+            "x": np.load(os.path.join(folder, "features.npy")).astype(np.float32)[:, :LAYOUTS[layout]],
             "rank": np.load(os.path.join(folder, "rank.npy")).astype(np.float32),
             "kept": np.load(os.path.join(folder, "kept.npy")).astype(np.float32),
         })
@@ -135,53 +153,83 @@ def auc(scores, labels):
     return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
 
 
+def padded(n):
+    """The padded size of a scene with n points: the next power of two, at least 256."""
+    return max(256, 1 << (n - 1).bit_length())
+
+
+def pad(v, size):
+    return np.concatenate([v, np.zeros((size - len(v),) + v.shape[1:], v.dtype)])
+
+
 def train(scenes, args):
     key = jax.random.PRNGKey(args.seed)
     key, k = jax.random.split(key)
-    params, stats = init(k)
+    params, stats = init(k, scenes[0]["x"].shape[1], args.width_scale)
     schedule = optax.cosine_decay_schedule(args.lr, args.steps)
     opt = optax.adam(schedule)
     opt_state = opt.init(params)
-    soft = not args.paper
+    soft = args.label == "rank" and not args.paper
 
-    def loss_fn(p, x, target, k):
-        scores, batch_stats = forward(p, stats, x, normalised=not args.paper, train=True, key=k)
+    def loss_fn(p, x, mask, target, k):
+        scores, batch_stats = forward(p, stats, x, mask, normalised=not args.paper, train=True, key=k)
         s = jnp.clip(scores, 1e-6, 1 - 1e-6)
-        bce = -jnp.mean(target * jnp.log(s) + (1 - target) * jnp.log(1 - s))
-        return bce, batch_stats
+        bce = -(target * jnp.log(s) + (1 - target) * jnp.log(1 - s))
+        return jnp.sum(bce * mask) / jnp.sum(mask), batch_stats
 
     @jax.jit
-    def step(p, o, x, target, k):
-        (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, target, k)
+    def step(p, o, x, mask, target, k):
+        (loss, batch_stats), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, x, mask, target, k)
         updates, o = opt.update(grads, o, p)
         return optax.apply_updates(p, updates), o, loss, batch_stats
 
     train_scenes = [s for s in scenes if s["split"] == "train"]
+    batches = []
+    for s in train_scenes:
+        n, size = len(s["x"]), padded(len(s["x"]))
+        target = s["rank"] if soft else s["kept"][:, args.label_budget]
+        batches.append(tuple(jnp.asarray(v) for v in (pad(s["x"], size), pad(np.ones(n, np.float32), size), pad(target.astype(np.float32), size))))
     rng = np.random.default_rng(args.seed)
     momentum = 0.99
     for i in range(args.steps):
-        s = train_scenes[rng.integers(len(train_scenes))]
-        target = s["rank"] if soft else s["kept"][:, args.label_budget]
+        x, mask, target = batches[rng.integers(len(batches))]
         key, k = jax.random.split(key)
-        params, opt_state, loss, batch_stats = step(params, opt_state, jnp.asarray(s["x"]), jnp.asarray(target), k)
+        params, opt_state, loss, batch_stats = step(params, opt_state, x, mask, target, k)
         stats = [{"mean": momentum * r["mean"] + (1 - momentum) * b["mean"], "var": momentum * r["var"] + (1 - momentum) * b["var"]} for r, b in zip(stats, batch_stats)]
         if (i + 1) % max(1, args.steps // 10) == 0:
             print(f"step {i + 1}/{args.steps}: loss {float(loss):.4f}", file=sys.stderr)
     # Settle BatchNorm's statistics on the final weights: the mean over training scenes of each
     # scene's batch statistics (what training normalised with), instead of a lagging running average.
     settled = [{"mean": jnp.zeros_like(r["mean"]), "var": jnp.zeros_like(r["var"])} for r in stats]
-    for s in train_scenes:
-        _, b = forward(params, stats, jnp.asarray(s["x"]), normalised=not args.paper, train=True, key=jax.random.PRNGKey(0))
-        settled = [{"mean": a["mean"] + c["mean"] / len(train_scenes), "var": a["var"] + c["var"] / len(train_scenes)} for a, c in zip(settled, b)]
+    for x, mask, _ in batches:
+        _, b = forward(params, stats, x, mask, normalised=not args.paper, train=True, key=jax.random.PRNGKey(0))
+        settled = [{"mean": a["mean"] + c["mean"] / len(batches), "var": a["var"] + c["var"] / len(batches)} for a, c in zip(settled, b)]
     return params, settled
 
 
 def predict(params, stats, x, paper):
-    scores, _ = forward(params, stats, jnp.asarray(x), normalised=not paper, train=False)
-    return np.asarray(scores)
+    """Inference scores for one scene's points [N, F], padded like training (one compile per size)."""
+    n = len(x)
+    size = padded(n)
+    scores, _ = _predict(params, stats, jnp.asarray(pad(x, size)), jnp.asarray(pad(np.ones(n, np.float32), size)), paper)
+    return np.asarray(scores)[:n]
 
 
-def export(params, stats, paper, path):
+@jax.jit
+def _predict_normalised(params, stats, x, mask):
+    return forward(params, stats, x, mask, normalised=True, train=False)
+
+
+@jax.jit
+def _predict_raw(params, stats, x, mask):
+    return forward(params, stats, x, mask, normalised=False, train=False)
+
+
+def _predict(params, stats, x, mask, paper):
+    return (_predict_raw if paper else _predict_normalised)(params, stats, x, mask)
+
+
+def export(params, stats, paper, layout, configuration_name, path):
     """Writes the network as ONNX: BatchNorm as Mul + Add, the global feature as a broadcast Add."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -211,7 +259,8 @@ def export(params, stats, paper, path):
         lum_std = op("Log", [op("Add", [op("Div", [op("Sqrt", [op("Max", [sl("lumvar", 24, 25), zero], "lumvar_pos")], "lumstd"), scale], "lumstd_rel"), one], "lumstd_1p")], "lum_std")
         geometry = sl("geometry", 25, 27)
         rgb_std = op("Log", [op("Add", [op("Div", [op("Sqrt", [op("Max", [sl("rgbvar", 27, 30), zero], "rgbvar_pos")], "rgbstd"), scale], "rgbstd_rel"), one], "rgbstd_1p")], "rgb_std")
-        x = op("Concat", [light, lum_std, geometry, rgb_std], "normalised", axis=2)
+        parts = [light, lum_std, geometry, rgb_std] + ([sl("context", PAPER, LAYOUTS[layout])] if LAYOUTS[layout] > PAPER else [])
+        x = op("Concat", parts, "normalised", axis=2)
     h = x
     for i, (layer, running) in enumerate(zip(params["enc"], stats)):
         h = op("Relu", [op("Add", [op("MatMul", [h, const(f"enc{i}_w", layer["w"])], f"enc{i}_mm"), const(f"enc{i}_b", layer["b"])], f"enc{i}_lin")], f"enc{i}_relu")
@@ -223,8 +272,9 @@ def export(params, stats, paper, path):
     glob = op("Concat", [gmax, gmean], "global", axis=2)
     first = params["head"][0]
     w = np.asarray(first["w"])
-    local_part = op("MatMul", [h, const("head0_w_local", w[:256])], "head0_local")
-    global_part = op("MatMul", [glob, const("head0_w_global", w[256:])], "head0_global")
+    local = w.shape[0] // 3  # rows for the point's own feature, then global max and mean
+    local_part = op("MatMul", [h, const("head0_w_local", w[:local])], "head0_local")
+    global_part = op("MatMul", [glob, const("head0_w_global", w[local:])], "head0_global")
     h = op("Relu", [op("Add", [op("Add", [local_part, global_part], "head0_sum"), const("head0_b", first["b"])], "head0_lin")], "head0_relu")
     for i, layer in enumerate(params["head"][1:], start=1):
         h = op("Add", [op("MatMul", [h, const(f"head{i}_w", layer["w"])], f"head{i}_mm"), const(f"head{i}_b", layer["b"])], f"head{i}_lin")
@@ -233,41 +283,57 @@ def export(params, stats, paper, path):
     op("Sigmoid", [h], "scores")
     graph = helper.make_graph(
         nodes, "lpnn_importance",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, "N", FEATURES])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, "N", LAYOUTS[layout]])],
         [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, "N", 1])],
         inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="lpnnd training/train.py")
     model.ir_version = 8
-    for k, v in {"lpnn.feature_layout": "lpnn-30", "lpnn.feature_count": "30", "lpnn.configuration": "paper" if paper else "normalised+soft-rank"}.items():
+    for k, v in {"lpnn.feature_layout": layout, "lpnn.feature_count": str(LAYOUTS[layout]), "lpnn.configuration": configuration_name}.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
     onnx.checker.check_model(model, full_check=True)
     onnx.save(model, path)
 
 
+def configuration(args):
+    if args.paper:
+        return "paper"
+    return f"normalised, {args.layout}, widths x{args.width_scale:g}, " + ("soft greedy rank" if args.label == "rank" else f"kept at budget column {args.label_budget}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--paper", action="store_true", help="the paper's configuration: raw inputs, 0/1 labels")
-    ap.add_argument("--label-budget", type=int, default=0, help="which kept.npy column is the 0/1 label (--paper)")
+    ap.add_argument("--paper", action="store_true", help="the paper's configuration: raw lpnn-30 inputs, 0/1 labels")
+    ap.add_argument("--layout", choices=sorted(LAYOUTS), default="lpnn-42", help="the features the model reads (--paper implies lpnn-30)")
+    ap.add_argument("--width-scale", type=float, default=0.5, help="multiplies every layer width (1: the paper's network; --paper implies 1)")
+    ap.add_argument("--label", choices=["rank", "kept"], default="kept", help="soft greedy rank, or the 0/1 kept-at-budget label (--paper: kept)")
+    ap.add_argument("--label-budget", type=int, default=1, help="which kept.npy column is the 0/1 label (default 1: kept at 10 %%)")
     args = ap.parse_args()
-    index, scenes = load(args.dataset)
+    if args.paper:
+        args.layout = "lpnn-30"
+        args.width_scale = 1.0
+    index, scenes = load(args.dataset, args.layout)
     params, stats = train(scenes, args)
 
-    report = {"configuration": "paper" if args.paper else "normalised+soft-rank", "steps": args.steps, "budgets": index["budgets"], "splits": {}}
+    report = {"configuration": configuration(args), "layout": args.layout, "width_scale": args.width_scale, "steps": args.steps, "budgets": index["budgets"], "splits": {}}
     for split in sorted({s["split"] for s in scenes}):
         chosen = [s for s in scenes if s["split"] == split]
-        aucs = [auc(predict(params, stats, s["x"], args.paper), s["kept"][:, args.label_budget]) for s in chosen]
-        aucs = [a for a in aucs if a == a]
-        report["splits"][split] = {"scenes": len(chosen), "auc_kept_at_first_budget": float(np.mean(aucs)) if aucs else None}
-        print(f"{split}: {len(chosen)} scenes, mean ROC-AUC (kept at budget {index['budgets'][args.label_budget]}) {report['splits'][split]['auc_kept_at_first_budget']}", file=sys.stderr)
+        scores = [predict(params, stats, s["x"], args.paper) for s in chosen]
+        entry = {"scenes": len(chosen)}
+        for b, budget in enumerate(index["budgets"]):
+            aucs = [auc(sc, s["kept"][:, b]) for sc, s in zip(scores, chosen)]
+            aucs = [a for a in aucs if a == a]
+            entry[f"roc_auc_kept_at_{budget}"] = float(np.mean(aucs)) if aucs else None
+        report["splits"][split] = entry
+        print(f"{split}: {entry}", file=sys.stderr)
 
-    export(params, stats, args.paper, args.out)
+    export(params, stats, args.paper, args.layout, configuration(args), args.out)
     # Parity: ONNX Runtime must reproduce JAX on the same input.
     import onnxruntime as ort
     probe = next(s for s in scenes if s["split"] == "val") if any(s["split"] == "val" for s in scenes) else scenes[0]

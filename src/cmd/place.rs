@@ -3,7 +3,7 @@
 use super::SceneArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use lpnn::select::{Method, Stop};
+use lpnn::select::{Method, ModelRule, Stop};
 use std::time::Instant;
 
 #[derive(Args, Debug)]
@@ -14,7 +14,7 @@ pub struct PlaceArgs {
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<std::path::PathBuf>,
     /// How probes are chosen among the valid ELPs.
-    #[arg(long, value_enum, default_value_t = MethodArg::All)]
+    #[arg(long, value_enum, default_value_t = MethodArg::Model)]
     pub method: MethodArg,
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]
@@ -22,6 +22,15 @@ pub struct PlaceArgs {
     /// Greedy: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
+    /// Model: keep the top (1 − T) fraction of the valid ELPs by score (default `select.threshold`).
+    #[arg(long, value_name = "T")]
+    pub threshold: Option<f64>,
+    /// Model: the fewest probes whose luminance SMAPE at the evaluation points is at most E.
+    #[arg(long, value_name = "E")]
+    pub target_error: Option<f64>,
+    /// Model: the ONNX importance model to use (default `select.model`, else the built-in one).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -34,13 +43,35 @@ pub enum MethodArg {
     Greedy,
     /// The published LumiProbes decimation down to `--budget` probes (slow: for comparisons).
     Lumiprobes,
+    /// The learned importance model's best-scored ELPs, by `--threshold`, `--budget` or `--target-error`.
+    Model,
 }
 
 pub fn run(args: PlaceArgs) -> Result<()> {
     if args.max_error.is_some() && !matches!(args.method, MethodArg::Greedy) {
-        bail!("--max-error is a stopping rule of --method greedy only");
+        bail!("--max-error is a stopping rule of --method greedy only (the model's is --target-error)");
+    }
+    let is_model = matches!(args.method, MethodArg::Model);
+    if !is_model && (args.threshold.is_some() || args.target_error.is_some() || args.model.is_some()) {
+        bail!("--threshold, --target-error and --model belong to --method model");
+    }
+    let (mut config, _) = args.scene.settings()?;
+    if let Some(model) = &args.model {
+        config.select.model = model.to_string_lossy().into_owned();
     }
     let method = match (args.method, args.budget) {
+        (MethodArg::Model, budget) => {
+            let rule = match (args.threshold, budget, args.target_error) {
+                (None, None, None) => ModelRule::Threshold(config.select.threshold),
+                (Some(t), None, None) if (0.0..=1.0).contains(&t) => ModelRule::Threshold(t),
+                (Some(t), None, None) => bail!("--threshold must be within 0..=1 (0.9 keeps the top 10 %), found {t}"),
+                (None, Some(n), None) => ModelRule::Budget(n),
+                (None, None, Some(e)) if e.is_finite() && e >= 0.0 => ModelRule::TargetError(e),
+                (None, None, Some(e)) => bail!("--target-error must be a non-negative luminance SMAPE, found {e}"),
+                _ => bail!("--method model takes one of --threshold, --budget and --target-error"),
+            };
+            Method::Model { rule, spread: config.select.spread() }
+        }
         (MethodArg::All, None) => Method::All,
         (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
         (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
@@ -50,7 +81,6 @@ pub fn run(args: PlaceArgs) -> Result<()> {
         (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
         (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
     };
-    let (config, _) = args.scene.settings()?;
     let mut placement = lpnn::pipeline::place_with_progress(&args.scene.scene, &config, method, &super::TerminalProgress::default())?;
     let path = args.output.clone().unwrap_or_else(|| lpnn::output::default_path(&args.scene.scene));
     let t = Instant::now();

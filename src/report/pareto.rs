@@ -12,21 +12,18 @@
 //! subset of `lumiprobes_start` ELPs (as it is used in practice, from a coarse grid); greedy is run
 //! from the same subset too, to time both on identical work.
 
+use super::Bench;
 use crate::config::Config;
 use crate::eval::{metric::Errors, EvalSet};
 use crate::grid::Grid;
 use crate::pipeline::{self, PlaceError, Progress};
 use crate::select::{self, Method, Stop};
-use crate::trace::Tracer;
 use crate::transport::ElpLight;
 use plotters::prelude::*;
 use serde::Serialize;
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::Instant;
-
-/// Mixed into `trace.seed` for the held-out evaluation points.
-const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
 
 /// What to measure.
 #[derive(Clone, Debug)]
@@ -91,50 +88,39 @@ impl Progress for Stopwatch {
 
 /// Bakes `scene_path` once and measures every method at every count.
 pub fn pareto(scene_path: &Path, config: &Config, settings: &ParetoSettings) -> Result<Pareto, PlaceError> {
-    let dense = pipeline::place(scene_path, config, Method::All)?;
-    let tracer = Tracer::build(&dense.scene.triangles);
-    let no_volume = || PlaceError::NoVolume { scene: scene_path.display().to_string() };
-    let eval = pipeline::eval_set(&dense.scene, &tracer, config, &dense.plan).ok_or_else(no_volume)?;
-    let mut held_out_config = config.clone();
-    held_out_config.trace.seed ^= HELD_OUT_SEED_SALT;
-    let held_out = pipeline::eval_set(&dense.scene, &tracer, &held_out_config, &dense.plan).ok_or_else(no_volume)?;
+    let bench = Bench::new(scene_path, config)?;
     let select_error = |source| PlaceError::Select { scene: scene_path.display().to_string(), source };
-    let grid = &dense.grid;
-    let light = &dense.bake.elps;
-    let error = |kept: &[usize]| -> Errors {
-        let positions: Vec<_> = kept.iter().map(|&i| grid.elps[i].position).collect();
-        let sh: Vec<_> = kept.iter().map(|&i| light[i].sh).collect();
-        held_out.error_of(&positions, &sh).unwrap_or(Errors { lum_smape: f64::NAN, ..Errors::default() })
-    };
-    let candidates = &dense.selection.candidates;
+    let (grid, light, eval) = (&bench.dense.grid, &bench.dense.bake.elps, &bench.eval);
+    let error = |kept: &[usize]| bench.error(kept);
+    let candidates = &bench.dense.selection.candidates;
     let anchors = select::hull_anchors(grid, candidates).len();
     let counts: Vec<usize> = settings.counts.iter().copied().filter(|&c| c >= anchors && c <= candidates.len()).collect();
     let mut points = Vec::new();
 
     for &count in &counts {
         let t = Instant::now();
-        let kept = select::select(grid, light, Method::Uniform { budget: count }, None, &pipeline::Silent).map_err(select_error)?.kept;
+        let kept = select::select(grid, light, Method::Uniform { budget: count }, None, None, &pipeline::Silent).map_err(select_error)?.kept;
         let seconds = t.elapsed().as_secs_f64();
         points.push(Point { method: "uniform", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
     }
-    points.extend(decimation_curve("greedy", grid, light, Method::Greedy { stop: Stop::at_budget(counts.iter().copied().min().unwrap_or(0)) }, &counts, &eval, &error).map_err(select_error)?);
+    points.extend(decimation_curve("greedy", grid, light, Method::Greedy { stop: Stop::at_budget(counts.iter().copied().min().unwrap_or(0)) }, &counts, eval, &error).map_err(select_error)?);
 
     if settings.lumiprobes_start > 0 && settings.lumiprobes_start < candidates.len() {
-        let start = select::select(grid, light, Method::Uniform { budget: settings.lumiprobes_start }, None, &pipeline::Silent).map_err(select_error)?.kept;
+        let start = select::select(grid, light, Method::Uniform { budget: settings.lumiprobes_start }, None, None, &pipeline::Silent).map_err(select_error)?.kept;
         let subset: Vec<ElpLight> = light.iter().enumerate().map(|(i, l)| ElpLight { valid: start.binary_search(&i).is_ok(), ..l.clone() }).collect();
         let small: Vec<usize> = counts.iter().copied().filter(|&c| c < start.len()).collect();
         let floor = small.iter().copied().min().unwrap_or(start.len());
         for (name, method) in [("greedy_from_subset", Method::Greedy { stop: Stop::at_budget(floor) }), ("lumiprobes_from_subset", Method::LumiProbes { budget: floor })] {
-            points.extend(decimation_curve(name, grid, &subset, method, &small, &eval, &error).map_err(select_error)?);
+            points.extend(decimation_curve(name, grid, &subset, method, &small, eval, &error).map_err(select_error)?);
         }
     }
     Ok(Pareto {
         scene: scene_path.display().to_string(),
         elps: grid.elps.len(),
         valid: candidates.len(),
-        eval_points: held_out.points.len(),
+        eval_points: bench.held_out.points.len(),
         dense: error(candidates),
-        reference_noise: held_out.reference_noise,
+        reference_noise: bench.held_out.reference_noise,
         points,
     })
 }
@@ -142,7 +128,7 @@ pub fn pareto(scene_path: &Path, config: &Config, settings: &ParetoSettings) -> 
 /// One decimation run down to the smallest of `counts`, measured at each count.
 fn decimation_curve(name: &'static str, grid: &Grid, light: &[ElpLight], method: Method, counts: &[usize], eval: &EvalSet, error: &dyn Fn(&[usize]) -> Errors) -> Result<Vec<Point>, select::SelectError> {
     let stopwatch = Stopwatch::new();
-    let selection = select::select(grid, light, method, Some(eval), &stopwatch)?;
+    let selection = select::select(grid, light, method, Some(eval), None, &stopwatch)?;
     let decimation = selection.decimation.as_ref().expect("decimations record their removals");
     let n = selection.candidates.len();
     let mut points = Vec::new();

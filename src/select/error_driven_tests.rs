@@ -112,7 +112,7 @@ fn greedy_with_the_lumiprobes_metric_removes_what_lumiprobes_removes() {
 }
 
 fn place(grid: &Grid, light: &[ElpLight], eval: &EvalSet, method: Method) -> Selection {
-    select(grid, light, method, Some(eval), &Silent).unwrap()
+    select(grid, light, method, Some(eval), None, &Silent).unwrap()
 }
 
 fn error_of(grid: &Grid, light: &[ElpLight], eval: &EvalSet, kept: &[usize]) -> f64 {
@@ -182,6 +182,6 @@ fn greedy_is_the_same_on_1_and_2_threads() {
 #[test]
 fn error_driven_methods_need_evaluation_points() {
     let (grid, light) = lattice(3, 0.0, 15);
-    let err = select(&grid, &light, Method::LumiProbes { budget: 10 }, None, &Silent).unwrap_err();
+    let err = select(&grid, &light, Method::LumiProbes { budget: 10 }, None, None, &Silent).unwrap_err();
     assert!(matches!(err, SelectError::NoEvalSet(_)), "{err}");
 }

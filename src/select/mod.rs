@@ -9,6 +9,9 @@
 //! scalable; its removal order is the importance ground truth for the learned model) and
 //! [`lumiprobes`] (the published algorithm, slow, for comparison). Both record a [`Decimation`].
 //!
+//! The learned method ([`learned`]) keeps the ELPs the importance model scores highest (scores
+//! come from [`crate::model`]; this module only chooses), spread out so they do not clump.
+//!
 //! **Hull coverage.** Every method keeps the [`hull_anchors`]: the corners of the convex hull of
 //! the valid ELPs. The hull of any selection that contains them is the dense set's hull, so no
 //! evaluation point that the dense set covers is extrapolated from a shrunken mesh.
@@ -17,6 +20,7 @@ pub mod decimation;
 #[cfg(test)]
 mod error_driven_tests;
 pub mod greedy;
+pub mod learned;
 pub mod lumiprobes;
 pub mod objective;
 
@@ -43,12 +47,40 @@ pub enum Method {
     },
     /// The published LumiProbes algorithm ([`lumiprobes`]).
     LumiProbes { budget: usize },
+    /// The learned model's scores, cut by `rule` and spread ([`learned`]).
+    Model {
+        #[serde(flatten)]
+        rule: ModelRule,
+        #[serde(flatten)]
+        spread: Spread,
+    },
+}
+
+/// How many of the model's best-scored ELPs to keep.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelRule {
+    /// Keep the top `(1 − T)` fraction of the valid ELPs (the paper's threshold).
+    Threshold(f64),
+    Budget(usize),
+    /// The smallest count whose luminance SMAPE at the evaluation points is at most this.
+    TargetError(f64),
+}
+
+/// The learned method's rule against clumps (see [`learned`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Spread {
+    /// No two kept probes closer than this fraction of the spacing a uniform lattice with the same
+    /// count would have…
+    pub min_distance: f64,
+    /// …unless the closer one's normalised score is at least this.
+    pub exempt_score: f64,
 }
 
 impl Method {
     /// Whether the method measures candidates against evaluation points.
     pub fn needs_eval(&self) -> bool {
-        matches!(self, Method::Greedy { .. } | Method::LumiProbes { .. })
+        matches!(self, Method::Greedy { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })
     }
 }
 
@@ -71,15 +103,54 @@ pub enum SelectError {
     NoEvalSet(Method),
     #[error("the valid ELPs cannot be tetrahedralized: {0}")]
     Tetra(#[from] TetraError),
+    #[error("method {0:?} keeps the best-scored ELPs, and no scores were given")]
+    NoScores(Method),
+    #[error("the importance model gave {0} scores for {1} valid ELPs")]
+    ScoreCount(usize, usize),
+    #[error("the importance model gave a non-finite score ({0}); it cannot rank the ELPs")]
+    NonFiniteScore(f32),
 }
 
-/// The probes `method` keeps among the valid ones of `light` (one per grid ELP).
-pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&EvalSet>, progress: &dyn Progress) -> Result<Selection, SelectError> {
-    let candidates: Vec<usize> = (0..grid.elps.len()).filter(|&i| light[i].valid).collect();
+/// The valid ELPs of `light` (one per grid ELP), as indices into the grid's ELPs: what every
+/// method chooses from, and the ELPs the model scores.
+pub fn candidates(light: &[ElpLight]) -> Vec<usize> {
+    (0..light.len()).filter(|&i| light[i].valid).collect()
+}
+
+/// The probes `method` keeps among the valid ones of `light` (one per grid ELP). `scores`, one per
+/// [`candidates`] entry, are the learned method's input.
+pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&EvalSet>, scores: Option<&[f32]>, progress: &dyn Progress) -> Result<Selection, SelectError> {
+    let candidates = candidates(light);
     let geometric = |kept: Vec<usize>| Ok(Selection { kept, scores: None, candidates: candidates.clone(), decimation: None });
     let (metric, stop) = match method {
         Method::All => return geometric(candidates.clone()),
         Method::Uniform { budget } => return geometric(farthest_points(grid, &candidates, &hull_anchors(grid, &candidates), budget)),
+        Method::Model { rule, spread } => {
+            let raw = scores.ok_or(SelectError::NoScores(method))?;
+            if raw.len() != candidates.len() {
+                return Err(SelectError::ScoreCount(raw.len(), candidates.len()));
+            }
+            if let Some(&bad) = raw.iter().find(|s| !s.is_finite()) {
+                return Err(SelectError::NonFiniteScore(bad));
+            }
+            let normalised = learned::normalise(raw);
+            let anchors = hull_anchors(grid, &candidates);
+            let choose = |count: usize| learned::choose(grid, &candidates, &normalised, &anchors, count, spread);
+            let kept = match rule {
+                ModelRule::Threshold(t) => choose(learned::count_for_threshold(t, candidates.len())),
+                ModelRule::Budget(n) => choose(n),
+                ModelRule::TargetError(target) => {
+                    let eval = eval.ok_or(SelectError::NoEvalSet(method))?;
+                    learned::smallest_within(target, anchors.len().max(4), candidates.len(), choose, |kept| {
+                        let positions: Vec<Vec3> = kept.iter().map(|&i| grid.elps[i].position).collect();
+                        let sh: Vec<Sh9Rgb> = kept.iter().map(|&i| light[i].sh).collect();
+                        eval.error_of(&positions, &sh).map(|e| e.lum_smape).unwrap_or(f64::INFINITY)
+                    })
+                }
+            };
+            let kept_scores = kept.iter().map(|i| normalised[candidates.binary_search(i).expect("kept ELPs are candidates")]).collect();
+            return Ok(Selection { kept, scores: Some(kept_scores), candidates, decimation: None });
+        }
         Method::Greedy { stop } => (Metric::LumSmape, stop),
         Method::LumiProbes { budget } => (Metric::LumiProbes, Stop::at_budget(budget)),
     };
@@ -112,17 +183,47 @@ pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&Eva
 /// order: hull vertices where faces of at least three different planes meet. Points inside a
 /// hull facet or on a hull edge are not needed to span the hull. Empty for a flat set.
 pub fn hull_anchors(grid: &Grid, candidates: &[usize]) -> Vec<usize> {
-    let positions: Vec<Vec3> = candidates.iter().map(|&i| grid.elps[i].position).collect();
+    // Only the hull of the line ends is built: an ELP between two others on a lattice line is
+    // inside their segment, so it cannot be a hull vertex (this takes 100k ELPs down to a few hundred).
+    let ends = lattice_line_ends(grid, candidates);
+    let positions: Vec<Vec3> = ends.iter().map(|&i| grid.elps[i].position).collect();
     let Ok(mesh) = crate::tetra::Tetrahedralization::new(&positions) else { return Vec::new() };
-    let mut normals: Vec<Vec<Vec3>> = vec![Vec::new(); candidates.len()];
+    let mut normals: Vec<Vec<Vec3>> = vec![Vec::new(); ends.len()];
     for face in mesh.hull_faces() {
         let [a, b, c] = face.map(|i| positions[i as usize]);
         let n = (b - a).cross(c - a).normalize_or_zero();
         face.iter().for_each(|&v| normals[v as usize].push(n));
     }
-    let mut anchors: Vec<usize> = normals.iter().enumerate().filter(|(_, ns)| spans_space(ns)).map(|(i, _)| candidates[i]).collect();
+    let mut anchors: Vec<usize> = normals.iter().enumerate().filter(|(_, ns)| spans_space(ns)).map(|(i, _)| ends[i]).collect();
     anchors.sort_unstable();
     anchors
+}
+
+/// The candidates that are the first or last of the candidates on each of the three lattice lines
+/// through them, in grid order.
+fn lattice_line_ends(grid: &Grid, candidates: &[usize]) -> Vec<usize> {
+    use std::collections::HashMap;
+    let id = |i: usize| grid.elps[i].id;
+    let mut extremes: [HashMap<(i32, i32), (i32, i32)>; 3] = Default::default();
+    for &i in candidates {
+        let v = id(i).to_array();
+        for (axis, lines) in extremes.iter_mut().enumerate() {
+            let key = (v[(axis + 1) % 3], v[(axis + 2) % 3]);
+            let e = lines.entry(key).or_insert((v[axis], v[axis]));
+            *e = (e.0.min(v[axis]), e.1.max(v[axis]));
+        }
+    }
+    candidates
+        .iter()
+        .copied()
+        .filter(|&i| {
+            let v = id(i).to_array();
+            extremes.iter().enumerate().all(|(axis, lines)| {
+                let (lo, hi) = lines[&(v[(axis + 1) % 3], v[(axis + 2) % 3])];
+                v[axis] == lo || v[axis] == hi
+            })
+        })
+        .collect()
 }
 
 /// Whether the normals include three linearly independent ones.
@@ -184,7 +285,7 @@ mod tests {
 
     fn chosen(grid: &Grid, valid: &[bool], method: Method) -> Vec<usize> {
         let light: Vec<ElpLight> = valid.iter().map(|&valid| ElpLight { sh: Sh9Rgb::ZERO, valid, occlusion: 0.0 }).collect();
-        select(grid, &light, method, None, &crate::pipeline::Silent).unwrap().kept
+        select(grid, &light, method, None, None, &crate::pipeline::Silent).unwrap().kept
     }
 
     fn grid(n: i32) -> Grid {

@@ -1,7 +1,10 @@
 //! The per-ELP feature vector the network reads: the paper's 30 features, computed from this
-//! project's own light field instead of a prior engine bake.
+//! project's own light field instead of a prior engine bake, then twelve about the ELP's lattice
+//! neighbourhood ([`context`]).
 //!
-//! Layout `lpnn-30` (index → meaning), in the paper's order so its published model can read it:
+//! Layout `lpnn-42` is `lpnn-30` followed by the context features 30–41. Layout `lpnn-30`
+//! (index → meaning) is in the paper's order so its published model can read it; a model that
+//! reads `lpnn-30` gets the first 30 columns:
 //!
 //! | index | feature |
 //! |---|---|
@@ -25,12 +28,20 @@ use crate::transport::Bake;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
 
-/// The name a model declares to say it reads this layout.
-pub const FEATURE_LAYOUT: &str = "lpnn-30";
-pub const FEATURE_COUNT: usize = 30;
+pub mod context;
 
-/// Names of the features, by index.
-pub const FEATURE_NAMES: [&str; FEATURE_COUNT] = [
+/// The name a model declares to say it reads the full layout, and its width.
+pub const FEATURE_LAYOUT: &str = "lpnn-42";
+pub const FEATURE_COUNT: usize = PAPER_COUNT + context::COUNT;
+/// The paper's layout, the first `PAPER_COUNT` columns of the full one.
+pub const PAPER_LAYOUT: &str = "lpnn-30";
+pub const PAPER_COUNT: usize = 30;
+
+/// The layouts a model may declare, with their widths: each is a prefix of the full layout.
+pub const LAYOUTS: [(&str, usize); 2] = [(PAPER_LAYOUT, PAPER_COUNT), (FEATURE_LAYOUT, FEATURE_COUNT)];
+
+/// Names of the paper's features, by index (the context features are [`context::NAMES`]).
+pub const PAPER_NAMES: [&str; PAPER_COUNT] = [
     "irr_+x_r", "irr_+x_g", "irr_+x_b", "irr_+x_lum", "irr_-x_r", "irr_-x_g", "irr_-x_b", "irr_-x_lum",
     "irr_+y_r", "irr_+y_g", "irr_+y_b", "irr_+y_lum", "irr_-y_r", "irr_-y_g", "irr_-y_b", "irr_-y_lum",
     "irr_+z_r", "irr_+z_g", "irr_+z_b", "irr_+z_lum", "irr_-z_r", "irr_-z_g", "irr_-z_b", "irr_-z_lum",
@@ -43,6 +54,23 @@ pub type FeatureVector = [f32; FEATURE_COUNT];
 
 /// Features of every ELP, in grid order (all zero for ELPs inside geometry).
 pub fn extract(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config: &Config) -> Vec<FeatureVector> {
+    let paper = extract_paper(scene, tracer, grid, bake, config);
+    let valid: Vec<bool> = bake.elps.iter().map(|e| e.valid).collect();
+    let context = context::extract(grid, &valid, &paper);
+    paper
+        .iter()
+        .zip(context)
+        .map(|(p, c)| {
+            let mut f = [0.0; FEATURE_COUNT];
+            f[..PAPER_COUNT].copy_from_slice(p);
+            f[PAPER_COUNT..].copy_from_slice(&c);
+            f
+        })
+        .collect()
+}
+
+/// The `lpnn-30` features of every ELP.
+fn extract_paper(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config: &Config) -> Vec<[f32; PAPER_COUNT]> {
     let radius = (config.features.radius_spacings * grid.spacing_m) as f32;
     let sphere = fibonacci_sphere(config.features.samples as usize);
     grid.elps
@@ -50,9 +78,9 @@ pub fn extract(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config:
         .zip(&bake.elps)
         .map(|(elp, light)| {
             if !light.valid {
-                return [0.0; FEATURE_COUNT];
+                return [0.0; PAPER_COUNT];
             }
-            let mut f = [0.0f32; FEATURE_COUNT];
+            let mut f = [0.0f32; PAPER_COUNT];
             for (axis, dir) in AXES.iter().enumerate() {
                 let e = light.sh.irradiance(*dir);
                 f[4 * axis..4 * axis + 4].copy_from_slice(&[e.x, e.y, e.z, luminance(e)]);
@@ -131,9 +159,9 @@ mod tests {
 
     #[test]
     fn names_cover_the_layout() {
-        assert_eq!(FEATURE_NAMES.len(), FEATURE_COUNT);
-        assert_eq!(FEATURE_NAMES[24], "luminance_variance");
-        assert_eq!(FEATURE_NAMES[26], "occlusion");
+        assert_eq!(PAPER_NAMES.len() + context::NAMES.len(), FEATURE_COUNT);
+        assert_eq!(PAPER_NAMES[24], "luminance_variance");
+        assert_eq!(PAPER_NAMES[26], "occlusion");
     }
 
     #[test]

@@ -1,0 +1,109 @@
+//! Learned models against the baselines at equal probe count, on scenes they never saw: the table
+//! in `models/README.md` (`lpnnd report models`).
+//!
+//! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
+//! the bench's decimation set) and each model choose that many; every selection is measured on the
+//! held-out set. Times are the placement stage alone (for a model: inference and selection, not
+//! loading it), on the same bake.
+
+use super::Bench;
+use crate::config::Config;
+use crate::eval::metric::Errors;
+use crate::model::{Model, ModelError};
+use crate::pipeline::{PlaceError, Silent};
+use crate::select::{self, Method, ModelRule, Selection, Stop};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// A model to compare, by the name its column gets.
+pub struct Contender {
+    pub name: String,
+    /// `None`: the built-in model.
+    pub path: Option<PathBuf>,
+}
+
+/// One method's result on one scene.
+#[derive(Clone, Debug, Serialize)]
+pub struct Entry {
+    pub method: String,
+    pub errors: Errors,
+    pub milliseconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub scene: String,
+    pub elps: usize,
+    pub valid: usize,
+    pub probes: usize,
+    /// Every valid ELP kept: the floor.
+    pub dense: Errors,
+    /// Uniform, greedy, then the contenders in order.
+    pub entries: Vec<Entry>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error(transparent)]
+    Place(#[from] PlaceError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("{scene}: {source}")]
+    Select { scene: String, source: select::SelectError },
+}
+
+/// Measures every method at `fraction` of the valid ELPs of `scene_path`.
+pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[Contender]) -> Result<Row, CompareError> {
+    let bench = Bench::new(scene_path, config)?;
+    let p = &bench.dense;
+    let candidates = &p.selection.candidates;
+    let probes = crate::dataset::budget(fraction, candidates.len());
+    let select_error = |source| CompareError::Select { scene: scene_path.display().to_string(), source };
+    let run = |name: &str, method: Method, scores: Option<&[f32]>, extra_ms: f64| -> Result<Entry, CompareError> {
+        let t = Instant::now();
+        let selection: Selection = select::select(&p.grid, &p.bake.elps, method, Some(&bench.eval), scores, &Silent).map_err(select_error)?;
+        let milliseconds = extra_ms + t.elapsed().as_secs_f64() * 1e3;
+        Ok(Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds })
+    };
+    let mut entries = vec![run("uniform", Method::Uniform { budget: probes }, None, 0.0)?, run("greedy", Method::Greedy { stop: Stop::at_budget(probes) }, None, 0.0)?];
+    let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    for contender in contenders {
+        let mut model = Model::open(contender.path.as_deref())?;
+        let t = Instant::now();
+        let scores = model.score(&features)?;
+        let inference_ms = t.elapsed().as_secs_f64() * 1e3;
+        let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
+        entries.push(run(&contender.name, method, Some(&scores), inference_ms)?);
+    }
+    Ok(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), entries })
+}
+
+/// A Markdown table of `rows`: luminance SMAPE per method, each contender's ratio to uniform and
+/// greedy, and times.
+pub fn to_markdown(rows: &[Row]) -> String {
+    let Some(first) = rows.first() else { return String::new() };
+    let methods: Vec<&str> = first.entries.iter().map(|e| e.method.as_str()).collect();
+    let contenders = &methods[2..];
+    let mut header = vec!["scene".to_string(), "ELPs (valid)".into(), "probes".into(), "dense".into()];
+    header.extend(methods.iter().map(|m| m.to_string()));
+    for c in contenders {
+        header.push(format!("{c} / uniform"));
+        header.push(format!("{c} / greedy"));
+    }
+    header.extend(methods.iter().map(|m| format!("{m} ms")));
+    let mut out = format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
+    for row in rows {
+        let name = Path::new(&row.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let mut cells = vec![name, format!("{} ({})", row.elps, row.valid), row.probes.to_string(), format!("{:.4}", row.dense.lum_smape)];
+        cells.extend(row.entries.iter().map(|e| format!("{:.4}", e.errors.lum_smape)));
+        let (uniform, greedy) = (row.entries[0].errors.lum_smape, row.entries[1].errors.lum_smape);
+        for e in &row.entries[2..] {
+            cells.push(format!("{:.2}×", e.errors.lum_smape / uniform));
+            cells.push(format!("{:.2}×", e.errors.lum_smape / greedy));
+        }
+        cells.extend(row.entries.iter().map(|e| format!("{:.1}", e.milliseconds)));
+        out += &format!("| {} |\n", cells.join(" | "));
+    }
+    out
+}

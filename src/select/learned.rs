@@ -1,0 +1,329 @@
+//! Keeping the ELPs the learned model scores highest, spread out.
+//!
+//! Scores are min–max normalised to [0, 1]; when all are equal (a model that cannot tell the ELPs
+//! apart, or a single ELP) every score becomes 1 and the spread rule alone decides, which gives
+//! the uniform method's evenly spread set. The count comes from the rule: `threshold T` keeps the
+//! top (1 − T) fraction (the paper's semantics), `budget N` keeps N, `target_error E` bisects the
+//! count for the smallest one whose measured luminance SMAPE is at most E.
+//!
+//! **Spread.** High scores come in clumps (a shadow edge lights up a whole row of ELPs), and a
+//! clump of probes spends the budget on one place while another goes without. So the choice is
+//! score-weighted farthest-point sampling: from the hull anchors, repeatedly keep the ELP with
+//! the largest `d · (SCORE_FLOOR + s)`, its distance `d` to the nearest kept probe weighted by its
+//! score `s`. With equal scores this is the uniform method; a score of 1 lets an ELP win at about
+//! a twentieth of the distance a score of 0 needs. On top, a hard rule: no ELP closer than
+//! `min_distance × L` to a kept probe is kept, where `L` is the spacing a uniform lattice with
+//! the same count would have, unless its score is at least `exempt_score` (the model says both
+//! matter); ELPs passed over by that rule fill the count, best first, only if nothing else is left.
+
+use super::Spread;
+use crate::grid::Grid;
+use glam::{IVec3, Vec3};
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashMap};
+
+/// Added to every score in the weight, so a score of 0 still counts distance.
+const SCORE_FLOOR: f32 = 0.05;
+/// How far (in final lattice spacings) a new probe updates its neighbours' distances at once.
+const UPDATE_REACH: f32 = 1.0;
+/// The farthest (in final lattice spacings) a new probe updates at once; beyond, the queue refreshes.
+const WIDEST_UPDATE: f32 = 3.0;
+
+/// `scores` mapped linearly onto [0, 1]; all 1 when they are all equal. Non-finite scores (a
+/// broken model) are the caller's to reject.
+pub fn normalise(scores: &[f32]) -> Vec<f32> {
+    let (lo, hi) = scores.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| (lo.min(s), hi.max(s)));
+    if !(hi > lo) {
+        return vec![1.0; scores.len()];
+    }
+    scores.iter().map(|&s| ((s - lo) / (hi - lo)).clamp(0.0, 1.0)).collect()
+}
+
+/// The probe count the paper's threshold keeps: the top `(1 − threshold)` fraction, rounded up.
+pub fn count_for_threshold(threshold: f64, n: usize) -> usize {
+    (((1.0 - threshold) * n as f64).ceil().max(0.0) as usize).min(n)
+}
+
+/// `count` of the `candidates` (indices into the grid's ELPs, grid order; `scores` normalised, one
+/// each), the `anchors` first, as indices into the grid's ELPs in grid order.
+pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usize], count: usize, spread: Spread) -> Vec<usize> {
+    let count = count.min(candidates.len());
+    let position = |k: usize| grid.elps[candidates[k]].position;
+    let lattice = (grid.spacing_m * (candidates.len() as f64 / count.max(1) as f64).cbrt()) as f32;
+    let exclusion = spread.min_distance as f32 * lattice;
+    let mut kept = KeptProbes::new(lattice);
+    let mut chosen: Vec<usize> = anchors.iter().filter_map(|a| candidates.binary_search(a).ok()).take(count).collect();
+    if chosen.is_empty() && count > 0 {
+        // No hull to span (a flat or tiny set): start from the best-scored ELP.
+        chosen.extend((0..candidates.len()).min_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b))));
+    }
+    let mut is_kept = vec![false; candidates.len()];
+    for &k in &chosen {
+        is_kept[k] = true;
+        kept.insert(position(k));
+    }
+    let weight = |k: usize| SCORE_FLOOR + scores[k];
+    // `distance[k]` is exact wherever it is at most `reach`: every kept probe updates the
+    // candidates within `reach` of it, or within its own distance to the other kept probes if
+    // that is larger (what plain farthest-point sampling would need; capped, so a probe in a
+    // sparse region does not scan half the level), at once. A larger one is an
+    // upper bound, refreshed from the kept probes when it reaches the top of the queue. Keys only
+    // fall, so a refreshed top is the true best (as in lazy greedy); an entry whose distance has
+    // fallen since it was queued goes back in with its current key.
+    let reach = UPDATE_REACH * lattice;
+    let nearby = Cubes::new(reach, (0..candidates.len()).map(position));
+    let mut distance: Vec<f32> = (0..candidates.len())
+        .map(|k| chosen.iter().map(|&c| position(c).distance(position(k))).fold(f32::INFINITY, f32::min))
+        .collect();
+    let mut queue: BinaryHeap<Candidate> = (0..candidates.len()).filter(|&k| !is_kept[k]).map(|k| Candidate { key: distance[k] * weight(k), distance: distance[k], k }).collect();
+    let mut passed_over = Vec::new();
+    while chosen.len() < count {
+        let Some(top) = queue.pop() else { break };
+        if is_kept[top.k] {
+            continue;
+        }
+        if top.distance != distance[top.k] {
+            // Moved closer to a probe since queued: back in with its current key.
+            queue.push(Candidate { key: distance[top.k] * weight(top.k), distance: distance[top.k], k: top.k });
+            continue;
+        }
+        if top.distance > reach {
+            let refreshed = kept.nearest_within(position(top.k), top.distance);
+            if refreshed < top.distance {
+                distance[top.k] = refreshed;
+                queue.push(Candidate { key: refreshed * weight(top.k), distance: refreshed, k: top.k });
+                continue;
+            }
+        }
+        if top.distance < exclusion && scores[top.k] < spread.exempt_score as f32 {
+            is_kept[top.k] = true; // out of the running, unless the count needs it at the end
+            passed_over.push(top);
+            continue;
+        }
+        let p = position(top.k);
+        chosen.push(top.k);
+        is_kept[top.k] = true;
+        kept.insert(p);
+        for k in nearby.within(p, top.distance.clamp(reach, WIDEST_UPDATE * lattice)) {
+            let d = position(k).distance(p);
+            if d < distance[k] {
+                distance[k] = d;
+            }
+        }
+    }
+    // Passed over in key order: the best of them first.
+    chosen.extend(passed_over.into_iter().map(|c| c.k).take(count.saturating_sub(chosen.len())));
+    let mut chosen: Vec<usize> = chosen.into_iter().map(|k| candidates[k]).collect();
+    chosen.sort_unstable();
+    chosen
+}
+
+/// A candidate in the lazy queue: largest key first, then the lowest index (grid order), so the
+/// order never depends on anything but the inputs.
+struct Candidate {
+    key: f32,
+    distance: f32,
+    k: usize,
+}
+
+impl Ord for Candidate {
+    fn cmp(&self, other: &Self) -> Ordering {
+        self.key.total_cmp(&other.key).then(other.k.cmp(&self.k))
+    }
+}
+
+impl PartialOrd for Candidate {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl PartialEq for Candidate {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+
+impl Eq for Candidate {}
+
+/// Points (the candidates) by index, hashed into cubes of a fixed size.
+struct Cubes {
+    cube: f32,
+    members: HashMap<IVec3, Vec<usize>>,
+}
+
+impl Cubes {
+    fn new(cube: f32, points: impl Iterator<Item = Vec3>) -> Self {
+        let cube = cube.max(f32::MIN_POSITIVE);
+        let mut members: HashMap<IVec3, Vec<usize>> = HashMap::new();
+        for (k, p) in points.enumerate() {
+            members.entry((p / cube).floor().as_ivec3()).or_default().push(k);
+        }
+        Cubes { cube, members }
+    }
+
+    /// The indices of the points in the cubes that can hold points within `radius` of `p`.
+    fn within(&self, p: Vec3, radius: f32) -> impl Iterator<Item = usize> + '_ {
+        let lo = ((p - radius) / self.cube).floor().as_ivec3();
+        let hi = ((p + radius) / self.cube).floor().as_ivec3();
+        (lo.x..=hi.x)
+            .flat_map(move |x| (lo.y..=hi.y).flat_map(move |y| (lo.z..=hi.z).map(move |z| IVec3::new(x, y, z))))
+            .filter_map(|c| self.members.get(&c))
+            .flatten()
+            .copied()
+    }
+}
+
+/// The probes kept so far, hashed into cubes of about the final spacing.
+struct KeptProbes {
+    cube: f32,
+    cubes: HashMap<IVec3, Vec<Vec3>>,
+}
+
+impl KeptProbes {
+    fn new(cube: f32) -> Self {
+        KeptProbes { cube: cube.max(f32::MIN_POSITIVE), cubes: HashMap::new() }
+    }
+
+    fn cube_of(&self, p: Vec3) -> IVec3 {
+        (p / self.cube).floor().as_ivec3()
+    }
+
+    fn insert(&mut self, p: Vec3) {
+        self.cubes.entry(self.cube_of(p)).or_default().push(p);
+    }
+
+    /// The distance from `p` to the nearest kept probe, or `bound` if none is closer: searches
+    /// shells of cubes outward until the next shell cannot hold anything closer.
+    fn nearest_within(&self, p: Vec3, bound: f32) -> f32 {
+        let centre = self.cube_of(p);
+        let mut best = bound;
+        for shell in 0i32.. {
+            // Every point in shell `r` is at least (r − 1) cubes away from p.
+            if (shell - 1).max(0) as f32 * self.cube >= best {
+                break;
+            }
+            for x in -shell..=shell {
+                for y in -shell..=shell {
+                    for z in -shell..=shell {
+                        if x.abs().max(y.abs()).max(z.abs()) != shell {
+                            continue;
+                        }
+                        if let Some(points) = self.cubes.get(&(centre + IVec3::new(x, y, z))) {
+                            best = points.iter().map(|q| q.distance(p)).fold(best, f32::min);
+                        }
+                    }
+                }
+            }
+        }
+        best
+    }
+}
+
+/// The selection `choose(count)` of the smallest count in `lo..=n` whose `error` is at most
+/// `target`, by bisection (the error falls with the count, up to noise; bisection returns a count
+/// that meets the target whose predecessor in the search did not). If even all `n` miss the
+/// target, all `n` are kept: the dense set is the best there is.
+pub fn smallest_within(target: f64, lo: usize, n: usize, choose: impl Fn(usize) -> Vec<usize>, error: impl Fn(&[usize]) -> f64) -> Vec<usize> {
+    let (mut lo, mut hi) = (lo.min(n), n);
+    let mut best = choose(hi);
+    if error(&best) > target {
+        tracing::warn!("even all {n} valid ELPs miss the target error {target}; keeping them all");
+        return best;
+    }
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        let kept = choose(mid);
+        if error(&kept) <= target {
+            hi = mid;
+            best = kept;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    fn line(n: i32) -> Grid {
+        Grid::new(1.0, DVec3::ZERO, DVec3::new(n as f64 - 1.0, 0.0, 0.0), |id| id.as_vec3()).unwrap()
+    }
+
+    const SPREAD: Spread = Spread { min_distance: 0.5, exempt_score: 0.95 };
+
+    #[test]
+    fn normalising_maps_onto_the_unit_interval_and_equal_scores_onto_one() {
+        assert_eq!(normalise(&[2.0, 4.0, 3.0]), [0.0, 1.0, 0.5]);
+        assert_eq!(normalise(&[0.3; 4]), [1.0; 4]);
+        assert_eq!(normalise(&[7.0]), [1.0]);
+        assert!(normalise(&[]).is_empty());
+    }
+
+    #[test]
+    fn the_threshold_keeps_the_top_fraction() {
+        assert_eq!(count_for_threshold(0.9, 1000), 100);
+        assert_eq!(count_for_threshold(0.9, 1001), 101, "rounded up");
+        assert_eq!(count_for_threshold(0.0, 10), 10);
+        assert_eq!(count_for_threshold(1.0, 10), 0);
+    }
+
+    #[test]
+    fn score_and_distance_trade_off_and_the_spread_rule_breaks_clumps() {
+        let grid = line(20);
+        let candidates: Vec<usize> = (0..20).collect();
+        // ELPs 8..=11 score highest, in a clump; two probes, no anchors: the best (10) first.
+        let mut scores = vec![0.1f32; 20];
+        for (k, s) in [(8, 0.9), (9, 0.92), (10, 0.94), (11, 0.93)] {
+            scores[k] = s;
+        }
+        let off = Spread { min_distance: 0.0, exempt_score: 1.0 };
+        // Keys d·(0.05 + s): ELP 8 has 2 × 0.95 = 1.9, ELP 0 has 10 × 0.15 = 1.5.
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, off), [8, 10]);
+        // Two probes over 20 ELPs would sit 10^(1/3) ≈ 2.15 m apart; min_distance 1 excludes ELP 8…
+        let strict = Spread { min_distance: 1.0, exempt_score: 0.99 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, strict), [0, 10]);
+        // …unless its score says it matters.
+        let exempt = Spread { min_distance: 1.0, exempt_score: 0.9 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, exempt), [8, 10]);
+    }
+
+    #[test]
+    fn anchors_come_first_and_passed_over_elps_fill_the_count() {
+        let grid = line(6);
+        let candidates: Vec<usize> = (0..6).collect();
+        let scores = [0.0, 1.0, 0.9, 0.8, 0.7, 0.0];
+        assert_eq!(choose(&grid, &candidates, &scores, &[0, 5], 6, SPREAD), candidates, "every ELP when the count asks for all");
+        // From the anchors: ELP 2 has key 2 × 0.95, ELP 3 2 × 0.85, ELP 1 1 × 1.05.
+        assert_eq!(choose(&grid, &candidates, &scores, &[0, 5], 3, SPREAD), [0, 2, 5]);
+        assert!(choose(&grid, &candidates, &scores, &[0, 5], 0, SPREAD).is_empty());
+        let everything_too_close = Spread { min_distance: 10.0, exempt_score: 1.0 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[0, 5], 4, everything_too_close).len(), 4, "the count is met all the same");
+    }
+
+    #[test]
+    fn equal_scores_give_the_uniform_methods_set() {
+        let grid = Grid::new(1.0, DVec3::ZERO, DVec3::splat(5.0), |id| id.as_vec3()).unwrap();
+        let valid = vec![true; grid.elps.len()];
+        let light: Vec<crate::transport::ElpLight> = valid.iter().map(|&valid| crate::transport::ElpLight { sh: crate::sh::Sh9Rgb::ZERO, valid, occlusion: 0.0 }).collect();
+        let candidates: Vec<usize> = (0..grid.elps.len()).collect();
+        let anchors = super::super::hull_anchors(&grid, &candidates);
+        for count in [8, 9, 20, 50] {
+            let uniform = super::super::select(&grid, &light, super::super::Method::Uniform { budget: count }, None, None, &crate::pipeline::Silent).unwrap().kept;
+            let off = Spread { min_distance: 0.0, exempt_score: 1.0 };
+            assert_eq!(choose(&grid, &candidates, &normalise(&vec![0.3; candidates.len()]), &anchors, count, off), uniform, "count {count}");
+        }
+    }
+
+    #[test]
+    fn bisection_finds_the_smallest_count_within_the_target() {
+        let choose = |count: usize| (0..count).collect::<Vec<_>>();
+        let error = |kept: &[usize]| 1.0 / kept.len().max(1) as f64;
+        assert_eq!(smallest_within(0.1, 4, 100, choose, error).len(), 10);
+        assert_eq!(smallest_within(0.5, 4, 100, choose, error).len(), 4, "the lower bound already meets it");
+        assert_eq!(smallest_within(0.001, 4, 100, choose, error).len(), 100, "unreachable: keep everything");
+    }
+}
