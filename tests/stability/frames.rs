@@ -44,24 +44,15 @@ fn assert_same_positions(a: impl IntoIterator<Item = DVec3>, b: impl IntoIterato
     }
 }
 
-fn assert_finite(p: &Placement) {
-    for probe in &p.file.probes {
-        assert!(probe.sh.iter().all(|c| c.is_finite()), "{:?}", probe.sh);
-    }
-    for f in &p.features {
-        assert!(f.iter().all(|v| v.is_finite()), "{f:?}");
-    }
-}
-
 #[test]
 fn millimetre_and_ten_kilometre_units_give_the_same_probes_and_sh() {
     let dir = tempfile::tempdir().unwrap();
     let base_at = Placing::PLAIN;
-    let base = place(&room(dir.path(), "m.glb", base_at), &room_settings(base_at, ""), Method::All).unwrap();
+    let base = place(&room(dir.path(), "m.glb", base_at, 30.0), &room_settings(base_at, ""), Method::All).unwrap();
     let base_probes = probes_in_metres(&base, base_at);
     for unit_scale in [1e-3, 1e4] {
         let at = Placing { unit_scale, ..Placing::PLAIN };
-        let p = place(&room(dir.path(), &format!("{unit_scale}.glb"), at), &room_settings(at, ""), Method::All).unwrap();
+        let p = place(&room(dir.path(), &format!("{unit_scale}.glb"), at, 30.0), &room_settings(at, ""), Method::All).unwrap();
         assert_finite(&p);
         let probes = probes_in_metres(&p, at);
         assert_same_positions(probes.iter().map(|p| p.0), base_probes.iter().map(|p| p.0), &format!("unit_scale {unit_scale}: probes"));
@@ -78,10 +69,10 @@ fn millimetre_and_ten_kilometre_units_give_the_same_probes_and_sh() {
 fn a_level_a_million_metres_from_the_origin_gives_the_same_probes_and_sh() {
     let dir = tempfile::tempdir().unwrap();
     let base_at = Placing::PLAIN;
-    let base = place(&room(dir.path(), "near.glb", base_at), &room_settings(base_at, ""), Method::All).unwrap();
-    let reseeded = place(&room(dir.path(), "near.glb", base_at), &room_settings(base_at, "seed = 1\n"), Method::All).unwrap();
+    let base = place(&room(dir.path(), "near.glb", base_at, 30.0), &room_settings(base_at, ""), Method::All).unwrap();
+    let reseeded = place(&room(dir.path(), "near.glb", base_at, 30.0), &room_settings(base_at, "seed = 1\n"), Method::All).unwrap();
     let far_at = Placing { offset_m: DVec3::new(1e6, -1e6, 1e6), ..Placing::PLAIN };
-    let far = place(&room(dir.path(), "far.glb", far_at), &room_settings(far_at, ""), Method::All).unwrap();
+    let far = place(&room(dir.path(), "far.glb", far_at, 30.0), &room_settings(far_at, ""), Method::All).unwrap();
     assert_finite(&far);
     let (base_probes, far_probes) = (probes_in_metres(&base, base_at), probes_in_metres(&far, far_at));
     assert_same_positions(far_probes.iter().map(|p| p.0), base_probes.iter().map(|p| p.0), "probes");

@@ -6,6 +6,7 @@
 //! case needs, so the well-conditioned twin is the same level written plainly.
 
 mod frames;
+mod light;
 
 use glam::DVec3;
 use lpnn::config::{self, Config, Layer};
@@ -44,29 +45,36 @@ impl Placing {
     }
 }
 
+/// A mesh of `indices` into `corners` (metres), written with `at`, as its own root node.
+fn add_mesh(b: &mut GltfBuilder, name: &str, at: Placing, corners: &[[f32; 3]], indices: &[u32], material: usize) {
+    let positions: Vec<[f32; 3]> = corners.iter().map(|c| at.units(c.map(f64::from))).collect();
+    let mesh = b.mesh(name, &positions, Some(indices), mode::TRIANGLES, Some(material));
+    b.node(name, Transform::Identity, Some(mesh), None, &[]);
+}
+
+/// The corners and triangles of a box seen from inside (faces turned inward); the first two
+/// triangles are the x = min wall.
+fn inward_box(min: [f32; 3], max: [f32; 3]) -> (Vec<[f32; 3]>, Vec<u32>) {
+    let (corners, mut indices) = box_mesh(min, max);
+    indices.chunks_exact_mut(3).for_each(|t| t.swap(1, 2));
+    (corners, indices)
+}
+
 /// The test room: a closed 4.5 m box seen from inside (grey, one wall red), a white block on the
-/// floor and a warm point light under the ceiling. Every coordinate is a multiple of 0.25 m, so
-/// the plain file holds it exactly.
-fn room(dir: &Path, name: &str, at: Placing) -> PathBuf {
-    const HALF: f64 = 2.25;
+/// floor and a warm point light of `lamp_cd` candela under the ceiling. Every coordinate is a
+/// multiple of 0.25 m, so the plain file holds it exactly.
+fn room(dir: &Path, name: &str, at: Placing, lamp_cd: f32) -> PathBuf {
     let mut b = GltfBuilder::new();
     let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
     let red = b.material(&MaterialDesc::diffuse("red", [0.7, 0.1, 0.1]));
     let white = b.material(&MaterialDesc::diffuse("white", [0.8, 0.8, 0.8]));
-    let (corners, mut indices) = box_mesh([-HALF as f32; 3], [HALF as f32; 3]);
-    indices.chunks_exact_mut(3).for_each(|t| t.swap(1, 2));
-    let positions: Vec<[f32; 3]> = corners.iter().map(|c| at.units(c.map(f64::from))).collect();
-    // The box's first face (x = min) is the red wall; the rest is grey.
+    let (corners, indices) = inward_box([-2.25; 3], [2.25; 3]);
     let (red_wall, rest) = indices.split_at(6);
-    let mesh = b.mesh("red wall", &positions, Some(red_wall), mode::TRIANGLES, Some(red));
-    b.node("red wall", Transform::Identity, Some(mesh), None, &[]);
-    let mesh = b.mesh("walls", &positions, Some(rest), mode::TRIANGLES, Some(grey));
-    b.node("walls", Transform::Identity, Some(mesh), None, &[]);
+    add_mesh(&mut b, "red wall", at, &corners, red_wall, red);
+    add_mesh(&mut b, "walls", at, &corners, rest, grey);
     let (block, block_indices) = box_mesh([-0.5, -2.25, -0.5], [0.5, -1.25, 0.5]);
-    let block: Vec<[f32; 3]> = block.iter().map(|c| at.units(c.map(f64::from))).collect();
-    let mesh = b.mesh("block", &block, Some(&block_indices), mode::TRIANGLES, Some(white));
-    b.node("block", Transform::Identity, Some(mesh), None, &[]);
-    let lamp = b.light("lamp", &LightDesc::Point { color: [1.0, 0.8, 0.6], intensity: 30.0, range: None });
+    add_mesh(&mut b, "block", at, &block, &block_indices, white);
+    let lamp = b.light("lamp", &LightDesc::Point { color: [1.0, 0.8, 0.6], intensity: lamp_cd, range: None });
     b.node("lamp", Transform::translation(at.units([0.25, 1.5, 0.25])), None, Some(lamp), &[]);
     write_glb(dir, name, &b)
 }
@@ -79,4 +87,14 @@ fn room_settings(at: Placing, extra: &str) -> Config {
         at.toml([-2.0; 3]),
         at.toml([2.0; 3]),
     ))
+}
+
+/// Every probe coefficient and every feature of a placement is finite.
+fn assert_finite(p: &lpnn::pipeline::Placement) {
+    for probe in &p.file.probes {
+        assert!(probe.sh.iter().all(|c| c.is_finite()), "{:?}", probe.sh);
+    }
+    for f in &p.features {
+        assert!(f.iter().all(|v| v.is_finite()), "{f:?}");
+    }
 }
