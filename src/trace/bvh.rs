@@ -6,8 +6,10 @@
 //!   edges shared by two triangles;
 //! - ray conversion ([`to_obvhs`]): obvhs' `Ray::new` mishandles zero and −0.0 components;
 //! - closest-hit bookkeeping: the smallest `(t, index)`, so ties do not depend on visiting order;
-//! - a child-box test with AVX2 (8 boxes at once, [`node_avx2`]) for CPUs that have it;
-//!   obvhs' own is SSE2, 4 at a time. Both are conservative, so they give the same answers.
+//! - a child-box test ([`node_portable`], and [`node_avx2`], 8 boxes at once, for CPUs that have
+//!   it) whose slab distances are widened by a bound on their rounding ([`slab_slack`]), so it
+//!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
+//!   child box. Both are conservative, so they give the same answers.
 //!
 //! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
@@ -84,7 +86,7 @@ impl Bvh {
             // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.closest_avx2(&r) },
-            Kernel::Portable => self.closest(&r, |node, r, oct| node.intersect_ray(r, oct)),
+            Kernel::Portable => self.closest(&r, node_portable),
         };
         (triangle != u32::MAX).then(|| {
             let tri = &self.tris[slot];
@@ -99,7 +101,7 @@ impl Bvh {
             // SAFETY: as in `closest_hit`.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.occluded_avx2(&r) },
-            Kernel::Portable => self.any_hit(&r, |node, r, oct| node.intersect_ray(r, oct)),
+            Kernel::Portable => self.any_hit(&r, node_portable),
         }
     }
 
@@ -218,9 +220,49 @@ impl Tri {
     }
 }
 
-/// Child-box test of one CWBVH node for 8 children at once; the same arithmetic as obvhs'
-/// `CwBvhNode::intersect_ray_simd` (which does 4 at a time), but entering at `ray.tmin`
+/// How far a slab distance computed by the child-box tests may be from the exact one, per axis.
+///
+/// A child plane's distance is `q·(extent·inv) + (p − o)·inv`, with `q` ≤ 255 and the extent a
+/// power of two. At most four roundings of relative size ε/2 (`inv`, `p − o`, a product, the
+/// sum) touch either term, so the error is below 2ε·(255·extent + |p − o|)·|inv|; the slack is
+/// twice that. Without it, a ray leaving a tight box exactly through an edge (where two faces'
+/// distances are equal) can compute `enter > leave` and miss the triangle on that edge.
+#[inline(always)]
+fn slab_slack(node: &CwBvhNode, ray: &obvhs::ray::Ray) -> Vec3A {
+    (node.compute_extent() * 255.0 + (Vec3A::from(node.p) - ray.origin).abs()) * ray.inv_direction.abs() * (4.0 * f32::EPSILON)
+}
+
+/// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
+/// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin`
 /// (≥ [`MIN_T`]) where obvhs enters at its own epsilon, which equals [`MIN_T`].
+fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+    let scaled_inv = node.compute_extent() * ray.inv_direction;
+    let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let slack = slab_slack(node, ray);
+    let negative = ray.direction.cmplt(Vec3A::ZERO);
+    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+    let mut mask = 0;
+    for child in 0..8 {
+        let lo = Vec3A::new(node.child_min_x[child].into(), node.child_min_y[child].into(), node.child_min_z[child].into());
+        let hi = Vec3A::new(node.child_max_x[child].into(), node.child_max_y[child].into(), node.child_max_z[child].into());
+        let near = Vec3A::select(negative, hi, lo) * scaled_inv + shifted - slack;
+        let far = Vec3A::select(negative, lo, hi) * scaled_inv + shifted + slack;
+        if near.max_element().max(ray.tmin) <= far.min_element().min(ray.tmax) {
+            mask |= child_mask_bits(child_bits8, bit_index8, child as u32);
+        }
+    }
+    mask
+}
+
+/// obvhs' encoding of a hit child: inner children into the top byte in traversal order, leaf
+/// triangles into the low 24 bits.
+#[inline(always)]
+fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
+    let byte = |x: u64| (x >> (8 * child)) as u32 & 0xff;
+    byte(child_bits8) << byte(bit_index8)
+}
+
+/// [`node_portable`] for 8 children at once, with the same arithmetic.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
@@ -228,32 +270,31 @@ fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
     // Child planes are u8 offsets from `p` in units of 2^e per axis; transform the ray instead.
     let scaled_inv = node.compute_extent() * ray.inv_direction;
     let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let slack = slab_slack(node, ray);
     let planes = |q: &[u8; 8]| {
         // SAFETY: `q` is 8 readable bytes, which is what `_mm_loadl_epi64` reads.
         let bytes = unsafe { _mm_loadl_epi64(q.as_ptr().cast()) };
         _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
     };
-    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, shift: f32| {
+    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, shift: f32, slack: f32| {
         let (near, far) = if negative { (planes(hi), planes(lo)) } else { (planes(lo), planes(hi)) };
-        let (inv, shift) = (_mm256_set1_ps(inv), _mm256_set1_ps(shift));
-        (_mm256_add_ps(_mm256_mul_ps(near, inv), shift), _mm256_add_ps(_mm256_mul_ps(far, inv), shift))
+        let (inv, shift, slack) = (_mm256_set1_ps(inv), _mm256_set1_ps(shift), _mm256_set1_ps(slack));
+        let distance = |plane| _mm256_add_ps(_mm256_mul_ps(plane, inv), shift);
+        (_mm256_sub_ps(distance(near), slack), _mm256_add_ps(distance(far), slack))
     };
     let d = ray.direction;
-    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, shifted.x);
-    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, shifted.y);
-    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z);
+    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, shifted.x, slack.x);
+    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, shifted.y, slack.y);
+    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z, slack.z);
     let enter = _mm256_max_ps(_mm256_max_ps(nx, _mm256_max_ps(ny, nz)), _mm256_set1_ps(ray.tmin));
     let leave = _mm256_min_ps(_mm256_min_ps(fx, _mm256_min_ps(fy, fz)), _mm256_set1_ps(ray.tmax));
     let mut hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32;
-    // Same encoding of the result as obvhs: inner children into the top byte in traversal
-    // order, leaf triangles into the low 24 bits.
     let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
     let mut mask = 0;
     while hit != 0 {
         let child = hit.trailing_zeros();
         hit &= hit - 1;
-        let byte = |x: u64| (x >> (8 * child)) as u32 & 0xff;
-        mask |= byte(child_bits8) << byte(bit_index8);
+        mask |= child_mask_bits(child_bits8, bit_index8, child);
     }
     mask
 }
@@ -383,6 +424,31 @@ mod tests {
                     assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
                 }
             }
+        }
+    }
+
+    /// A box's 12 triangles, wound outward.
+    fn cube(min: Vec3, max: Vec3) -> Vec<Triangle> {
+        let corner = |i: usize| vec3([min.x, max.x][i & 1], [min.y, max.y][(i >> 1) & 1], [min.z, max.z][(i >> 2) & 1]);
+        let faces = [[0, 4, 6, 2], [1, 3, 7, 5], [0, 1, 5, 4], [2, 6, 7, 3], [0, 2, 3, 1], [4, 5, 7, 6]];
+        faces.iter().flat_map(|f: &[usize; 4]| quad(corner(f[0]), corner(f[1]), corner(f[2]), corner(f[3]))).collect()
+    }
+
+    /// A ray from inside a block leaving it exactly through an edge (found by
+    /// `tests/stability`): the hit lies on the edge of a child box as tight as the block, where
+    /// the slab distances of the two faces meeting there round to `enter > leave`.
+    #[test]
+    fn a_ray_leaving_a_box_exactly_through_its_edge_is_not_culled() {
+        let mut tris = cube(Vec3::splat(-2.25), Vec3::splat(2.25));
+        let block = cube(vec3(-0.5, -2.25, -0.5), vec3(0.5, -1.0, 0.5));
+        tris.extend(block.iter().chain(&block).copied());
+        let ray = Ray { tmax: 1.0, ..Ray::new(vec3(0.28507128, -2.1968923, -0.09375), vec3(0.42985743, 0.3937846, -0.8125)) };
+        let brute: Vec<u32> = (0..tris.len() as u32).filter(|&i| build(&tris[i as usize..=i as usize], Kernel::Portable).closest_hit(&ray).is_some()).collect();
+        assert!(!brute.is_empty(), "the ray hits the block's edge");
+        for kernel in kernels() {
+            let bvh = build(&tris, kernel);
+            assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), Some(brute[0]), "{kernel:?}");
+            assert!(bvh.occluded(&ray), "{kernel:?}");
         }
     }
 

@@ -6,6 +6,7 @@
 //! case needs, so the well-conditioned twin is the same level written plainly.
 
 mod frames;
+mod geometry;
 mod light;
 
 use glam::DVec3;
@@ -64,6 +65,11 @@ fn inward_box(min: [f32; 3], max: [f32; 3]) -> (Vec<[f32; 3]>, Vec<u32>) {
 /// floor and a warm point light of `lamp_cd` candela under the ceiling. Every coordinate is a
 /// multiple of 0.25 m, so the plain file holds it exactly.
 fn room(dir: &Path, name: &str, at: Placing, lamp_cd: f32) -> PathBuf {
+    write_glb(dir, name, &room_builder(at, lamp_cd))
+}
+
+/// [`room`], still open for more geometry.
+fn room_builder(at: Placing, lamp_cd: f32) -> GltfBuilder {
     let mut b = GltfBuilder::new();
     let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
     let red = b.material(&MaterialDesc::diffuse("red", [0.7, 0.1, 0.1]));
@@ -76,7 +82,7 @@ fn room(dir: &Path, name: &str, at: Placing, lamp_cd: f32) -> PathBuf {
     add_mesh(&mut b, "block", at, &block, &block_indices, white);
     let lamp = b.light("lamp", &LightDesc::Point { color: [1.0, 0.8, 0.6], intensity: lamp_cd, range: None });
     b.node("lamp", Transform::translation(at.units([0.25, 1.5, 0.25])), None, Some(lamp), &[]);
-    write_glb(dir, name, &b)
+    b
 }
 
 /// Settings for [`room`] written with `at`: probes 0.5 m apart over the inner 4 m.

@@ -1,0 +1,158 @@
+//! Degenerate geometry: zero-area and sliver triangles, duplicate vertices, coincident faces,
+//! ELPs exactly on a surface, an edge or a corner, and rays grazing edges.
+
+use super::*;
+use glam::Vec3;
+use lpnn::grid::Elp;
+use lpnn::pipeline::{place, Placement};
+use lpnn::select::Method;
+use lpnn::trace::{Ray, Tracer};
+use proptest::prelude::*;
+
+fn place_plain(dir: &Path, name: &str, b: &GltfBuilder) -> Placement {
+    place(&write_glb(dir, name, b), &room_settings(Placing::PLAIN, ""), Method::All).unwrap()
+}
+
+/// A mesh without an index buffer: three vertices of its own per triangle.
+fn add_triangles(b: &mut GltfBuilder, name: &str, triangles: &[[[f32; 3]; 3]], material: usize) {
+    let positions: Vec<[f32; 3]> = triangles.iter().flatten().copied().collect();
+    let mesh = b.mesh(name, &positions, None, mode::TRIANGLES, Some(material));
+    b.node(name, Transform::Identity, Some(mesh), None, &[]);
+}
+
+fn assert_same_light(a: &Placement, b: &Placement, what: &str) {
+    for (i, (x, y)) in a.bake.elps.iter().zip(&b.bake.elps).enumerate() {
+        assert_eq!(x, y, "{what}: ELP {}", a.grid.elps[i].id);
+    }
+    for (i, (x, y)) in a.features.iter().zip(&b.features).enumerate() {
+        if let Some(k) = (0..x.len()).find(|&k| x[k] != y[k]) {
+            panic!("{what}: ELP {} feature {k}: {} vs {}", a.grid.elps[i].id, x[k], y[k]);
+        }
+    }
+}
+
+#[test]
+fn zero_area_triangles_change_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = place_plain(dir.path(), "plain.glb", &room_builder(Placing::PLAIN, 30.0));
+    let mut b = room_builder(Placing::PLAIN, 30.0);
+    // Through ELPs and across the room: a point, a line with distinct corners, a repeated corner.
+    let (o, x) = ([0.0, 0.0, 0.0], [1.5, 0.0, 0.0]);
+    add_triangles(&mut b, "degenerate", &[[o, o, o], [o, x, [3.0, 0.0, 0.0]], [[-1.0, 1.0, 0.5], [-1.0, 1.0, 0.5], [1.0, -1.0, 0.5]]], 0);
+    let degenerate = place_plain(dir.path(), "degenerate.glb", &b);
+    assert_eq!(degenerate.scene.triangles.len(), plain.scene.triangles.len() + 3, "loaded, not dropped");
+    // No ray can hit a triangle without area, and it adds no area to the mean albedo.
+    assert_eq!(degenerate.plan, plain.plan);
+    assert_same_light(&degenerate, &plain, "zero-area triangles");
+}
+
+/// RMS difference of two bakes' SH, relative to the RMS of the second.
+fn relative_sh_difference(a: &Placement, b: &Placement) -> f64 {
+    let (mut diff, mut norm) = (0.0f64, 0.0f64);
+    for (x, y) in a.bake.elps.iter().zip(&b.bake.elps) {
+        for (x, y) in x.sh.to_array().into_iter().zip(y.sh.to_array()) {
+            diff += f64::from(x - y).powi(2);
+            norm += f64::from(y).powi(2);
+        }
+    }
+    (diff / norm).sqrt()
+}
+
+#[test]
+fn sliver_triangles_give_finite_light() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = place_plain(dir.path(), "plain.glb", &room_builder(Placing::PLAIN, 30.0));
+    let mut b = room_builder(Placing::PLAIN, 30.0);
+    // 3.8 m long, from 1 mm down to 1e-30 m wide (whose normal underflows in f32), some through
+    // ELPs, some across the lamp's light, both sides lit.
+    let slivers: Vec<[[f32; 3]; 3]> = [1e-3f32, 1e-6, 1e-9, 1e-12, 1e-30]
+        .iter()
+        .enumerate()
+        .flat_map(|(k, &w)| {
+            let z = 0.25 * k as f32 - 0.5;
+            [[[-1.9, 0.0, z], [1.9, 0.0, z], [0.0, w, z]], [[0.0, -1.9, z + 0.1], [0.0, 1.9, z + 0.1], [w, 0.0, z + 0.1]]]
+        })
+        .collect();
+    let bright = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("bright", [0.9, 0.9, 0.9]) });
+    add_triangles(&mut b, "slivers", &slivers, bright);
+    let with_slivers = place_plain(dir.path(), "slivers.glb", &b);
+    for (elp, light) in with_slivers.grid.elps.iter().zip(&with_slivers.bake.elps) {
+        assert!(light.sh.to_array().iter().all(|c| c.is_finite()), "ELP {}: {:?}", elp.id, light.sh);
+    }
+    assert_finite(&with_slivers);
+    // The 1 mm sliver is a real occluder: it sits exactly on the line from ELP (0.5, -1, -1) to
+    // the lamp and takes its direct light, as any surface there would.
+    println!("slivers from 1 mm to 1e-30 m wide change the light by {:.2e} (relative RMS)", relative_sh_difference(&with_slivers, &plain));
+    // Narrower than 1 µm: about 4e-6 m² in all, so none of the 729 × 64 rays (nor a shadow ray)
+    // touches one, and the light is unchanged to the bit.
+    let mut b = room_builder(Placing::PLAIN, 30.0);
+    let bright = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("bright", [0.9, 0.9, 0.9]) });
+    add_triangles(&mut b, "slivers", &slivers[2..], bright);
+    assert_same_light(&place_plain(dir.path(), "narrow.glb", &b), &plain, "slivers below 1 µm");
+}
+
+/// A grey room around a closed, double-sided block whose faces lie on lattice planes (x, z = ±0.5,
+/// top y = -1), so ELPs sit exactly on its faces, edges and corners, lit by a lamp above.
+fn block_room(b: &mut GltfBuilder, indexed: bool, block_albedo: f32) {
+    let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
+    let (corners, indices) = inward_box([-2.25; 3], [2.25; 3]);
+    add_mesh(b, "walls", Placing::PLAIN, &corners, &indices, grey);
+    add_block(b, indexed, block_albedo);
+    let lamp = b.light("lamp", &LightDesc::Point { color: [1.0, 1.0, 1.0], intensity: 30.0, range: None });
+    b.node("lamp", Transform::translation([0.25, 1.5, 0.25]), None, Some(lamp), &[]);
+}
+
+/// The block of [`block_room`]. `indexed`: it shares its 8 corners; otherwise every triangle has
+/// its own copies (36 vertices, 28 of them duplicates).
+fn add_block(b: &mut GltfBuilder, indexed: bool, albedo: f32) {
+    let material = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("block", [albedo; 3]) });
+    let (corners, indices) = box_mesh([-0.5, -2.25, -0.5], [0.5, -1.0, 0.5]);
+    if indexed {
+        add_mesh(b, "block", Placing::PLAIN, &corners, &indices, material);
+    } else {
+        let triangles: Vec<[[f32; 3]; 3]> = indices.chunks_exact(3).map(|t| [0, 1, 2].map(|k| corners[t[k] as usize])).collect();
+        add_triangles(b, "block", &triangles, material);
+    }
+}
+
+fn place_block_room(dir: &Path, name: &str, before: impl FnOnce(&mut GltfBuilder), indexed: bool, block_albedo: f32, after: impl FnOnce(&mut GltfBuilder)) -> Placement {
+    let mut b = GltfBuilder::new();
+    before(&mut b);
+    block_room(&mut b, indexed, block_albedo);
+    after(&mut b);
+    place_plain(dir, name, &b)
+}
+
+const WHITE: f32 = 0.8;
+const DARK: f32 = 0.2;
+
+#[test]
+fn duplicate_vertices_change_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let shared = place_block_room(dir.path(), "shared.glb", |_| {}, true, WHITE, |_| {});
+    let duplicated = place_block_room(dir.path(), "duplicated.glb", |_| {}, false, WHITE, |_| {});
+    // Watertightness is decided on positions, not indices: the block is closed either way, so
+    // the ELPs inside it are excluded although it is double-sided.
+    assert_eq!(duplicated.scene.closed, shared.scene.closed);
+    assert!(duplicated.scene.closed.iter().all(|&c| c));
+    for p in [&shared, &duplicated] {
+        let strictly_inside = |e: &Elp| e.position.x.abs() < 0.5 && e.position.z.abs() < 0.5 && e.position.y < -1.0;
+        let excluded: Vec<bool> = p.grid.elps.iter().zip(&p.bake.elps).filter(|(e, _)| strictly_inside(e)).map(|(_, l)| !l.valid).collect();
+        assert_eq!(excluded, [true, true], "ELPs (0, -2, 0) and (0, -1.5, 0) are inside the block");
+    }
+    assert_same_light(&duplicated, &shared, "duplicate vertices");
+}
+
+#[test]
+fn coincident_faces_resolve_to_the_first_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let white = place_block_room(dir.path(), "white.glb", |_| {}, true, WHITE, |_| {});
+    let dark = place_block_room(dir.path(), "dark.glb", |_| {}, true, DARK, |_| {});
+    // A dark copy of the block after the room: every hit ties, and goes to the lower index.
+    let copy_after = place_block_room(dir.path(), "after.glb", |_| {}, true, WHITE, |b| add_block(b, true, DARK));
+    assert_same_light(&copy_after, &white, "a dark copy after the white block");
+    // The copy first: it wins every tie, as if the block were dark.
+    let copy_first = place_block_room(dir.path(), "first.glb", |b| add_block(b, true, DARK), true, WHITE, |_| {});
+    assert_same_light(&copy_first, &dark, "a dark copy before the white block");
+    assert!(white.bake.elps != dark.bake.elps, "the block's albedo shows in the light");
+}
