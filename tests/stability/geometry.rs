@@ -156,3 +156,78 @@ fn coincident_faces_resolve_to_the_first_one() {
     assert_same_light(&copy_first, &dark, "a dark copy before the white block");
     assert!(white.bake.elps != dark.bake.elps, "the block's albedo shows in the light");
 }
+
+#[test]
+fn elps_on_a_face_an_edge_and_a_corner_follow_the_backface_rule() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = place_block_room(dir.path(), "block.glb", |_| {}, true, WHITE, |_| {});
+    let directions = lpnn::transport::validity::directions(p.file.settings.validity.rays);
+    let max_back = (p.file.settings.validity.backface_fraction * directions.len() as f64).floor() as usize;
+    // Each ELP, and the directions in which a ray from it enters the block (x, z ≤ 0.5, y ≤ -1).
+    let into_block: [([f32; 3], fn(Vec3) -> bool); 5] = [
+        ([0.0, -1.0, 0.0], |d| d.y < 0.0),
+        ([0.5, -1.5, 0.0], |d| d.x < 0.0),
+        ([0.5, -1.0, 0.0], |d| d.y < 0.0 && d.x < 0.0),
+        ([0.5, -1.5, 0.5], |d| d.x < 0.0 && d.z < 0.0),
+        ([0.5, -1.0, 0.5], |d| d.y < 0.0 && d.x < 0.0 && d.z < 0.0),
+    ];
+    for (position, enters) in into_block {
+        let i = p.grid.elps.iter().position(|e| e.position == Vec3::from(position)).expect("a lattice point");
+        // The faces through the ELP are at t = 0 < MIN_T, ignored; every ray that enters the
+        // solid meets its far side from behind, every other ray a front face or nothing.
+        let n_back = directions.iter().filter(|&&d| enters(d)).count();
+        let light = &p.bake.elps[i];
+        assert_eq!(light.valid, n_back <= max_back, "ELP at {position:?}: {n_back} of {} rays enter the block", directions.len());
+        assert!(light.sh.to_array().iter().all(|c| c.is_finite()), "ELP at {position:?}");
+        assert!(!light.valid || light.sh.coeffs[0].x > 0.0, "a kept ELP at {position:?} is lit");
+        println!("ELP on the block at {position:?}: {n_back} back faces, {}", if light.valid { "kept" } else { "excluded" });
+    }
+    assert_finite(&p);
+}
+
+/// The closed test room's inside, 4.5 m across: triangles facing inward.
+fn closed_room() -> Vec<lpnn::scene::Triangle> {
+    let (corners, indices) = inward_box([-2.25; 3], [2.25; 3]);
+    indices.chunks_exact(3).map(|t| lpnn::scene::Triangle { v: [0, 1, 2].map(|k| Vec3::from(corners[t[k] as usize])), material: 0 }).collect()
+}
+
+/// A point on an edge of the closed room's triangles: the 12 box edges and the 6 face diagonals.
+fn room_edge_point(edge: usize, s: f32) -> Vec3 {
+    let (corners, indices) = inward_box([-2.25; 3], [2.25; 3]);
+    let mut edges: Vec<(usize, usize)> = indices.chunks_exact(3).flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])]).map(|(a, b)| (a.min(b) as usize, a.max(b) as usize)).collect();
+    edges.sort_unstable();
+    edges.dedup();
+    let (a, b) = edges[edge % edges.len()];
+    Vec3::from(corners[a]).lerp(Vec3::from(corners[b]), s)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Rays from inside the closed room aimed at a point on an edge (where two triangles meet,
+    /// at 90° or within a face) or a corner: the watertight test lets none out.
+    #[test]
+    fn rays_grazing_an_edge_never_leave_a_closed_room(origin in prop::array::uniform3(-2.0f32..2.0), edge in 0usize..18, s in prop::sample::select(vec![0.0f32, 0.25, 0.5, 0.73, 1.0])) {
+        let tracer = Tracer::build(&closed_room());
+        let (origin, target) = (Vec3::from(origin), room_edge_point(edge, s));
+        let hit = tracer.closest_hit(&Ray::new(origin, (target - origin).normalize()));
+        let hit = hit.expect("a ray at an edge of a closed room hits it");
+        let distance = (target - origin).length();
+        // The direction is rounded to f32, so the ray passes within ~1e-7 rad of the target.
+        prop_assert!((hit.t - distance).abs() < 1e-5 * distance, "t {} vs {distance}", hit.t);
+        prop_assert!(hit.front, "the room is seen from inside");
+    }
+
+    /// Rays running exactly in the floor's plane (parallel to it, so the floor cannot report
+    /// them) still meet the wall whose lower edge they cross.
+    #[test]
+    fn rays_in_the_plane_of_a_face_hit_the_next_face(x in -2.0f32..2.0, z in -2.0f32..2.0, angle in 0.0f32..std::f32::consts::TAU) {
+        let tracer = Tracer::build(&closed_room());
+        let origin = Vec3::new(x, -2.25, z);
+        let dir = Vec3::new(angle.cos(), 0.0, angle.sin());
+        let hit = tracer.closest_hit(&Ray::new(origin, dir)).expect("a ray along the floor stays in the room");
+        let to_wall = |o: f32, d: f32| if d > 0.0 { (2.25 - o) / d } else if d < 0.0 { (-2.25 - o) / d } else { f32::INFINITY };
+        let expected = to_wall(x, dir.x).min(to_wall(z, dir.z));
+        prop_assert!((hit.t - expected).abs() < 1e-5 * expected, "t {} vs {expected}", hit.t);
+    }
+}
