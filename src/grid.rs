@@ -50,6 +50,8 @@ pub struct Grid {
 
 #[derive(Debug, thiserror::Error)]
 pub enum GridError {
+    #[error("the scene has no geometry and no `volume` is set, so there is nowhere to put probes; set `[volume]` min and max")]
+    NoVolume,
     #[error("the probe volume holds no lattice point at {spacing} m spacing; enlarge `volume` or reduce `grid.spacing`")]
     Empty { spacing: f64 },
     #[error("{count} ELPs at {spacing} m spacing is more than the {MAX_ELPS} lpnnd accepts; increase `grid.spacing` (is `unit_scale` right? the volume is {size_m:?} m)")]
@@ -59,7 +61,7 @@ pub enum GridError {
 impl Grid {
     /// The lattice for `scene` under `config`: the configured volume, or else the scene's bounds.
     pub fn for_scene(scene: &Scene, config: &Config) -> Result<Grid, GridError> {
-        let (min_m, max_m) = volume_m(scene, config).ok_or(GridError::Empty { spacing: config.grid.spacing })?;
+        let (min_m, max_m) = volume_m(scene, config).ok_or(GridError::NoVolume)?;
         Grid::new(config.grid.spacing, min_m, max_m, |id| scene.frame.metres_to_local(id.as_dvec3() * config.grid.spacing))
     }
 

@@ -211,7 +211,9 @@ impl<'a> State<'a> {
     }
 
     fn cost_of(&self, relocated: &[(u32, Weights, f64)]) -> f64 {
-        relocated.iter().map(|&(e, _, loss)| loss - self.loss[e as usize]).sum()
+        // `+ 0.0`: an empty sum is −0.0, which `total_cmp` puts before +0.0, and equal costs must
+        // tie by index, not by the sign of zero.
+        relocated.iter().map(|&(e, _, loss)| loss - self.loss[e as usize]).sum::<f64>() + 0.0
     }
 
     /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.

@@ -7,6 +7,7 @@
 
 mod frames;
 mod geometry;
+mod empty;
 mod light;
 
 use glam::DVec3;

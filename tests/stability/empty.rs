@@ -1,0 +1,116 @@
+//! Nothing to work with: all-equal costs, one valid ELP, none, an empty scene, no light at all.
+
+use super::*;
+use lpnn::pipeline::{place, PlaceError, Placement};
+use lpnn::select::{Method, Stop};
+
+const GREEDY: Method = Method::Greedy { stop: Stop { budget: Some(5), max_error: None } };
+const METHODS: [Method; 4] = [Method::All, Method::Uniform { budget: 5 }, GREEDY, Method::LumiProbes { budget: 5 }];
+
+/// A constant white sky of radiance 1 and a volume `min..max` (metres), few rays.
+fn sky_settings(min: f64, max: f64) -> Config {
+    let mut config = settings(&format!("[volume]\nmin = [{min:?}, {min:?}, {min:?}]\nmax = [{max:?}, {max:?}, {max:?}]\n[trace]\nrays = 8\n[sky]\ncolor = [1.0, 1.0, 1.0]\nintensity = 1.0\n"));
+    config.eval.points = 100;
+    config.eval.reference_rays = 16;
+    config
+}
+
+fn error_of(result: Result<Placement, PlaceError>) -> String {
+    result.err().map(|e| e.to_string()).unwrap_or_default()
+}
+
+/// 2√π: the DC coefficient of a constant radiance of 1.
+const DC_PER_RADIANCE: f32 = 3.544_907_7;
+
+#[test]
+fn an_empty_scene_without_a_volume_says_there_is_nowhere_to_put_probes() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = write_glb(dir.path(), "empty.glb", &GltfBuilder::new());
+    for method in METHODS {
+        let message = error_of(place(&empty, &settings("[trace]\nrays = 8\n"), method));
+        assert!(message.contains("no geometry") && message.contains("[volume]"), "{method:?}: {message}");
+    }
+    // Given a volume, it is open sky everywhere: every ray escapes and sees radiance 1.
+    let p = place(&empty, &sky_settings(-1.0, 1.0), Method::All).unwrap();
+    assert_eq!(p.file.probes.len(), 27);
+    for probe in &p.file.probes {
+        assert!((probe.sh[0] - DC_PER_RADIANCE).abs() < 1e-6 * DC_PER_RADIANCE, "{:?}", probe.sh);
+    }
+    assert_finite(&p);
+}
+
+#[test]
+fn a_single_valid_elp_is_kept_or_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let empty = write_glb(dir.path(), "empty.glb", &GltfBuilder::new());
+    let config = sky_settings(0.0, 0.5);
+    for method in [Method::All, Method::Uniform { budget: 5 }] {
+        let p = place(&empty, &config, method).unwrap();
+        assert_eq!(p.file.probes.len(), 1, "{method:?}");
+        assert_finite(&p);
+        // One probe cannot be tetrahedralized; the file says why instead of holding a mesh.
+        assert!(p.file.tetrahedra.is_none());
+        assert_eq!(p.file.tetrahedra_error.as_deref(), Some("tetrahedralization needs at least 4 distinct probes, got 1"));
+    }
+    for method in [GREEDY, Method::LumiProbes { budget: 5 }] {
+        let message = error_of(place(&empty, &config, method));
+        assert!(message.contains("cannot be tetrahedralized") && message.contains("got 1"), "{method:?}: {message}");
+    }
+}
+
+#[test]
+fn zero_valid_elps_give_no_probes_and_say_why() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = GltfBuilder::new();
+    b.add_box("solid", [-2.0; 3], [2.0; 3], None);
+    let solid = write_glb(dir.path(), "solid.glb", &b);
+    // Every ELP is inside the solid box.
+    let config = sky_settings(-1.0, 1.0);
+    for method in [Method::All, Method::Uniform { budget: 5 }] {
+        let p = place(&solid, &config, method).unwrap();
+        assert_eq!((p.file.probes.len(), p.file.elps.valid, p.file.elps.inside_geometry), (0, 0, 27), "{method:?}");
+        assert!(p.features.iter().all(|f| f.iter().all(|&v| v == 0.0)), "ELPs inside geometry have zero features");
+        assert_eq!(p.file.tetrahedra_error.as_deref(), Some("tetrahedralization needs at least 4 distinct probes, got 0"));
+    }
+    for method in [GREEDY, Method::LumiProbes { budget: 5 }] {
+        let message = error_of(place(&solid, &config, method));
+        assert!(message.contains("cannot be tetrahedralized") && message.contains("got 0"), "{method:?}: {message}");
+    }
+}
+
+/// A closed grey room with no light, no emission and no sky.
+fn dark_room(dir: &Path) -> PathBuf {
+    let mut b = GltfBuilder::new();
+    let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
+    let (corners, indices) = inward_box([-2.25; 3], [2.25; 3]);
+    add_mesh(&mut b, "walls", Placing::PLAIN, &corners, &indices, grey);
+    write_glb(dir, "dark.glb", &b)
+}
+
+#[test]
+fn a_black_field_has_zero_error_everywhere_and_greedy_breaks_its_equal_costs_by_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = room_settings(Placing::PLAIN, "");
+    config.grid.spacing = 1.0;
+    config.eval.points = 200;
+    config.eval.reference_rays = 16;
+    let p = place(&dark_room(dir.path()), &config, Method::Greedy { stop: Stop::at_budget(10) }).unwrap();
+    assert!(!p.plan.shading.enabled && p.plan.shading.reason.contains("nothing emits light"), "{}", p.plan.shading.reason);
+    assert_finite(&p);
+    let eval = p.eval.as_ref().unwrap();
+    // Black against black is no error (SMAPE's 0/0 is defined as 0, relative RMSE's too).
+    assert_eq!(eval.reference_noise, lpnn::eval::metric::Errors::default());
+    let decimation = p.selection.decimation.as_ref().unwrap();
+    assert_eq!(decimation.initial_error, 0.0);
+    assert!(decimation.removals.iter().all(|r| r.error == 0.0));
+    // Every removal costs exactly 0: all equal, so each step takes the lowest index left,
+    // and the removal order is the candidates (less the hull anchors) in ascending order.
+    let anchors = lpnn::select::hull_anchors(&p.grid, &p.selection.candidates);
+    let removable: Vec<usize> = (0..p.selection.candidates.len()).filter(|&k| !anchors.contains(&p.selection.candidates[k])).collect();
+    let order: Vec<usize> = decimation.removals.iter().map(|r| r.index).collect();
+    assert_eq!(order, removable[..order.len()], "removal order");
+    assert_eq!(p.file.probes.len(), 10);
+    assert!(decimation.rank.iter().all(|r| (0.0..=1.0).contains(r)), "ranks in [0, 1]");
+    let errors = eval.error_of(&p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect::<Vec<_>>(), &p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect::<Vec<_>>()).unwrap();
+    assert_eq!(errors, lpnn::eval::metric::Errors::default(), "the kept probes' error, measured apart");
+}
