@@ -7,8 +7,10 @@
 
 mod frames;
 mod geometry;
+mod delaunay;
 mod empty;
 mod light;
+mod sh;
 
 use glam::DVec3;
 use lpnn::config::{self, Config, Layer};
