@@ -211,6 +211,12 @@ impl Layer {
         let origin = path.display().to_string();
         let text = std::fs::read_to_string(path)
             .map_err(|e| ConfigError { origin: origin.clone(), message: format!("cannot read: {e}") })?;
+        Layer::parse(origin, &text)
+    }
+
+    /// A layer from TOML text; `origin` names it in errors.
+    pub fn parse(origin: impl Into<String>, text: &str) -> Result<Layer, ConfigError> {
+        let origin = origin.into();
         let table = text.parse::<toml::Table>().map_err(|e| ConfigError { origin: origin.clone(), message: e.to_string() })?;
         Ok(Layer { origin, table })
     }

@@ -231,6 +231,11 @@ impl GltfBuilder {
     pub fn to_glb(&self) -> Vec<u8> {
         glb(&self.document(None), &self.bin)
     }
+
+    /// [`to_glb`](Self::to_glb), written to `path`.
+    pub fn write_glb(&self, path: &Path) -> std::io::Result<()> {
+        std::fs::write(path, self.to_glb())
+    }
 }
 
 /// The 8 corners and 36 indices of an axis-aligned box, counter-clockwise seen from outside.

@@ -13,20 +13,12 @@ fn probes_in_metres(p: &Placement, at: Placing) -> Vec<(DVec3, Sh9Rgb)> {
     p.file.probes.iter().map(|probe| (DVec3::from(probe.position) * at.unit_scale - at.offset_m, Sh9Rgb::from_array(probe.sh))).collect()
 }
 
-/// The RMS difference of two lists of SH, relative to the RMS of the second.
-fn sh_difference<'a>(a: impl IntoIterator<Item = &'a Sh9Rgb>, b: impl IntoIterator<Item = &'a Sh9Rgb>) -> f64 {
-    let (mut diff, mut norm) = (0.0f64, 0.0f64);
-    for (x, y) in a.into_iter().zip(b) {
-        for (x, y) in x.to_array().into_iter().zip(y.to_array()) {
-            diff += f64::from(x - y).powi(2);
-            norm += f64::from(y).powi(2);
-        }
-    }
-    (diff / norm).sqrt()
+fn probe_sh(probes: &[(DVec3, Sh9Rgb)]) -> Vec<Sh9Rgb> {
+    probes.iter().map(|(_, sh)| *sh).collect()
 }
 
-fn probe_sh(probes: &[(DVec3, Sh9Rgb)]) -> impl Iterator<Item = &Sh9Rgb> {
-    probes.iter().map(|(_, sh)| sh)
+fn bake_sh(bake: &lpnn::transport::Bake) -> Vec<Sh9Rgb> {
+    bake.elps.iter().map(|e| e.sh).collect()
 }
 
 /// Where `uniform` would put 40 probes on this bake, metres relative to the level.
@@ -56,8 +48,8 @@ fn millimetre_and_ten_kilometre_units_give_the_same_probes_and_sh() {
         assert_finite(&p);
         let probes = probes_in_metres(&p, at);
         assert_same_positions(probes.iter().map(|p| p.0), base_probes.iter().map(|p| p.0), &format!("unit_scale {unit_scale}: probes"));
-        let diff = sh_difference(probe_sh(&probes), probe_sh(&base_probes));
-        println!("unit_scale {unit_scale}: relative SH difference {diff:.2e}");
+        let diff = light_difference(&probe_sh(&probes), &probe_sh(&base_probes));
+        println!("unit_scale {unit_scale}: light differs by {diff:.2e}");
         // The file's f32 coordinates may round one ulp apart (6e-8 relative) once scaled; that
         // moves hit points by < 1e-6 m and the light by about as much, far inside 1e-5.
         assert!(diff < 1e-5, "unit_scale {unit_scale}: SH differ by {diff:.2e}");
@@ -76,16 +68,16 @@ fn a_level_a_million_metres_from_the_origin_gives_the_same_probes_and_sh() {
     assert_finite(&far);
     let (base_probes, far_probes) = (probes_in_metres(&base, base_at), probes_in_metres(&far, far_at));
     assert_same_positions(far_probes.iter().map(|p| p.0), base_probes.iter().map(|p| p.0), "probes");
-    let noise = sh_difference(probe_sh(&probes_in_metres(&reseeded, base_at)), probe_sh(&base_probes));
-    let diff = sh_difference(probe_sh(&far_probes), probe_sh(&base_probes));
+    let noise = light_difference(&probe_sh(&probes_in_metres(&reseeded, base_at)), &probe_sh(&base_probes));
+    let diff = light_difference(&probe_sh(&far_probes), &probe_sh(&base_probes));
     // Traced far away with the near ELPs' lattice ids, so both use the same random numbers.
     let same_ids: Vec<Elp> = base.grid.elps.iter().zip(&far.grid.elps).map(|(near, far)| Elp { id: near.id, position: far.position }).collect();
     let far_config = room_settings(far_at, "");
     let retraced = transport::bake_points(&far.scene, &Tracer::build(&far.scene.triangles), &same_ids, &far_config, &far.plan, &|| ());
-    let precision = sh_difference(retraced.elps.iter().map(|e| &e.sh), base.bake.elps.iter().map(|e| &e.sh));
-    println!("1e6 m: relative SH difference {diff:.2e} (seed-to-seed noise {noise:.2e}); with the same random numbers {precision:.2e}");
+    let precision = light_difference(&bake_sh(&retraced), &bake_sh(&base.bake));
+    println!("1e6 m: light differs by {diff:.2e} (seed-to-seed noise {noise:.2e}); with the same random numbers {precision:.2e}");
     // The lattice ids differ, so the random numbers do: the placement is another draw of the same
-    // estimate, as far from the near one as a second seed is (RMS over ~20 000 coefficients, so
+    // estimate, as far from the near one as a second seed is (RMS over 729 probes × 14 normals, so
     // the ratio concentrates near 1; 1.25 allows for that spread and nothing more).
     assert!(diff < 1.25 * noise, "far {diff:.2e} vs seed noise {noise:.2e}");
     // With the same random numbers only f32 precision in the local frame (the room sits 64 m

@@ -46,18 +46,6 @@ fn zero_area_triangles_change_nothing() {
     assert_same_light(&degenerate, &plain, "zero-area triangles");
 }
 
-/// RMS difference of two bakes' SH, relative to the RMS of the second.
-fn relative_sh_difference(a: &Placement, b: &Placement) -> f64 {
-    let (mut diff, mut norm) = (0.0f64, 0.0f64);
-    for (x, y) in a.bake.elps.iter().zip(&b.bake.elps) {
-        for (x, y) in x.sh.to_array().into_iter().zip(y.sh.to_array()) {
-            diff += f64::from(x - y).powi(2);
-            norm += f64::from(y).powi(2);
-        }
-    }
-    (diff / norm).sqrt()
-}
-
 #[test]
 fn sliver_triangles_give_finite_light() {
     let dir = tempfile::tempdir().unwrap();
@@ -82,7 +70,8 @@ fn sliver_triangles_give_finite_light() {
     assert_finite(&with_slivers);
     // The 1 mm sliver is a real occluder: it sits exactly on the line from ELP (0.5, -1, -1) to
     // the lamp and takes its direct light, as any surface there would.
-    println!("slivers from 1 mm to 1e-30 m wide change the light by {:.2e} (relative RMS)", relative_sh_difference(&with_slivers, &plain));
+    let sh = |p: &Placement| p.bake.elps.iter().map(|e| e.sh).collect::<Vec<_>>();
+    println!("slivers from 1 mm to 1e-30 m wide change the light by {:.2e} (relative RMSE)", light_difference(&sh(&with_slivers), &sh(&plain)));
     // Narrower than 1 µm: about 4e-6 m² in all, so none of the 729 × 64 rays (nor a shadow ray)
     // touches one, and the light is unchanged to the bit.
     let mut b = room_builder(Placing::PLAIN, 30.0);

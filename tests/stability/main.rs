@@ -14,17 +14,27 @@ mod sh;
 
 use glam::DVec3;
 use lpnn::config::{self, Config, Layer};
+use lpnn::eval::metric::Errors;
+use lpnn::sh::Sh9Rgb;
 use lpnn::scene::export::{box_mesh, mode, GltfBuilder, LightDesc, MaterialDesc, Transform};
 use std::path::{Path, PathBuf};
 
 fn settings(text: &str) -> Config {
-    config::merge([Layer { origin: "test".into(), table: text.parse().unwrap() }]).unwrap()
+    config::merge([Layer::parse("test", text).unwrap()]).unwrap()
 }
 
+/// `b` written as `dir/name`.
 fn write_glb(dir: &Path, name: &str, b: &GltfBuilder) -> PathBuf {
     let path = dir.join(name);
-    std::fs::write(&path, b.to_glb()).unwrap();
+    b.write_glb(&path).unwrap();
     path
+}
+
+/// How far two lists of SH are apart by the measuring stick (`eval::metric`): the larger of the
+/// luminance and chroma relative RMSE of their irradiance over 14 normals.
+fn light_difference(a: &[Sh9Rgb], b: &[Sh9Rgb]) -> f64 {
+    let e = Errors::between(a, b);
+    e.lum_rel_rmse.max(e.chroma_rel_rmse)
 }
 
 /// How a level described in metres is written to its file: `scene units = (metres + offset_m) /
