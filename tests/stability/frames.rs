@@ -1,12 +1,11 @@
 //! The same level in other units and far from the origin.
 
 use super::*;
+use lpnn::grid::Elp;
 use lpnn::pipeline::{place, Placement};
 use lpnn::select::Method;
-use lpnn::grid::Elp;
-use lpnn::sh::Sh9Rgb;
 use lpnn::trace::Tracer;
-use lpnn::transport;
+use lpnn::transport::{self, Bake};
 
 /// Probe positions in metres relative to the level, and their SH, from a placement written with `at`.
 fn probes_in_metres(p: &Placement, at: Placing) -> Vec<(DVec3, Sh9Rgb)> {
@@ -17,7 +16,7 @@ fn probe_sh(probes: &[(DVec3, Sh9Rgb)]) -> Vec<Sh9Rgb> {
     probes.iter().map(|(_, sh)| *sh).collect()
 }
 
-fn bake_sh(bake: &lpnn::transport::Bake) -> Vec<Sh9Rgb> {
+fn bake_sh(bake: &Bake) -> Vec<Sh9Rgb> {
     bake.elps.iter().map(|e| e.sh).collect()
 }
 
@@ -77,7 +76,7 @@ fn a_level_a_million_metres_from_the_origin_gives_the_same_probes_and_sh() {
     let precision = light_difference(&bake_sh(&retraced), &bake_sh(&base.bake));
     println!("1e6 m: light differs by {diff:.2e} (seed-to-seed noise {noise:.2e}); with the same random numbers {precision:.2e}");
     // The lattice ids differ, so the random numbers do: the placement is another draw of the same
-    // estimate, as far from the near one as a second seed is (RMS over 729 probes × 14 normals, so
+    // estimate, as far from the near one as a second seed is (RMS over ~720 probes × 14 normals, so
     // the ratio concentrates near 1; 1.25 allows for that spread and nothing more).
     assert!(diff < 1.25 * noise, "far {diff:.2e} vs seed noise {noise:.2e}");
     // With the same random numbers only f32 precision in the local frame (the room sits 64 m

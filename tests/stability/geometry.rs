@@ -47,12 +47,11 @@ fn zero_area_triangles_change_nothing() {
 }
 
 #[test]
-fn sliver_triangles_give_finite_light() {
+fn sliver_triangles_give_finite_light_and_the_narrowest_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let plain = place_plain(dir.path(), "plain.glb", &room_builder(Placing::PLAIN, 30.0));
-    let mut b = room_builder(Placing::PLAIN, 30.0);
     // 3.8 m long, from 1 mm down to 1e-30 m wide (whose normal underflows in f32), some through
-    // ELPs, some across the lamp's light, both sides lit.
+    // ELPs, some across the lamp's light, lit on both sides.
     let slivers: Vec<[[f32; 3]; 3]> = [1e-3f32, 1e-6, 1e-9, 1e-12, 1e-30]
         .iter()
         .enumerate()
@@ -61,23 +60,21 @@ fn sliver_triangles_give_finite_light() {
             [[[-1.9, 0.0, z], [1.9, 0.0, z], [0.0, w, z]], [[0.0, -1.9, z + 0.1], [0.0, 1.9, z + 0.1], [w, 0.0, z + 0.1]]]
         })
         .collect();
-    let bright = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("bright", [0.9, 0.9, 0.9]) });
-    add_triangles(&mut b, "slivers", &slivers, bright);
-    let with_slivers = place_plain(dir.path(), "slivers.glb", &b);
-    for (elp, light) in with_slivers.grid.elps.iter().zip(&with_slivers.bake.elps) {
-        assert!(light.sh.to_array().iter().all(|c| c.is_finite()), "ELP {}: {:?}", elp.id, light.sh);
-    }
+    let room_with = |name: &str, slivers: &[[[f32; 3]; 3]]| {
+        let mut b = room_builder(Placing::PLAIN, 30.0);
+        let bright = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("bright", [0.9, 0.9, 0.9]) });
+        add_triangles(&mut b, "slivers", slivers, bright);
+        place_plain(dir.path(), name, &b)
+    };
+    let with_slivers = room_with("slivers.glb", &slivers);
     assert_finite(&with_slivers);
     // The 1 mm sliver is a real occluder: it sits exactly on the line from ELP (0.5, -1, -1) to
     // the lamp and takes its direct light, as any surface there would.
     let sh = |p: &Placement| p.bake.elps.iter().map(|e| e.sh).collect::<Vec<_>>();
     println!("slivers from 1 mm to 1e-30 m wide change the light by {:.2e} (relative RMSE)", light_difference(&sh(&with_slivers), &sh(&plain)));
-    // Narrower than 1 µm: about 4e-6 m² in all, so none of the 729 × 64 rays (nor a shadow ray)
+    // From 1 µm down: about 4e-6 m² in all, so none of the 729 × 64 rays (nor a shadow ray)
     // touches one, and the light is unchanged to the bit.
-    let mut b = room_builder(Placing::PLAIN, 30.0);
-    let bright = b.material(&MaterialDesc { double_sided: true, ..MaterialDesc::diffuse("bright", [0.9, 0.9, 0.9]) });
-    add_triangles(&mut b, "slivers", &slivers[2..], bright);
-    assert_same_light(&place_plain(dir.path(), "narrow.glb", &b), &plain, "slivers below 1 µm");
+    assert_same_light(&room_with("narrow.glb", &slivers[2..]), &plain, "slivers of 1 µm and less");
 }
 
 /// A grey room around a closed, double-sided block whose faces lie on lattice planes (x, z = ±0.5,

@@ -30,17 +30,18 @@ fn feature_peaks(features: &[FeatureVector]) -> Vec<f64> {
     (0..features[0].len()).map(|i| features.iter().map(|f| f64::from(f[i].abs())).fold(0.0, f64::max)).map(|p| if p > 0.0 { p } else { 1.0 }).collect()
 }
 
-fn lit_room(dir: &Path, lamp_cd: f32, extra: &str) -> Placement {
+fn lit_room(dir: &Path, lamp_cd: f32) -> Placement {
     let at = Placing::PLAIN;
-    place(&room(dir, &format!("room_{lamp_cd}.glb"), at, lamp_cd), &room_settings(at, extra), Method::All).unwrap()
+    place(&room(dir, &format!("room_{lamp_cd}.glb"), at, lamp_cd), &room_settings(at, ""), Method::All).unwrap()
 }
 
 #[test]
-fn light_from_1e_minus_6_to_1e9_candela_scales_sh_and_features_exactly() {
+fn light_from_1e_minus_6_to_1e9_candela_scales_sh_and_features_in_proportion() {
     let dir = tempfile::tempdir().unwrap();
-    let reference = lit_room(dir.path(), REFERENCE_CD, "");
+    let reference = lit_room(dir.path(), REFERENCE_CD);
+    let peaks = feature_peaks(&reference.features);
     for cd in INTENSITIES {
-        let p = lit_room(dir.path(), cd, "");
+        let p = lit_room(dir.path(), cd);
         assert_finite(&p);
         let exposure = f64::from(cd / REFERENCE_CD);
         let (mut worst_sh, mut worst_feature) = (0.0f64, 0.0f64);
@@ -50,7 +51,6 @@ fn light_from_1e_minus_6_to_1e9_candela_scales_sh_and_features_exactly() {
                 worst_sh = worst_sh.max((f64::from(x) / exposure - f64::from(y)).abs() / peak.max(f64::MIN_POSITIVE));
             }
         }
-        let peaks = feature_peaks(&reference.features);
         for (a, b) in p.features.iter().zip(&reference.features) {
             for (i, (x, y)) in normalised(a, exposure).into_iter().zip(normalised(b, 1.0)).enumerate() {
                 worst_feature = worst_feature.max((x - y).abs() / peaks[i]);
@@ -97,7 +97,7 @@ fn greedy_and_uniform_placement_do_not_depend_on_exposure() {
 }
 
 /// Two closed rooms 3.5 m apart, x < 0 and x > 0, each with a lamp of the given intensity.
-fn two_rooms(dir: &Path, dim_cd: f32, bright_cd: f32) -> Placement {
+fn two_rooms(dir: &Path, dim_cd: f32, bright_cd: f32, spacing: f64, method: Method) -> Placement {
     let mut b = GltfBuilder::new();
     let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
     for (name, centre) in [("dim room", -4.0f32), ("bright room", 4.0)] {
@@ -107,18 +107,18 @@ fn two_rooms(dir: &Path, dim_cd: f32, bright_cd: f32) -> Placement {
     let scene = write_glb(dir, "two_rooms.glb", &b);
     let lamp = |x: f32, cd: f32| format!("[[lights]]\ntype = \"point\"\nposition = [{x:?}, 1.5, 0.25]\nintensity = {cd:e}\n");
     let config = settings(&format!(
-        "[volume]\nmin = [-6.0, -2.0, -2.0]\nmax = [6.0, 2.0, 2.0]\n[grid]\nspacing = 0.5\n[trace]\nrays = 32\nbounces = 2\n{}{}",
+        "[volume]\nmin = [-6.0, -2.0, -2.0]\nmax = [6.0, 2.0, 2.0]\n[grid]\nspacing = {spacing:?}\n[trace]\nrays = 32\nbounces = 2\n[eval]\npoints = 300\nreference_rays = 32\n{}{}",
         lamp(-4.0, dim_cd),
         lamp(4.0, bright_cd)
     ));
-    place(&scene, &config, Method::All).unwrap()
+    place(&scene, &config, method).unwrap()
 }
 
 #[test]
 fn a_1e9_lamp_beside_a_1e_minus_6_lamp_leaves_the_dim_room_exact() {
     let dir = tempfile::tempdir().unwrap();
-    let mixed = two_rooms(dir.path(), 1e-6, 1e9);
-    let dim_only = two_rooms(dir.path(), 1e-6, 0.0);
+    let mixed = two_rooms(dir.path(), 1e-6, 1e9, 0.5, Method::All);
+    let dim_only = two_rooms(dir.path(), 1e-6, 0.0, 0.5, Method::All);
     assert_finite(&mixed);
     assert!(mixed.plan.lights.iter().all(|l| l.enabled), "{:?}", mixed.plan.lights);
     let mut n_dim = 0;
@@ -136,4 +136,19 @@ fn a_1e9_lamp_beside_a_1e_minus_6_lamp_leaves_the_dim_room_exact() {
         assert!(a.sh.coeffs[0].x > 0.0, "the dim room is lit");
     }
     assert!(n_dim > 100, "{n_dim} valid ELPs in the dim room");
+}
+
+#[test]
+fn greedy_keeps_probes_in_a_room_1e15_times_dimmer_than_the_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = two_rooms(dir.path(), 1e-6, 1e9, 1.0, Method::Greedy { stop: Stop::at_budget(30) });
+    assert_finite(&p);
+    let decimation = p.selection.decimation.as_ref().unwrap();
+    assert!(decimation.rank.iter().all(|r| r.is_finite()) && decimation.removals.iter().all(|r| r.error.is_finite()));
+    let in_dim_room = p.selection.kept.iter().filter(|&&i| p.grid.elps[i].position.x < 0.0).count();
+    println!("greedy keeps {in_dim_room} of {} probes in the dim room", p.selection.kept.len());
+    // SMAPE is relative, so each room's error counts alike however bright it is, and the rooms
+    // are mirror images: about half the probes each. An error in absolute units would leave the
+    // dim room its 4 hull corners only.
+    assert!(in_dim_room >= 10, "{in_dim_room} probes in the dim room");
 }

@@ -5,10 +5,10 @@
 //! The scenes are built here, in metres, and written in whatever units and at whatever offset a
 //! case needs, so the well-conditioned twin is the same level written plainly.
 
-mod frames;
-mod geometry;
 mod delaunay;
 mod empty;
+mod frames;
+mod geometry;
 mod light;
 mod sh;
 
