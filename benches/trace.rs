@@ -15,6 +15,10 @@
 //! `--features embree-bench` adds Embree 3 (`rtcIntersect1`/`rtcOccluded1`) on the same rays;
 //! it needs `libembree-dev` (Debian) and is never built by CI.
 
+#[path = "util/cpu.rs"]
+mod cpu;
+
+use cpu::cpu_seconds;
 use glam::Vec3;
 use lpnn::scene::Triangle;
 use lpnn::trace::{Ray, Tracer};
@@ -152,17 +156,6 @@ fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
         best = best.min(start.elapsed().as_secs_f64());
     }
     (best, out.unwrap())
-}
-
-/// CPU seconds of all this process's threads (Linux; NaN elsewhere): other processes on a
-/// shared machine take wall-clock time from a run, not CPU time.
-fn cpu_seconds() -> f64 {
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
-    let ns: f64 = tasks
-        .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("schedstat")).ok())
-        .filter_map(|s| s.split_whitespace().next()?.parse::<f64>().ok())
-        .sum();
-    ns / 1e9
 }
 
 /// SplitMix64: a fixed seed gives the same rays on every run.
