@@ -213,9 +213,13 @@ impl Sh9Rgb {
     /// rises monotonically with the strength (it need not): writing s = e^(−2t),
     /// irradiance at one normal is the cubic mean + band₁·s + band₂·s³, whose
     /// negative set in s is found from its roots, and the answer is the largest
-    /// s ≤ 1 outside every normal's negative set. Returns `None` when no
-    /// strength works: when a channel's mean radiance is negative, or zero while
-    /// its higher bands are not.
+    /// s ≤ 1 outside every normal's negative set. Between the normals the
+    /// windowed irradiance could still dip below zero (by ~1e-3 of its peak
+    /// for a few lights and 1024 normals), so the exact minimum of each
+    /// channel over the whole sphere ([`Sh9Rgb::darkest_normals`]) joins the
+    /// normals, and the search repeats, until no channel is below half the
+    /// floor anywhere. Returns `None` when no strength works: when a channel's
+    /// mean radiance is negative, or zero while its higher bands are not.
     ///
     /// For a single directional light the minimal strength is t ≈ 0.0931
     /// (h = 1, 0.830, 0.572), costing 20.6% of the peak irradiance (see
@@ -223,24 +227,28 @@ impl Sh9Rgb {
     /// about 0.3 ms for 1024 normals, which already pin t to 1e-4.
     pub fn dering_irradiance(&self, normals: &[Vec3]) -> Option<Deringing> {
         let mut negative_intervals = Vec::new();
-        for &normal in normals {
-            let basis = basis_f64(normal.as_dvec3());
-            let mut band_irradiance = [DVec3::ZERO; 3];
-            for i in 0..SH_COEFFICIENT_COUNT {
-                let band = BAND_OF_COEFFICIENT[i];
-                band_irradiance[band] +=
-                    self.coeffs[i].as_dvec3() * (basis[i] * IRRADIANCE_BAND_FACTORS[band]);
+        self.add_negative_intervals(normals, &mut negative_intervals);
+        let mean = self.coeffs[0].as_dvec3() * (Y00 * IRRADIANCE_BAND_FACTORS[0]);
+        let mut strength;
+        let mut sh;
+        let mut refinements = 0;
+        loop {
+            let band1_factor = largest_outside(negative_intervals.clone())?;
+            // t = −ln(s)/2, written so that s = 1 gives +0.
+            strength = 0.5 * (1.0 / band1_factor).ln();
+            sh = self.windowed(strength);
+            let below: Vec<Vec3> = (0..3)
+                .zip(sh.darkest_normals())
+                .filter(|&(channel, n)| f64::from(sh.irradiance(n)[channel]) < 0.5 * DERING_IRRADIANCE_FLOOR * mean[channel].max(0.0))
+                .map(|(_, n)| n)
+                .collect();
+            // Each round adds the worst points, so the strength only grows; a few rounds do.
+            if below.is_empty() || refinements == MAX_DERING_REFINEMENTS {
+                break;
             }
-            for channel in 0..3 {
-                let [mean, band1, band2] = band_irradiance.map(|e| e[channel]);
-                let slack = mean - DERING_IRRADIANCE_FLOOR * mean.max(0.0);
-                negative_intervals.extend(negative_intervals_of_window_cubic(slack, band1, band2));
-            }
+            self.add_negative_intervals(&below, &mut negative_intervals);
+            refinements += 1;
         }
-        let band1_factor = largest_outside(negative_intervals)?;
-        // t = −ln(s)/2, written so that s = 1 gives +0.
-        let strength = 0.5 * (1.0 / band1_factor).ln();
-        let sh = self.windowed(strength);
         let peak_luminance = |sh: &Self| {
             normals
                 .iter()
@@ -257,6 +265,48 @@ impl Sh9Rgb {
             strength,
             sh,
             peak_irradiance_loss,
+        })
+    }
+
+    /// For each of [`dering_irradiance`](Self::dering_irradiance)'s normals, the
+    /// intervals of s where its irradiance (less the floor) would be negative.
+    fn add_negative_intervals(&self, normals: &[Vec3], intervals: &mut Vec<(f64, f64)>) {
+        for &normal in normals {
+            let basis = basis_f64(normal.as_dvec3());
+            let mut band_irradiance = [DVec3::ZERO; 3];
+            for i in 0..SH_COEFFICIENT_COUNT {
+                let band = BAND_OF_COEFFICIENT[i];
+                band_irradiance[band] +=
+                    self.coeffs[i].as_dvec3() * (basis[i] * IRRADIANCE_BAND_FACTORS[band]);
+            }
+            for channel in 0..3 {
+                let [mean, band1, band2] = band_irradiance.map(|e| e[channel]);
+                let slack = mean - DERING_IRRADIANCE_FLOOR * mean.max(0.0);
+                intervals.extend(negative_intervals_of_window_cubic(slack, band1, band2));
+            }
+        }
+    }
+
+    /// Where each channel's irradiance is smallest over the whole sphere.
+    ///
+    /// L2 irradiance is a quadratic in the normal: E(n) = e₀ + g·n + nᵀQn on
+    /// |n| = 1, with Q symmetric and traceless (band 2; its 3z² − 1 is
+    /// 2z² − x² − y² on the sphere). Its minimum is a trust-region problem with
+    /// an exact solution: in Q's eigenbasis (eigenvalues μ₁ ≤ μ₂ ≤ μ₃, g
+    /// becoming a), n_i = −a_i / (2(μ_i − λ)) for the λ ≤ μ₁ that makes |n| = 1.
+    pub fn darkest_normals(&self) -> [Vec3; 3] {
+        array::from_fn(|channel| {
+            let c: [f64; SH_COEFFICIENT_COUNT] = array::from_fn(|i| f64::from(self.coeffs[i][channel]));
+            let [_, a1, a2] = IRRADIANCE_BAND_FACTORS;
+            // (x, y, z) order; the coefficients are stored y, z, x for band 1.
+            let g = DVec3::new(c[3], c[1], c[2]) * (a1 * Y1);
+            let (product, zonal, sectoral) = (0.5 * a2 * Y2_PRODUCT, a2 * Y2_ZONAL, a2 * Y2_SECTORAL);
+            let q = [
+                [-zonal * c[6] + sectoral * c[8], product * c[4], product * c[7]],
+                [product * c[4], -zonal * c[6] - sectoral * c[8], product * c[5]],
+                [product * c[7], product * c[5], 2.0 * zonal * c[6]],
+            ];
+            sphere_minimum(g, q).as_vec3()
         })
     }
 
@@ -322,6 +372,71 @@ pub struct Deringing {
     /// the largest irradiance luminance over the normals before and after
     /// windowing. In [0, 1); 0 when nothing changed or nothing was lit.
     pub peak_irradiance_loss: f64,
+}
+
+/// How many times [`Sh9Rgb::dering_irradiance`] adds the sphere's darkest
+/// normals and searches again (one round settles it in practice).
+const MAX_DERING_REFINEMENTS: usize = 16;
+
+/// The unit n minimising g·n + nᵀQn (Q symmetric), as [`Sh9Rgb::darkest_normals`] describes.
+fn sphere_minimum(g: DVec3, q: [[f64; 3]; 3]) -> DVec3 {
+    let (mu, v) = symmetric_eigen(q);
+    let a = [v[0].dot(g), v[1].dot(g), v[2].dot(g)];
+    let n_of = |lambda: f64| -> [f64; 3] { array::from_fn(|i| if mu[i] > lambda { -a[i] / (2.0 * (mu[i] - lambda)) } else { 0.0 }) };
+    let norm2 = |n: [f64; 3]| n.iter().map(|x| x * x).sum::<f64>();
+    // |n(λ)| grows from 0 (λ → −∞) to ∞ (λ → μ₁, unless a₁ = 0): bisect for 1.
+    let (mut lo, mut hi) = (mu[0] - g.length() - 1.0, mu[0]);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if mid <= lo || mid >= hi {
+            break;
+        }
+        if norm2(n_of(mid)) < 1.0 { lo = mid } else { hi = mid }
+    }
+    let mut n = n_of(lo);
+    // The "hard case": with a₁ = 0 the length stays below 1 up to μ₁; the rest lies along v₁.
+    n[0] += (1.0 - norm2(n)).max(0.0).sqrt().copysign(-a[0]);
+    (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]).normalize_or(v[0])
+}
+
+/// Eigenvalues (ascending) and unit eigenvectors of a symmetric 3×3 matrix, by cyclic Jacobi
+/// rotations.
+fn symmetric_eigen(mut m: [[f64; 3]; 3]) -> ([f64; 3], [DVec3; 3]) {
+    let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    for _ in 0..64 {
+        let off = m[0][1].abs() + m[0][2].abs() + m[1][2].abs();
+        if off <= 1e-300 || off <= f64::EPSILON * 1e-3 * (m[0][0].abs() + m[1][1].abs() + m[2][2].abs()) {
+            break;
+        }
+        for (p, r) in [(0, 1), (0, 2), (1, 2)] {
+            if m[p][r] == 0.0 {
+                continue;
+            }
+            // The rotation in the (p, r) plane that zeroes m[p][r] (the smaller angle).
+            let theta = 0.5 * (m[r][r] - m[p][p]) / m[p][r];
+            let sign = if theta >= 0.0 { 1.0 } else { -1.0 };
+            let t = sign / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let (c, s) = (1.0 / (t * t + 1.0).sqrt(), t / (t * t + 1.0).sqrt());
+            for k in 0..3 {
+                let (mkp, mkr) = (m[k][p], m[k][r]);
+                m[k][p] = c * mkp - s * mkr;
+                m[k][r] = s * mkp + c * mkr;
+            }
+            for k in 0..3 {
+                let (mpk, mrk) = (m[p][k], m[r][k]);
+                m[p][k] = c * mpk - s * mrk;
+                m[r][k] = s * mpk + c * mrk;
+            }
+            for row in &mut v {
+                let (vp, vr) = (row[p], row[r]);
+                row[p] = c * vp - s * vr;
+                row[r] = s * vp + c * vr;
+            }
+        }
+    }
+    let mut order = [0, 1, 2];
+    order.sort_by(|&i, &j| m[i][i].total_cmp(&m[j][j]));
+    (order.map(|i| m[i][i]), order.map(|i| DVec3::new(v[0][i], v[1][i], v[2][i])))
 }
 
 /// The window factors of [`Sh9Rgb::windowed`] for bands 0, 1, 2.
@@ -754,6 +869,51 @@ mod tests {
         // On a denser set, at worst a trace of ringing remains between the normals.
         for n in fibonacci_sphere(50_000) {
             assert!(result.sh.irradiance(n).min_element() > -1e-3);
+        }
+    }
+
+    /// Lights from random directions with random colours: a non-zonal field, whose ringing has
+    /// isolated minima that a fixed set of normals can miss.
+    fn random_lights(rng: &mut HashRng, count: usize) -> Sh9Rgb {
+        (0..count).fold(Sh9Rgb::ZERO, |sh, _| {
+            let dir = uniform_sphere_direction(rng.next_f32(), rng.next_f32());
+            let e = 0.1 + 10.0 * rng.next_f32();
+            sh + Sh9Rgb::from_delta(dir, Vec3::new(e, e * rng.next_f32(), e * rng.next_f32()))
+        })
+    }
+
+    #[test]
+    fn darkest_normals_are_the_minimum_over_the_sphere() {
+        let dense = fibonacci_sphere(100_000);
+        let mut rng = HashRng::new(IVec3::new(1, 2, 3), 4, 5);
+        for case in 0..40 {
+            let mut sh = random_lights(&mut rng, 1 + case % 4);
+            // Also arbitrary coefficients, not only sums of deltas.
+            if case % 2 == 1 {
+                sh.coeffs.iter_mut().for_each(|c| *c += Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) - 0.5);
+            }
+            for (channel, n) in sh.darkest_normals().into_iter().enumerate() {
+                assert!((n.length() - 1.0).abs() < 1e-6, "{n}");
+                let found = sh.irradiance(n)[channel];
+                let brute = dense.iter().map(|&d| sh.irradiance(d)[channel]).fold(f32::INFINITY, f32::min);
+                let scale = dense.iter().map(|&d| sh.irradiance(d)[channel].abs()).fold(0.0, f32::max);
+                // At or below the best of 100 000 normals (spaced ~0.011 rad) up to rounding.
+                assert!(found <= brute + 1e-6 * scale, "case {case} channel {channel}: {found} at {n}, brute force {brute}");
+            }
+        }
+    }
+
+    #[test]
+    fn deringing_several_lights_leaves_no_negative_irradiance_between_the_normals() {
+        // Before the sphere's darkest normals were added, 1024 normals left dips of -1.5e-3 of
+        // the peak between them for 2 to 4 lights.
+        let (normals, dense) = (fibonacci_sphere(1024), fibonacci_sphere(50_000));
+        let mut rng = HashRng::new(IVec3::new(-4, 0, 2), 7, 0);
+        for case in 0..24 {
+            let sh = random_lights(&mut rng, 2 + case % 3);
+            let deringed = sh.dering_irradiance(&normals).expect("positive lights can be deringed").sh;
+            let darkest = dense.iter().map(|&n| deringed.irradiance(n).min_element()).fold(f32::INFINITY, f32::min);
+            assert!(darkest >= 0.0, "case {case}: irradiance {darkest}");
         }
     }
 

@@ -43,6 +43,24 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(8))]
+
+    /// Two or three directional lights: their ringing has isolated minima, which the pipeline's
+    /// deringing must find between its 1024 normals too.
+    #[test]
+    fn deringing_several_directional_lights_leaves_no_negative_irradiance(directions in prop::collection::vec(prop::array::uniform3(-1.0f64..1.0), 2..4), lux in prop::collection::vec(0.1f64..100.0, 3)) {
+        prop_assume!(directions.iter().all(|d| glam::DVec3::from(*d).length() > 0.1));
+        let lights: String = directions.iter().zip(&lux).map(|(d, e)| format!("[[lights]]\ntype = \"directional\"\ndirection = [{:?}, {:?}, {:?}]\nintensity = {e:?}\n", d[0], d[1], d[2])).collect();
+        let config = settings(&format!("[volume]\nmin = [0.0, 0.0, 0.0]\nmax = [0.0, 0.0, 0.0]\n[trace]\nrays = 8\n[output]\ndering = true\n{lights}"));
+        let dir = tempfile::tempdir().unwrap();
+        let p = place(&write_glb(dir.path(), "empty.glb", &GltfBuilder::new()), &config, Method::All).unwrap();
+        let sh = Sh9Rgb::from_array(p.file.probes[0].sh);
+        let darkest = dense_normals().iter().map(|&n| sh.irradiance(n).min_element()).fold(f32::INFINITY, f32::min);
+        prop_assert!(darkest >= 0.0, "irradiance {darkest}");
+    }
+}
+
 /// Σ terms by pairwise (cascade) summation: error O(ε·log n·Σ|t|) against sequential O(ε·n·Σ|t|).
 fn pairwise_sum(terms: &[f64]) -> f64 {
     match terms.len() {
