@@ -417,21 +417,19 @@ fn symmetric_eigen(mut m: [[f64; 3]; 3]) -> ([f64; 3], [DVec3; 3]) {
             let sign = if theta >= 0.0 { 1.0 } else { -1.0 };
             let t = sign / (theta.abs() + (theta * theta + 1.0).sqrt());
             let (c, s) = (1.0 / (t * t + 1.0).sqrt(), t / (t * t + 1.0).sqrt());
-            for k in 0..3 {
-                let (mkp, mkr) = (m[k][p], m[k][r]);
-                m[k][p] = c * mkp - s * mkr;
-                m[k][r] = s * mkp + c * mkr;
-            }
-            for k in 0..3 {
-                let (mpk, mrk) = (m[p][k], m[r][k]);
-                m[p][k] = c * mpk - s * mrk;
-                m[r][k] = s * mpk + c * mrk;
-            }
-            for row in &mut v {
-                let (vp, vr) = (row[p], row[r]);
-                row[p] = c * vp - s * vr;
-                row[r] = s * vp + c * vr;
-            }
+            // m ← Jᵀ·m·J and v ← v·J, J the rotation.
+            let rotate_columns = |a: &mut [[f64; 3]; 3]| {
+                for row in a.iter_mut() {
+                    let (x, y) = (row[p], row[r]);
+                    row[p] = c * x - s * y;
+                    row[r] = s * x + c * y;
+                }
+            };
+            rotate_columns(&mut m);
+            rotate_columns(&mut v);
+            let (row_p, row_r) = (m[p], m[r]);
+            m[p] = array::from_fn(|k| c * row_p[k] - s * row_r[k]);
+            m[r] = array::from_fn(|k| s * row_p[k] + c * row_r[k]);
         }
     }
     let mut order = [0, 1, 2];

@@ -150,7 +150,8 @@ fn elps_on_a_face_an_edge_and_a_corner_follow_the_backface_rule() {
     let directions = lpnn::transport::validity::directions(p.file.settings.validity.rays);
     let max_back = (p.file.settings.validity.backface_fraction * directions.len() as f64).floor() as usize;
     // Each ELP, and the directions in which a ray from it enters the block (x, z ≤ 0.5, y ≤ -1).
-    let into_block: [([f32; 3], fn(Vec3) -> bool); 5] = [
+    type Enters = fn(Vec3) -> bool;
+    let into_block: [([f32; 3], Enters); 5] = [
         ([0.0, -1.0, 0.0], |d| d.y < 0.0),
         ([0.5, -1.5, 0.0], |d| d.x < 0.0),
         ([0.5, -1.0, 0.0], |d| d.y < 0.0 && d.x < 0.0),

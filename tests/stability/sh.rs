@@ -33,8 +33,9 @@ proptest! {
         ));
         let p = place(&write_glb(dir.path(), "empty.glb", &GltfBuilder::new()), &config, Method::All).unwrap();
         let sh = Sh9Rgb::from_array(p.file.probes[0].sh);
-        let peak = dense_normals().iter().map(|&n| sh.irradiance(n).max_element()).fold(0.0f32, f32::max);
-        let darkest = dense_normals().iter().map(|&n| sh.irradiance(n).min_element()).fold(f32::INFINITY, f32::min);
+        let normals = dense_normals();
+        let peak = normals.iter().map(|&n| sh.irradiance(n).max_element()).fold(0.0f32, f32::max);
+        let darkest = normals.iter().map(|&n| sh.irradiance(n).min_element()).fold(f32::INFINITY, f32::min);
         let report = p.file.deringing.as_ref().unwrap();
         println!("directional light {direction:?}, {:.1e} lux: darkest irradiance {:.2e} of the peak; contrast given up {:.1} %", 10f64.powf(log_lux), darkest / peak, 100.0 * report.max_peak_irradiance_loss);
         prop_assert!(darkest >= 0.0, "irradiance {darkest} (peak {peak})");
