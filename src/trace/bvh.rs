@@ -2,8 +2,8 @@
 //! `traverse!` loop.
 //!
 //! Around that we bring our own
-//! - triangle test ([`Tri`]): watertight, where obvhs' Möller–Trumbore lets rays slip through
-//!   edges shared by two triangles;
+//! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
+//!   sheared frame, [`Shear`]), where obvhs' Möller–Trumbore lets rays slip through shared edges;
 //! - ray conversion ([`to_obvhs`]): obvhs' `Ray::new` mishandles zero and −0.0 components;
 //! - closest-hit bookkeeping: the smallest `(t, index)`, so ties do not depend on visiting order;
 //! - a child-box test ([`node_portable`], and [`node_avx2`], 8 boxes at once, for CPUs that have
@@ -11,7 +11,9 @@
 //!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
 //!   child box. Both are conservative, so they give the same answers.
 //!
-//! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
+//! Measured with `benches/trace.rs`: the slack and the sheared edge tests cost 5–10 % (CPU
+//! time, `room`) over the unguarded box test and 3D triple products; the AVX2 box test traces
+//! 15–25 % faster; `very_slow_build`
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
 //! scenes). Prefetching children, a 48-byte triangle and smaller leaves gave nothing measurable.
 //! The build is deterministic (`build_is_deterministic`).
@@ -90,7 +92,7 @@ impl Bvh {
         };
         (triangle != u32::MAX).then(|| {
             let tri = &self.tris[slot];
-            let (u, v) = tri.barycentrics(&r);
+            let (u, v) = tri.barycentrics(&Shear::new(&r));
             Hit { t, triangle, u, v, front: tri.n.dot(r.direction) < 0.0 }
         })
     }
@@ -117,11 +119,12 @@ impl Bvh {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower index is found.
         let mut r = *ray;
+        let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(r.direction);
         let mut node;
         obvhs::traverse!(self.cwbvh, node, state, node_test(node, &r, state.oct_inv4), {
             let slot = state.primitive_id as usize;
-            let t = self.tris[slot].intersect(&r);
+            let t = self.tris[slot].intersect(&r, &shear);
             let index = self.index[slot];
             if t < best.0 || (t == best.0 && index < best.1) {
                 best = (t, index, slot);
@@ -137,12 +140,13 @@ impl Bvh {
         ray: &obvhs::ray::Ray,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
     ) -> bool {
+        let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(ray.direction);
         let mut node;
         // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
         'found: {
             obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                if self.tris[state.primitive_id as usize].intersect(ray) <= ray.tmax {
+                if self.tris[state.primitive_id as usize].intersect(ray, &shear) <= ray.tmax {
                     break 'found true;
                 }
             });
@@ -164,19 +168,61 @@ impl Bvh {
     }
 }
 
-/// A triangle for the watertight ray test: its vertices as given, and `normal_raw`.
+/// A triangle for the watertight ray test (Woop, Benthin and Wald 2013, "Watertight
+/// Ray/Triangle Intersection"): its vertices as given, and `normal_raw`.
 ///
-/// The test for edge p→q is `dir · ((q − o) × (p − o))`, computed from that edge's two vertices
-/// only. A neighbour sharing the edge computes exactly the same number, negated if it is wound the
-/// other way, and a zero counts as inside for both: a ray through a shared edge or vertex hits at
-/// least one of the triangles (Möller–Trumbore, which works from one vertex and two edge vectors,
-/// can miss both). It costs about 10 % over obvhs' `RtTriangle` test.
+/// The vertices are moved into the ray's frame ([`Shear`]): the ray becomes the origin of a 2D
+/// plane, and the test for edge p→q is the 2D cross product of p and q there, computed from that
+/// edge's two vertices only. A neighbour sharing the edge computes exactly the same number,
+/// negated if it is wound the other way, and a zero (decided again in f64, where the products are
+/// exact) counts as inside for both: a ray through a shared edge hits at least one of the
+/// triangles. Around a shared vertex the tests are cross products with that vertex's one shared
+/// image, accurate to its (small) distance from the ray, so their signs follow the edges'
+/// angular order and one triangle of the fan holds the ray. (Triple products of the 3D vertex
+/// vectors are not: they err by ~ε·|vertex − origin|², and a ray aimed at a box's corner could
+/// pass between all its triangles. Möller–Trumbore, which works from one vertex and two edge
+/// vectors, can miss a shared edge.)
 #[derive(Clone, Copy)]
 struct Tri {
     a: Vec3A,
     b: Vec3A,
     c: Vec3A,
     n: Vec3A,
+}
+
+/// A ray's frame for [`Tri`]: with z the direction's largest component (the other two axes
+/// as x and y, in cyclic order), the shear x' = x − (d_x/d_z)·z, y' = y − (d_y/d_z)·z that takes
+/// the direction to that axis. It depends on the ray alone, so every triangle sees a shared
+/// vertex at the same place.
+#[derive(Clone, Copy)]
+struct Shear {
+    origin: Vec3A,
+    /// The axis of the direction's largest component.
+    z: usize,
+    /// d_x / d_z and d_y / d_z.
+    slope: [f32; 2],
+}
+
+impl Shear {
+    fn new(ray: &obvhs::ray::Ray) -> Shear {
+        let (d, m) = (ray.direction, ray.direction.abs());
+        let z = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
+        Shear { origin: ray.origin, z, slope: [d[(z + 1) % 3] / d[z], d[(z + 2) % 3] / d[z]] }
+    }
+
+    /// Where `p` appears in the plane across the ray, the ray at (0, 0).
+    #[inline(always)]
+    fn project(&self, p: Vec3A) -> [f32; 2] {
+        let q = p - self.origin;
+        // A match, not an index, so the lanes are fixed at compile time (the branch goes the
+        // same way for every triangle of a ray).
+        let (x, y, z) = match self.z {
+            0 => (q.y, q.z, q.x),
+            1 => (q.z, q.x, q.y),
+            _ => (q.x, q.y, q.z),
+        };
+        [x - self.slope[0] * z, y - self.slope[1] * z]
+    }
 }
 
 impl Tri {
@@ -187,16 +233,24 @@ impl Tri {
 
     /// The three edge tests, each proportional to the barycentric weight of the opposite vertex.
     #[inline(always)]
-    fn edges(&self, ray: &obvhs::ray::Ray) -> [f32; 3] {
-        let (a, b, c) = (self.a - ray.origin, self.b - ray.origin, self.c - ray.origin);
-        let d = ray.direction;
-        [d.dot(c.cross(b)), d.dot(a.cross(c)), d.dot(b.cross(a))]
+    fn edges(&self, shear: &Shear) -> [f32; 3] {
+        let [a, b, c] = [self.a, self.b, self.c].map(|p| shear.project(p));
+        let cross = |p: [f32; 2], q: [f32; 2]| {
+            let e = p[0] * q[1] - p[1] * q[0];
+            if e != 0.0 {
+                e
+            } else {
+                // Zero may be rounding; in f64 the products of f32s are exact.
+                (f64::from(p[0]) * f64::from(q[1]) - f64::from(p[1]) * f64::from(q[0])) as f32
+            }
+        };
+        [cross(c, b), cross(a, c), cross(b, a)]
     }
 
     /// Distance of the hit in `[tmin, tmax]`, or `INFINITY`; two-sided.
     #[inline(always)]
-    fn intersect(&self, ray: &obvhs::ray::Ray) -> f32 {
-        let [u, v, w] = self.edges(ray);
+    fn intersect(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> f32 {
+        let [u, v, w] = self.edges(shear);
         if (u >= 0.0 && v >= 0.0 && w >= 0.0) || (u <= 0.0 && v <= 0.0 && w <= 0.0) {
             // Parallel to the plane: t = ±∞ or NaN, rejected below since tmax is finite.
             let t = self.n.dot(self.a - ray.origin) / self.n.dot(ray.direction);
@@ -209,8 +263,8 @@ impl Tri {
 
     /// Weights of `b` and `c` at the point where `ray` crosses the plane; for a hit they are
     /// ≥ 0 with a sum ≤ 1 (up to rounding), since the three edge tests share a sign.
-    fn barycentrics(&self, ray: &obvhs::ray::Ray) -> (f32, f32) {
-        let [u, v, w] = self.edges(ray);
+    fn barycentrics(&self, shear: &Shear) -> (f32, f32) {
+        let [u, v, w] = self.edges(shear);
         let sum = u + v + w;
         if sum == 0.0 {
             (0.0, 0.0)
@@ -449,6 +503,33 @@ mod tests {
             let bvh = build(&tris, kernel);
             assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), Some(brute[0]), "{kernel:?}");
             assert!(bvh.occluded(&ray), "{kernel:?}");
+        }
+    }
+
+    /// Rays from inside a closed box aimed at its corners, where three faces and up to six
+    /// triangles meet (found by `tests/stability`): the direction, rounded to f32, passes within
+    /// ~1e-7 of the corner, where edge tests computed from the 3D vertex vectors lose their sign.
+    #[test]
+    fn rays_at_the_corners_of_a_closed_box_never_escape() {
+        let h = 2.25;
+        let tris = cube(Vec3::splat(-h), Vec3::splat(h));
+        let corners: Vec<Vec3> = (0..8).map(|i| vec3([-h, h][i & 1], [-h, h][(i >> 1) & 1], [-h, h][(i >> 2) & 1])).collect();
+        let mut s = 5u32;
+        let mut rnd = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1 << 24) as f32 - 0.5
+        };
+        for kernel in kernels() {
+            let bvh = build(&tris, kernel);
+            for _ in 0..2000 {
+                let origin = vec3(rnd(), rnd(), rnd()) * 4.0;
+                for &corner in &corners {
+                    let ray = Ray::new(origin, (corner - origin).normalize());
+                    let hit = bvh.closest_hit(&ray);
+                    assert!(hit.is_some_and(|h| (h.t - (corner - origin).length()).abs() < 1e-4), "{kernel:?} {ray:?}: {hit:?}");
+                    assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
+                }
+            }
         }
     }
 
