@@ -128,7 +128,7 @@ fn four_points_make_one_tetrahedron_and_project_outside_queries() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(ProptestConfig::with_cases(256))]
 
     /// A grid of points on a plane with one or two lifted off it by as little as 1e-7: every
     /// tetrahedron is a sliver, yet the mesh is valid and interpolation stays barycentric.

@@ -189,7 +189,7 @@ fn room_edge_point(edge: usize, s: f32) -> Vec3 {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(ProptestConfig::with_cases(1000))]
 
     /// Rays from inside the closed room aimed at a point on an edge (where two triangles meet,
     /// at 90° or within a face) or a corner: the watertight test lets none out.
