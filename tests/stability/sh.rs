@@ -5,7 +5,7 @@ use super::*;
 use glam::{IVec3, Vec3};
 use lpnn::pipeline::place;
 use lpnn::sampling::{fibonacci_sphere, probe_rotation};
-use lpnn::select::Method;
+use lpnn::select::{Method, Stop};
 use lpnn::sh::{basis_f64, Sh9Rgb};
 use proptest::prelude::*;
 
@@ -107,4 +107,26 @@ fn a_quarter_million_rays_accumulate_like_a_pairwise_reference() {
     }
     println!("{RAYS} rays: the bake matches the pairwise reference; an f32 sum would miss it by up to {f32_excess:.0}× the tolerance");
     assert!(f32_excess > 1.0);
+}
+
+#[test]
+fn greedys_running_error_after_hundreds_of_removals_matches_a_fresh_evaluation() {
+    // Greedy keeps its error as a running sum, adding each removal's change in loss; over ~700
+    // removals that must not drift from the error of the kept probes measured from scratch.
+    let dir = tempfile::tempdir().unwrap();
+    let at = Placing::PLAIN;
+    let mut config = room_settings(at, "");
+    config.eval.points = 300;
+    config.eval.reference_rays = 64;
+    let p = place(&room(dir.path(), "room.glb", at, 30.0), &config, Method::Greedy { stop: Stop::at_budget(30) }).unwrap();
+    let decimation = p.selection.decimation.as_ref().unwrap();
+    let positions: Vec<_> = p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect();
+    let sh: Vec<_> = p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect();
+    let fresh = p.eval.as_ref().unwrap().error_of(&positions, &sh).unwrap().lum_smape;
+    let drift = (decimation.final_error - fresh).abs();
+    println!("{} removals: running error {}, fresh {fresh}, apart by {drift:.1e}", decimation.removals.len(), decimation.final_error);
+    assert!(decimation.removals.len() > 500);
+    // Both sum the same SMAPE terms in f64; only the f32 rounding of the interpolated SH (1e-7
+    // relative) separates them. A drifting running sum would not stay inside that.
+    assert!(drift < 1e-7 * fresh, "{drift:e}");
 }
