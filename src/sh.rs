@@ -242,7 +242,7 @@ impl Sh9Rgb {
                 .filter(|&(channel, n)| f64::from(sh.irradiance(n)[channel]) < 0.5 * DERING_IRRADIANCE_FLOOR * mean[channel].max(0.0))
                 .map(|(_, n)| n)
                 .collect();
-            // Each round adds the worst points, so the strength only grows; a few rounds do.
+            // Each round adds the worst points, so the strength only grows.
             if below.is_empty() || refinements == MAX_DERING_REFINEMENTS {
                 break;
             }

@@ -11,11 +11,12 @@
 //!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
 //!   child box. Both are conservative, so they give the same answers.
 //!
-//! Measured with `benches/trace.rs`: the slack and the sheared edge tests cost 5–10 % (CPU
-//! time, `room`) over the unguarded box test and 3D triple products; the AVX2 box test traces
-//! 15–25 % faster; `very_slow_build`
+//! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
-//! scenes). Prefetching children, a 48-byte triangle and smaller leaves gave nothing measurable.
+//! scenes); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
+//! an unguarded box test and 3D triple products, the price of never missing a shared edge,
+//! vertex or box edge. Prefetching children, a 48-byte triangle and smaller leaves gave nothing
+//! measurable.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{Hit, Ray, MIN_T};
