@@ -2,16 +2,21 @@
 //! `traverse!` loop.
 //!
 //! Around that we bring our own
-//! - triangle test ([`Tri`]): watertight, where obvhs' Möller–Trumbore lets rays slip through
-//!   edges shared by two triangles;
+//! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
+//!   sheared frame, [`Shear`]), where obvhs' Möller–Trumbore lets rays slip through shared edges;
 //! - ray conversion ([`to_obvhs`]): obvhs' `Ray::new` mishandles zero and −0.0 components;
 //! - closest-hit bookkeeping: the smallest `(t, index)`, so ties do not depend on visiting order;
-//! - a child-box test with AVX2 (8 boxes at once, [`node_avx2`]) for CPUs that have it;
-//!   obvhs' own is SSE2, 4 at a time. Both are conservative, so they give the same answers.
+//! - a child-box test ([`node_portable`], and [`node_avx2`], 8 boxes at once, for CPUs that have
+//!   it) whose slab distances are widened by a bound on their rounding ([`slab_slack`]), so it
+//!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
+//!   child box. Both are conservative, so they give the same answers.
 //!
 //! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
-//! scenes). Prefetching children, a 48-byte triangle and smaller leaves gave nothing measurable.
+//! scenes); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
+//! an unguarded box test and 3D triple products, the price of never missing a shared edge,
+//! vertex or box edge. Prefetching children, a 48-byte triangle and smaller leaves gave nothing
+//! measurable.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{Hit, Ray, MIN_T};
@@ -84,11 +89,11 @@ impl Bvh {
             // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.closest_avx2(&r) },
-            Kernel::Portable => self.closest(&r, |node, r, oct| node.intersect_ray(r, oct)),
+            Kernel::Portable => self.closest(&r, node_portable),
         };
         (triangle != u32::MAX).then(|| {
             let tri = &self.tris[slot];
-            let (u, v) = tri.barycentrics(&r);
+            let (u, v) = tri.barycentrics(&Shear::new(&r));
             Hit { t, triangle, u, v, front: tri.n.dot(r.direction) < 0.0 }
         })
     }
@@ -99,7 +104,7 @@ impl Bvh {
             // SAFETY: as in `closest_hit`.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.occluded_avx2(&r) },
-            Kernel::Portable => self.any_hit(&r, |node, r, oct| node.intersect_ray(r, oct)),
+            Kernel::Portable => self.any_hit(&r, node_portable),
         }
     }
 
@@ -115,11 +120,12 @@ impl Bvh {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower index is found.
         let mut r = *ray;
+        let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(r.direction);
         let mut node;
         obvhs::traverse!(self.cwbvh, node, state, node_test(node, &r, state.oct_inv4), {
             let slot = state.primitive_id as usize;
-            let t = self.tris[slot].intersect(&r);
+            let t = self.tris[slot].intersect(&r, &shear);
             let index = self.index[slot];
             if t < best.0 || (t == best.0 && index < best.1) {
                 best = (t, index, slot);
@@ -135,12 +141,13 @@ impl Bvh {
         ray: &obvhs::ray::Ray,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
     ) -> bool {
+        let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(ray.direction);
         let mut node;
         // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
         'found: {
             obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                if self.tris[state.primitive_id as usize].intersect(ray) <= ray.tmax {
+                if self.tris[state.primitive_id as usize].intersect(ray, &shear) <= ray.tmax {
                     break 'found true;
                 }
             });
@@ -162,19 +169,61 @@ impl Bvh {
     }
 }
 
-/// A triangle for the watertight ray test: its vertices as given, and `normal_raw`.
+/// A triangle for the watertight ray test (Woop, Benthin and Wald 2013, "Watertight
+/// Ray/Triangle Intersection"): its vertices as given, and `normal_raw`.
 ///
-/// The test for edge p→q is `dir · ((q − o) × (p − o))`, computed from that edge's two vertices
-/// only. A neighbour sharing the edge computes exactly the same number, negated if it is wound the
-/// other way, and a zero counts as inside for both: a ray through a shared edge or vertex hits at
-/// least one of the triangles (Möller–Trumbore, which works from one vertex and two edge vectors,
-/// can miss both). It costs about 10 % over obvhs' `RtTriangle` test.
+/// The vertices are moved into the ray's frame ([`Shear`]): the ray becomes the origin of a 2D
+/// plane, and the test for edge p→q is the 2D cross product of p and q there, computed from that
+/// edge's two vertices only. A neighbour sharing the edge computes exactly the same number,
+/// negated if it is wound the other way, and a zero (decided again in f64, where the products are
+/// exact) counts as inside for both: a ray through a shared edge hits at least one of the
+/// triangles. Around a shared vertex the tests are cross products with that vertex's one shared
+/// image, accurate to its (small) distance from the ray, so their signs follow the edges'
+/// angular order and one triangle of the fan holds the ray. (Triple products of the 3D vertex
+/// vectors are not: they err by ~ε·|vertex − origin|², and a ray aimed at a box's corner could
+/// pass between all its triangles. Möller–Trumbore, which works from one vertex and two edge
+/// vectors, can miss a shared edge.)
 #[derive(Clone, Copy)]
 struct Tri {
     a: Vec3A,
     b: Vec3A,
     c: Vec3A,
     n: Vec3A,
+}
+
+/// A ray's frame for [`Tri`]: with z the direction's largest component (the other two axes
+/// as x and y, in cyclic order), the shear x' = x − (d_x/d_z)·z, y' = y − (d_y/d_z)·z that takes
+/// the direction to that axis. It depends on the ray alone, so every triangle sees a shared
+/// vertex at the same place.
+#[derive(Clone, Copy)]
+struct Shear {
+    origin: Vec3A,
+    /// The axis of the direction's largest component.
+    z: usize,
+    /// d_x / d_z and d_y / d_z.
+    slope: [f32; 2],
+}
+
+impl Shear {
+    fn new(ray: &obvhs::ray::Ray) -> Shear {
+        let (d, m) = (ray.direction, ray.direction.abs());
+        let z = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
+        Shear { origin: ray.origin, z, slope: [d[(z + 1) % 3] / d[z], d[(z + 2) % 3] / d[z]] }
+    }
+
+    /// Where `p` appears in the plane across the ray, the ray at (0, 0).
+    #[inline(always)]
+    fn project(&self, p: Vec3A) -> [f32; 2] {
+        let q = p - self.origin;
+        // A match, not an index, so the lanes are fixed at compile time (the branch goes the
+        // same way for every triangle of a ray).
+        let (x, y, z) = match self.z {
+            0 => (q.y, q.z, q.x),
+            1 => (q.z, q.x, q.y),
+            _ => (q.x, q.y, q.z),
+        };
+        [x - self.slope[0] * z, y - self.slope[1] * z]
+    }
 }
 
 impl Tri {
@@ -185,16 +234,24 @@ impl Tri {
 
     /// The three edge tests, each proportional to the barycentric weight of the opposite vertex.
     #[inline(always)]
-    fn edges(&self, ray: &obvhs::ray::Ray) -> [f32; 3] {
-        let (a, b, c) = (self.a - ray.origin, self.b - ray.origin, self.c - ray.origin);
-        let d = ray.direction;
-        [d.dot(c.cross(b)), d.dot(a.cross(c)), d.dot(b.cross(a))]
+    fn edges(&self, shear: &Shear) -> [f32; 3] {
+        let [a, b, c] = [self.a, self.b, self.c].map(|p| shear.project(p));
+        let cross = |p: [f32; 2], q: [f32; 2]| {
+            let e = p[0] * q[1] - p[1] * q[0];
+            if e != 0.0 {
+                e
+            } else {
+                // Zero may be rounding; in f64 the products of f32s are exact.
+                (f64::from(p[0]) * f64::from(q[1]) - f64::from(p[1]) * f64::from(q[0])) as f32
+            }
+        };
+        [cross(c, b), cross(a, c), cross(b, a)]
     }
 
     /// Distance of the hit in `[tmin, tmax]`, or `INFINITY`; two-sided.
     #[inline(always)]
-    fn intersect(&self, ray: &obvhs::ray::Ray) -> f32 {
-        let [u, v, w] = self.edges(ray);
+    fn intersect(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> f32 {
+        let [u, v, w] = self.edges(shear);
         if (u >= 0.0 && v >= 0.0 && w >= 0.0) || (u <= 0.0 && v <= 0.0 && w <= 0.0) {
             // Parallel to the plane: t = ±∞ or NaN, rejected below since tmax is finite.
             let t = self.n.dot(self.a - ray.origin) / self.n.dot(ray.direction);
@@ -207,8 +264,8 @@ impl Tri {
 
     /// Weights of `b` and `c` at the point where `ray` crosses the plane; for a hit they are
     /// ≥ 0 with a sum ≤ 1 (up to rounding), since the three edge tests share a sign.
-    fn barycentrics(&self, ray: &obvhs::ray::Ray) -> (f32, f32) {
-        let [u, v, w] = self.edges(ray);
+    fn barycentrics(&self, shear: &Shear) -> (f32, f32) {
+        let [u, v, w] = self.edges(shear);
         let sum = u + v + w;
         if sum == 0.0 {
             (0.0, 0.0)
@@ -218,9 +275,49 @@ impl Tri {
     }
 }
 
-/// Child-box test of one CWBVH node for 8 children at once; the same arithmetic as obvhs'
-/// `CwBvhNode::intersect_ray_simd` (which does 4 at a time), but entering at `ray.tmin`
+/// How far a slab distance computed by the child-box tests may be from the exact one, per axis.
+///
+/// A child plane's distance is `q·(extent·inv) + (p − o)·inv`, with `q` ≤ 255 and the extent a
+/// power of two. At most four roundings of relative size ε/2 (`inv`, `p − o`, a product, the
+/// sum) touch either term, so the error is below 2ε·(255·extent + |p − o|)·|inv|; the slack is
+/// twice that. Without it, a ray leaving a tight box exactly through an edge (where two faces'
+/// distances are equal) can compute `enter > leave` and miss the triangle on that edge.
+#[inline(always)]
+fn slab_slack(node: &CwBvhNode, ray: &obvhs::ray::Ray) -> Vec3A {
+    (node.compute_extent() * 255.0 + (Vec3A::from(node.p) - ray.origin).abs()) * ray.inv_direction.abs() * (4.0 * f32::EPSILON)
+}
+
+/// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
+/// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin`
 /// (≥ [`MIN_T`]) where obvhs enters at its own epsilon, which equals [`MIN_T`].
+fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+    let scaled_inv = node.compute_extent() * ray.inv_direction;
+    let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let slack = slab_slack(node, ray);
+    let negative = ray.direction.cmplt(Vec3A::ZERO);
+    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+    let mut mask = 0;
+    for child in 0..8 {
+        let lo = Vec3A::new(node.child_min_x[child].into(), node.child_min_y[child].into(), node.child_min_z[child].into());
+        let hi = Vec3A::new(node.child_max_x[child].into(), node.child_max_y[child].into(), node.child_max_z[child].into());
+        let near = Vec3A::select(negative, hi, lo) * scaled_inv + shifted - slack;
+        let far = Vec3A::select(negative, lo, hi) * scaled_inv + shifted + slack;
+        if near.max_element().max(ray.tmin) <= far.min_element().min(ray.tmax) {
+            mask |= child_mask_bits(child_bits8, bit_index8, child as u32);
+        }
+    }
+    mask
+}
+
+/// obvhs' encoding of a hit child: inner children into the top byte in traversal order, leaf
+/// triangles into the low 24 bits.
+#[inline(always)]
+fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
+    let byte = |x: u64| (x >> (8 * child)) as u32 & 0xff;
+    byte(child_bits8) << byte(bit_index8)
+}
+
+/// [`node_portable`] for 8 children at once, with the same arithmetic.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
@@ -228,32 +325,31 @@ fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
     // Child planes are u8 offsets from `p` in units of 2^e per axis; transform the ray instead.
     let scaled_inv = node.compute_extent() * ray.inv_direction;
     let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
+    let slack = slab_slack(node, ray);
     let planes = |q: &[u8; 8]| {
         // SAFETY: `q` is 8 readable bytes, which is what `_mm_loadl_epi64` reads.
         let bytes = unsafe { _mm_loadl_epi64(q.as_ptr().cast()) };
         _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
     };
-    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, shift: f32| {
+    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, shift: f32, slack: f32| {
         let (near, far) = if negative { (planes(hi), planes(lo)) } else { (planes(lo), planes(hi)) };
-        let (inv, shift) = (_mm256_set1_ps(inv), _mm256_set1_ps(shift));
-        (_mm256_add_ps(_mm256_mul_ps(near, inv), shift), _mm256_add_ps(_mm256_mul_ps(far, inv), shift))
+        let (inv, shift, slack) = (_mm256_set1_ps(inv), _mm256_set1_ps(shift), _mm256_set1_ps(slack));
+        let distance = |plane| _mm256_add_ps(_mm256_mul_ps(plane, inv), shift);
+        (_mm256_sub_ps(distance(near), slack), _mm256_add_ps(distance(far), slack))
     };
     let d = ray.direction;
-    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, shifted.x);
-    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, shifted.y);
-    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z);
+    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, shifted.x, slack.x);
+    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, shifted.y, slack.y);
+    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z, slack.z);
     let enter = _mm256_max_ps(_mm256_max_ps(nx, _mm256_max_ps(ny, nz)), _mm256_set1_ps(ray.tmin));
     let leave = _mm256_min_ps(_mm256_min_ps(fx, _mm256_min_ps(fy, fz)), _mm256_set1_ps(ray.tmax));
     let mut hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32;
-    // Same encoding of the result as obvhs: inner children into the top byte in traversal
-    // order, leaf triangles into the low 24 bits.
     let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
     let mut mask = 0;
     while hit != 0 {
         let child = hit.trailing_zeros();
         hit &= hit - 1;
-        let byte = |x: u64| (x >> (8 * child)) as u32 & 0xff;
-        mask |= byte(child_bits8) << byte(bit_index8);
+        mask |= child_mask_bits(child_bits8, bit_index8, child);
     }
     mask
 }
@@ -380,6 +476,58 @@ mod tests {
                 for (o, d) in [(p + Vec3::Y, -Vec3::Y), (p - Vec3::Y, Vec3::Y)] {
                     let ray = Ray::new(o, d);
                     assert!(bvh.closest_hit(&ray).is_some(), "{kernel:?} {ray:?}");
+                    assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
+                }
+            }
+        }
+    }
+
+    /// A box's 12 triangles, wound outward.
+    fn cube(min: Vec3, max: Vec3) -> Vec<Triangle> {
+        let corner = |i: usize| vec3([min.x, max.x][i & 1], [min.y, max.y][(i >> 1) & 1], [min.z, max.z][(i >> 2) & 1]);
+        let faces = [[0, 4, 6, 2], [1, 3, 7, 5], [0, 1, 5, 4], [2, 6, 7, 3], [0, 2, 3, 1], [4, 5, 7, 6]];
+        faces.iter().flat_map(|f: &[usize; 4]| quad(corner(f[0]), corner(f[1]), corner(f[2]), corner(f[3]))).collect()
+    }
+
+    /// A ray from inside a block leaving it exactly through an edge (found by
+    /// `tests/stability`): the hit lies on the edge of a child box as tight as the block, where
+    /// the slab distances of the two faces meeting there round to `enter > leave`.
+    #[test]
+    fn a_ray_leaving_a_box_exactly_through_its_edge_is_not_culled() {
+        let mut tris = cube(Vec3::splat(-2.25), Vec3::splat(2.25));
+        let block = cube(vec3(-0.5, -2.25, -0.5), vec3(0.5, -1.0, 0.5));
+        tris.extend(block.iter().chain(&block).copied());
+        let ray = Ray { tmax: 1.0, ..Ray::new(vec3(0.28507128, -2.1968923, -0.09375), vec3(0.42985743, 0.3937846, -0.8125)) };
+        let brute: Vec<u32> = (0..tris.len() as u32).filter(|&i| build(&tris[i as usize..=i as usize], Kernel::Portable).closest_hit(&ray).is_some()).collect();
+        assert!(!brute.is_empty(), "the ray hits the block's edge");
+        for kernel in kernels() {
+            let bvh = build(&tris, kernel);
+            assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), Some(brute[0]), "{kernel:?}");
+            assert!(bvh.occluded(&ray), "{kernel:?}");
+        }
+    }
+
+    /// Rays from inside a closed box aimed at its corners, where three faces and up to six
+    /// triangles meet (found by `tests/stability`): the direction, rounded to f32, passes within
+    /// ~1e-7 of the corner, where edge tests computed from the 3D vertex vectors lose their sign.
+    #[test]
+    fn rays_at_the_corners_of_a_closed_box_never_escape() {
+        let h = 2.25;
+        let tris = cube(Vec3::splat(-h), Vec3::splat(h));
+        let corners: Vec<Vec3> = (0..8).map(|i| vec3([-h, h][i & 1], [-h, h][(i >> 1) & 1], [-h, h][(i >> 2) & 1])).collect();
+        let mut s = 5u32;
+        let mut rnd = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1 << 24) as f32 - 0.5
+        };
+        for kernel in kernels() {
+            let bvh = build(&tris, kernel);
+            for _ in 0..2000 {
+                let origin = vec3(rnd(), rnd(), rnd()) * 4.0;
+                for &corner in &corners {
+                    let ray = Ray::new(origin, (corner - origin).normalize());
+                    let hit = bvh.closest_hit(&ray);
+                    assert!(hit.is_some_and(|h| (h.t - (corner - origin).length()).abs() < 1e-4), "{kernel:?} {ray:?}: {hit:?}");
                     assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
                 }
             }
