@@ -20,6 +20,8 @@ pub enum Report {
     Pareto(ParetoArgs),
     /// Learned models against uniform and greedy at equal probe count (the models/README.md table).
     Models(ModelsArgs),
+    /// A PNG of the level with the probes of a probe file drawn on it, coloured by score.
+    Picture(PictureArgs),
 }
 
 #[derive(Args, Debug)]
@@ -57,10 +59,29 @@ pub struct ParetoArgs {
     pub out: Option<PathBuf>,
 }
 
+#[derive(Args, Debug)]
+pub struct PictureArgs {
+    /// The scene (.gltf/.glb) the probe file was made for.
+    pub scene: PathBuf,
+    /// The probe file to draw (made by `lpnnd place` for this scene).
+    #[arg(long, value_name = "FILE")]
+    pub probes: PathBuf,
+    /// The PNG to write (default: the probe file with `.png` for `.json`).
+    #[arg(short, long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Image width in pixels.
+    #[arg(long, value_name = "PX", default_value_t = 1280, value_parser = clap::value_parser!(u32).range(16..=8192))]
+    pub width: u32,
+    /// Image height in pixels.
+    #[arg(long, value_name = "PX", default_value_t = 800, value_parser = clap::value_parser!(u32).range(16..=8192))]
+    pub height: u32,
+}
+
 pub fn run(args: ReportArgs) -> Result<()> {
     match args.report {
         Report::Pareto(args) => run_pareto(args),
         Report::Models(args) => run_models(args),
+        Report::Picture(args) => run_picture(args),
     }
 }
 
@@ -108,5 +129,38 @@ fn run_pareto(args: ParetoArgs) -> Result<()> {
     lpnn::output::write_atomic(&svg_path, svg.as_bytes()).with_context(|| format!("cannot write {}", svg_path.display()))?;
     print!("{}", report.to_csv());
     eprintln!("lpnnd: wrote {} and {}", csv_path.display(), svg_path.display());
+    Ok(())
+}
+
+fn run_picture(args: PictureArgs) -> Result<()> {
+    use lpnn::report::picture;
+    // `output::read` keeps no scores, so they are read from the same file here.
+    #[derive(serde::Deserialize)]
+    struct Scored {
+        probes: Vec<ScoreIn>,
+    }
+    #[derive(serde::Deserialize)]
+    struct ScoreIn {
+        score: Option<f32>,
+    }
+    let file = lpnn::output::read(&args.probes).map_err(|e| anyhow::anyhow!(e))?;
+    let bytes = std::fs::read(&args.probes).with_context(|| format!("cannot read {}", args.probes.display()))?;
+    let scored: Scored = serde_json::from_slice(&bytes).with_context(|| format!("{}: not a valid lpnn probe file", args.probes.display()))?;
+    // Scores only when every probe has one (a method without scores writes none), spread over the
+    // whole colormap: greedy's kept probes all rank near the top.
+    let scores = scored.probes.iter().map(|p| p.score).collect::<Option<Vec<f32>>>().map(|s| lpnn::select::learned::normalise(&s));
+    // The positions are in the scene units of the settings the file was placed with.
+    let scene = lpnn::scene::load(&args.scene, &file.settings)?;
+    if scene.source_hash != file.scene.blake3 {
+        anyhow::bail!("{} was not made for {} as it is now (the scene's blake3 differs); run `lpnnd place` again", args.probes.display(), args.scene.display());
+    }
+    let probes: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(glam::DVec3::from(p.position))).collect();
+    let tracer = lpnn::trace::Tracer::build(&scene.triangles);
+    let image = picture::render(&scene, &tracer, &probes, scores.as_deref(), args.width, args.height);
+    let mut png = Vec::new();
+    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).context("cannot encode the PNG")?;
+    let out = args.out.unwrap_or_else(|| args.probes.with_extension("png"));
+    lpnn::output::write_atomic(&out, &png).with_context(|| format!("cannot write {}", out.display()))?;
+    eprintln!("lpnnd: wrote {} ({} probes{})", out.display(), probes.len(), if scores.is_some() { ", coloured by score" } else { "" });
     Ok(())
 }

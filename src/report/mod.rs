@@ -2,6 +2,7 @@
 
 pub mod models;
 pub mod pareto;
+pub mod picture;
 
 use crate::config::Config;
 use crate::eval::{metric::Errors, EvalSet};
