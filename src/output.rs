@@ -69,6 +69,8 @@ pub struct SceneIdIn {
 pub struct ProbeIn {
     pub position: [f64; 3],
     pub sh: [f32; 27],
+    #[serde(default)]
+    pub score: Option<f32>,
 }
 
 /// Reads a probe file, checking that it is one and of a version this build understands.

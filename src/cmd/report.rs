@@ -20,8 +20,22 @@ pub enum Report {
     Pareto(ParetoArgs),
     /// Learned models against uniform and greedy at equal probe count (the models/README.md table).
     Models(ModelsArgs),
+    /// What accuracy costs in time: every knob swept around the scene's settings (CSV, Markdown, SVG).
+    Accuracy(AccuracyArgs),
     /// A PNG of the level with the probes of a probe file drawn on it, coloured by score.
     Picture(PictureArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct AccuracyArgs {
+    #[command(flatten)]
+    pub scene: SceneArgs,
+    /// Three values per knob instead of the whole range (a first look, in a fraction of the time).
+    #[arg(long)]
+    pub quick: bool,
+    /// Folder for `<stem>.accuracy.{csv,md,svg}` and `<stem>.pareto.{csv,svg}` (default: next to the scene).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -81,6 +95,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
     match args.report {
         Report::Pareto(args) => run_pareto(args),
         Report::Models(args) => run_models(args),
+        Report::Accuracy(args) => run_accuracy(args),
         Report::Picture(args) => run_picture(args),
     }
 }
@@ -116,12 +131,55 @@ fn run_models(args: ModelsArgs) -> Result<()> {
     Ok(())
 }
 
+fn run_accuracy(args: AccuracyArgs) -> Result<()> {
+    use lpnn::report::accuracy::{self, Extent};
+    let (config, _) = args.scene.settings()?;
+    let extent = if args.quick { Extent::Quick } else { Extent::Full };
+    let (report, default_placement) = accuracy::sweep(&args.scene.scene, &config, extent)?;
+    let counts = ParetoSettings { counts: vec![16, 32, 64, 128, 256, 512, 1024], lumiprobes_start: 0 };
+    let by_count = pareto::pareto(&args.scene.scene, &config, &counts)?;
+    let (folder, stem) = output_place(&args.scene.scene, args.out);
+    let time_svg = report.time_plot_svg().map_err(|e| anyhow::anyhow!("cannot draw the time plot: {e}"))?;
+    let count_svg = by_count.to_svg().map_err(|e| anyhow::anyhow!("cannot draw the probe-count plot: {e}"))?;
+    let markdown = report.to_markdown();
+    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    for (suffix, bytes) in [
+        ("accuracy.csv", report.to_csv().into_bytes()),
+        ("accuracy.md", markdown.clone().into_bytes()),
+        ("accuracy.svg", time_svg.into_bytes()),
+        ("pareto.csv", by_count.to_csv().into_bytes()),
+        ("pareto.svg", count_svg.into_bytes()),
+    ] {
+        let path = folder.join(format!("{stem}.{suffix}"));
+        lpnn::output::write_atomic(&path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let p = &default_placement;
+    let probes: Vec<_> = p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect();
+    let scores = p.selection.scores.as_ref().map(|s| lpnn::select::learned::normalise(s));
+    let tracer = lpnn::trace::Tracer::build(&p.scene.triangles);
+    write_png(&folder.join(format!("{stem}.placement.png")), &lpnn::report::picture::render(&p.scene, &tracer, &probes, scores.as_deref(), 1280, 800))?;
+    print!("{markdown}");
+    eprintln!("lpnnd: {}; wrote {stem}.accuracy.{{csv,md,svg}}, {stem}.pareto.{{csv,svg}} and {stem}.placement.png in {}", report.defaults_verdict(), folder.display());
+    Ok(())
+}
+
+fn write_png(path: &std::path::Path, image: &image::RgbImage) -> Result<()> {
+    let mut png = Vec::new();
+    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).context("cannot encode the PNG")?;
+    lpnn::output::write_atomic(path, &png).with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The folder a report goes to (`out`, or the scene's own) and the scene's file stem.
+fn output_place(scene: &std::path::Path, out: Option<PathBuf>) -> (PathBuf, String) {
+    let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    (out.unwrap_or_else(|| scene.parent().map(PathBuf::from).unwrap_or_default()), stem)
+}
+
 fn run_pareto(args: ParetoArgs) -> Result<()> {
     let (config, _) = args.scene.settings()?;
     let settings = ParetoSettings { counts: args.counts, lumiprobes_start: args.lumiprobes_start };
     let report = pareto::pareto(&args.scene.scene, &config, &settings)?;
-    let stem = args.scene.scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let folder = args.out.unwrap_or_else(|| args.scene.scene.parent().map(PathBuf::from).unwrap_or_default());
+    let (folder, stem) = output_place(&args.scene.scene, args.out);
     let csv_path = folder.join(format!("{stem}.pareto.csv"));
     let svg_path = folder.join(format!("{stem}.pareto.svg"));
     lpnn::output::write_atomic(&csv_path, report.to_csv().as_bytes()).with_context(|| format!("cannot write {}", csv_path.display()))?;
@@ -134,21 +192,10 @@ fn run_pareto(args: ParetoArgs) -> Result<()> {
 
 fn run_picture(args: PictureArgs) -> Result<()> {
     use lpnn::report::picture;
-    // `output::read` keeps no scores, so they are read from the same file here.
-    #[derive(serde::Deserialize)]
-    struct Scored {
-        probes: Vec<ScoreIn>,
-    }
-    #[derive(serde::Deserialize)]
-    struct ScoreIn {
-        score: Option<f32>,
-    }
     let file = lpnn::output::read(&args.probes).map_err(|e| anyhow::anyhow!(e))?;
-    let bytes = std::fs::read(&args.probes).with_context(|| format!("cannot read {}", args.probes.display()))?;
-    let scored: Scored = serde_json::from_slice(&bytes).with_context(|| format!("{}: not a valid lpnn probe file", args.probes.display()))?;
     // Scores only when every probe has one (a method without scores writes none), spread over the
     // whole colormap: greedy's kept probes all rank near the top.
-    let scores = scored.probes.iter().map(|p| p.score).collect::<Option<Vec<f32>>>().map(|s| lpnn::select::learned::normalise(&s));
+    let scores = file.probes.iter().map(|p| p.score).collect::<Option<Vec<f32>>>().map(|s| lpnn::select::learned::normalise(&s));
     // The positions are in the scene units of the settings the file was placed with.
     let scene = lpnn::scene::load(&args.scene, &file.settings)?;
     if scene.source_hash != file.scene.blake3 {
@@ -157,10 +204,8 @@ fn run_picture(args: PictureArgs) -> Result<()> {
     let probes: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(glam::DVec3::from(p.position))).collect();
     let tracer = lpnn::trace::Tracer::build(&scene.triangles);
     let image = picture::render(&scene, &tracer, &probes, scores.as_deref(), args.width, args.height);
-    let mut png = Vec::new();
-    image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).context("cannot encode the PNG")?;
     let out = args.out.unwrap_or_else(|| args.probes.with_extension("png"));
-    lpnn::output::write_atomic(&out, &png).with_context(|| format!("cannot write {}", out.display()))?;
+    write_png(&out, &image)?;
     eprintln!("lpnnd: wrote {} ({} probes{})", out.display(), probes.len(), if scores.is_some() { ", coloured by score" } else { "" });
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! Reports beside the pipeline: measurements over several placements of one scene.
 
+pub mod accuracy;
 pub mod models;
 pub mod pareto;
 pub mod picture;
@@ -12,7 +13,7 @@ use crate::trace::Tracer;
 use std::path::Path;
 
 /// Mixed into `trace.seed` for the held-out evaluation points.
-const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
+pub(crate) const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
 
 /// One bake of a scene with two sets of evaluation points: `eval`, which error-driven methods may
 /// decimate against, and `held_out` (other points, other reference rays), on which every

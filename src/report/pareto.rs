@@ -1,4 +1,5 @@
-//! Error against probe count for each placement method on one scene, with the time each took.
+//! Error against probe count for each placement method (uniform, the learned model, greedy,
+//! LumiProbes) on one scene, with the time each took.
 //!
 //! One bake serves every method. The error-driven methods decimate against one set of evaluation
 //! points; every selection is then measured on a second, held-out set (other points, other
@@ -103,6 +104,16 @@ pub fn pareto(scene_path: &Path, config: &Config, settings: &ParetoSettings) -> 
         let seconds = t.elapsed().as_secs_f64();
         points.push(Point { method: "uniform", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
     }
+    let features: Vec<_> = candidates.iter().map(|&i| bench.dense.features[i]).collect();
+    let mut model = crate::model::Model::open(config.select.model_path())?;
+    for &count in &counts {
+        let t = Instant::now();
+        let scores = model.score(&features)?;
+        let method = Method::Model { rule: select::ModelRule::Budget(count), spread: config.select.spread() };
+        let kept = select::select(grid, light, method, None, Some(&scores), &pipeline::Silent).map_err(select_error)?.kept;
+        let seconds = t.elapsed().as_secs_f64();
+        points.push(Point { method: "model", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
+    }
     points.extend(decimation_curve("greedy", grid, light, Method::Greedy { stop: Stop::at_budget(counts.iter().copied().min().unwrap_or(0)) }, &counts, eval, &error).map_err(select_error)?);
 
     if settings.lumiprobes_start > 0 && settings.lumiprobes_start < candidates.len() {
@@ -176,8 +187,8 @@ impl Pareto {
                 .build_cartesian_2d((lo * 0.9..hi * 1.1).log_scale(), 0.0..top.max(1e-6))
                 .map_err(|e| e.to_string())?;
             chart.configure_mesh().x_desc("probes (log scale)").y_desc("luminance SMAPE").x_label_formatter(&|x| format!("{x:.0}")).draw().map_err(|e| e.to_string())?;
-            let methods = ["uniform", "greedy", "greedy_from_subset", "lumiprobes_from_subset"];
-            let colours = [BLUE, RED, MAGENTA, GREEN];
+            let methods = ["uniform", "model", "greedy", "greedy_from_subset", "lumiprobes_from_subset"];
+            let colours = [BLUE, RGBColor(230, 150, 0), RED, MAGENTA, GREEN];
             for (method, colour) in methods.iter().zip(colours) {
                 let line: Vec<(f64, f64)> = self.points.iter().filter(|p| p.method == *method).map(|p| (p.probes as f64, p.errors.lum_smape)).collect();
                 if line.is_empty() {

@@ -1,0 +1,331 @@
+//! What accuracy costs in time (`lpnnd report accuracy`): every knob that trades one for the
+//! other, swept one at a time around the scene's settings and along a joint path, each point a
+//! full placement, timed per stage and measured against one fixed reference.
+//!
+//! The reference is a held-out set of evaluation points traced with the scene's `eval` settings
+//! and automatic bounces (the best physics the transport has), with its own noise measured by a
+//! second, independent reference; it never changes across the sweep, so every point's error is
+//! comparable. A point's error is that of its probes, as written (its own bake's SH at its own
+//! positions), interpolated at those points.
+
+use super::HELD_OUT_SEED_SALT;
+use crate::config::{Bounces, Config};
+use crate::eval::{metric::Errors, EvalSet};
+use crate::pipeline::{self, PlaceError, Placement};
+use crate::select::{Method, ModelRule, Stop};
+use crate::trace::Tracer;
+use crate::transport::plan::EffectsPlan;
+use plotters::prelude::*;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+/// One placement of the sweep.
+#[derive(Clone, Debug, Serialize)]
+pub struct Point {
+    /// The knob varied (`default` for the scene's own settings, `joint` for the joint path).
+    pub knob: &'static str,
+    pub value: String,
+    pub method: String,
+    pub elps: usize,
+    pub valid: usize,
+    pub probes: usize,
+    pub errors: Errors,
+    /// The whole placement, load to probe file, seconds.
+    pub seconds: f64,
+    /// The pipeline's stage timings, milliseconds.
+    pub stages_ms: BTreeMap<&'static str, f64>,
+}
+
+impl Point {
+    /// Whether the point trades placement time for accuracy. Points that buy accuracy with more
+    /// probes (the threshold, every valid ELP) do not: probes cost memory and shading time in the
+    /// engine, not placement time, and the probe-count plot shows them.
+    pub fn trades_time(&self) -> bool {
+        self.knob != "threshold" && !(self.knob == "method" && self.value == "all")
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Accuracy {
+    pub scene: String,
+    pub reference_points: usize,
+    pub reference_rays: u32,
+    pub reference_noise: Errors,
+    /// The knobs' values in the scene's settings (the default point).
+    pub settings: String,
+    /// The effects plan the scene's settings choose, one line per effect.
+    pub plan: Vec<String>,
+    pub points: Vec<Point>,
+}
+
+/// How wide the sweep is.
+#[derive(Clone, Copy, Debug)]
+pub enum Extent {
+    /// Every knob over its whole range (minutes per scene).
+    Full,
+    /// Three values per knob, for tests and a first look.
+    Quick,
+}
+
+/// The scene's default placement method: the model at the configured threshold.
+fn default_method(config: &Config) -> Method {
+    Method::Model { rule: ModelRule::Threshold(config.select.threshold), spread: config.select.spread() }
+}
+
+/// Sweeps `scene_path` around `config`; also returns the default placement (for its picture).
+pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accuracy, Placement), PlaceError> {
+    let dense = pipeline::place(scene_path, config, Method::All)?;
+    let tracer = Tracer::build(&dense.scene.triangles);
+    let mut reference_config = config.clone();
+    reference_config.trace.seed ^= HELD_OUT_SEED_SALT;
+    reference_config.trace.bounces = Bounces::Auto;
+    let reference_plan = EffectsPlan::new(&dense.scene, &reference_config, crate::transport::reach(&dense.scene, &dense.grid));
+    let reference = pipeline::eval_set(&dense.scene, &tracer, &reference_config, &reference_plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_path.display().to_string() })?;
+
+    let quick = matches!(extent, Extent::Quick);
+    let pick = |full: &[f64], short: &[f64]| -> Vec<f64> { if quick { short.to_vec() } else { full.to_vec() } };
+    let base = config.clone();
+    let count = crate::dataset::budget(1.0 - config.select.threshold, dense.selection.candidates.len());
+    let mut runs: Vec<(&'static str, String, Config, Method)> = vec![("default", "scene settings".into(), base.clone(), default_method(&base))];
+    for rays in pick(&[16.0, 32.0, 64.0, 128.0, 256.0, 512.0, 1024.0], &[16.0, 64.0, 256.0]) {
+        let mut c = base.clone();
+        c.trace.rays = rays as u32;
+        runs.push(("rays", format!("{rays}"), c, default_method(&base)));
+    }
+    for bounces in [Some(0), Some(1), Some(2), Some(3), None].into_iter().filter(|b| !quick || matches!(b, Some(0) | None)) {
+        let mut c = base.clone();
+        c.trace.bounces = bounces.map_or(Bounces::Auto, Bounces::Fixed);
+        runs.push(("bounces", bounces.map_or("auto".into(), |b| b.to_string()), c, default_method(&base)));
+    }
+    for factor in pick(&[2.0, 1.5, 0.75], &[2.0]) {
+        let mut c = base.clone();
+        c.grid.spacing *= factor;
+        runs.push(("spacing", format!("{:.3} m", c.grid.spacing), c, default_method(&base)));
+    }
+    for threshold in pick(&[0.5, 0.8, 0.95, 0.98], &[0.8, 0.95]) {
+        let method = Method::Model { rule: ModelRule::Threshold(threshold), spread: base.select.spread() };
+        runs.push(("threshold", format!("{threshold}"), base.clone(), method));
+    }
+    runs.push(("method", "uniform".into(), base.clone(), Method::Uniform { budget: count }));
+    runs.push(("method", "all".into(), base.clone(), Method::All));
+    for points in pick(&[250.0, 500.0, 1000.0, 2000.0], &[250.0]) {
+        // The evaluation points greedy decimates against (the measuring set stays fixed).
+        let mut c = base.clone();
+        c.eval.points = points as u32;
+        runs.push(("eval_points (greedy)", format!("{points}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
+    }
+    if dense.selection.candidates.len() <= LUMIPROBES_LIMIT {
+        let mut c = base.clone();
+        c.eval.points = 250;
+        runs.push(("method", "lumiprobes".into(), c, Method::LumiProbes { budget: count }));
+    }
+    let mut forced = base.clone();
+    forced.trace.force_effects = true;
+    runs.push(("effects", "all forced on".into(), forced, default_method(&base)));
+    for (rays, factor) in if quick { vec![(32.0, 2.0)] } else { vec![(32.0, 2.0), (64.0, 1.5), (256.0, 0.75)] } {
+        let mut c = base.clone();
+        c.trace.rays = rays as u32;
+        c.grid.spacing *= factor;
+        runs.push(("joint", format!("{rays} rays, {:.3} m", c.grid.spacing), c, default_method(&base)));
+    }
+
+    // A knob value equal to the scene's own is the default point again: measured once.
+    let default_run = (base.clone(), default_method(&base));
+    let runs: Vec<_> = runs.into_iter().enumerate().filter(|(i, (_, _, c, m))| *i == 0 || (c, m) != (&default_run.0, &default_run.1)).map(|(_, r)| r).collect();
+    // Warm up what a first placement pays once (the model runtime, the file cache), untimed.
+    let default_placement = pipeline::place(scene_path, &base, default_method(&base))?;
+    let mut points = Vec::with_capacity(runs.len());
+    for (knob, value, c, method) in runs {
+        tracing::info!("accuracy: {knob} = {value}");
+        let t = Instant::now();
+        let placement = pipeline::place(scene_path, &c, method)?;
+        let seconds = t.elapsed().as_secs_f64();
+        points.push(measure(knob, value, &placement, &reference, seconds));
+    }
+    let accuracy = Accuracy {
+        scene: scene_path.display().to_string(),
+        reference_points: reference.points.len(),
+        reference_rays: config.eval.reference_rays,
+        reference_noise: reference.reference_noise,
+        settings: format!(
+            "{} rays, bounces {}, spacing {} m, threshold {} (the model keeps {count} of {} valid ELPs), {} evaluation points for greedy",
+            config.trace.rays,
+            match config.trace.bounces {
+                Bounces::Auto => "auto".to_string(),
+                Bounces::Fixed(n) => n.to_string(),
+            },
+            config.grid.spacing,
+            config.select.threshold,
+            dense.selection.candidates.len(),
+            config.eval.points
+        ),
+        plan: dense.plan.summary(),
+        points,
+    };
+    Ok((accuracy, default_placement))
+}
+
+/// LumiProbes is O(E·P³): it runs only where it finishes in minutes.
+const LUMIPROBES_LIMIT: usize = 300;
+
+fn measure(knob: &'static str, value: String, p: &Placement, reference: &EvalSet, seconds: f64) -> Point {
+    let positions: Vec<_> = p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect();
+    let sh: Vec<_> = p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect();
+    let errors = reference.error_of(&positions, &sh).unwrap_or(Errors { lum_smape: f64::NAN, ..Errors::default() });
+    let method = serde_json::to_value(p.file.method).ok().and_then(|v| v["name"].as_str().map(String::from)).unwrap_or_default();
+    Point { knob, value, method, elps: p.grid.elps.len(), valid: p.selection.candidates.len(), probes: positions.len(), errors, seconds, stages_ms: p.file.run.timings_ms.clone() }
+}
+
+impl Accuracy {
+    /// Indices of the points no other point beats in both time and luminance SMAPE, among those
+    /// [`Point::trades_time`].
+    pub fn pareto_front(&self) -> Vec<usize> {
+        let ok = |p: &Point| p.errors.lum_smape.is_finite() && p.trades_time();
+        (0..self.points.len())
+            .filter(|&i| ok(&self.points[i]))
+            .filter(|&i| {
+                let a = &self.points[i];
+                !self.points.iter().any(|b| ok(b) && b.seconds <= a.seconds && b.errors.lum_smape <= a.errors.lum_smape && (b.seconds < a.seconds || b.errors.lum_smape < a.errors.lum_smape))
+            })
+            .collect()
+    }
+
+    /// Where the default placement sits: on the front, or which front point beats it.
+    pub fn defaults_verdict(&self) -> String {
+        let front = self.pareto_front();
+        let Some(d) = self.points.iter().position(|p| p.knob == "default") else { return String::new() };
+        let p = &self.points[d];
+        let head = format!("defaults: luminance SMAPE {:.4} in {:.2} s with {} probes", p.errors.lum_smape, p.seconds, p.probes);
+        if front.contains(&d) {
+            return format!("{head}, on the Pareto front");
+        }
+        let dominating: Vec<String> = front
+            .iter()
+            .map(|&i| &self.points[i])
+            .filter(|b| b.seconds <= p.seconds && b.errors.lum_smape <= p.errors.lum_smape)
+            .map(|b| format!("{} = {} ({:.4} in {:.2} s)", b.knob, b.value, b.errors.lum_smape, b.seconds))
+            .collect();
+        format!("{head}, off the Pareto front: beaten by {}", dominating.join("; "))
+    }
+
+    pub fn to_csv(&self) -> String {
+        let stages: Vec<&str> = self.stage_names();
+        let mut csv = format!("knob,value,method,elps,valid,probes,lum_smape,lum_rel_rmse,chroma_smape,chroma_rel_rmse,seconds,{}\n", stages.iter().map(|s| format!("{s}_ms")).collect::<Vec<_>>().join(","));
+        for p in &self.points {
+            let e = &p.errors;
+            let ms: Vec<String> = stages.iter().map(|s| p.stages_ms.get(s).map_or(String::new(), |v| format!("{v:.1}"))).collect();
+            csv += &format!(
+                "{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.3},{}\n",
+                p.knob,
+                p.value.replace(',', ";"),
+                p.method,
+                p.elps,
+                p.valid,
+                p.probes,
+                e.lum_smape,
+                e.lum_rel_rmse,
+                e.chroma_smape,
+                e.chroma_rel_rmse,
+                p.seconds,
+                ms.join(",")
+            );
+        }
+        csv
+    }
+
+    fn stage_names(&self) -> Vec<&'static str> {
+        let mut names: Vec<&'static str> = self.points.iter().flat_map(|p| p.stages_ms.keys().copied()).collect();
+        names.sort_unstable();
+        names.dedup();
+        names
+    }
+
+    pub fn to_markdown(&self) -> String {
+        let front = self.pareto_front();
+        let name = Path::new(&self.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let mut md = format!(
+            "## {name}\n\nScene settings (the default point): {}.\n\nReference: {} held-out evaluation points, {} rays each, automatic bounces; its own noise (a second reference against the first): luminance SMAPE {:.4}.\n\n{}.\n\nEffects plan of the scene's settings:\n\n",
+            self.settings, self.reference_points, self.reference_rays, self.reference_noise.lum_smape, self.defaults_verdict()
+        );
+        for line in &self.plan {
+            md += &format!("- `{line}`\n");
+        }
+        md += "\n| knob | value | method | ELPs (valid) | probes | lum SMAPE | chroma SMAPE | total s | trace ms | features ms | placement ms | front |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+        for (i, p) in self.points.iter().enumerate() {
+            let ms = |stage: &str| p.stages_ms.get(stage).map_or("–".into(), |v| format!("{v:.0}"));
+            md += &format!(
+                "| {} | {} | {} | {} ({}) | {} | {:.4} | {:.4} | {:.2} | {} | {} | {} | {} |\n",
+                p.knob,
+                p.value,
+                p.method,
+                p.elps,
+                p.valid,
+                p.probes,
+                p.errors.lum_smape,
+                p.errors.chroma_smape,
+                p.seconds,
+                ms("trace"),
+                ms("features"),
+                ms("placement"),
+                if front.contains(&i) { "●" } else { "" }
+            );
+        }
+        md
+    }
+
+    /// Luminance SMAPE against seconds, one colour per knob, the Pareto front as a line, the
+    /// default placement ringed.
+    pub fn time_plot_svg(&self) -> Result<String, String> {
+        let finite: Vec<&Point> = self.points.iter().filter(|p| p.errors.lum_smape.is_finite()).collect();
+        let (t_lo, t_hi) = finite.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), p| (lo.min(p.seconds), hi.max(p.seconds)));
+        let e_hi = finite.iter().map(|p| p.errors.lum_smape).fold(self.reference_noise.lum_smape, f64::max);
+        let mut front: Vec<&Point> = self.pareto_front().into_iter().map(|i| &self.points[i]).collect();
+        front.sort_by(|a, b| a.seconds.total_cmp(&b.seconds));
+        let mut svg = String::new();
+        {
+            let root = SVGBackend::with_string(&mut svg, (900, 600)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            let title = format!("{}: error against time", Path::new(&self.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            let mut chart = ChartBuilder::on(&root)
+                .caption(title, ("sans-serif", 20))
+                .margin(15)
+                .x_label_area_size(45)
+                .y_label_area_size(70)
+                .build_cartesian_2d((t_lo.max(1e-3) * 0.8..t_hi.max(1e-3) * 1.25).log_scale(), 0.0..e_hi * 1.1)
+                .map_err(|e| e.to_string())?;
+            chart.configure_mesh().x_desc("placement time, s (log scale)").y_desc("luminance SMAPE").draw().map_err(|e| e.to_string())?;
+            let knobs = ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"];
+            let colours = [BLACK, BLUE, RED, GREEN, MAGENTA, CYAN, RGBColor(200, 120, 0), RGBColor(120, 120, 120), RGBColor(120, 0, 160)];
+            for (knob, colour) in knobs.iter().zip(colours) {
+                let dots: Vec<(f64, f64)> = finite.iter().filter(|p| p.knob == *knob).map(|p| (p.seconds, p.errors.lum_smape)).collect();
+                if dots.is_empty() {
+                    continue;
+                }
+                chart
+                    .draw_series(dots.iter().map(|&xy| Circle::new(xy, 4, colour.filled())))
+                    .map_err(|e| e.to_string())?
+                    .label(*knob)
+                    .legend(move |(x, y)| Circle::new((x + 10, y), 4, colour.filled()));
+            }
+            chart
+                .draw_series(LineSeries::new(front.iter().map(|p| (p.seconds, p.errors.lum_smape)), BLACK.stroke_width(1)))
+                .map_err(|e| e.to_string())?
+                .label("Pareto front")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
+            if let Some(d) = finite.iter().find(|p| p.knob == "default") {
+                chart.draw_series([Circle::new((d.seconds, d.errors.lum_smape), 9, BLACK.stroke_width(2))]).map_err(|e| e.to_string())?;
+            }
+            let noise = self.reference_noise.lum_smape;
+            chart
+                .draw_series(DashedLineSeries::new([(t_lo.max(1e-3) * 0.8, noise), (t_hi.max(1e-3) * 1.25, noise)], 6, 4, RGBColor(150, 150, 150).stroke_width(1)))
+                .map_err(|e| e.to_string())?
+                .label("reference noise")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(150, 150, 150).stroke_width(1)));
+            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+            root.present().map_err(|e| e.to_string())?;
+        }
+        Ok(svg)
+    }
+}

@@ -1,0 +1,39 @@
+//! The accuracy report: every knob is swept, every point is measured against the one fixed
+//! reference, and the Pareto front and the defaults' verdict follow from the numbers.
+
+use lpnn::config::{self, Layer};
+use lpnn::report::accuracy::{sweep, Extent};
+use std::path::PathBuf;
+
+#[test]
+fn the_quick_sweep_measures_every_knob_against_one_reference() {
+    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/two_rooms.glb");
+    let small = "[grid]\nspacing = 1.0\n[trace]\nrays = 32\n[eval]\npoints = 200\nreference_rays = 64";
+    let (config, _) = config::for_scene(&scene, None, Some(Layer { origin: "test".into(), table: small.parse().unwrap() })).unwrap();
+    let (report, default_placement) = sweep(&scene, &config, Extent::Quick).unwrap();
+    let knobs: Vec<&str> = report.points.iter().map(|p| p.knob).collect();
+    for knob in ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"] {
+        assert!(knobs.contains(&knob), "{knob} missing from {knobs:?}");
+    }
+    let default = report.points.iter().find(|p| p.knob == "default").unwrap();
+    assert!(report.points.iter().all(|p| p.seconds > 0.0 && p.stages_ms.contains_key("trace")));
+    // The example is lit by bounced light too: without bounces it is clearly worse.
+    let no_bounce = report.points.iter().find(|p| p.knob == "bounces" && p.value == "0").unwrap();
+    assert!(no_bounce.errors.lum_smape > default.errors.lum_smape * 1.05, "{} vs {}", no_bounce.errors.lum_smape, default.errors.lum_smape);
+    // Every valid ELP kept is at least as good as the model's tenth of them, on the same bake.
+    let all = report.points.iter().find(|p| p.value == "all").unwrap();
+    assert!(all.probes == all.valid && all.errors.lum_smape <= default.errors.lum_smape);
+    // The front: nothing on it is beaten in both time and error by any point that trades time.
+    let front = report.pareto_front();
+    assert!(!front.is_empty());
+    for &i in &front {
+        let a = &report.points[i];
+        assert!(a.trades_time());
+        assert!(!report.points.iter().any(|b| b.trades_time() && b.seconds < a.seconds && b.errors.lum_smape < a.errors.lum_smape));
+    }
+    assert!(report.defaults_verdict().starts_with("defaults: luminance SMAPE"));
+    assert_eq!(report.to_csv().lines().count(), report.points.len() + 1);
+    assert!(report.to_markdown().contains("Effects plan"));
+    assert!(report.time_plot_svg().unwrap().contains("<svg"));
+    assert_eq!(default_placement.selection.kept.len(), default.probes, "the placement returned is the default point's");
+}
