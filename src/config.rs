@@ -28,6 +28,7 @@ pub struct Config {
     pub features: FeaturesConfig,
     pub output: OutputConfig,
     pub eval: EvalConfig,
+    pub cache: CacheConfig,
     /// `None` = no sky: rays that escape see black.
     pub sky: Option<SkyConfig>,
     /// Lights added to the scene's own `KHR_lights_punctual` lights.
@@ -84,6 +85,12 @@ pub struct EvalConfig {
     pub reference_rays: u32,
     /// Evaluation points keep at least this distance (metres) from every surface.
     pub clearance: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CacheConfig {
+    /// Edge of a cache cell, in ELPs: the unit the cache hashes geometry in and re-traces.
+    pub cell_elps: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -306,6 +313,9 @@ impl Config {
         positive("features.occlusion_distance", self.features.occlusion_distance)?;
         if self.features.samples == 0 || self.features.samples > 1 << 12 {
             return Err(format!("`features.samples` must be between 1 and 4096, found {}", self.features.samples));
+        }
+        if !(1..=64).contains(&self.cache.cell_elps) {
+            return Err(format!("`cache.cell_elps` must be between 1 and 64, found {}", self.cache.cell_elps));
         }
         if let Some(v) = &self.volume {
             if !(0..3).all(|i| v.min[i].is_finite() && v.max[i].is_finite() && v.min[i] <= v.max[i]) {

@@ -20,6 +20,7 @@ pub mod select;
 pub mod output;
 pub mod tetra;
 pub mod eval;
+pub mod cache;
 pub mod pipeline;
 pub mod gen;
 pub mod dataset;

@@ -1,6 +1,7 @@
 //! One placement, start to finish: the pipeline in the order it runs. `lpnnd place` calls it
 //! once; the daemon calls it for every scene that changed.
 
+use crate::cache::{CacheStats, Store};
 use crate::config::Config;
 use crate::features::{self, FeatureVector};
 use crate::grid::{Grid, GridError};
@@ -39,6 +40,8 @@ pub struct Placement {
     /// The probes kept (indices into `grid.elps`) and what the method knows about them.
     pub selection: Selection,
     pub file: ProbeFile,
+    /// What the cache reused and re-traced, when the bake used one.
+    pub cache: Option<CacheStats>,
 }
 
 /// Told how far a long stage has got (a progress bar on a terminal, events in the daemon).
@@ -62,6 +65,11 @@ pub fn place(scene_path: &Path, config: &Config, method: Method) -> Result<Place
 }
 
 pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress) -> Result<Placement, PlaceError> {
+    place_cached(scene_path, config, method, progress, None)
+}
+
+/// [`place_with_progress`], taking what it can of the bake from `cache` (same result, faster).
+pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>) -> Result<Placement, PlaceError> {
     let mut timings = BTreeMap::new();
     let mut stage = |name: &'static str, start: Instant| {
         let ms = start.elapsed().as_secs_f64() * 1e3;
@@ -88,7 +96,11 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
 
     let t = Instant::now();
     progress.start("trace", grid.elps.len() as u64);
-    let bake = transport::bake(&scene, &tracer, &grid, config, &plan, &|| progress.advance(1));
+    let elp_done = || progress.advance(1);
+    let (bake, cache_stats) = match cache {
+        Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done),
+        None => (transport::bake(&scene, &tracer, &grid, config, &plan, &elp_done), None),
+    };
     progress.finish();
     stage("trace", t);
 
@@ -167,7 +179,7 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
             versions: BTreeMap::from([("lpnnd", env!("CARGO_PKG_VERSION")), ("features", features::FEATURE_LAYOUT)]),
         },
     };
-    Ok(Placement { scene, grid, plan, bake, features, eval, selection, file })
+    Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
 }
 
 /// Evaluation points over the scene's probe volume with their traced reference; `None` without a

@@ -22,6 +22,9 @@ pub struct PlaceArgs {
     /// Greedy: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
+    /// Reuse and update the incremental cache at FILE (the daemon's is `DIR/.lpnn/cache.redb`).
+    #[arg(long, value_name = "FILE")]
+    pub cache: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -51,7 +54,8 @@ pub fn run(args: PlaceArgs) -> Result<()> {
         (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
     };
     let (config, _) = args.scene.settings()?;
-    let mut placement = lpnn::pipeline::place_with_progress(&args.scene.scene, &config, method, &super::TerminalProgress::default())?;
+    let store = args.cache.as_deref().map(lpnn::cache::Store::open).transpose()?;
+    let mut placement = lpnn::pipeline::place_cached(&args.scene.scene, &config, method, &super::TerminalProgress::default(), store.as_ref())?;
     let path = args.output.clone().unwrap_or_else(|| lpnn::output::default_path(&args.scene.scene));
     let t = Instant::now();
     // Timing the write would need writing twice; the file records everything before it.

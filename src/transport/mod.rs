@@ -65,7 +65,12 @@ pub struct Work {
 }
 
 impl Work {
-    fn add(&mut self, other: &Work) {
+    /// No work yet, for a bake of `scene` under `plan`.
+    pub fn none(scene: &Scene, plan: &EffectsPlan) -> Work {
+        Work { channels: plan_channels(plan), shadow_rays: vec![0; scene.lights.len()], ..Work::default() }
+    }
+
+    pub fn add(&mut self, other: &Work) {
         self.validity_rays += other.validity_rays;
         self.primary_rays += other.primary_rays;
         self.bounce_rays += other.bounce_rays;
@@ -96,24 +101,61 @@ pub fn bake(scene: &Scene, tracer: &Tracer, grid: &Grid, config: &Config, plan: 
 
 /// Traces arbitrary points, each seeded by its `id` (evaluation points use ids of their own).
 pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Config, plan: &EffectsPlan, elp_done: &(dyn Fn() + Sync)) -> Bake {
-    let transport = Transport::new(scene, tracer, config, plan);
-    let results: Vec<(ElpLight, Work)> = points
-        .par_iter()
-        .map(|elp| {
-            let result = transport.elp(elp);
-            elp_done();
-            result
-        })
-        .collect();
-    let mut work = Work { channels: plan_channels(plan), shadow_rays: vec![0; scene.lights.len()], ..Work::default() };
+    let results = bake_recorded(scene, tracer, points, config, plan, || (), elp_done);
+    let mut work = Work::none(scene, plan);
     let elps = results
         .into_iter()
-        .map(|(light, elp_work)| {
+        .map(|(light, elp_work, ())| {
             work.add(&elp_work);
             light
         })
         .collect();
     Bake { elps, work }
+}
+
+/// Traces `points` in parallel, each with a fresh recorder from `new_recorder` that is told what
+/// that point's result depends on; results in the order of `points`.
+pub fn bake_recorded<R: Recorder + Send>(
+    scene: &Scene,
+    tracer: &Tracer,
+    points: &[Elp],
+    config: &Config,
+    plan: &EffectsPlan,
+    new_recorder: impl Fn() -> R + Sync,
+    elp_done: &(dyn Fn() + Sync),
+) -> Vec<(ElpLight, Work, R)> {
+    let transport = Transport::new(scene, tracer, config, plan);
+    points
+        .par_iter()
+        .map(|elp| {
+            let mut recorder = new_recorder();
+            let (light, work) = transport.elp(elp, &mut recorder);
+            elp_done();
+            (light, work, recorder)
+        })
+        .collect()
+}
+
+/// Told, while an ELP is traced, everything its result depends on (the cache's footprints).
+/// Every query's answer is a function of the triangles on the part of the ray it reports and of
+/// the lights evaluated at the points it reports, nothing else.
+pub trait Recorder {
+    /// Whether anything is recorded; `false` lets shadow rays use the cheaper occlusion query.
+    const RECORDS: bool;
+    /// A query along `ray` was answered by the triangles on its first `t_end` (up to `INFINITY`).
+    fn segment(&mut self, ray: &Ray, t_end: f32);
+    /// Punctual lights were evaluated at `point`.
+    fn shading_point(&mut self, point: Vec3);
+    /// A path left the level, so the sky's radiance (if on) is part of the result.
+    fn escaped(&mut self);
+}
+
+/// Records nothing: the plain bake.
+impl Recorder for () {
+    const RECORDS: bool = false;
+    fn segment(&mut self, _: &Ray, _: f32) {}
+    fn shading_point(&mut self, _: Vec3) {}
+    fn escaped(&mut self) {}
 }
 
 /// The region lights must reach to matter: the geometry and the probe volume.
@@ -168,35 +210,36 @@ impl<'a> Transport<'a> {
         }
     }
 
-    fn elp(&self, elp: &Elp) -> (ElpLight, Work) {
+    fn elp<R: Recorder>(&self, elp: &Elp, recorder: &mut R) -> (ElpLight, Work) {
         let mut work = Work { shadow_rays: vec![0; self.scene.lights.len()], ..Work::default() };
-        let (valid, n_cast) = validity::is_free_space(self.scene, self.tracer, elp.position, &self.validity_directions, self.backface_limit);
+        let (valid, n_cast) = validity::is_free_space_recorded(self.scene, self.tracer, elp.position, &self.validity_directions, self.backface_limit, recorder);
         work.validity_rays += n_cast;
         if !valid {
             return (ElpLight { sh: Sh9Rgb::ZERO, valid, occlusion: 1.0 }, work);
         }
         let (sh, occlusion) = match self.plan.channels {
-            Channels::Luminance => self.gather::<f64>(elp, &mut work),
-            Channels::Rgb => self.gather::<DVec3>(elp, &mut work),
+            Channels::Luminance => self.gather::<f64, R>(elp, &mut work, recorder),
+            Channels::Rgb => self.gather::<DVec3, R>(elp, &mut work, recorder),
         };
         (ElpLight { sh, valid, occlusion }, work)
     }
 
     /// Projects the radiance arriving at `elp` and measures its occlusion.
-    fn gather<R: Radiance>(&self, elp: &Elp, work: &mut Work) -> (Sh9Rgb, f32) {
+    fn gather<L: Radiance, R: Recorder>(&self, elp: &Elp, work: &mut Work, recorder: &mut R) -> (Sh9Rgb, f32) {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut sh = ShAccumulator::new();
         let mut n_near = 0u32;
         for (i, &d) in self.directions.iter().enumerate() {
             let dir = (rotation * d).normalize();
             let mut rng = HashRng::new(elp.id, self.seed, i as u64);
-            let (radiance, first_hit) = self.path::<R>(Ray::new(elp.position, dir), &mut rng, work);
+            let (radiance, first_hit) = self.path::<L, R>(Ray::new(elp.position, dir), &mut rng, work, recorder);
             n_near += u32::from(first_hit < self.occlusion_distance);
             sh.add_sample(dir, radiance.to_rgb(), 1.0);
         }
         if self.plan.probe_direct_light.enabled {
+            recorder.shading_point(elp.position);
             for &li in &self.lights {
-                if let Some((to_light, irradiance)) = self.visible_light(li, elp.position, work) {
+                if let Some((to_light, irradiance)) = self.visible_light(li, elp.position, work, recorder) {
                     sh.add_delta(to_light, irradiance);
                 }
             }
@@ -205,24 +248,29 @@ impl<'a> Transport<'a> {
     }
 
     /// One path from an ELP; returns its radiance and the distance to its first hit.
-    fn path<R: Radiance>(&self, mut ray: Ray, rng: &mut HashRng, work: &mut Work) -> (R, f32) {
-        let mut radiance = R::default();
-        let mut throughput = R::from_rgb(DVec3::ONE);
+    fn path<L: Radiance, R: Recorder>(&self, mut ray: Ray, rng: &mut HashRng, work: &mut Work, recorder: &mut R) -> (L, f32) {
+        let mut radiance = L::default();
+        let mut throughput = L::from_rgb(DVec3::ONE);
         let mut first_hit = f32::INFINITY;
         if !self.plan.shading.enabled {
             work.primary_rays += 1;
             // Nothing emits: the radiance is zero, but occlusion still needs the first hit.
-            if let Some(hit) = self.tracer.closest_hit(&ray) {
+            let hit = self.tracer.closest_hit(&ray);
+            recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
+            if let Some(hit) = hit {
                 first_hit = hit.t;
             }
             return (radiance, first_hit);
         }
         for depth in 0..=self.plan.bounces.count {
             if depth == 0 { work.primary_rays += 1 } else { work.bounce_rays += 1 }
-            let Some(hit) = self.tracer.closest_hit(&ray) else {
+            let hit = self.tracer.closest_hit(&ray);
+            recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
+            let Some(hit) = hit else {
+                recorder.escaped();
                 if self.plan.sky.enabled {
                     work.sky_terms += 1;
-                    radiance += throughput * R::from_rgb(self.sky);
+                    radiance += throughput * L::from_rgb(self.sky);
                 }
                 break;
             };
@@ -237,7 +285,7 @@ impl<'a> Transport<'a> {
             }
             if self.plan.emission.enabled {
                 work.emission_terms += 1;
-                radiance += throughput * R::from_rgb(material.emission.as_dvec3());
+                radiance += throughput * L::from_rgb(material.emission.as_dvec3());
             }
             if material.albedo.max_element() <= 0.0 {
                 break;
@@ -247,8 +295,8 @@ impl<'a> Transport<'a> {
             let [a, b, c] = triangle.v;
             let point = a + (b - a) * hit.u + (c - a) * hit.v;
             let origin = point + normal * SURFACE_OFFSET;
-            throughput = throughput * R::from_rgb(material.albedo.as_dvec3());
-            radiance += throughput * self.direct_irradiance::<R>(origin, normal, work) * std::f64::consts::FRAC_1_PI;
+            throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
+            radiance += throughput * self.direct_irradiance::<L, R>(origin, normal, work, recorder) * std::f64::consts::FRAC_1_PI;
             if depth == self.plan.bounces.count {
                 break;
             }
@@ -259,8 +307,9 @@ impl<'a> Transport<'a> {
     }
 
     /// Irradiance at a surface point from every enabled light it can see.
-    fn direct_irradiance<R: Radiance>(&self, origin: Vec3, normal: Vec3, work: &mut Work) -> R {
-        let mut irradiance = R::default();
+    fn direct_irradiance<L: Radiance, R: Recorder>(&self, origin: Vec3, normal: Vec3, work: &mut Work, recorder: &mut R) -> L {
+        let mut irradiance = L::default();
+        recorder.shading_point(origin);
         for &li in &self.lights {
             let light = &self.scene.lights[li];
             let mut tests = LightTests::default();
@@ -272,24 +321,35 @@ impl<'a> Transport<'a> {
                 continue;
             }
             work.shadow_rays[li] += 1;
-            if !self.tracer.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light)) {
-                irradiance += R::from_rgb(inc.irradiance * cos as f64);
+            if !occluded(self.tracer, &shadow_ray(origin, light.kind, light.position, inc.to_light), recorder) {
+                irradiance += L::from_rgb(inc.irradiance * cos as f64);
             }
         }
         irradiance
     }
 
     /// Direction to and irradiance from light `li` at `point`, if it reaches it unoccluded.
-    fn visible_light(&self, li: usize, point: Vec3, work: &mut Work) -> Option<(Vec3, DVec3)> {
+    fn visible_light<R: Recorder>(&self, li: usize, point: Vec3, work: &mut Work, recorder: &mut R) -> Option<(Vec3, DVec3)> {
         let light = &self.scene.lights[li];
         let mut tests = LightTests::default();
         let incoming = incident(light, point, &mut tests);
         work.spot_cone_tests += tests.spot_cone_tests;
         let inc = incoming?;
         work.shadow_rays[li] += 1;
-        let visible = !self.tracer.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light));
+        let visible = !occluded(self.tracer, &shadow_ray(point, light.kind, light.position, inc.to_light), recorder);
         visible.then_some((inc.to_light, inc.irradiance))
     }
+}
+
+/// Whether `ray` is blocked. A recorder gets the segment up to the blocker (the closest hit, which
+/// exists exactly when the ray is occluded), not the whole ray: only that part decides the answer.
+fn occluded<R: Recorder>(tracer: &Tracer, ray: &Ray, recorder: &mut R) -> bool {
+    if !R::RECORDS {
+        return tracer.occluded(ray);
+    }
+    let hit = tracer.closest_hit(ray);
+    recorder.segment(ray, hit.map_or(ray.tmax, |h| h.t));
+    hit.is_some()
 }
 
 fn shadow_ray(origin: Vec3, kind: LightKind, light_position: Vec3, to_light: Vec3) -> Ray {

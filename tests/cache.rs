@@ -1,0 +1,232 @@
+//! The cache's promise: a placement that reuses cached cells is byte-identical (outside `run`)
+//! to a fresh one of the same scene, after any sequence of edits, while re-tracing only what an
+//! edit can reach. Small generated rooms and few rays keep this fast.
+
+use lpnn::cache::{CacheStats, Store};
+use lpnn::config::{self, Config, Layer};
+use lpnn::output::Run;
+use lpnn::pipeline::{place_cached, Silent};
+use lpnn::sampling::HashRng;
+use lpnn::scene::export::{GltfBuilder, MaterialDesc};
+use lpnn::select::Method;
+use proptest::prelude::*;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// An 8 × 3 × 8 m room with a partition and a roof open over one end, boxes in it, lights.
+#[derive(Clone, Debug)]
+struct World {
+    boxes: Vec<([f32; 3], [f32; 3], usize)>,
+    colours: Vec<[f32; 3]>,
+    lights: Vec<Lamp>,
+    sun: bool,
+    sky: Option<([f32; 3], f32)>,
+    rays: u32,
+}
+
+#[derive(Clone, Debug)]
+struct Lamp {
+    position: [f32; 3],
+    colour: [f32; 3],
+    intensity: f32,
+    range: Option<f32>,
+}
+
+impl World {
+    fn new() -> World {
+        let shell = vec![
+            ([0.0, -0.3, 0.0], [8.0, 0.0, 8.0], 0),
+            ([-0.3, 0.0, 0.0], [0.0, 3.0, 8.0], 0),
+            ([8.0, 0.0, 0.0], [8.3, 3.0, 8.0], 0),
+            ([0.0, 0.0, -0.3], [8.0, 3.0, 0.0], 1),
+            ([0.0, 0.0, 8.0], [8.0, 3.0, 8.3], 1),
+            ([0.0, 3.0, 0.0], [8.0, 3.3, 5.0], 0),
+            ([4.0, 0.0, 0.0], [4.2, 3.0, 4.5], 1),
+            ([1.0, 0.0, 1.0], [1.6, 0.8, 1.6], 2),
+            ([6.0, 0.0, 6.0], [6.5, 1.2, 6.8], 2),
+        ];
+        World {
+            boxes: shell,
+            colours: vec![[0.7, 0.7, 0.7], [0.5, 0.5, 0.5], [0.8, 0.2, 0.1]],
+            lights: vec![Lamp { position: [2.0, 2.5, 2.0], colour: [1.0, 0.9, 0.8], intensity: 20.0, range: Some(3.0) }],
+            sun: true,
+            sky: Some(([0.4, 0.5, 0.8], 1.0)),
+            rays: 16,
+        }
+    }
+
+    fn write(&self, path: &Path) {
+        let mut b = GltfBuilder::new();
+        let materials: Vec<usize> = self.colours.iter().enumerate().map(|(i, c)| b.material(&MaterialDesc::diffuse(&format!("m{i}"), *c))).collect();
+        for (i, (min, max, m)) in self.boxes.iter().enumerate() {
+            b.add_box(&format!("box {i}"), *min, *max, Some(materials[*m]));
+        }
+        std::fs::write(path, b.to_glb()).unwrap();
+    }
+
+    fn config(&self) -> Config {
+        let mut t = format!(
+            "[volume]\nmin = [0.5, 0.5, 0.5]\nmax = [7.5, 2.5, 7.5]\n[grid]\nspacing = 1.0\n[trace]\nrays = {}\nbounces = 2\n\
+             [validity]\nrays = 16\n[features]\nsamples = 4\n[cache]\ncell_elps = 2\n",
+            self.rays
+        );
+        if let Some((c, i)) = self.sky {
+            writeln!(t, "[sky]\ncolor = {c:?}\nintensity = {i}").unwrap();
+        }
+        if self.sun {
+            t.push_str("[[lights]]\ntype = \"directional\"\ndirection = [-0.3, -1.0, -0.4]\nintensity = 3.0\n");
+        }
+        for l in &self.lights {
+            writeln!(t, "[[lights]]\ntype = \"point\"\nposition = {:?}\ncolor = {:?}\nintensity = {}", l.position, l.colour, l.intensity).unwrap();
+            if let Some(r) = l.range {
+                writeln!(t, "range = {r}").unwrap();
+            }
+        }
+        config::merge([Layer { origin: "test".into(), table: t.parse().unwrap() }]).unwrap()
+    }
+
+    /// One random edit of the kinds an artist makes.
+    fn edit(&mut self, rng: &mut HashRng) {
+        let mut f = |lo: f32, hi: f32| lo + (hi - lo) * rng.next_f32();
+        let kind = (f(0.0, 10.0) as u32).min(9);
+        let n_fixed = 7;
+        match kind {
+            0 if self.boxes.len() > n_fixed => {
+                let i = n_fixed + (f(0.0, (self.boxes.len() - n_fixed) as f32) as usize).min(self.boxes.len() - n_fixed - 1);
+                let d = [f(-1.0, 1.0), 0.0, f(-1.0, 1.0)];
+                let (min, max, _) = &mut self.boxes[i];
+                for a in [0, 2] {
+                    let shift = d[a].clamp(0.1 - min[a], 7.9 - max[a]);
+                    min[a] += shift;
+                    max[a] += shift;
+                }
+            }
+            1 | 0 => {
+                let (x, z, s, h) = (f(0.3, 7.0), f(0.3, 7.0), f(0.2, 0.7), f(0.2, 2.0));
+                let m = (f(0.0, self.colours.len() as f32) as usize).min(self.colours.len() - 1);
+                self.boxes.push(([x, 0.0, z], [x + s, h, z + s], m));
+            }
+            2 if self.boxes.len() > n_fixed => {
+                self.boxes.remove(n_fixed);
+            }
+            2 | 3 => {
+                let m = (f(0.0, self.colours.len() as f32) as usize).min(self.colours.len() - 1);
+                self.colours[m] = [f(0.1, 0.9), f(0.1, 0.9), f(0.1, 0.9)];
+            }
+            4 => {
+                let range = if f(0.0, 1.0) < 0.7 { Some(f(1.0, 4.0)) } else { None };
+                self.lights.push(Lamp { position: [f(0.5, 7.5), f(0.5, 2.8), f(0.5, 7.5)], colour: [1.0, f(0.5, 1.0), 0.7], intensity: f(5.0, 30.0), range });
+            }
+            5 | 6 | 7 if !self.lights.is_empty() => {
+                let i = (f(0.0, self.lights.len() as f32) as usize).min(self.lights.len() - 1);
+                match kind {
+                    5 => self.lights[i].position[0] = f(0.5, 7.5),
+                    6 => self.lights[i].colour = [f(0.2, 1.0), f(0.2, 1.0), f(0.2, 1.0)],
+                    _ => {
+                        self.lights.remove(i);
+                    }
+                }
+            }
+            5..=7 => self.sun = !self.sun,
+            8 => self.sky = if self.sky.is_some() && f(0.0, 1.0) < 0.4 { None } else { Some(([f(0.1, 1.0), f(0.1, 1.0), f(0.1, 1.0)], f(0.5, 2.0))) },
+            _ => self.rays = if self.rays == 16 { 12 } else { 16 },
+        }
+    }
+}
+
+/// The probe file of a placement, without its `run` section.
+fn without_run(mut file: lpnn::output::ProbeFile) -> Vec<u8> {
+    file.run = Run::default();
+    file.to_json()
+}
+
+/// The cached placement's file and stats, and the fresh placement's file.
+fn place_both(scene: &Path, config: &Config, store: &Store) -> (Vec<u8>, CacheStats, Vec<u8>) {
+    let cached = place_cached(scene, config, Method::All, &Silent, Some(store)).unwrap();
+    let stats = cached.cache.clone().expect("the cache was used");
+    let fresh = place_cached(scene, config, Method::All, &Silent, None).unwrap();
+    (without_run(cached.file), stats, without_run(fresh.file))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
+
+    #[test]
+    fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 2usize..7) {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = dir.path().join("room.glb");
+        let store_path = dir.path().join(".lpnn/cache.redb");
+        let mut world = World::new();
+        let mut rng = HashRng::new(glam::IVec3::ZERO, seed, 0);
+        for step in 0..=n_edits {
+            if step > 0 {
+                world.edit(&mut rng);
+            }
+            world.write(&scene);
+            // Reopened every step: what one run stored, the next one reads.
+            let store = Store::open(&store_path).unwrap();
+            let (cached, _, fresh) = place_both(&scene, &world.config(), &store);
+            prop_assert!(cached == fresh, "step {step} differs, world {world:?}");
+        }
+    }
+}
+
+#[test]
+fn edits_re_trace_only_the_cells_they_can_reach() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let mut world = World::new();
+    // Two rooms sealed from each other by a full partition at x = 4, lit only by a short-range
+    // lamp in the first: whatever happens there cannot reach the second room's cells.
+    world.boxes[6] = ([4.0, 0.0, 0.0], [4.2, 3.0, 8.0], 1);
+    (world.sun, world.sky) = (false, None);
+    world.lights = vec![Lamp { position: [1.5, 2.0, 2.0], colour: [1.0; 3], intensity: 20.0, range: Some(2.0) }];
+    let run = |world: &World| {
+        world.write(&scene);
+        let store = Store::open(&store_path).unwrap();
+        let (cached, stats, fresh) = place_both(&scene, &world.config(), &store);
+        assert!(cached == fresh, "the cached placement differs from a fresh one");
+        stats
+    };
+
+    let first = run(&world);
+    assert_eq!(first.cells_retraced, first.cells, "an empty store re-traces everything");
+    let again = run(&world);
+    assert_eq!((again.cells_retraced, again.cells_reused), (0, again.cells), "nothing changed, nothing re-traced (after a reopen)");
+
+    // A light far from every surface the lamp lights, out of reach of everything: nothing.
+    world.lights.push(Lamp { position: [1.0, 1.0, 7.0], colour: [1.0; 3], intensity: 0.0, range: Some(0.5) });
+    assert_eq!(run(&world).cells_retraced, 0, "a black light changes nothing");
+
+    // Moving the lamp re-traces the cells whose paths reach surfaces it lights, before or after.
+    world.lights[0].position = [1.5, 2.0, 3.0];
+    let moved = run(&world);
+    assert!(moved.cells_retraced > 0 && moved.cells_retraced < moved.cells, "{moved:?}");
+
+    // A box moved in the first room re-traces the cells that see it, not the second room's.
+    world.boxes[7].0[0] += 0.5;
+    world.boxes[7].1[0] += 0.5;
+    let local = run(&world);
+    assert!(local.cells_retraced > 0 && local.cells_retraced < local.cells, "{local:?}");
+
+    // A setting every ray depends on re-traces everything.
+    world.rays = 12;
+    let all = run(&world);
+    assert_eq!(all.cells_retraced, all.cells);
+}
+
+#[test]
+fn a_corrupt_store_is_rebuilt_and_still_gives_the_fresh_result() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join("cache.redb");
+    let world = World::new();
+    world.write(&scene);
+    std::fs::write(&store_path, vec![0xA5; 8192]).unwrap();
+    let store = Store::open(&store_path).unwrap();
+    assert!(store.rebuilt.is_some(), "the garbage file was noticed");
+    let (cached, stats, fresh) = place_both(&scene, &world.config(), &store);
+    assert!(cached == fresh);
+    assert_eq!(stats.cells_retraced, stats.cells);
+}
