@@ -22,6 +22,7 @@ pub mod tetra;
 pub mod eval;
 pub mod cache;
 pub mod pipeline;
+pub mod daemon;
 pub mod gen;
 pub mod dataset;
 pub mod report;

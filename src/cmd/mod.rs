@@ -6,6 +6,7 @@ mod gen_scenes;
 mod info;
 mod place;
 mod report;
+mod watch;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
@@ -13,7 +14,7 @@ use lpnn::config::{self, Config, Layer};
 use std::path::{Path, PathBuf};
 
 #[derive(Parser, Debug)]
-#[command(name = "lpnnd", version, about = "Places light probes for real-time global illumination (LPNN method)")]
+#[command(name = "lpnnd", version, about = "Places light probes for real-time global illumination (LPNN method)", args_conflicts_with_subcommands = true)]
 pub struct Cli {
     /// More log output on stderr (-v, -vv); RUST_LOG overrides.
     #[arg(short, long, action = clap::ArgAction::Count, global = true)]
@@ -21,8 +22,13 @@ pub struct Cli {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N", global = true)]
     pub threads: Option<usize>,
+    /// Run as a daemon: watch DIR (recursively) and keep each scene's `<stem>.probes.json` up to date.
+    #[arg(long, value_name = "DIR")]
+    pub watch: Option<PathBuf>,
+    #[command(flatten)]
+    pub daemon: watch::WatchArgs,
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 #[derive(Subcommand, Debug)]
@@ -45,7 +51,13 @@ pub fn run(cli: Cli) -> Result<()> {
     if let Some(threads) = cli.threads {
         rayon::ThreadPoolBuilder::new().num_threads(threads).build_global()?;
     }
-    match cli.command {
+    let Some(command) = cli.command else {
+        return match cli.watch {
+            Some(dir) => watch::run(dir, cli.daemon),
+            None => anyhow::bail!("give a command (see --help), or --watch DIR to run the daemon"),
+        };
+    };
+    match command {
         Command::Info(args) => info::run(args),
         Command::Place(args) => place::run(args),
         Command::Eval(args) => eval::run(args),

@@ -13,6 +13,16 @@ pub struct PlaceArgs {
     /// Output file (default: `<scene-stem>.probes.json` next to the scene).
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub method: MethodArgs,
+    /// Reuse and update the incremental cache at FILE (the daemon's is `DIR/.lpnn/cache.redb`).
+    #[arg(long, value_name = "FILE")]
+    pub cache: Option<std::path::PathBuf>,
+}
+
+/// How probes are chosen: shared by `place` and the daemon.
+#[derive(Args, Debug)]
+pub struct MethodArgs {
     /// How probes are chosen among the valid ELPs.
     #[arg(long, value_enum, default_value_t = MethodArg::All)]
     pub method: MethodArg,
@@ -22,9 +32,6 @@ pub struct PlaceArgs {
     /// Greedy: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
-    /// Reuse and update the incremental cache at FILE (the daemon's is `DIR/.lpnn/cache.redb`).
-    #[arg(long, value_name = "FILE")]
-    pub cache: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -39,20 +46,27 @@ pub enum MethodArg {
     Lumiprobes,
 }
 
-pub fn run(args: PlaceArgs) -> Result<()> {
-    if args.max_error.is_some() && !matches!(args.method, MethodArg::Greedy) {
-        bail!("--max-error is a stopping rule of --method greedy only");
+impl MethodArgs {
+    /// The method these flags ask for.
+    pub fn method(&self) -> Result<Method> {
+        if self.max_error.is_some() && !matches!(self.method, MethodArg::Greedy) {
+            bail!("--max-error is a stopping rule of --method greedy only");
+        }
+        Ok(match (self.method, self.budget) {
+            (MethodArg::All, None) => Method::All,
+            (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
+            (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
+            (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
+            (MethodArg::Greedy, budget) if budget.is_some() || self.max_error.is_some() => Method::Greedy { stop: Stop { budget, max_error: self.max_error } },
+            (MethodArg::Greedy, _) => bail!("--method greedy needs --budget N (probes to keep) or --max-error E (luminance SMAPE to stay within), or both"),
+            (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
+            (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
+        })
     }
-    let method = match (args.method, args.budget) {
-        (MethodArg::All, None) => Method::All,
-        (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
-        (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
-        (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
-        (MethodArg::Greedy, budget) if budget.is_some() || args.max_error.is_some() => Method::Greedy { stop: Stop { budget, max_error: args.max_error } },
-        (MethodArg::Greedy, _) => bail!("--method greedy needs --budget N (probes to keep) or --max-error E (luminance SMAPE to stay within), or both"),
-        (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
-        (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
-    };
+}
+
+pub fn run(args: PlaceArgs) -> Result<()> {
+    let method = args.method.method()?;
     let (config, _) = args.scene.settings()?;
     let store = args.cache.as_deref().map(lpnn::cache::Store::open).transpose()?;
     let mut placement = lpnn::pipeline::place_cached(&args.scene.scene, &config, method, &super::TerminalProgress::default(), store.as_ref())?;

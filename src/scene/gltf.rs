@@ -47,6 +47,24 @@ impl fmt::Display for SceneError {
 
 impl std::error::Error for SceneError {}
 
+/// The files a `.gltf` or `.glb` refers to (external buffers and images, resolved against its
+/// folder), for the daemon to know which saves concern which scene. Empty for a file that does
+/// not parse: its next save is looked at anyway.
+pub fn referenced_files(path: &Path) -> Vec<PathBuf> {
+    let Ok(bytes) = std::fs::read(path) else { return Vec::new() };
+    let Ok(gltf) = gltf::Gltf::from_slice_without_validation(&bytes) else { return Vec::new() };
+    let folder = path.parent().unwrap_or(Path::new("."));
+    let buffers = gltf.document.buffers().filter_map(|b| match b.source() {
+        gltf::buffer::Source::Uri(uri) => Some(uri),
+        gltf::buffer::Source::Bin => None,
+    });
+    let images = gltf.document.images().filter_map(|i| match i.source() {
+        gltf::image::Source::Uri { uri, .. } => Some(uri),
+        gltf::image::Source::View { .. } => None,
+    });
+    buffers.chain(images).filter(|uri| !uri.starts_with("data:")).map(|uri| folder.join(percent_decode(uri))).collect()
+}
+
 /// Loads the default scene (or scene 0) of a `.gltf` or `.glb` file, with positions converted to
 /// metres by `unit_scale` and moved into a local [`Frame`].
 pub fn load(path: &Path, unit_scale: f64) -> Result<Scene, SceneError> {

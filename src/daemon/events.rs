@@ -1,0 +1,81 @@
+//! What the daemon tells the world: one [`Event`] per happening, as a JSON line on stdout with
+//! `--events json` (for editor plugins) and as a log line on stderr always.
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::io::Write;
+
+/// Serialized as `{"event": "<name>", ...fields}`.
+#[derive(Clone, Debug, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    /// The daemon is up: the folder, its cache, the scenes found.
+    Watching { dir: String, cache: String, scenes: usize, cache_rebuilt: Option<String> },
+    /// A scene will be placed: `reason` says why (missing, stale, changed, retry).
+    Queued { scene: String, reason: String },
+    /// A worker took the scene.
+    Started { scene: String },
+    /// A probe file was written.
+    Placed {
+        scene: String,
+        output: String,
+        probes: usize,
+        elps: usize,
+        cells: usize,
+        cells_retraced: usize,
+        cells_reused: usize,
+        /// Per pipeline stage, and `total` from the worker taking the job to the file's rename.
+        timings_ms: BTreeMap<String, f64>,
+    },
+    /// The scene could not be placed yet (a save in progress?); it is tried again after the debounce.
+    Retry { scene: String, attempt: u32, error: String },
+    /// A scene (or the watcher) failed; the last good probe file is kept.
+    Error { scene: Option<String>, error: String },
+    /// Shut down cleanly.
+    Stopped,
+}
+
+impl Event {
+    /// The same, for people.
+    fn describe(&self) -> String {
+        match self {
+            Event::Watching { dir, cache, scenes, cache_rebuilt } => {
+                let rebuilt = cache_rebuilt.as_ref().map(|why| format!(" (rebuilt: {why})")).unwrap_or_default();
+                format!("watching {dir}: {scenes} scene(s), cache {cache}{rebuilt}")
+            }
+            Event::Queued { scene, reason } => format!("{scene}: queued ({reason})"),
+            Event::Started { scene } => format!("{scene}: placing"),
+            Event::Placed { output, probes, cells, cells_retraced, timings_ms, .. } => format!(
+                "wrote {output}: {probes} probes; re-traced {cells_retraced} of {cells} cells in {:.0} ms",
+                timings_ms.get("total").copied().unwrap_or_default()
+            ),
+            Event::Retry { scene, attempt, error } => format!("{scene}: not readable yet (attempt {attempt}), retrying: {error}"),
+            Event::Error { scene: Some(scene), error } => format!("{scene}: {error}; keeping the last good probe file"),
+            Event::Error { scene: None, error } => error.clone(),
+            Event::Stopped => "stopped".into(),
+        }
+    }
+}
+
+/// Where events go.
+#[derive(Clone, Copy, Debug)]
+pub struct Events {
+    pub json: bool,
+}
+
+impl Events {
+    pub fn emit(&self, event: Event) {
+        match &event {
+            Event::Error { .. } => tracing::error!("{}", event.describe()),
+            Event::Retry { .. } => tracing::warn!("{}", event.describe()),
+            _ => tracing::info!("{}", event.describe()),
+        }
+        if self.json {
+            let mut line = serde_json::to_vec(&event).expect("events serialize");
+            line.push(b'\n');
+            let mut stdout = std::io::stdout().lock();
+            // A closed stdout (the plugin went away) must not stop the daemon.
+            let _ = stdout.write_all(&line).and_then(|()| stdout.flush());
+        }
+    }
+}

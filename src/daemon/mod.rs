@@ -1,0 +1,365 @@
+//! `lpnnd --watch DIR`: keeps every scene's probe file up to date while an editor saves.
+//!
+//! Three stages joined by crossbeam channels:
+//!
+//! ```text
+//! watcher (notify, debounced)  ─paths→  scheduler  ─jobs→  workers (each a pipeline, rayon inside)
+//!                                          ↑──────── outcomes ─────────┘
+//! ```
+//!
+//! The scheduler maps each changed path to the scenes it concerns (the scene itself, a buffer or
+//! image it references, a side-car `lpnn.toml` / `<stem>.lpnn.toml`), ignores the daemon's own
+//! outputs and hidden or temporary files, and keeps one pending flag per scene: any number of saves
+//! while a scene waits or runs coalesce into one more run, started once the scene has been quiet for
+//! the debounce, so the last run always sees the last save. Among ready scenes it starts the
+//! smallest file first, then the most recently changed. With several workers a long bake never
+//! holds up a small edit elsewhere. A scene that does not load is retried after the debounce (a
+//! half-written save), and reported after [`MAX_ATTEMPTS`]; its last good probe file stays.
+//!
+//! The daemon is the only module that knows about time, threads and the file system's events.
+
+mod events;
+mod watch;
+mod worker;
+
+pub use events::{Event, Events};
+
+use crate::cache::Store;
+use crate::config::Config;
+use crate::select::Method;
+use crossbeam_channel::{select, Receiver, Sender};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use worker::Outcome;
+
+/// Loads of a scene that fail in a row before the failure is reported rather than retried.
+pub const MAX_ATTEMPTS: u32 = 3;
+
+/// How long a stop waits for running jobs before abandoning them (the store stays consistent).
+pub const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// What the daemon needs to know.
+pub struct Options {
+    pub dir: PathBuf,
+    /// Default `DIR/.lpnn/cache.redb`.
+    pub cache: PathBuf,
+    /// An extra settings file, merged after each scene's side-cars (`--config`).
+    pub extra_config: Option<PathBuf>,
+    /// The placement method for a scene with the given settings.
+    pub method: Box<dyn Fn(&Config) -> Result<Method, String> + Send + Sync>,
+    /// Quiet time after a change before a scene is placed.
+    pub debounce: Duration,
+    /// Scenes placed at the same time.
+    pub workers: usize,
+    pub events: Events,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Store(#[from] crate::cache::StoreError),
+    #[error("{0}")]
+    Watch(String),
+    #[error("{dir}: {why}")]
+    Dir { dir: String, why: String },
+}
+
+/// What reaches the scheduler.
+pub enum Msg {
+    Changed(Vec<PathBuf>),
+    WatchError(String),
+    Done { scene: PathBuf, resources: Vec<PathBuf>, outcome: Outcome },
+}
+
+/// Runs until a message arrives on `stop` (or it is closed).
+pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> {
+    options.dir = options.dir.canonicalize().map_err(|e| DaemonError::Dir { dir: options.dir.display().to_string(), why: e.to_string() })?;
+    if !options.dir.is_dir() {
+        return Err(DaemonError::Dir { dir: options.dir.display().to_string(), why: "not a folder".into() });
+    }
+    let store = Arc::new(Store::open(&options.cache)?);
+    let options = Arc::new(options);
+    let (msg_tx, msg_rx) = crossbeam_channel::unbounded();
+    // Started before the first scan, so a save during the scan is not missed.
+    let watcher = watch::start(&options.dir, options.debounce, msg_tx.clone()).map_err(DaemonError::Watch)?;
+
+    let mut scheduler = Scheduler::new(options.clone());
+    let stale = scheduler.scan();
+    options.events.emit(Event::Watching {
+        dir: options.dir.display().to_string(),
+        cache: options.cache.display().to_string(),
+        scenes: scheduler.scenes.len(),
+        cache_rebuilt: store.rebuilt.clone(),
+    });
+    for (scene, reason) in stale {
+        scheduler.mark(&scene, reason);
+    }
+
+    let (job_tx, job_rx) = crossbeam_channel::unbounded::<PathBuf>();
+    let workers: Vec<_> = (0..options.workers.max(1))
+        .map(|_| {
+            let (jobs, done, options, store) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone());
+            std::thread::spawn(move || {
+                for scene in jobs {
+                    let outcome = worker::place(&scene, &options, &store);
+                    let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p)).collect();
+                    if done.send(Msg::Done { scene, resources, outcome }).is_err() {
+                        break;
+                    }
+                }
+            })
+        })
+        .collect();
+    drop(msg_tx);
+
+    loop {
+        scheduler.dispatch(&job_tx);
+        let wait = scheduler.next_deadline().map_or(Duration::from_secs(3600), |d| d.saturating_duration_since(Instant::now()));
+        select! {
+            recv(msg_rx) -> msg => match msg {
+                Ok(msg) => scheduler.handle(msg),
+                Err(_) => break,
+            },
+            recv(stop) -> _ => break,
+            default(wait) => {}
+        }
+    }
+
+    // Stop: no new jobs; wait a little for the running ones, then abandon them.
+    drop(watcher);
+    drop(job_tx);
+    let deadline = Instant::now() + STOP_GRACE;
+    while !scheduler.running.is_empty() {
+        match msg_rx.recv_deadline(deadline) {
+            Ok(msg @ Msg::Done { .. }) => scheduler.handle(msg),
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let abandoned = !scheduler.running.is_empty();
+    if !abandoned {
+        workers.into_iter().for_each(|w| {
+            let _ = w.join();
+        });
+    }
+    options.events.emit(Event::Stopped);
+    Ok(())
+}
+
+/// One scene's place in the queue.
+#[derive(Debug, Default)]
+struct SceneState {
+    /// Changed since its last run started: run again once `ready_at` has passed.
+    pending: bool,
+    ready_at: Option<Instant>,
+    last_change: Option<Instant>,
+    /// Failed loads in a row.
+    attempts: u32,
+    /// Bytes of the scene file, for the smallest-first order.
+    size: u64,
+}
+
+struct Scheduler {
+    options: Arc<Options>,
+    scenes: BTreeMap<PathBuf, SceneState>,
+    /// Referenced file → the scenes that reference it.
+    users: HashMap<PathBuf, BTreeSet<PathBuf>>,
+    running: BTreeSet<PathBuf>,
+}
+
+impl Scheduler {
+    fn new(options: Arc<Options>) -> Scheduler {
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeSet::new() }
+    }
+
+    /// Finds every scene under the folder and removes temporary files a killed run left behind.
+    /// Returns the scenes whose probe file is missing or stale, and why.
+    fn scan(&mut self) -> Vec<(PathBuf, &'static str)> {
+        let mut files = Vec::new();
+        watch::files_under(&self.options.dir, &mut files);
+        let mut stale = Vec::new();
+        for path in files.iter().filter(|p| is_scene(p)) {
+            let resources: Vec<PathBuf> = crate::scene::gltf::referenced_files(path).iter().map(|p| normalise(p)).collect();
+            self.set_resources(path, resources.clone());
+            self.scenes.entry(path.clone()).or_default();
+            stale.extend(staleness(path, &resources, &self.options).map(|reason| (path.clone(), reason)));
+        }
+        for dir in files.iter().filter_map(|p| p.parent()).collect::<BTreeSet<_>>().into_iter().chain([self.options.dir.as_path()]) {
+            remove_stale_temp_files(dir);
+        }
+        stale
+    }
+
+    fn handle(&mut self, msg: Msg) {
+        match msg {
+            Msg::Changed(paths) => {
+                let mut touched = BTreeSet::new();
+                for path in paths {
+                    touched.extend(self.scenes_for(&normalise(&path)));
+                }
+                for scene in touched {
+                    if scene.exists() {
+                        self.mark(&scene, "changed");
+                    } else if self.scenes.remove(&scene).is_some() {
+                        tracing::info!("{}: removed; its probe file is left as it is", scene.display());
+                    }
+                }
+            }
+            Msg::WatchError(error) => self.options.events.emit(Event::Error { scene: None, error: format!("file watcher: {error}") }),
+            Msg::Done { scene, resources, outcome } => {
+                self.running.remove(&scene);
+                self.set_resources(&scene, resources);
+                let debounce = self.options.debounce;
+                let Some(state) = self.scenes.get_mut(&scene) else { return };
+                match outcome {
+                    Outcome::Placed(event) => {
+                        state.attempts = 0;
+                        self.options.events.emit(event);
+                    }
+                    Outcome::Retry(error) if state.attempts + 1 < MAX_ATTEMPTS => {
+                        state.attempts += 1;
+                        self.options.events.emit(Event::Retry { scene: scene.display().to_string(), attempt: state.attempts, error });
+                        // A newer save is already pending; otherwise look again after the debounce.
+                        if !state.pending {
+                            state.pending = true;
+                            state.ready_at = Some(Instant::now() + debounce);
+                        }
+                    }
+                    Outcome::Retry(error) | Outcome::Failed(error) => {
+                        state.attempts = 0;
+                        self.options.events.emit(Event::Error { scene: Some(scene.display().to_string()), error });
+                    }
+                }
+            }
+        }
+    }
+
+    /// Marks `scene` as needing a run after the debounce.
+    fn mark(&mut self, scene: &Path, reason: &str) {
+        let now = Instant::now();
+        let state = self.scenes.entry(scene.to_path_buf()).or_default();
+        state.size = std::fs::metadata(scene).map_or(0, |m| m.len());
+        state.last_change = Some(now);
+        state.ready_at = Some(now + self.options.debounce);
+        if !state.pending {
+            state.pending = true;
+            self.options.events.emit(Event::Queued { scene: scene.display().to_string(), reason: reason.into() });
+        }
+    }
+
+    /// Starts the ready scenes, smallest first and then most recently changed, while workers are free.
+    fn dispatch(&mut self, jobs: &Sender<PathBuf>) {
+        let now = Instant::now();
+        while self.running.len() < self.options.workers.max(1) {
+            let next = self
+                .scenes
+                .iter()
+                .filter(|(path, s)| s.pending && s.ready_at.is_none_or(|t| t <= now) && !self.running.contains(*path))
+                .min_by_key(|(_, s)| (s.size, std::cmp::Reverse(s.last_change)))
+                .map(|(path, _)| path.clone());
+            let Some(scene) = next else { return };
+            let state = self.scenes.get_mut(&scene).expect("picked from the map");
+            state.pending = false;
+            self.running.insert(scene.clone());
+            self.options.events.emit(Event::Started { scene: scene.display().to_string() });
+            if jobs.send(scene).is_err() {
+                return;
+            }
+        }
+    }
+
+    /// When the next waiting scene becomes ready.
+    fn next_deadline(&self) -> Option<Instant> {
+        self.scenes.iter().filter(|(path, s)| s.pending && !self.running.contains(*path)).filter_map(|(_, s)| s.ready_at).min()
+    }
+
+    fn set_resources(&mut self, scene: &Path, resources: Vec<PathBuf>) {
+        for users in self.users.values_mut() {
+            users.remove(scene);
+        }
+        self.users.retain(|_, users| !users.is_empty());
+        for resource in resources {
+            self.users.entry(resource).or_default().insert(scene.to_path_buf());
+        }
+    }
+
+    /// The scenes a change to `path` concerns.
+    fn scenes_for(&self, path: &Path) -> Vec<PathBuf> {
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let ours = path.starts_with(self.options.dir.join(".lpnn")) || name.starts_with('.') || name.ends_with(".probes.json") || name.ends_with('~');
+        if ours {
+            return Vec::new();
+        }
+        if is_scene(path) {
+            return vec![path.to_path_buf()];
+        }
+        let folder = path.parent();
+        let in_folder = |scene: &&PathBuf| scene.parent() == folder;
+        if self.options.extra_config.as_deref().is_some_and(|c| normalise(c) == path) {
+            return self.scenes.keys().cloned().collect();
+        }
+        if name == "lpnn.toml" {
+            return self.scenes.keys().filter(in_folder).cloned().collect();
+        }
+        if let Some(stem) = name.strip_suffix(".lpnn.toml") {
+            let stem = std::ffi::OsStr::new(stem);
+            let mut scenes: Vec<PathBuf> = self.scenes.keys().filter(in_folder).filter(|s| s.file_stem() == Some(stem)).cloned().collect();
+            // A side-car may arrive before its scene is known.
+            scenes.extend(["gltf", "glb"].map(|ext| path.with_file_name(stem).with_extension(ext)).into_iter().filter(|p| p.is_file() && !self.scenes.contains_key(p)));
+            return scenes;
+        }
+        self.users.get(path).map(|users| users.iter().cloned().collect()).unwrap_or_default()
+    }
+}
+
+fn is_scene(path: &Path) -> bool {
+    let hidden = path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
+    !hidden && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gltf") || e.eq_ignore_ascii_case("glb"))
+}
+
+/// `a/./b` → `a/b`, so referenced files compare equal to the watcher's paths.
+fn normalise(path: &Path) -> PathBuf {
+    path.components().filter(|c| !matches!(c, Component::CurDir)).collect()
+}
+
+/// Why `scene`'s probe file must be made again, or `None` when it is up to date: it exists, is
+/// of this lpnnd version, was made from the scene's current bytes, settings and method, and is
+/// newer than every file the scene references and its side-cars.
+fn staleness(scene: &Path, resources: &[PathBuf], options: &Options) -> Option<&'static str> {
+    let probe_path = crate::output::default_path(scene);
+    let Ok(bytes) = std::fs::read(&probe_path) else { return Some("no probe file") };
+    let stale = Some("stale probe file");
+    let Ok(file) = serde_json::from_slice::<serde_json::Value>(&bytes) else { return stale };
+    let Ok((config, _)) = crate::config::for_scene(scene, options.extra_config.as_deref(), None) else { return stale };
+    let Ok(method) = (options.method)(&config) else { return stale };
+    let scene_hash = std::fs::read(scene).map(|b| blake3::hash(&b).to_hex().to_string()).ok();
+    let same = file["format"] == crate::output::FORMAT
+        && file["version"] == crate::output::VERSION
+        && file["run"]["versions"]["lpnnd"] == env!("CARGO_PKG_VERSION")
+        && scene_hash.is_some_and(|h| file["scene"]["blake3"] == h.as_str())
+        && serde_json::from_value::<Config>(file["settings"].clone()).is_ok_and(|c| c == config)
+        && serde_json::to_value(method).is_ok_and(|m| file["method"] == m);
+    let modified = |p: &Path| std::fs::metadata(p).and_then(|m| m.modified()).ok();
+    let made = modified(&probe_path);
+    let newer_input = resources.iter().cloned().chain(crate::config::sidecar_paths(scene)).any(|p| modified(&p).is_some_and(|t| made.is_none_or(|made| t > made)));
+    match same && !newer_input {
+        true => None,
+        false => stale,
+    }
+}
+
+/// Removes `.<name>.probes.json.tmp.<pid>` files that a killed run left behind (a write takes
+/// milliseconds, so one a minute old is nobody's).
+fn remove_stale_temp_files(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let ours = name.starts_with('.') && name.contains(".probes.json.tmp.");
+        let old = entry.metadata().and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok()).is_some_and(|age| age > Duration::from_secs(60));
+        if ours && old {
+            let _ = std::fs::remove_file(entry.path());
+        }
+    }
+}

@@ -1,0 +1,58 @@
+//! The file watcher (the only notify user): debounced, recursive, and delivering plain lists of
+//! changed paths to the scheduler.
+//!
+//! inotify can miss a file written right after its folder was created, so any path that is a
+//! folder (created, or moved in) is rescanned and everything in it reported.
+
+use super::Msg;
+use crossbeam_channel::Sender;
+use notify_debouncer_full::notify::{EventKind, RecursiveMode};
+use notify_debouncer_full::{new_debouncer, DebounceEventResult, Debouncer, RecommendedCache};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+pub type Watcher = Debouncer<notify_debouncer_full::notify::RecommendedWatcher, RecommendedCache>;
+
+/// Starts watching `dir`; events arrive on `tx` until the returned watcher is dropped.
+pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher, String> {
+    let mut debouncer = new_debouncer(debounce, None, move |result: DebounceEventResult| {
+        let msg = match result {
+            Ok(events) => {
+                let mut paths = Vec::new();
+                for event in events.iter().filter(|e| !matches!(e.kind, EventKind::Access(_))) {
+                    for path in &event.paths {
+                        match path.is_dir() {
+                            true => files_under(path, &mut paths),
+                            false => paths.push(path.clone()),
+                        }
+                    }
+                }
+                if paths.is_empty() {
+                    return;
+                }
+                Msg::Changed(paths)
+            }
+            Err(errors) => Msg::WatchError(errors.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("; ")),
+        };
+        // The scheduler is gone only when the daemon is stopping.
+        let _ = tx.send(msg);
+    })
+    .map_err(|e| format!("cannot start the file watcher: {e}"))?;
+    debouncer.watch(dir, RecursiveMode::Recursive).map_err(|e| format!("cannot watch {}: {e}", dir.display()))?;
+    Ok(debouncer)
+}
+
+/// Every file under `dir`, recursively (skipping hidden folders such as `.lpnn`).
+pub fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let mut entries: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+    entries.sort();
+    for path in entries {
+        let hidden = path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
+        match path.is_dir() {
+            true if !hidden => files_under(&path, out),
+            true => {}
+            false => out.push(path),
+        }
+    }
+}

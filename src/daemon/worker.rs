@@ -1,0 +1,54 @@
+//! One job: place one scene through the cached pipeline and write its probe file atomically.
+
+use super::events::Event;
+use super::Options;
+use crate::cache::Store;
+use crate::config;
+use crate::output;
+use crate::pipeline::{self, PlaceError, Silent};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How a job ended.
+pub enum Outcome {
+    Placed(Event),
+    /// Possibly a save in progress (the scene or a side-car does not load): try again later.
+    Retry(String),
+    /// The scene is readable but cannot be placed; retrying will not help until it changes.
+    Failed(String),
+}
+
+/// Places `scene` and writes `<stem>.probes.json` beside it.
+pub fn place(scene: &Path, options: &Options, store: &Store) -> Outcome {
+    let t = Instant::now();
+    let config = match config::for_scene(scene, options.extra_config.as_deref(), None) {
+        Ok((config, _)) => config,
+        Err(e) => return Outcome::Retry(e.to_string()),
+    };
+    let method = match (options.method)(&config) {
+        Ok(method) => method,
+        Err(e) => return Outcome::Failed(e),
+    };
+    let placement = match pipeline::place_cached(scene, &config, method, &Silent, Some(store)) {
+        Ok(placement) => placement,
+        Err(PlaceError::Scene(e)) => return Outcome::Retry(e.to_string()),
+        Err(e) => return Outcome::Failed(e.to_string()),
+    };
+    let path: PathBuf = output::default_path(scene);
+    if let Err(e) = output::write_atomic(&path, &placement.file.to_json()) {
+        return Outcome::Failed(format!("cannot write {}: {e}", path.display()));
+    }
+    let stats = placement.cache.clone().unwrap_or_default();
+    let mut timings_ms: std::collections::BTreeMap<String, f64> = placement.file.run.timings_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+    timings_ms.insert("total".into(), t.elapsed().as_secs_f64() * 1e3);
+    Outcome::Placed(Event::Placed {
+        scene: scene.display().to_string(),
+        output: path.display().to_string(),
+        probes: placement.file.probes.len(),
+        elps: placement.file.elps.total,
+        cells: stats.cells,
+        cells_retraced: stats.cells_retraced,
+        cells_reused: stats.cells_reused,
+        timings_ms,
+    })
+}
