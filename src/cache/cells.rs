@@ -1,6 +1,9 @@
 //! Spatial cells: the world-anchored cubes the cache hashes geometry in, and the footprint of
 //! what an ELP's rays passed through.
 //!
+//! The space spans the geometry and the ELPs, so rays are followed until they leave it (beyond,
+//! nothing can be hit) and every point where lights are evaluated lies in one of its cells.
+//!
 //! Cell `c` covers world metres `[c, c + 1) × size` on each axis, `size = cache.cell_elps ×
 //! grid.spacing`, so ELP cell `c` (the ELPs with `id.div_euclid(cell_elps) == c`) lies inside
 //! spatial cell `c`. A triangle belongs to every cell its bounding box touches, widened by a
@@ -18,7 +21,7 @@ use rayon::prelude::*;
 
 /// More cells than this in a scene's bounds: the cache is not used (its footprints would be
 /// larger than the results they guard).
-pub const MAX_CELLS: u64 = 1 << 22;
+pub const MAX_CELLS: u64 = 1 << 20;
 
 /// Hash of a cell no triangle touches.
 pub const EMPTY_CELL: [u8; 32] = [0; 32];
@@ -44,8 +47,10 @@ pub struct TooManyCells {
 }
 
 impl CellSpace {
-    pub fn new(scene: &Scene, size_m: f64) -> Result<CellSpace, TooManyCells> {
-        let mut bounds = Aabb::EMPTY;
+    /// The cells over the scene's geometry and `also` (the ELPs' box, so every point where
+    /// lights are evaluated lies in the space).
+    pub fn new(scene: &Scene, also: Aabb, size_m: f64) -> Result<CellSpace, TooManyCells> {
+        let mut bounds = also;
         for t in scene.triangles.iter().filter(|t| is_traceable(&t.v)) {
             t.v.iter().for_each(|&p| bounds.grow(p));
         }
@@ -79,6 +84,13 @@ impl CellSpace {
         self.len() == 0
     }
 
+    /// The coordinates of the cell with index `i`.
+    pub fn coords(&self, i: u32) -> IVec3 {
+        let d = self.dims();
+        let i = i as i32;
+        self.lo + IVec3::new(i % d.x, i / d.x % d.y, i / (d.x * d.y))
+    }
+
     fn index(&self, c: IVec3) -> u32 {
         let d = self.dims();
         let r = c - self.lo;
@@ -92,8 +104,11 @@ impl CellSpace {
 
     /// Cells touched by the local-frame box `min..=max` widened by the margin, not clamped.
     fn unclamped_range(&self, min: DVec3, max: DVec3) -> (IVec3, IVec3) {
-        let cell = |p: DVec3| ((p + self.origin_m) / self.size_m).floor();
-        (cell(min - self.margin_m).as_ivec3(), cell(max + self.margin_m).as_ivec3())
+        let cell = |p: DVec3| {
+            let c = (p + self.origin_m) / self.size_m;
+            IVec3::new(floor(c.x), floor(c.y), floor(c.z))
+        };
+        (cell(min - self.margin_m), cell(max + self.margin_m))
     }
 
     /// Indices of the cells the widened box `min..=max` touches, in the space.
@@ -119,6 +134,13 @@ impl CellSpace {
     fn local_box(&self) -> (DVec3, DVec3) {
         (self.cell_box(self.lo).0, self.cell_box(self.hi).1)
     }
+}
+
+/// `x.floor()` as an i32 (saturating), without the libm call `f64::floor` compiles to on
+/// baseline x86-64: this runs for every piece of every recorded ray.
+fn floor(x: f64) -> i32 {
+    let t = x as i32;
+    t - i32::from((t as f64) > x)
 }
 
 /// The tracer leaves out triangles with a non-finite vertex: no ray can hit them.
@@ -177,44 +199,66 @@ fn triangle_bytes(scene: &Scene, i: usize) -> Vec<u8> {
     bytes
 }
 
+/// A set of cells of one [`CellSpace`], as a bitset over its indices.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct CellSet(pub Vec<u64>);
+
+impl CellSet {
+    pub fn new(space: &CellSpace) -> CellSet {
+        CellSet(vec![0; space.len().div_ceil(64)])
+    }
+
+    fn insert(&mut self, i: u32) {
+        self.0[i as usize / 64] |= 1 << (i % 64);
+    }
+
+    pub fn union_with(&mut self, other: &CellSet) {
+        self.0.iter_mut().zip(&other.0).for_each(|(a, b)| *a |= b);
+    }
+
+    /// The indices in the set, ascending.
+    pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
+        self.0.iter().enumerate().flat_map(|(w, &word)| (0..64).filter(move |b| word >> b & 1 == 1).map(move |b| (w * 64 + b) as u32))
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.iter().map(|w| w.count_ones() as usize).sum()
+    }
+
+    /// The set holding `indices` (a bitset just long enough).
+    pub fn from_indices(indices: &[u32]) -> CellSet {
+        let mut set = CellSet(vec![0; indices.iter().max().map_or(0, |&m| m as usize / 64 + 1)]);
+        indices.iter().for_each(|&i| set.insert(i));
+        set
+    }
+}
+
 /// What one ELP's (or one cell's) result depended on, recorded while tracing.
 #[derive(Clone, Debug)]
 pub struct Footprint<'a> {
     space: &'a CellSpace,
-    /// Indices of the cells the rays' segments touched; sorted and unique after [`Footprint::finish`].
-    pub cells: Vec<u32>,
-    /// The cells (coordinates, unbounded) of the points where punctual lights were evaluated;
-    /// sorted and unique after [`Footprint::finish`].
-    pub lit: Vec<IVec3>,
+    /// The cells the rays' segments touched.
+    pub rays: CellSet,
+    /// The cells holding a point where punctual lights were evaluated.
+    pub lit: CellSet,
+    /// Lights were evaluated at a point outside the space (cannot happen for surface points or
+    /// ELPs, which the space covers; kept so the rule stays conservative if it ever does).
+    pub lit_outside: bool,
     /// A path left the level (saw the sky).
     pub escaped: bool,
 }
 
 impl<'a> Footprint<'a> {
     pub fn new(space: &'a CellSpace) -> Footprint<'a> {
-        Footprint { space, cells: Vec::new(), lit: Vec::new(), escaped: false }
-    }
-
-    /// Sorts and deduplicates the cells.
-    pub fn finish(&mut self) {
-        self.cells.sort_unstable();
-        self.cells.dedup();
-        self.lit.sort_unstable_by_key(|c| c.to_array());
-        self.lit.dedup();
+        Footprint { space, rays: CellSet::new(space), lit: CellSet::new(space), lit_outside: false, escaped: false }
     }
 
     /// Adds `other`'s dependencies to these.
-    pub fn absorb(&mut self, other: Footprint) {
-        self.cells.extend(other.cells);
-        self.lit.extend(other.lit);
+    pub fn absorb(&mut self, other: &Footprint) {
+        self.rays.union_with(&other.rays);
+        self.lit.union_with(&other.lit);
+        self.lit_outside |= other.lit_outside;
         self.escaped |= other.escaped;
-    }
-
-    fn mark(&mut self, cell: u32) {
-        // Consecutive pieces of a ray mostly repeat the last cell.
-        if self.cells.last() != Some(&cell) {
-            self.cells.push(cell);
-        }
     }
 }
 
@@ -244,13 +288,14 @@ impl Recorder for Footprint<'_> {
         if !(t0 <= t1) {
             return;
         }
-        // Pieces at most half a cell long touch at most two cells per axis.
-        let n = ((t1 - t0) / (0.5 * space.size_m)).ceil().max(1.0) as usize;
+        // Pieces shorter than a cell less its margins touch at most two cells per axis.
+        let piece = space.size_m - 3.0 * space.margin_m;
+        let n = ((t1 - t0) / piece).ceil().max(1.0) as usize;
         let at = |k: usize| origin + dir * (t0 + (t1 - t0) * k as f64 / n as f64);
         let mut a = at(0);
         for k in 1..=n {
             let b = at(k);
-            space.for_each_in_box(a.min(b), a.max(b), |c| self.mark(c));
+            space.for_each_in_box(a.min(b), a.max(b), |c| self.rays.insert(c));
             a = b;
         }
     }
@@ -258,16 +303,8 @@ impl Recorder for Footprint<'_> {
     fn shading_point(&mut self, point: Vec3) {
         let p = point.as_dvec3();
         let (lo, hi) = self.space.unclamped_range(p, p);
-        for z in lo.z..=hi.z {
-            for y in lo.y..=hi.y {
-                for x in lo.x..=hi.x {
-                    let cell = IVec3::new(x, y, z);
-                    if self.lit.last() != Some(&cell) {
-                        self.lit.push(cell);
-                    }
-                }
-            }
-        }
+        self.lit_outside |= lo.cmplt(self.space.lo).any() || hi.cmpgt(self.space.hi).any();
+        self.space.for_each_in_box(p, p, |c| self.lit.insert(c));
     }
 
     fn escaped(&mut self) {
@@ -292,7 +329,7 @@ mod tests {
     #[test]
     fn a_box_touches_the_cells_its_bounds_cover_plus_the_margin() {
         let scene = scene_with_box([0.5, 0.5, 0.5], [3.5, 1.5, 4.0]);
-        let space = CellSpace::new(&scene, 1.0).unwrap();
+        let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0).unwrap();
         // 4.0 is on a cell boundary: the margin takes in the next cell too.
         assert_eq!((space.lo, space.hi), (IVec3::ZERO, IVec3::new(3, 1, 4)));
         let hashes = hash_cells(&scene, &space);
@@ -302,21 +339,23 @@ mod tests {
     #[test]
     fn a_segment_marks_the_cells_it_crosses_and_stops_at_its_end() {
         let scene = scene_with_box([0.0; 3], [8.0, 1.0, 1.0]);
-        let space = CellSpace::new(&scene, 1.0).unwrap();
+        let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0).unwrap();
         let mut f = Footprint::new(&space);
         f.segment(&Ray::new(Vec3::new(0.5, 0.5, 0.5), Vec3::X), 2.0);
-        f.finish();
         // The margin takes in the cells at -1, just outside the box's faces at 0.
         assert_eq!(space.lo, IVec3::splat(-1));
         let x = |i: &u32| *i as i32 % space.dims().x + space.lo.x;
-        assert_eq!(f.cells.iter().map(x).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(f.rays.iter().map(|i| x(&i)).collect::<Vec<_>>(), [0, 1, 2]);
         let mut escaping = Footprint::new(&space);
         escaping.segment(&Ray::new(Vec3::new(-5.0, 0.5, 0.5), Vec3::X), f32::INFINITY);
-        escaping.finish();
-        assert_eq!(escaping.cells.iter().map(x).collect::<Vec<_>>(), (-1..=8).collect::<Vec<_>>(), "clipped to the space");
+        assert_eq!(escaping.rays.iter().map(|i| x(&i)).collect::<Vec<_>>(), (-1..=8).collect::<Vec<_>>(), "clipped to the space");
         let mut outside = Footprint::new(&space);
         outside.segment(&Ray::new(Vec3::new(0.5, 5.0, 0.5), Vec3::X), f32::INFINITY);
-        assert!(outside.cells.is_empty());
+        assert_eq!(outside.rays.len(), 0);
+        outside.shading_point(Vec3::new(0.5, 0.5, 0.5));
+        assert_eq!((outside.lit.len(), outside.lit_outside), (1, false));
+        outside.shading_point(Vec3::new(0.5, 9.0, 0.5));
+        assert!(outside.lit_outside);
     }
 
     #[test]
@@ -334,7 +373,7 @@ mod tests {
             crate::scene::gltf::load(&path, 1.0).unwrap()
         };
         let (sa, sb) = (load("a.glb", &a), load("b.glb", &b));
-        let space = CellSpace::new(&sa, 1.0).unwrap();
+        let space = CellSpace::new(&sa, Aabb::EMPTY, 1.0).unwrap();
         let (ha, hb) = (hash_cells(&sa, &space), hash_cells(&sb, &space));
         let changed: Vec<usize> = (0..ha.len()).filter(|&i| ha[i] != hb[i]).collect();
         let xs: Vec<i32> = changed.iter().map(|&i| i as i32 % space.dims().x + space.lo.x).collect();

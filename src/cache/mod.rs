@@ -35,7 +35,7 @@ use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::Tracer;
 use crate::transport::{self, plan::EffectsPlan, Bake, Work};
-use cells::Footprint;
+use cells::{CellSet, Footprint};
 use glam::{DVec3, IVec3};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -57,7 +57,7 @@ pub struct CacheStats {
 /// Store failures are warnings: the bake is always complete and exact.
 pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: &Config, plan: &EffectsPlan, elp_done: &(dyn Fn() + Sync)) -> (Bake, Option<CacheStats>) {
     let n = config.cache.cell_elps as i32;
-    let space = match CellSpace::new(scene, n as f64 * grid.spacing_m) {
+    let space = match CellSpace::new(scene, grid.bounds(), n as f64 * grid.spacing_m) {
         Ok(space) => space,
         Err(e) => {
             tracing::warn!("{}: not using the cache: {e}", scene.source.display());
@@ -79,7 +79,7 @@ pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: 
         .par_iter()
         .map(|&(cell, lo, hi)| {
             let reusable = stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
-                (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.lit, r.escaped) == r.digest
+                (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.lit, r.lit_outside, r.escaped) == r.digest
             });
             if let Some(record) = reusable {
                 record.elps.iter().for_each(|_| elp_done());
@@ -141,21 +141,22 @@ struct Context<'a> {
 
 impl Context<'_> {
     /// The digest of a cell's dependencies as they are now (see the module doc).
-    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &[u32], lit: &[IVec3], escaped: bool) -> [u8; 32] {
+    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &CellSet, lit: &CellSet, lit_outside: bool, escaped: bool) -> [u8; 32] {
         let mut h = blake3::Hasher::new();
         h.update(&self.global);
         for c in lo.to_array().into_iter().chain(hi.to_array()) {
             h.update(&c.to_le_bytes());
         }
-        for &cell in footprint {
+        for cell in footprint.iter() {
             // A footprint from another cell space cannot match: the space is in the global hash.
             let hash = self.cell_hashes.get(cell as usize).unwrap_or(&cells::EMPTY_CELL);
             h.update(&cell.to_le_bytes());
             h.update(hash);
         }
         h.update(b"lights");
+        let lit_boxes: Vec<(DVec3, DVec3)> = lit.iter().map(|c| self.space.cell_box(self.space.coords(c))).collect();
         for (i, (light, light_plan)) in self.scene.lights.iter().zip(&self.plan.lights).enumerate() {
-            if light_plan.enabled && lit.iter().any(|&c| reaches(light, self.space.cell_box(c))) {
+            if light_plan.enabled && (lit_outside || lit_boxes.iter().any(|&b| reaches(light, b))) {
                 h.update(&(i as u32).to_le_bytes());
                 h.update(&light_bytes(light));
             }
@@ -182,11 +183,11 @@ impl Context<'_> {
         for (light, elp_work, elp_footprint) in traced {
             elps.push(light);
             work.add(&elp_work);
-            footprint.absorb(elp_footprint);
+            footprint.absorb(&elp_footprint);
         }
-        footprint.finish();
-        let digest = self.digest(lo, hi, &footprint.cells, &footprint.lit, footprint.escaped);
-        Record { digest, elps_lo: lo, elps_hi: hi, escaped: footprint.escaped, work, footprint: footprint.cells, lit: footprint.lit, elps }
+        let f = footprint;
+        let digest = self.digest(lo, hi, &f.rays, &f.lit, f.lit_outside, f.escaped);
+        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint: f.rays, lit: f.lit, elps }
     }
 }
 

@@ -11,17 +11,24 @@
 //! ```text
 //! digest        32 B   blake3 of everything the cell's result depends on (see cache/mod.rs)
 //! elps lo, hi   6 × i32  the lattice range of the cell's ELPs when traced
-//! escaped       u8     a path saw the sky
+//! flags         u8     bit 0: a path saw the sky; bit 1: lights were evaluated outside the space
 //! work          6 × u64  validity, primary, bounce rays, spot-cone tests, emission, sky terms
 //! shadow rays   u16 n, then n × (u16 light index, u64 rays)   (lights with any)
-//! footprint     u32 n, then n × u32   cell indices in the scene's cell space, ascending
-//! lit cells     u32 n, then n × 3 × i32   cells where lights were evaluated, ascending
+//! footprint     cell set: the cells the rays passed through
+//! lit cells     cell set: the cells where lights were evaluated
 //! per ELP       u8 valid; if valid: f32 occlusion, 27 × f32 SH (coefficient-major)
+//! ```
+//!
+//! A cell set (indices into the scene's cell space) is whichever is shorter of
+//! `u8 0, u32 n, n × u64` (a bitset) and `u8 1, u32 n, n × u32` (the indices, ascending).
+//!
+//! ```text
 //! ```
 //!
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
 //! committed state. One process at a time: redb locks the file, and a second opener is told.
 
+use super::cells::CellSet;
 use crate::grid::Elp;
 use crate::sh::Sh9Rgb;
 use crate::transport::{ElpLight, Work};
@@ -182,10 +189,11 @@ pub struct Record {
     pub elps_lo: IVec3,
     pub elps_hi: IVec3,
     pub escaped: bool,
+    pub lit_outside: bool,
     /// The cell's work, `channels` left at 0 (it is the plan's).
     pub work: Work,
-    pub footprint: Vec<u32>,
-    pub lit: Vec<IVec3>,
+    pub footprint: CellSet,
+    pub lit: CellSet,
     /// In canonical order over `elps_lo..=elps_hi`.
     pub elps: Vec<ElpLight>,
 }
@@ -197,7 +205,7 @@ impl Record {
         for c in self.elps_lo.to_array().into_iter().chain(self.elps_hi.to_array()) {
             out.extend(c.to_le_bytes());
         }
-        out.push(u8::from(self.escaped));
+        out.push(u8::from(self.escaped) | u8::from(self.lit_outside) << 1);
         let w = &self.work;
         for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
             out.extend(n.to_le_bytes());
@@ -208,14 +216,8 @@ impl Record {
             out.extend(i.to_le_bytes());
             out.extend(n.to_le_bytes());
         }
-        out.extend((self.footprint.len() as u32).to_le_bytes());
-        for c in &self.footprint {
-            out.extend(c.to_le_bytes());
-        }
-        out.extend((self.lit.len() as u32).to_le_bytes());
-        for c in self.lit.iter().flat_map(|c| c.to_array()) {
-            out.extend(c.to_le_bytes());
-        }
+        encode_set(&self.footprint, &mut out);
+        encode_set(&self.lit, &mut out);
         for elp in &self.elps {
             out.push(u8::from(elp.valid));
             if elp.valid {
@@ -233,7 +235,8 @@ impl Record {
         let mut r = Reader(bytes);
         let digest = r.take::<32>()?;
         let (elps_lo, elps_hi) = (r.ivec3()?, r.ivec3()?);
-        let escaped = r.u8()? != 0;
+        let flags = r.u8()?;
+        let (escaped, lit_outside) = (flags & 1 != 0, flags & 2 != 0);
         let mut work = Work { validity_rays: r.u64()?, primary_rays: r.u64()?, bounce_rays: r.u64()?, spot_cone_tests: r.u64()?, emission_terms: r.u64()?, sky_terms: r.u64()?, ..Work::default() };
         for _ in 0..r.u16()? {
             let (i, n) = (r.u16()? as usize, r.u64()?);
@@ -242,13 +245,7 @@ impl Record {
             }
             work.shadow_rays[i] = n;
         }
-        let n_cells = r.u32()? as usize;
-        let footprint = (0..n_cells.min(bytes.len() / 4)).map(|_| r.u32()).collect::<Option<Vec<u32>>>()?;
-        let n_lit = r.u32()? as usize;
-        let lit = (0..n_lit.min(bytes.len() / 12)).map(|_| r.ivec3()).collect::<Option<Vec<IVec3>>>()?;
-        if footprint.len() != n_cells || lit.len() != n_lit {
-            return None;
-        }
+        let (footprint, lit) = (r.cell_set()?, r.cell_set()?);
         let dims = elps_hi - elps_lo + IVec3::ONE;
         if dims.cmplt(IVec3::ONE).any() || dims.cmpgt(IVec3::splat(64)).any() {
             return None;
@@ -268,7 +265,7 @@ impl Record {
                 false => invalid_elp(),
             });
         }
-        r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, work, footprint, lit, elps })
+        r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, lit_outside, work, footprint, lit, elps })
     }
 }
 
@@ -285,6 +282,19 @@ pub fn lattice_ids(lo: IVec3, hi: IVec3) -> impl Iterator<Item = IVec3> {
 /// The ELPs' positions are not stored: they follow from the lattice ids.
 pub fn elps_of(lo: IVec3, hi: IVec3, grid: &crate::grid::Grid) -> Vec<Elp> {
     lattice_ids(lo, hi).filter_map(|id| grid.index(id)).map(|i| grid.elps[i]).collect()
+}
+
+fn encode_set(set: &CellSet, out: &mut Vec<u8>) {
+    let n = set.len();
+    if 4 * n < 8 * set.0.len() {
+        out.push(1);
+        out.extend((n as u32).to_le_bytes());
+        set.iter().for_each(|i| out.extend(i.to_le_bytes()));
+    } else {
+        out.push(0);
+        out.extend((set.0.len() as u32).to_le_bytes());
+        set.0.iter().for_each(|w| out.extend(w.to_le_bytes()));
+    }
 }
 
 struct Reader<'a>(&'a [u8]);
@@ -316,6 +326,18 @@ impl Reader<'_> {
     fn ivec3(&mut self) -> Option<IVec3> {
         Some(IVec3::new(self.i32()?, self.i32()?, self.i32()?))
     }
+    /// A cell set; `None` when the bytes run out (never allocating more than they hold).
+    fn cell_set(&mut self) -> Option<CellSet> {
+        let (tag, n) = (self.u8()?, self.u32()? as usize);
+        let width = if tag == 0 { 8 } else { 4 };
+        if tag > 1 || n.checked_mul(width)? > self.0.len() {
+            return None;
+        }
+        match tag {
+            0 => (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(CellSet),
+            _ => (0..n).map(|_| self.u32()).collect::<Option<Vec<u32>>>().map(|indices| CellSet::from_indices(&indices)),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -330,9 +352,10 @@ mod tests {
             elps_lo: IVec3::new(-4, 0, 8),
             elps_hi: IVec3::new(-3, 0, 8),
             escaped: true,
+            lit_outside: false,
             work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 3, shadow_rays: vec![0, 5, 0, 9], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
-            footprint: vec![0, 3, 17],
-            lit: vec![IVec3::new(-1, 0, 2), IVec3::new(3, 4, 5)],
+            footprint: CellSet::from_indices(&[0, 3, 17]),
+            lit: CellSet(vec![u64::MAX, 5]),
             elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25 }, invalid_elp()],
         }
     }

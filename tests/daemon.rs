@@ -1,0 +1,270 @@
+//! The daemon as an editor sees it: the real `lpnnd --watch` binary as a child process, scenes
+//! saved in the ways editors save them, and its probe files checked against a fresh one-shot
+//! `lpnnd place` of the same files (byte-identical outside `run`). Also: one daemon per cache,
+//! clean stops, and `kill -9` at arbitrary moments leaving files the next run uses correctly.
+
+use lpnn::scene::export::{GltfBuilder, MaterialDesc};
+use serde_json::Value;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+const LPNND: &str = env!("CARGO_BIN_EXE_lpnnd");
+
+/// How long to wait for an event before the test fails (a deadline, not a measurement).
+const PATIENCE: Duration = Duration::from_secs(120);
+
+/// A small lit room; `shift` moves the loose box, so scenes differ only there.
+fn room(shift: f32) -> GltfBuilder {
+    let mut b = GltfBuilder::new();
+    let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
+    let red = b.material(&MaterialDesc::diffuse("red", [0.8, 0.2, 0.1]));
+    b.add_box("floor", [0.0, -0.2, 0.0], [6.0, 0.0, 4.0], Some(grey));
+    b.add_box("back wall", [0.0, 0.0, -0.2], [6.0, 2.5, 0.0], Some(grey));
+    b.add_box("pillar", [2.8, 0.0, 1.8], [3.2, 2.5, 2.2], Some(grey));
+    b.add_box("crate", [0.5 + shift, 0.0, 0.5], [1.1 + shift, 0.6, 1.1], Some(red));
+    b
+}
+
+const SETTINGS: &str = "[volume]\nmin = [0.5, 0.5, 0.5]\nmax = [5.5, 2.0, 3.5]\n[trace]\nrays = 8\nbounces = 1\n[validity]\nrays = 16\n\
+[features]\nsamples = 4\n[cache]\ncell_elps = 2\n[sky]\ncolor = [0.5, 0.6, 0.9]\nintensity = 1.0\n\
+[[lights]]\ntype = \"directional\"\ndirection = [-0.3, -1.0, -0.5]\nintensity = 4.0\n";
+
+/// Writes as editors that save atomically do: a hidden temp file, then a rename over the target.
+fn save_atomic(path: &Path, bytes: &[u8]) {
+    let temp = path.with_file_name(format!(".{}.saving", path.file_name().unwrap().to_string_lossy()));
+    std::fs::write(&temp, bytes).unwrap();
+    std::fs::rename(&temp, path).unwrap();
+}
+
+/// A running daemon and the events it has printed.
+struct Daemon {
+    child: Child,
+    events: Receiver<Value>,
+    seen: Vec<Value>,
+}
+
+impl Daemon {
+    fn start(dir: &Path) -> Daemon {
+        let mut child = Command::new(LPNND)
+            .args(["--watch", dir.to_str().unwrap(), "--events", "json", "--debounce-ms", "50", "--threads", "2"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, events) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let event: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("not a JSON event line: {line:?}: {e}"));
+                if tx.send(event).is_err() {
+                    break;
+                }
+            }
+        });
+        Daemon { child, events, seen: Vec::new() }
+    }
+
+    /// Waits for the first event (from now on) that `want` accepts.
+    fn wait(&mut self, what: &str, want: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + PATIENCE;
+        loop {
+            match self.events.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+                Ok(event) => {
+                    self.seen.push(event.clone());
+                    if want(&event) {
+                        return event;
+                    }
+                }
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => panic!("no {what} event; saw {:#?}", self.seen),
+            }
+        }
+    }
+
+    fn placed(&mut self, scene: &Path) -> Value {
+        let name = scene.file_name().unwrap().to_string_lossy().into_owned();
+        self.wait(&format!("placed {name}"), |e| e["event"] == "placed" && e["scene"].as_str().is_some_and(|s| s.ends_with(&name)))
+    }
+
+    /// SIGINT, then the exit status.
+    fn interrupt(self) -> std::process::ExitStatus {
+        self.interrupt_and_keep_events().0
+    }
+
+    /// SIGINT, then the exit status and every event seen.
+    fn interrupt_and_keep_events(mut self) -> (std::process::ExitStatus, Vec<Value>) {
+        let status = Command::new("kill").args(["-INT", &self.child.id().to_string()]).status().unwrap();
+        assert!(status.success());
+        self.wait("stopped", |e| e["event"] == "stopped");
+        (self.child.wait().unwrap(), std::mem::take(&mut self.seen))
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The probe file's bytes before its `run` section (the last key).
+fn without_run(bytes: &[u8]) -> Vec<u8> {
+    let text = std::str::from_utf8(bytes).expect("probe files are UTF-8");
+    let cut = text.rfind(",\n  \"run\":").expect("a run section");
+    text[..cut].as_bytes().to_vec()
+}
+
+/// What a one-shot `lpnnd place` of `scene` (no cache) writes, without `run`.
+fn fresh(scene: &Path) -> Vec<u8> {
+    let out = scene.with_file_name("fresh.json.out");
+    let status = Command::new(LPNND).args(["place", scene.to_str().unwrap(), "-o", out.to_str().unwrap()]).stderr(Stdio::null()).status().unwrap();
+    assert!(status.success(), "lpnnd place {} failed", scene.display());
+    let bytes = std::fs::read(&out).unwrap();
+    std::fs::remove_file(&out).unwrap();
+    without_run(&bytes)
+}
+
+fn assert_matches_fresh(scene: &Path) {
+    let daemon = without_run(&std::fs::read(lpnn::output::default_path(scene)).unwrap());
+    assert!(daemon == fresh(scene), "{}: the daemon's probe file differs from a fresh placement", scene.display());
+}
+
+fn setup() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("lpnn.toml"), SETTINGS).unwrap();
+    let scene = dir.path().join("room.glb");
+    std::fs::write(&scene, room(0.0).to_glb()).unwrap();
+    (dir, scene)
+}
+
+#[test]
+fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
+    let (dir, scene) = setup();
+    let mut daemon = Daemon::start(dir.path());
+    let first = daemon.placed(&scene);
+    assert_eq!(first["cells_retraced"], first["cells"], "an empty cache traces everything");
+    assert_matches_fresh(&scene);
+
+    // Atomic save of a moved box (in this small open room every cell sees it: tests/cache.rs
+    // checks that cells which cannot see an edit are reused).
+    save_atomic(&scene, &room(1.5).to_glb());
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+
+    // A scene saved into a brand-new folder right after it was made, as .gltf + .bin.
+    let sub = dir.path().join("new level");
+    std::fs::create_dir(&sub).unwrap();
+    std::fs::write(sub.join("lpnn.toml"), SETTINGS).unwrap();
+    let split = sub.join("split.gltf");
+    room(0.3).write_gltf_with_bin(&split).unwrap();
+    daemon.placed(&split);
+    assert_matches_fresh(&split);
+
+    // Only the buffer changes (same layout, moved box): the .gltf's daemon run follows it.
+    let elsewhere = tempfile::tempdir().unwrap();
+    room(2.0).write_gltf_with_bin(&elsewhere.path().join("split.gltf")).unwrap();
+    std::fs::copy(elsewhere.path().join("split.bin"), sub.join("split.bin")).unwrap();
+    daemon.placed(&split);
+    assert_matches_fresh(&split);
+
+    // A per-scene side-car changes the sky.
+    std::fs::write(dir.path().join("room.lpnn.toml"), "[sky]\ncolor = [0.9, 0.5, 0.2]\nintensity = 2.0\n").unwrap();
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+
+    // Half a file, then the whole: the end state wins.
+    let bytes = room(0.7).to_glb();
+    std::fs::write(&scene, &bytes[..bytes.len() / 2]).unwrap();
+    std::thread::sleep(Duration::from_millis(20));
+    std::fs::write(&scene, &bytes).unwrap();
+    daemon.wait("placed after the half-written save", |e| e["event"] == "placed" && e["scene"].as_str().is_some_and(|s| s.ends_with("room.glb")));
+    // The last placed event may have been for the half file's retry; wait until the file is current.
+    let deadline = Instant::now() + PATIENCE;
+    while without_run(&std::fs::read(lpnn::output::default_path(&scene)).unwrap()) != fresh(&scene) {
+        assert!(Instant::now() < deadline, "the probe file never caught up with the last save");
+        daemon.placed(&scene);
+    }
+
+    // Garbage: reported by name, and the last good probe file stays.
+    let good = std::fs::read(lpnn::output::default_path(&scene)).unwrap();
+    std::fs::write(&scene, b"{ this is not glTF").unwrap();
+    let error = daemon.wait("error", |e| e["event"] == "error");
+    assert!(error["scene"].as_str().unwrap().ends_with("room.glb") && error["error"].as_str().unwrap().contains("room.glb"), "{error}");
+    assert_eq!(std::fs::read(lpnn::output::default_path(&scene)).unwrap(), good);
+
+    // Its own outputs never trigger work: nothing is queued while the folder is quiet.
+    let quiet_until = Instant::now() + Duration::from_millis(600);
+    while let Ok(event) = daemon.events.recv_timeout(quiet_until.saturating_duration_since(Instant::now())) {
+        assert_ne!(event["event"], "queued", "work without a save: {event}");
+    }
+
+    // One daemon per cache.
+    let second = Command::new(LPNND).args(["--watch", dir.path().to_str().unwrap()]).output().unwrap();
+    assert_eq!(second.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&second.stderr).contains("in use by another lpnnd"), "{}", String::from_utf8_lossy(&second.stderr));
+
+    assert!(daemon.interrupt().success(), "SIGINT stops it cleanly");
+}
+
+#[test]
+fn a_restart_skips_up_to_date_scenes_and_re_traces_nothing() {
+    let (dir, scene) = setup();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.placed(&scene);
+    assert!(daemon.interrupt().success());
+
+    // Up to date: nothing is queued at start.
+    let mut daemon = Daemon::start(dir.path());
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    assert_eq!(watching["cache_rebuilt"], Value::Null);
+    let seen = {
+        let status = daemon.interrupt_and_keep_events();
+        assert!(status.0.success());
+        status.1
+    };
+    assert!(seen.iter().all(|e| e["event"] != "queued"), "the up-to-date scene was queued: {seen:?}");
+
+    // Without its probe file, the scene is placed again from the cache alone.
+    std::fs::remove_file(lpnn::output::default_path(&scene)).unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    let queued = daemon.wait("queued", |e| e["event"] == "queued");
+    assert_eq!(queued["reason"], "no probe file");
+    let again = daemon.placed(&scene);
+    assert_eq!(again["cells_retraced"], 0, "{again}");
+    assert_matches_fresh(&scene);
+}
+
+#[test]
+fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
+    let (dir, scene) = setup();
+    // Enough ELPs that a placement takes a while, so kills land in tracing, the store's commit
+    // and the probe file's write as well as in idle time.
+    std::fs::write(dir.path().join("room.lpnn.toml"), "[grid]\nspacing = 0.25\n[trace]\nrays = 32\n").unwrap();
+    for (round, delay_ms) in [30u64, 150, 300, 450, 600, 800, 1100, 1500].into_iter().enumerate() {
+        let daemon = Daemon::start(dir.path());
+        std::thread::sleep(Duration::from_millis(delay_ms / 2));
+        save_atomic(&scene, &room(0.25 * round as f32).to_glb());
+        std::thread::sleep(Duration::from_millis(delay_ms / 2));
+        drop(daemon);
+        let probe = lpnn::output::default_path(&scene);
+        if let Ok(bytes) = std::fs::read(&probe) {
+            serde_json::from_slice::<Value>(&bytes).unwrap_or_else(|e| panic!("round {round}: a torn probe file: {e}"));
+        }
+    }
+    // The store opens as it is, and what it holds gives the fresh result.
+    let mut daemon = Daemon::start(dir.path());
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    assert_eq!(watching["cache_rebuilt"], Value::Null, "the store survived every kill");
+    drop(daemon);
+    let cached = scene.with_file_name("cached.json.out");
+    let cache = dir.path().join(".lpnn/cache.redb");
+    let status = Command::new(LPNND)
+        .args(["place", scene.to_str().unwrap(), "-o", cached.to_str().unwrap(), "--cache", cache.to_str().unwrap()])
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert!(without_run(&std::fs::read(&cached).unwrap()) == fresh(&scene), "the store after the kills gives another result");
+}
