@@ -7,7 +7,9 @@
 //! Cell `c` covers world metres `[c, c + 1) × size` on each axis, `size = cache.cell_elps ×
 //! grid.spacing`, so ELP cell `c` (the ELPs with `id.div_euclid(cell_elps) == c`) lies inside
 //! spatial cell `c`. A triangle belongs to every cell its bounding box touches, widened by a
-//! margin larger than f32 rounding, and a cell's hash covers its triangles in scene order. A
+//! margin larger than f32 rounding, and a cell's hash covers its triangles (vertices, whether
+//! closed, material index) in scene order; what a material is (albedo, emission, sidedness)
+//! matters only where a ray hit it, so footprints list the materials hit instead. A
 //! ray's answer is a function of the triangles its reported segment touches, and the footprint
 //! marks every cell that segment's widened boxes touch: a superset. So if no footprint cell's
 //! hash changed, every answer is the same, ties included (two triangles tie only where both
@@ -150,7 +152,7 @@ fn is_traceable(v: &[Vec3; 3]) -> bool {
 
 /// The hash of every cell of `space` (indexed as the space indexes cells; [`EMPTY_CELL`] where no
 /// triangle is): each covers, in scene order, its triangles' vertices, whether they are closed,
-/// and their materials as transport reads them.
+/// and their material index.
 pub fn hash_cells(scene: &Scene, space: &CellSpace) -> Vec<[u8; 32]> {
     let mut pairs: Vec<(u32, u32)> = (0..scene.triangles.len() as u32)
         .into_par_iter()
@@ -189,30 +191,36 @@ pub fn hash_cells(scene: &Scene, space: &CellSpace) -> Vec<[u8; 32]> {
     hashes
 }
 
-/// What transport reads of triangle `i`: its vertices, whether it is closed, its material.
+/// What transport reads of triangle `i`: its vertices, whether it is closed, its material index.
 fn triangle_bytes(scene: &Scene, i: usize) -> Vec<u8> {
     let t = &scene.triangles[i];
-    let m = &scene.materials[t.material as usize];
-    let floats = t.v.iter().chain([&m.albedo, &m.emission]).flat_map(|v| v.to_array());
-    let mut bytes: Vec<u8> = floats.flat_map(f32::to_le_bytes).collect();
-    bytes.extend([u8::from(scene.closed[i]), u8::from(m.double_sided)]);
+    let mut bytes: Vec<u8> = t.v.iter().flat_map(|v| v.to_array()).flat_map(f32::to_le_bytes).collect();
+    bytes.push(u8::from(scene.closed[i]));
+    bytes.extend(t.material.to_le_bytes());
     bytes
 }
 
-/// A set of cells of one [`CellSpace`], as a bitset over its indices.
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct CellSet(pub Vec<u64>);
+/// What transport reads of a material: albedo, emission, sidedness.
+pub fn material_bytes(m: &crate::scene::Material) -> Vec<u8> {
+    let mut bytes: Vec<u8> = [m.albedo, m.emission].iter().flat_map(|v| v.to_array()).flat_map(f32::to_le_bytes).collect();
+    bytes.push(u8::from(m.double_sided));
+    bytes
+}
 
-impl CellSet {
-    pub fn new(space: &CellSpace) -> CellSet {
-        CellSet(vec![0; space.len().div_ceil(64)])
+/// A set of indices below a known bound (cells of a [`CellSpace`], materials), as a bitset.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct IndexSet(pub Vec<u64>);
+
+impl IndexSet {
+    pub fn with_len(n: usize) -> IndexSet {
+        IndexSet(vec![0; n.div_ceil(64)])
     }
 
     fn insert(&mut self, i: u32) {
         self.0[i as usize / 64] |= 1 << (i % 64);
     }
 
-    pub fn union_with(&mut self, other: &CellSet) {
+    pub fn union_with(&mut self, other: &IndexSet) {
         self.0.iter_mut().zip(&other.0).for_each(|(a, b)| *a |= b);
     }
 
@@ -226,8 +234,8 @@ impl CellSet {
     }
 
     /// The set holding `indices` (a bitset just long enough).
-    pub fn from_indices(indices: &[u32]) -> CellSet {
-        let mut set = CellSet(vec![0; indices.iter().max().map_or(0, |&m| m as usize / 64 + 1)]);
+    pub fn from_indices(indices: &[u32]) -> IndexSet {
+        let mut set = IndexSet(vec![0; indices.iter().max().map_or(0, |&m| m as usize / 64 + 1)]);
         indices.iter().for_each(|&i| set.insert(i));
         set
     }
@@ -238,9 +246,11 @@ impl CellSet {
 pub struct Footprint<'a> {
     space: &'a CellSpace,
     /// The cells the rays' segments touched.
-    pub rays: CellSet,
+    pub rays: IndexSet,
+    /// The materials of the triangles hit.
+    pub materials: IndexSet,
     /// The cells holding a point where punctual lights were evaluated.
-    pub lit: CellSet,
+    pub lit: IndexSet,
     /// Lights were evaluated at a point outside the space (cannot happen for surface points or
     /// ELPs, which the space covers; kept so the rule stays conservative if it ever does).
     pub lit_outside: bool,
@@ -249,13 +259,15 @@ pub struct Footprint<'a> {
 }
 
 impl<'a> Footprint<'a> {
-    pub fn new(space: &'a CellSpace) -> Footprint<'a> {
-        Footprint { space, rays: CellSet::new(space), lit: CellSet::new(space), lit_outside: false, escaped: false }
+    pub fn new(space: &'a CellSpace, n_materials: usize) -> Footprint<'a> {
+        let cells = || IndexSet::with_len(space.len());
+        Footprint { space, rays: cells(), materials: IndexSet::with_len(n_materials), lit: cells(), lit_outside: false, escaped: false }
     }
 
     /// Adds `other`'s dependencies to these.
     pub fn absorb(&mut self, other: &Footprint) {
         self.rays.union_with(&other.rays);
+        self.materials.union_with(&other.materials);
         self.lit.union_with(&other.lit);
         self.lit_outside |= other.lit_outside;
         self.escaped |= other.escaped;
@@ -300,6 +312,10 @@ impl Recorder for Footprint<'_> {
         }
     }
 
+    fn material(&mut self, index: u32) {
+        self.materials.insert(index);
+    }
+
     fn shading_point(&mut self, point: Vec3) {
         let p = point.as_dvec3();
         let (lo, hi) = self.space.unclamped_range(p, p);
@@ -340,16 +356,16 @@ mod tests {
     fn a_segment_marks_the_cells_it_crosses_and_stops_at_its_end() {
         let scene = scene_with_box([0.0; 3], [8.0, 1.0, 1.0]);
         let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0).unwrap();
-        let mut f = Footprint::new(&space);
+        let mut f = Footprint::new(&space, 1);
         f.segment(&Ray::new(Vec3::new(0.5, 0.5, 0.5), Vec3::X), 2.0);
         // The margin takes in the cells at -1, just outside the box's faces at 0.
         assert_eq!(space.lo, IVec3::splat(-1));
         let x = |i: &u32| *i as i32 % space.dims().x + space.lo.x;
         assert_eq!(f.rays.iter().map(|i| x(&i)).collect::<Vec<_>>(), [0, 1, 2]);
-        let mut escaping = Footprint::new(&space);
+        let mut escaping = Footprint::new(&space, 1);
         escaping.segment(&Ray::new(Vec3::new(-5.0, 0.5, 0.5), Vec3::X), f32::INFINITY);
         assert_eq!(escaping.rays.iter().map(|i| x(&i)).collect::<Vec<_>>(), (-1..=8).collect::<Vec<_>>(), "clipped to the space");
-        let mut outside = Footprint::new(&space);
+        let mut outside = Footprint::new(&space, 1);
         outside.segment(&Ray::new(Vec3::new(0.5, 5.0, 0.5), Vec3::X), f32::INFINITY);
         assert_eq!(outside.rays.len(), 0);
         outside.shading_point(Vec3::new(0.5, 0.5, 0.5));

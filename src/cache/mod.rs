@@ -13,7 +13,9 @@
 //! - the lattice range of the cell's ELPs (a changed volume re-traces a cut cell);
 //! - its **footprint**: the hash of every spatial cell its validity, primary, bounce and shadow
 //!   rays passed through, up to their hit (shadow rays up to the blocker: [`cells`]), with the
-//!   cell's index;
+//!   cell's index; a cell's hash covers its triangles' vertices, closedness and material index;
+//! - every **material** its rays hit (index, albedo, emission, sidedness): recolouring a material
+//!   re-traces only the cells that saw it;
 //! - every **light** in the plan that can reach one of the cells holding a point where the cell's
 //!   paths evaluated lights (within its range, or unbounded), with its index and all its
 //!   parameters: a light out of reach there adds nothing and counts no work, whatever it is, so
@@ -35,7 +37,7 @@ use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::Tracer;
 use crate::transport::{self, plan::EffectsPlan, Bake, Work};
-use cells::{CellSet, Footprint};
+use cells::{IndexSet, Footprint};
 use glam::{DVec3, IVec3};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -79,7 +81,7 @@ pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: 
         .par_iter()
         .map(|&(cell, lo, hi)| {
             let reusable = stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
-                (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.lit, r.lit_outside, r.escaped) == r.digest
+                (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.materials, &r.lit, r.lit_outside, r.escaped) == r.digest
             });
             if let Some(record) = reusable {
                 record.elps.iter().for_each(|_| elp_done());
@@ -141,7 +143,8 @@ struct Context<'a> {
 
 impl Context<'_> {
     /// The digest of a cell's dependencies as they are now (see the module doc).
-    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &CellSet, lit: &CellSet, lit_outside: bool, escaped: bool) -> [u8; 32] {
+    #[allow(clippy::too_many_arguments)]
+    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &IndexSet, materials: &IndexSet, lit: &IndexSet, lit_outside: bool, escaped: bool) -> [u8; 32] {
         let mut h = blake3::Hasher::new();
         h.update(&self.global);
         for c in lo.to_array().into_iter().chain(hi.to_array()) {
@@ -152,6 +155,12 @@ impl Context<'_> {
             let hash = self.cell_hashes.get(cell as usize).unwrap_or(&cells::EMPTY_CELL);
             h.update(&cell.to_le_bytes());
             h.update(hash);
+        }
+        h.update(b"materials");
+        for m in materials.iter() {
+            h.update(&m.to_le_bytes());
+            // A material index past the end cannot match: the triangles that used it changed.
+            h.update(&self.scene.materials.get(m as usize).map_or_else(|| b"gone".to_vec(), cells::material_bytes));
         }
         h.update(b"lights");
         let lit_boxes: Vec<(DVec3, DVec3)> = lit.iter().map(|c| self.space.cell_box(self.space.coords(c))).collect();
@@ -176,8 +185,8 @@ impl Context<'_> {
     /// Traces the ELPs of `lo..=hi` and records what they depended on.
     fn trace(&self, tracer: &Tracer, grid: &Grid, lo: IVec3, hi: IVec3, elp_done: &(dyn Fn() + Sync)) -> Record {
         let points = store::elps_of(lo, hi, grid);
-        let traced = transport::bake_recorded(self.scene, tracer, &points, self.config, self.plan, || Footprint::new(self.space), elp_done);
-        let mut footprint = Footprint::new(self.space);
+        let traced = transport::bake_recorded(self.scene, tracer, &points, self.config, self.plan, || Footprint::new(self.space, self.scene.materials.len()), elp_done);
+        let mut footprint = Footprint::new(self.space, self.scene.materials.len());
         let mut work = Work::default();
         let mut elps = Vec::with_capacity(traced.len());
         for (light, elp_work, elp_footprint) in traced {
@@ -186,8 +195,8 @@ impl Context<'_> {
             footprint.absorb(&elp_footprint);
         }
         let f = footprint;
-        let digest = self.digest(lo, hi, &f.rays, &f.lit, f.lit_outside, f.escaped);
-        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint: f.rays, lit: f.lit, elps }
+        let digest = self.digest(lo, hi, &f.rays, &f.materials, &f.lit, f.lit_outside, f.escaped);
+        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint: f.rays, materials: f.materials, lit: f.lit, elps }
     }
 }
 

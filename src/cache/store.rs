@@ -15,6 +15,7 @@
 //! work          6 × u64  validity, primary, bounce rays, spot-cone tests, emission, sky terms
 //! shadow rays   u16 n, then n × (u16 light index, u64 rays)   (lights with any)
 //! footprint     cell set: the cells the rays passed through
+//! materials     u32 n, then n × u64: the bitset of the materials hit
 //! lit cells     cell set: the cells where lights were evaluated
 //! per ELP       u8 valid; if valid: f32 occlusion, 27 × f32 SH (coefficient-major)
 //! ```
@@ -28,7 +29,7 @@
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
 //! committed state. One process at a time: redb locks the file, and a second opener is told.
 
-use super::cells::CellSet;
+use super::cells::IndexSet;
 use crate::grid::Elp;
 use crate::sh::Sh9Rgb;
 use crate::transport::{ElpLight, Work};
@@ -192,8 +193,9 @@ pub struct Record {
     pub lit_outside: bool,
     /// The cell's work, `channels` left at 0 (it is the plan's).
     pub work: Work,
-    pub footprint: CellSet,
-    pub lit: CellSet,
+    pub footprint: IndexSet,
+    pub materials: IndexSet,
+    pub lit: IndexSet,
     /// In canonical order over `elps_lo..=elps_hi`.
     pub elps: Vec<ElpLight>,
 }
@@ -217,6 +219,8 @@ impl Record {
             out.extend(n.to_le_bytes());
         }
         encode_set(&self.footprint, &mut out);
+        out.extend((self.materials.0.len() as u32).to_le_bytes());
+        self.materials.0.iter().for_each(|w| out.extend(w.to_le_bytes()));
         encode_set(&self.lit, &mut out);
         for elp in &self.elps {
             out.push(u8::from(elp.valid));
@@ -245,7 +249,13 @@ impl Record {
             }
             work.shadow_rays[i] = n;
         }
-        let (footprint, lit) = (r.cell_set()?, r.cell_set()?);
+        let footprint = r.cell_set()?;
+        let n_words = r.u32()? as usize;
+        if n_words.checked_mul(8)? > r.0.len() {
+            return None;
+        }
+        let materials = IndexSet((0..n_words).map(|_| r.u64()).collect::<Option<Vec<u64>>>()?);
+        let lit = r.cell_set()?;
         let dims = elps_hi - elps_lo + IVec3::ONE;
         if dims.cmplt(IVec3::ONE).any() || dims.cmpgt(IVec3::splat(64)).any() {
             return None;
@@ -265,7 +275,7 @@ impl Record {
                 false => invalid_elp(),
             });
         }
-        r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, lit_outside, work, footprint, lit, elps })
+        r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, lit_outside, work, footprint, materials, lit, elps })
     }
 }
 
@@ -284,7 +294,7 @@ pub fn elps_of(lo: IVec3, hi: IVec3, grid: &crate::grid::Grid) -> Vec<Elp> {
     lattice_ids(lo, hi).filter_map(|id| grid.index(id)).map(|i| grid.elps[i]).collect()
 }
 
-fn encode_set(set: &CellSet, out: &mut Vec<u8>) {
+fn encode_set(set: &IndexSet, out: &mut Vec<u8>) {
     let n = set.len();
     if 4 * n < 8 * set.0.len() {
         out.push(1);
@@ -327,15 +337,15 @@ impl Reader<'_> {
         Some(IVec3::new(self.i32()?, self.i32()?, self.i32()?))
     }
     /// A cell set; `None` when the bytes run out (never allocating more than they hold).
-    fn cell_set(&mut self) -> Option<CellSet> {
+    fn cell_set(&mut self) -> Option<IndexSet> {
         let (tag, n) = (self.u8()?, self.u32()? as usize);
         let width = if tag == 0 { 8 } else { 4 };
         if tag > 1 || n.checked_mul(width)? > self.0.len() {
             return None;
         }
         match tag {
-            0 => (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(CellSet),
-            _ => (0..n).map(|_| self.u32()).collect::<Option<Vec<u32>>>().map(|indices| CellSet::from_indices(&indices)),
+            0 => (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(IndexSet),
+            _ => (0..n).map(|_| self.u32()).collect::<Option<Vec<u32>>>().map(|indices| IndexSet::from_indices(&indices)),
         }
     }
 }
@@ -354,8 +364,9 @@ mod tests {
             escaped: true,
             lit_outside: false,
             work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 3, shadow_rays: vec![0, 5, 0, 9], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
-            footprint: CellSet::from_indices(&[0, 3, 17]),
-            lit: CellSet(vec![u64::MAX, 5]),
+            footprint: IndexSet::from_indices(&[0, 3, 17]),
+            materials: IndexSet::from_indices(&[2]),
+            lit: IndexSet(vec![u64::MAX, 5]),
             elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25 }, invalid_elp()],
         }
     }

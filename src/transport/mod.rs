@@ -137,13 +137,15 @@ pub fn bake_recorded<R: Recorder + Send>(
 }
 
 /// Told, while an ELP is traced, everything its result depends on (the cache's footprints).
-/// Every query's answer is a function of the triangles on the part of the ray it reports and of
-/// the lights evaluated at the points it reports, nothing else.
+/// Every query's answer is a function of the triangles on the part of the ray it reports, the
+/// materials it reports and the lights evaluated at the points it reports, nothing else.
 pub trait Recorder {
     /// Whether anything is recorded; `false` lets shadow rays use the cheaper occlusion query.
     const RECORDS: bool;
     /// A query along `ray` was answered by the triangles on its first `t_end` (up to `INFINITY`).
     fn segment(&mut self, ray: &Ray, t_end: f32);
+    /// Material `index` (a hit triangle's) was read.
+    fn material(&mut self, index: u32);
     /// Punctual lights were evaluated at `point`.
     fn shading_point(&mut self, point: Vec3);
     /// A path left the level, so the sky's radiance (if on) is part of the result.
@@ -154,6 +156,7 @@ pub trait Recorder {
 impl Recorder for () {
     const RECORDS: bool = false;
     fn segment(&mut self, _: &Ray, _: f32) {}
+    fn material(&mut self, _: u32) {}
     fn shading_point(&mut self, _: Vec3) {}
     fn escaped(&mut self) {}
 }
@@ -279,6 +282,7 @@ impl<'a> Transport<'a> {
             }
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
+            recorder.material(triangle.material);
             // The back of a single-sided surface is the inside of a solid: opaque and black.
             if !hit.front && !material.double_sided {
                 break;

@@ -35,6 +35,7 @@ pub fn is_free_space_recorded<R: Recorder>(scene: &Scene, tracer: &Tracer, posit
         recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
         let back = hit.is_some_and(|hit| {
             let i = hit.triangle as usize;
+            recorder.material(scene.triangles[i].material);
             let material = &scene.materials[scene.triangles[i].material as usize];
             !hit.front && (!material.double_sided || scene.closed[i])
         });

@@ -1,0 +1,288 @@
+//! The daemon's targets on zdm2 (`../shared/scenes/godot_zdm2`) with a sun, a sky and three point
+//! lights at 1 m spacing: the fraction of cells re-traced and the time after moving one small
+//! object, recolouring a material, moving a point light; a warm restart against a full bake; a
+//! burst of 200 saves in 2 s through the real daemon; cache bytes per ELP and peak RSS at about
+//! 10k and 100k ELPs. Prints numbers; asserts nothing but the burst's final output.
+//!
+//! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
+//! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"
+//! counts the cells holding an ELP whose traced result changed between fresh bakes before and
+//! after the edit: what any exact rule must re-trace.
+
+use lpnn::cache::{CacheStats, Store};
+use lpnn::config::{self, Config};
+use lpnn::pipeline::{place_cached, Silent};
+use lpnn::scene::export::{mode, GltfBuilder, MaterialDesc};
+use lpnn::select::Method;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// zdm2's triangles in world space, split into upward-facing ground and the rest.
+struct Level {
+    ground: Vec<[f32; 3]>,
+    walls: Vec<[f32; 3]>,
+}
+
+/// The edits the bench makes, applied to a written scene and side-car.
+#[derive(Clone)]
+struct Rig {
+    volume: ([f64; 3], [f64; 3]),
+    crate_x: f32,
+    crate_colour: [f32; 3],
+    ground_colour: [f32; 3],
+    /// Three point lights, world metres.
+    lamps: [[f64; 3]; 3],
+}
+
+impl Rig {
+    fn write(&self, level: &Level, dir: &Path) -> PathBuf {
+        let mut b = GltfBuilder::new();
+        let ground = b.material(&MaterialDesc::diffuse("ground", self.ground_colour));
+        let walls = b.material(&MaterialDesc::diffuse("walls", [0.7, 0.7, 0.7]));
+        let crate_material = b.material(&MaterialDesc::diffuse("crate", self.crate_colour));
+        for (name, positions, material) in [("ground", &level.ground, ground), ("walls", &level.walls, walls)] {
+            let mesh = b.mesh(name, positions, None, mode::TRIANGLES, Some(material));
+            b.node(name, lpnn::scene::export::Transform::Identity, Some(mesh), None, &[]);
+        }
+        b.add_box("crate", [self.crate_x, 1.0, 2.0], [self.crate_x + 0.5, 1.5, 2.5], Some(crate_material));
+        let scene = dir.join("zdm2_rig.glb");
+        let temp = dir.join(".zdm2_rig.glb.saving");
+        std::fs::write(&temp, b.to_glb()).unwrap();
+        std::fs::rename(&temp, &scene).unwrap();
+        let (min, max) = self.volume;
+        let sidecar = format!(
+            "[volume]\nmin = {min:?}\nmax = {max:?}\n[trace]\nrays = 256\nbounces = 2\n\
+             [sky]\ncolor = [0.5, 0.6, 0.9]\nintensity = 1.0\n\
+             [[lights]]\ntype = \"directional\"\nname = \"sun\"\ndirection = [-0.4, -1.0, -0.3]\nintensity = 10.0\n\
+             [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n\
+             [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n\
+             [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n",
+            self.lamps[0], self.lamps[1], self.lamps[2]
+        );
+        std::fs::write(dir.join("zdm2_rig.lpnn.toml"), sidecar).unwrap();
+        scene
+    }
+}
+
+fn settings(scene: &Path) -> Config {
+    config::for_scene(scene, None, None).unwrap().0
+}
+
+/// One pipeline run: seconds and what the cache did.
+fn place(scene: &Path, store: Option<&Store>) -> (f64, Option<CacheStats>, lpnn::output::ProbeFile) {
+    let t = Instant::now();
+    let placement = place_cached(scene, &settings(scene), Method::All, &Silent, store).unwrap();
+    (t.elapsed().as_secs_f64(), placement.cache, placement.file)
+}
+
+/// Every ELP's traced result, by lattice id (a fresh bake).
+fn bake(scene: &Path) -> std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight> {
+    let placement = place_cached(scene, &settings(scene), Method::All, &Silent, None).unwrap();
+    placement.grid.elps.iter().map(|e| e.id).zip(placement.bake.elps).collect()
+}
+
+/// The share of 4³-ELP cells holding an ELP whose result differs between two bakes: what any
+/// exact rule must re-trace.
+fn changed_cells(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> f64 {
+    let cell = |id: &glam::IVec3| id.div_euclid(glam::IVec3::splat(4)).to_array();
+    let all: std::collections::HashSet<[i32; 3]> = after.keys().map(cell).collect();
+    let changed: std::collections::HashSet<[i32; 3]> = after.iter().filter(|(id, light)| before.get(id) != Some(light)).map(|(id, _)| cell(id)).collect();
+    100.0 * changed.len() as f64 / all.len() as f64
+}
+
+/// Stage timings of a probe file, for seeing where a run's time went.
+fn stages(file: &lpnn::output::ProbeFile) -> String {
+    file.run.timings_ms.iter().map(|(k, v)| format!("{k} {v:.0}")).collect::<Vec<_>>().join(", ")
+}
+
+fn peak_rss_mb() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let kb = status.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok());
+    kb.map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<f64>) {
+    let s = stats.as_ref().expect("the cache was used");
+    let truly = truly_changed.map(|t| format!(" (results differ in {t:.1} %)")).unwrap_or_default();
+    println!(
+        "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
+        s.cells_retraced,
+        s.cells,
+        100.0 * s.cells_retraced as f64 / s.cells as f64,
+        seconds,
+        100.0 * seconds / full,
+        stages(file)
+    );
+}
+
+fn without_run(text: &str) -> &str {
+    &text[..text.rfind(",\n  \"run\":").expect("a run section")]
+}
+
+fn main() {
+    let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
+    if !zdm2.is_file() {
+        println!("SKIP daemon bench: {} is absent", zdm2.display());
+        return;
+    }
+    let scene = lpnn::scene::gltf::load(&zdm2, 1.0).unwrap();
+    let mut level = Level { ground: Vec::new(), walls: Vec::new() };
+    for t in &scene.triangles {
+        let up = t.normal_raw().normalize_or_zero().y > 0.7;
+        let out = if up { &mut level.ground } else { &mut level.walls };
+        out.extend(t.v.map(|p| scene.frame.to_world(p).as_vec3().to_array()));
+    }
+    println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", scene.triangles.len(), rayon::current_num_threads());
+
+    let work = tempfile::tempdir().unwrap();
+    let mut base = Rig {
+        volume: ([-10.0, -2.0, -10.0], [15.0, 12.0, 15.0]),
+        crate_x: 2.0,
+        crate_colour: [0.8, 0.2, 0.1],
+        ground_colour: [0.5, 0.5, 0.5],
+        lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
+    };
+    let scene = base.write(&level, work.path());
+    let store_path = work.path().join(".lpnn/cache.redb");
+
+    println!("~10k ELPs:");
+    // Lights go where the first bake found free space (valid ELPs; 1 m spacing, origin 0).
+    let valid: std::collections::HashSet<glam::IVec3> = bake(&scene).into_iter().filter(|(_, l)| l.valid).map(|(id, _)| id).collect();
+    let free = |want: [f64; 3], not: Option<[f64; 3]>| {
+        let candidates = valid.iter().map(|id| id.as_dvec3()).filter(|p| Some(p.to_array()) != not);
+        let distance = |p: &glam::DVec3| (p.distance(glam::DVec3::from(want)) * 1e3) as i64;
+        candidates.min_by_key(|p| (distance(p), p.x as i64, p.y as i64, p.z as i64)).expect("free space").to_array()
+    };
+    base.lamps = base.lamps.map(|p| free(p, None));
+    let moved_lamp = free([base.lamps[0][0] + 1.0, base.lamps[0][1], base.lamps[0][2]], Some(base.lamps[0]));
+    base.write(&level, work.path());
+    let (full, _, file) = place(&scene, None);
+    println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
+    let store = Store::open(&store_path).unwrap();
+    let cold = place(&scene, Some(&store));
+    let bytes = cold.1.as_ref().unwrap().store_bytes;
+    println!("  cold cache (records footprints) {:>5.2} s = {:.2}× the plain bake; store {:.0} B per ELP", cold.0, cold.0 / full, bytes as f64 / file.elps.total as f64);
+    drop(store);
+    let store = Store::open(&store_path).unwrap();
+    report_edit("warm restart, no change", full, &place(&scene, Some(&store)), None);
+    let mut before = bake(&scene);
+    let mut edit = |what: &str, rig: &Rig| {
+        rig.write(&level, work.path());
+        let result = place(&scene, Some(&store));
+        let after = bake(&scene);
+        report_edit(what, full, &result, Some(changed_cells(&before, &after)));
+        before = after;
+    };
+    let moved = Rig { crate_x: 3.0, ..base.clone() };
+    edit("move the crate by 1 m", &moved);
+    let recoloured = Rig { crate_colour: [0.1, 0.3, 0.8], ..moved.clone() };
+    edit("recolour the crate", &recoloured);
+    let ground = Rig { ground_colour: [0.45, 0.4, 0.35], ..recoloured.clone() };
+    edit("recolour the ground", &ground);
+    let lamp = Rig { lamps: [moved_lamp, ground.lamps[1], ground.lamps[2]], ..ground.clone() };
+    edit("move a point light by ~1 m", &lamp);
+    println!("  peak RSS {:.0} MB", peak_rss_mb());
+    drop(store);
+
+    daemon_burst(&level, work.path(), &lamp, full);
+
+    println!("~100k ELPs:");
+    let big = Rig { volume: ([-30.0, -10.0, -28.0], [40.0, 14.0, 30.0]), ..base };
+    let big_dir = tempfile::tempdir().unwrap();
+    let scene = big.write(&level, big_dir.path());
+    let store = Store::open(&big_dir.path().join(".lpnn/cache.redb")).unwrap();
+    let (seconds, stats, file) = place(&scene, Some(&store));
+    let stats = stats.unwrap();
+    println!(
+        "  cold cache {seconds:.1} s, {} ELPs ({} valid): store {:.0} B per ELP; peak RSS {:.0} MB",
+        file.elps.total,
+        file.elps.valid,
+        stats.store_bytes as f64 / file.elps.total as f64,
+        peak_rss_mb()
+    );
+}
+
+/// The real daemon on the warm folder: one save's latency, then 200 saves in 2 s.
+fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lpnnd"))
+        .args(["--watch", dir.to_str().unwrap(), "--events", "json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, events) = std::sync::mpsc::channel::<serde_json::Value>();
+    let stdout = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(serde_json::from_str(&line).unwrap());
+        }
+    });
+    let placed = |timeout: Duration| loop {
+        match events.recv_timeout(timeout) {
+            Ok(e) if e["event"] == "placed" => return Some(e),
+            Ok(e) if e["event"] == "error" => panic!("daemon error: {e}"),
+            Ok(_) => {}
+            Err(_) => return None,
+        }
+    };
+    // The folder has no probe file yet: the daemon places it from the warm cache.
+    placed(Duration::from_secs(600)).expect("the first placement");
+    let t = Instant::now();
+    Rig { crate_x: 4.0, ..rig.clone() }.write(level, dir);
+    let event = placed(Duration::from_secs(600)).expect("a placement after the save");
+    println!(
+        "  daemon: save → probe file {:.2} s (debounce 150 ms included) = {:.1} % of a full bake; re-traced {} of {} cells",
+        t.elapsed().as_secs_f64(),
+        100.0 * t.elapsed().as_secs_f64() / full,
+        event["cells_retraced"],
+        event["cells"]
+    );
+    let start = Instant::now();
+    for i in 0..200 {
+        Rig { crate_x: 2.0 + 0.01 * i as f32, ..rig.clone() }.write(level, dir);
+        std::thread::sleep((start + Duration::from_millis(10 * (i + 1))).saturating_duration_since(Instant::now()));
+    }
+    let burst = start.elapsed().as_secs_f64();
+    // Rebuilds until the probe file is of the last save (a rebuild may take longer than the burst).
+    let scene = dir.join("zdm2_rig.glb");
+    let last_save = blake3::hash(&std::fs::read(&scene).unwrap()).to_hex().to_string();
+    let of_last_save = || {
+        let file: serde_json::Value = serde_json::from_slice(&std::fs::read(lpnn::output::default_path(&scene)).unwrap()).unwrap();
+        file["scene"]["blake3"] == last_save.as_str()
+    };
+    let mut rebuilds = 0;
+    while !of_last_save() {
+        placed(Duration::from_secs(600)).expect("a rebuild after the burst");
+        rebuilds += 1;
+    }
+    // Anything still queued would show within a debounce and a rebuild's start.
+    while placed(Duration::from_secs(3)).is_some() {
+        rebuilds += 1;
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let daemon_file = std::fs::read_to_string(lpnn::output::default_path(&scene)).unwrap();
+    let (_, _, fresh) = place(&scene, None);
+    let fresh = String::from_utf8(fresh.to_json()).unwrap();
+    let same = without_run(&daemon_file) == without_run(&fresh);
+    println!("  burst: 200 saves in {burst:.2} s → {rebuilds} rebuild(s); final probe file equals a fresh placement of the last save: {same}");
+    assert!(same, "the daemon's final output differs from a fresh placement of the final file");
+
+    // A restart with every probe file up to date places nothing.
+    let t = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lpnnd")).args(["--watch", dir.to_str().unwrap(), "--events", "json"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let first: serde_json::Value = serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap();
+    let up = t.elapsed().as_secs_f64();
+    let _ = child.kill();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let _ = child.wait();
+    println!(
+        "  daemon restart, probe files up to date: {} in {up:.2} s = {:.1} % of a full bake, {} scene(s) queued",
+        first["event"],
+        100.0 * up / full,
+        rest.iter().filter(|l| l.contains("\"queued\"")).count()
+    );
+}
