@@ -243,7 +243,10 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
     // and the probe file's write as well as in idle time.
     std::fs::write(dir.path().join("room.lpnn.toml"), "[grid]\nspacing = 0.25\n[trace]\nrays = 32\n").unwrap();
     for (round, delay_ms) in [30u64, 150, 300, 450, 600, 800, 1100, 1500].into_iter().enumerate() {
-        let daemon = Daemon::start(dir.path());
+        let mut daemon = Daemon::start(dir.path());
+        // The store exists once the daemon says it is watching; from then on no kill may spoil it.
+        let watching = daemon.wait("watching", |e| e["event"] == "watching");
+        assert_eq!(watching["cache_rebuilt"], Value::Null, "round {round}: the store did not survive the last kill");
         std::thread::sleep(Duration::from_millis(delay_ms / 2));
         save_atomic(&scene, &room(0.25 * round as f32).to_glb());
         std::thread::sleep(Duration::from_millis(delay_ms / 2));
@@ -253,11 +256,7 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
             serde_json::from_slice::<Value>(&bytes).unwrap_or_else(|e| panic!("round {round}: a torn probe file: {e}"));
         }
     }
-    // The store opens as it is, and what it holds gives the fresh result.
-    let mut daemon = Daemon::start(dir.path());
-    let watching = daemon.wait("watching", |e| e["event"] == "watching");
-    assert_eq!(watching["cache_rebuilt"], Value::Null, "the store survived every kill");
-    drop(daemon);
+    // What the store holds after the last kill gives the fresh result.
     let cached = scene.with_file_name("cached.json.out");
     let cache = dir.path().join(".lpnn/cache.redb");
     let status = Command::new(LPNND)
