@@ -256,7 +256,10 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
             serde_json::from_slice::<Value>(&bytes).unwrap_or_else(|e| panic!("round {round}: a torn probe file: {e}"));
         }
     }
-    // What the store holds after the last kill gives the fresh result.
+    // The store after the last kill opens as it is, and what it holds gives the fresh result.
+    let store = lpnn::cache::Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    assert_eq!(store.rebuilt, None);
+    drop(store);
     let cached = scene.with_file_name("cached.json.out");
     let cache = dir.path().join(".lpnn/cache.redb");
     let status = Command::new(LPNND)
