@@ -270,3 +270,18 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
     assert!(status.success());
     assert!(without_run(&std::fs::read(&cached).unwrap()) == fresh(&scene), "the store after the kills gives another result");
 }
+
+#[test]
+fn a_long_bake_does_not_hold_up_a_small_scene() {
+    let (dir, big) = setup();
+    // A fine lattice makes this scene's placement long; the small one is saved while it runs.
+    std::fs::write(dir.path().join("room.lpnn.toml"), "[grid]\nspacing = 0.1\n[trace]\nrays = 32\n").unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.wait("started room.glb", |e| e["event"] == "started");
+    let small = dir.path().join("small.glb");
+    save_atomic(&small, &room(1.0).to_glb());
+    let placed = daemon.wait("placed", |e| e["event"] == "placed");
+    assert!(placed["scene"].as_str().unwrap().ends_with("small.glb"), "the small scene waited for the long one: {placed}");
+    daemon.placed(&big);
+    assert_matches_fresh(&small);
+}

@@ -39,7 +39,9 @@ pub fn run(dir: PathBuf, args: WatchArgs) -> Result<()> {
     if args.jobs == 0 {
         bail!("--jobs must be at least 1");
     }
-    let method = args.method.method()?;
+    // Checked once here so a bad flag stops the daemon at once; resolved per scene below.
+    args.method.method()?;
+    let method_args = args.method;
     let (stop_tx, stop_rx) = crossbeam_channel::bounded(1);
     ctrlc::set_handler(move || {
         let _ = stop_tx.try_send(());
@@ -48,7 +50,7 @@ pub fn run(dir: PathBuf, args: WatchArgs) -> Result<()> {
         cache: args.cache.unwrap_or_else(|| dir.join(".lpnn").join("cache.redb")),
         dir,
         extra_config: args.config,
-        method: Box::new(move |_config| Ok(method)),
+        method: Box::new(move |_config| method_args.method().map_err(|e| format!("{e:#}"))),
         debounce: Duration::from_millis(args.debounce_ms),
         workers: args.jobs,
         events: Events { json: args.events.is_some() },
