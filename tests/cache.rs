@@ -117,7 +117,7 @@ impl World {
                 let range = if f(0.0, 1.0) < 0.7 { Some(f(1.0, 4.0)) } else { None };
                 self.lights.push(Lamp { position: [f(0.5, 7.5), f(0.5, 2.8), f(0.5, 7.5)], colour: [1.0, f(0.5, 1.0), 0.7], intensity: f(5.0, 30.0), range });
             }
-            5 | 6 | 7 if !self.lights.is_empty() => {
+            5..=7 if !self.lights.is_empty() => {
                 let i = (f(0.0, self.lights.len() as f32) as usize).min(self.lights.len() - 1);
                 match kind {
                     5 => self.lights[i].position[0] = f(0.5, 7.5),

@@ -113,7 +113,7 @@ impl Drop for Daemon {
 fn without_run(bytes: &[u8]) -> Vec<u8> {
     let text = std::str::from_utf8(bytes).expect("probe files are UTF-8");
     let cut = text.rfind(",\n  \"run\":").expect("a run section");
-    text[..cut].as_bytes().to_vec()
+    text.as_bytes()[..cut].to_vec()
 }
 
 /// What a one-shot `lpnnd place` of `scene` (no cache) writes, without `run`.

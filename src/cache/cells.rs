@@ -297,7 +297,7 @@ impl Recorder for Footprint<'_> {
             t0 = t0.max(ta.min(tb));
             t1 = t1.min(ta.max(tb));
         }
-        if !(t0 <= t1) {
+        if t0 > t1 {
             return;
         }
         // Pieces shorter than a cell less its margins touch at most two cells per axis.

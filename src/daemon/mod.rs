@@ -40,6 +40,9 @@ pub const MAX_ATTEMPTS: u32 = 3;
 /// How long a stop waits for running jobs before abandoning them (the store stays consistent).
 pub const STOP_GRACE: Duration = Duration::from_secs(5);
 
+/// Which method places a scene with the given settings (an error says why none can).
+pub type MethodFor = Box<dyn Fn(&Config) -> Result<Method, String> + Send + Sync>;
+
 /// What the daemon needs to know.
 pub struct Options {
     pub dir: PathBuf,
@@ -48,7 +51,7 @@ pub struct Options {
     /// An extra settings file, merged after each scene's side-cars (`--config`).
     pub extra_config: Option<PathBuf>,
     /// The placement method for a scene with the given settings.
-    pub method: Box<dyn Fn(&Config) -> Result<Method, String> + Send + Sync>,
+    pub method: MethodFor,
     /// Quiet time after a change before a scene is placed.
     pub debounce: Duration,
     /// Scenes placed at the same time.
