@@ -53,7 +53,7 @@ func _reload() -> void:
 		if child is LightmapProbe:
 			remove_child(child)
 			child.queue_free()
-	var owner_node := get_tree().edited_scene_root if get_tree() else null
+	var owner_node: Node = get_tree().edited_scene_root if get_tree() else null
 	for probe in data["probes"]:
 		var p: Array = probe["position"]
 		var node := LightmapProbe.new()

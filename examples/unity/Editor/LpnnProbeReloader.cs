@@ -14,8 +14,9 @@
 //   L2 basis, order 1, y, z, x, xy, yz, 3z²−1, xz, x²−y², no Condon–Shortley phase. Unity's
 //   SphericalHarmonicsL2 has its own scaling, so rather than hard-coding constants this script
 //   fits Unity's coefficients to lpnn's irradiance/π (diffuse radiance) in 26 directions through
-//   SphericalHarmonicsL2.Evaluate: whatever Unity's convention, the result lights surfaces as
-//   lpnn's SH does.
+//   SphericalHarmonicsL2.Evaluate (Unity 2019.4+), which evaluates the coefficients as Unity's
+//   probe lighting does: whatever Unity's internal scaling, the result lights a diffuse surface
+//   as lpnn's SH does.
 
 using System;
 using System.Collections.Generic;
