@@ -187,6 +187,7 @@ fn main() {
     drop(store);
 
     daemon_burst(&level, work.path(), &lamp, full);
+    indoor();
 
     println!("~100k ELPs:");
     let big = Rig { volume: ([-30.0, -10.0, -28.0], [40.0, 14.0, 30.0]), ..base };
@@ -285,4 +286,50 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
         100.0 * up / full,
         rest.iter().filter(|l| l.contains("\"queued\"")).count()
     );
+}
+
+/// The same edits on a generated indoor level (rooms, doorways, closed rooms, its own lights),
+/// for comparison with the open town: there walls bound what an edit can reach.
+fn indoor() {
+    let (index, level) = (0..64).map(|i| (i, lpnn::gen::level(11, i))).find(|(_, l)| l.rooms >= 6 && l.lights >= 3).expect("a level with rooms and lights");
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("indoor.glb");
+    std::fs::write(&scene, &level.glb).unwrap();
+    std::fs::write(dir.path().join("indoor.lpnn.toml"), format!("{}\n[trace]\nrays = 256\nbounces = 2\n", level.sidecar)).unwrap();
+    let (full, _, file) = place(&scene, None);
+    println!("generated indoor level (seed 11, level {index}: {} rooms, {} lights), 0.5 m spacing, {} ELPs:", level.rooms, level.lights, file.elps.total);
+    println!("  full bake, no cache            {full:>6.2} s [ms: {}]", stages(&file));
+    let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    place(&scene, Some(&store));
+    let (json, bin) = split_glb(&level.glb);
+    let mut before = bake(&scene);
+    let mut edit = |what: &str, change: &dyn Fn(&mut serde_json::Value)| {
+        let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        change(&mut doc);
+        std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
+        let result = place(&scene, Some(&store));
+        let after = bake(&scene);
+        report_edit(what, full, &result, Some(changed_cells(&before, &after)));
+        before = after;
+    };
+    edit("move the last box 0.3 m", &|doc| {
+        let node = doc["nodes"].as_array_mut().unwrap().iter_mut().rfind(|n| n["name"].as_str().is_some_and(|n| n.starts_with("box"))).unwrap();
+        node["translation"] = serde_json::json!([0.3, 0.0, 0.0]);
+    });
+    edit("recolour a material", &|doc| doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = serde_json::json!([0.3, 0.6, 0.4, 1.0]));
+    edit("move a light 0.5 m", &|doc| {
+        let node = doc["nodes"].as_array_mut().unwrap().iter_mut().find(|n| n["extensions"]["KHR_lights_punctual"].is_object()).unwrap();
+        let t = node["translation"].as_array().unwrap().iter().map(|c| c.as_f64().unwrap()).collect::<Vec<_>>();
+        node["translation"] = serde_json::json!([t[0] + 0.5, t[1], t[2]]);
+    });
+}
+
+/// A GLB's JSON chunk and binary chunk.
+fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
+    let u32_at = |i: usize| u32::from_le_bytes(glb[i..i + 4].try_into().unwrap()) as usize;
+    let json_len = u32_at(12);
+    let json = glb[20..20 + json_len].to_vec();
+    let bin_at = 20 + json_len;
+    let bin = if glb.len() > bin_at { glb[bin_at + 8..bin_at + 8 + u32_at(bin_at)].to_vec() } else { Vec::new() };
+    (json, bin)
 }
