@@ -234,6 +234,16 @@ fn a_restart_skips_up_to_date_scenes_and_re_traces_nothing() {
     let again = daemon.placed(&scene);
     assert_eq!(again["cells_retraced"], 0, "{again}");
     assert_matches_fresh(&scene);
+    assert!(daemon.interrupt().success());
+
+    // Settings changed while no daemon ran: the probe file is stale, and every cell re-traced.
+    std::fs::write(dir.path().join("room.lpnn.toml"), "[trace]\nrays = 12\n").unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    let queued = daemon.wait("queued", |e| e["event"] == "queued");
+    assert_eq!(queued["reason"], "stale probe file");
+    let changed = daemon.placed(&scene);
+    assert_eq!(changed["cells_retraced"], changed["cells"], "{changed}");
+    assert_matches_fresh(&scene);
 }
 
 #[test]
