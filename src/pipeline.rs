@@ -26,6 +26,9 @@ pub enum PlaceError {
     NoVolume { scene: String },
     #[error("{scene}: {source}")]
     Select { scene: String, source: SelectError },
+    /// [`Progress::cancelled`] said so; what was traced by then is in the cache.
+    #[error("{scene}: cancelled")]
+    Cancelled { scene: String },
 }
 
 /// Everything a placement computed, for callers that want more than the file.
@@ -49,6 +52,11 @@ pub trait Progress: Sync {
     fn start(&self, stage: &'static str, total: u64);
     fn advance(&self, done: u64);
     fn finish(&self);
+    /// Whether the result is no longer wanted (a newer save, a stop): a cached bake then stops
+    /// between cells, keeping what it traced.
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// Reports nothing.
@@ -98,7 +106,8 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
     progress.start("trace", grid.elps.len() as u64);
     let elp_done = || progress.advance(1);
     let (bake, cache_stats) = match cache {
-        Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done),
+        Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done, &|| progress.cancelled())
+            .ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?,
         None => (transport::bake(&scene, &tracer, &grid, config, &plan, &elp_done), None),
     };
     progress.finish();

@@ -282,7 +282,7 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
 }
 
 #[test]
-fn a_long_bake_does_not_hold_up_a_small_scene() {
+fn a_long_bake_does_not_hold_up_a_small_scene_and_a_newer_save_cancels_it() {
     let (dir, big) = setup();
     // A fine lattice makes this scene's placement long; the small one is saved while it runs.
     std::fs::write(dir.path().join("room.lpnn.toml"), "[grid]\nspacing = 0.1\n[trace]\nrays = 32\n").unwrap();
@@ -292,6 +292,17 @@ fn a_long_bake_does_not_hold_up_a_small_scene() {
     save_atomic(&small, &room(1.0).to_glb());
     let placed = daemon.wait("placed", |e| e["event"] == "placed");
     assert!(placed["scene"].as_str().unwrap().ends_with("small.glb"), "the small scene waited for the long one: {placed}");
-    daemon.placed(&big);
     assert_matches_fresh(&small);
+
+    daemon.placed(&big);
+
+    // Saving the long one again just after a run of it started gives that run up; the next one
+    // sees the newest save.
+    save_atomic(&big, &room(0.1).to_glb());
+    daemon.wait("started room.glb", |e| e["event"] == "started" && e["scene"].as_str().is_some_and(|s| s.ends_with("room.glb")));
+    save_atomic(&big, &room(0.2).to_glb());
+    let next = daemon.wait("cancelled or placed", |e| e["event"] == "cancelled" || e["event"] == "placed");
+    assert_eq!(next["event"], "cancelled", "the out-of-date run went on to the end: {next}");
+    daemon.placed(&big);
+    assert_matches_fresh(&big);
 }

@@ -56,14 +56,25 @@ pub struct CacheStats {
 }
 
 /// [`transport::bake`], reusing what `store` holds for `scene` and storing what it traced.
-/// Store failures are warnings: the bake is always complete and exact.
-pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: &Config, plan: &EffectsPlan, elp_done: &(dyn Fn() + Sync)) -> (Bake, Option<CacheStats>) {
+/// Store failures are warnings: the bake is always complete and exact. `None` when `cancelled`
+/// said so before every cell was done (the cells traced by then are stored).
+#[allow(clippy::too_many_arguments)]
+pub fn bake(
+    store: &Store,
+    scene: &Scene,
+    tracer: &Tracer,
+    grid: &Grid,
+    config: &Config,
+    plan: &EffectsPlan,
+    elp_done: &(dyn Fn() + Sync),
+    cancelled: &(dyn Fn() -> bool + Sync),
+) -> Option<(Bake, Option<CacheStats>)> {
     let n = config.cache.cell_elps as i32;
     let space = match CellSpace::new(scene, grid.bounds(), n as f64 * grid.spacing_m) {
         Ok(space) => space,
         Err(e) => {
             tracing::warn!("{}: not using the cache: {e}", scene.source.display());
-            return (transport::bake(scene, tracer, grid, config, plan, elp_done), None);
+            return Some((transport::bake(scene, tracer, grid, config, plan, elp_done), None));
         }
     };
     let context = Context { scene, space: &space, plan, config, cell_hashes: cells::hash_cells(scene, &space), global: global_hash(config, plan, &space) };
@@ -77,7 +88,7 @@ pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: 
     };
 
     let cells = elp_cells(grid, n);
-    let outcomes: Vec<(Record, bool)> = cells
+    let outcomes: Vec<Option<(Record, bool)>> = cells
         .par_iter()
         .map(|&(cell, lo, hi)| {
             let reusable = stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
@@ -85,17 +96,18 @@ pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: 
             });
             if let Some(record) = reusable {
                 record.elps.iter().for_each(|_| elp_done());
-                return (record, false);
+                return Some((record, false));
             }
-            (context.trace(tracer, grid, lo, hi, elp_done), true)
+            (!cancelled()).then(|| (context.trace(tracer, grid, lo, hi, elp_done), true))
         })
         .collect();
+    let complete = outcomes.iter().all(Option::is_some);
 
     let mut elps = vec![store::invalid_elp(); grid.elps.len()];
     let mut work = Work::none(scene, plan);
     let mut stats = CacheStats { cells: cells.len(), ..CacheStats::default() };
     let mut puts = Vec::new();
-    for (&(cell, lo, hi), (record, traced)) in cells.iter().zip(outcomes) {
+    for (&(cell, lo, hi), (record, traced)) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
         for (id, light) in store::lattice_ids(lo, hi).zip(&record.elps) {
             elps[grid.index(id).expect("cell ranges lie in the grid")] = light.clone();
         }
@@ -109,14 +121,17 @@ pub fn bake(store: &Store, scene: &Scene, tracer: &Tracer, grid: &Grid, config: 
         }
     }
     let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
-    let removes: Vec<IVec3> = stored.keys().filter(|c| !current.contains(c)).copied().collect();
+    let removes: Vec<IVec3> = match complete {
+        true => stored.keys().filter(|c| !current.contains(c)).copied().collect(),
+        false => Vec::new(),
+    };
     if !puts.is_empty() || !removes.is_empty() {
         if let Err(e) = store.write(key, &puts, &removes) {
             tracing::warn!("{}: cannot write the cache (the placement is unaffected): {e}", store.path().display());
         }
     }
     stats.store_bytes = store.file_bytes();
-    (Bake { elps, work }, Some(stats))
+    complete.then_some((Bake { elps, work }, Some(stats)))
 }
 
 /// The ELP cells of `grid` in canonical order: cell coordinates and the lattice range of its

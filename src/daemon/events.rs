@@ -27,6 +27,8 @@ pub enum Event {
         /// Per pipeline stage, and `total` from the worker taking the job to the file's rename.
         timings_ms: BTreeMap<String, f64>,
     },
+    /// A run was given up for a newer save (or a stop); the cells it traced are kept.
+    Cancelled { scene: String },
     /// The scene could not be placed yet (a save in progress?); it is tried again after the debounce.
     Retry { scene: String, attempt: u32, error: String },
     /// A scene (or the watcher) failed; the last good probe file is kept.
@@ -45,6 +47,7 @@ impl Event {
             }
             Event::Queued { scene, reason } => format!("{scene}: queued ({reason})"),
             Event::Started { scene } => format!("{scene}: placing"),
+            Event::Cancelled { scene } => format!("{scene}: run given up (newer save or stop)"),
             Event::Placed { output, probes, cells, cells_retraced, timings_ms, .. } => format!(
                 "wrote {output}: {probes} probes; re-traced {cells_retraced} of {cells} cells in {:.0} ms",
                 timings_ms.get("total").copied().unwrap_or_default()

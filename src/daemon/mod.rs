@@ -12,8 +12,9 @@
 //! outputs and hidden or temporary files, and keeps one pending flag per scene: any number of saves
 //! while a scene waits or runs coalesce into one more run, started once the scene has been quiet for
 //! the debounce, so the last run always sees the last save. Among ready scenes it starts the
-//! smallest file first, then the most recently changed. With several workers a long bake never
-//! holds up a small edit elsewhere. A scene that does not load is retried after the debounce (a
+//! smallest file first, then the most recently changed. A save to a scene being placed cancels
+//! that run at its next cell (the cells traced so far stay in the cache). With several workers
+//! a long bake never holds up a small edit elsewhere. A scene that does not load is retried after the debounce (a
 //! half-written save), and reported after [`MAX_ATTEMPTS`]; its last good probe file stays.
 //!
 //! The daemon is the only module that knows about time, threads and the file system's events.
@@ -30,6 +31,7 @@ use crate::select::Method;
 use crossbeam_channel::{select, Receiver, Sender};
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::{Component, Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use worker::Outcome;
@@ -69,6 +71,9 @@ pub enum DaemonError {
     Dir { dir: String, why: String },
 }
 
+/// A scene to place, and the flag that tells its worker to give up.
+type Job = (PathBuf, Arc<AtomicBool>);
+
 /// What reaches the scheduler.
 pub enum Msg {
     Changed(Vec<PathBuf>),
@@ -100,13 +105,13 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         scheduler.mark(&scene, reason);
     }
 
-    let (job_tx, job_rx) = crossbeam_channel::unbounded::<PathBuf>();
+    let (job_tx, job_rx) = crossbeam_channel::unbounded::<Job>();
     let workers: Vec<_> = (0..options.workers.max(1))
         .map(|_| {
             let (jobs, done, options, store) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone());
             std::thread::spawn(move || {
-                for scene in jobs {
-                    let outcome = worker::place(&scene, &options, &store);
+                for (scene, cancel) in jobs {
+                    let outcome = worker::place(&scene, &options, &store, &cancel);
                     let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p)).collect();
                     if done.send(Msg::Done { scene, resources, outcome }).is_err() {
                         break;
@@ -130,9 +135,11 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         }
     }
 
-    // Stop: no new jobs; wait a little for the running ones, then abandon them.
+    // Stop: no new jobs; the running ones give up at their next cell (or are abandoned after
+    // the grace period).
     drop(watcher);
     drop(job_tx);
+    scheduler.running.values().for_each(|cancel| cancel.store(true, Ordering::Relaxed));
     let deadline = Instant::now() + STOP_GRACE;
     while !scheduler.running.is_empty() {
         match msg_rx.recv_deadline(deadline) {
@@ -169,12 +176,13 @@ struct Scheduler {
     scenes: BTreeMap<PathBuf, SceneState>,
     /// Referenced file → the scenes that reference it.
     users: HashMap<PathBuf, BTreeSet<PathBuf>>,
-    running: BTreeSet<PathBuf>,
+    /// Scenes being placed, with the flag that cancels each.
+    running: BTreeMap<PathBuf, Arc<AtomicBool>>,
 }
 
 impl Scheduler {
     fn new(options: Arc<Options>) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeSet::new() }
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new() }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.
@@ -221,6 +229,7 @@ impl Scheduler {
                         state.attempts = 0;
                         self.options.events.emit(event);
                     }
+                    Outcome::Cancelled => self.options.events.emit(Event::Cancelled { scene: scene.display().to_string() }),
                     Outcome::Retry(error) if state.attempts + 1 < MAX_ATTEMPTS => {
                         state.attempts += 1;
                         self.options.events.emit(Event::Retry { scene: scene.display().to_string(), attempt: state.attempts, error });
@@ -239,8 +248,12 @@ impl Scheduler {
         }
     }
 
-    /// Marks `scene` as needing a run after the debounce.
+    /// Marks `scene` as needing a run after the debounce; a run of it in progress is cancelled,
+    /// its result would be out of date.
     fn mark(&mut self, scene: &Path, reason: &str) {
+        if let Some(cancel) = self.running.get(scene) {
+            cancel.store(true, Ordering::Relaxed);
+        }
         let now = Instant::now();
         let state = self.scenes.entry(scene.to_path_buf()).or_default();
         state.size = std::fs::metadata(scene).map_or(0, |m| m.len());
@@ -253,21 +266,22 @@ impl Scheduler {
     }
 
     /// Starts the ready scenes, smallest first and then most recently changed, while workers are free.
-    fn dispatch(&mut self, jobs: &Sender<PathBuf>) {
+    fn dispatch(&mut self, jobs: &Sender<Job>) {
         let now = Instant::now();
         while self.running.len() < self.options.workers.max(1) {
             let next = self
                 .scenes
                 .iter()
-                .filter(|(path, s)| s.pending && s.ready_at.is_none_or(|t| t <= now) && !self.running.contains(*path))
+                .filter(|(path, s)| s.pending && s.ready_at.is_none_or(|t| t <= now) && !self.running.contains_key(*path))
                 .min_by_key(|(_, s)| (s.size, std::cmp::Reverse(s.last_change)))
                 .map(|(path, _)| path.clone());
             let Some(scene) = next else { return };
             let state = self.scenes.get_mut(&scene).expect("picked from the map");
             state.pending = false;
-            self.running.insert(scene.clone());
+            let cancel = Arc::new(AtomicBool::new(false));
+            self.running.insert(scene.clone(), cancel.clone());
             self.options.events.emit(Event::Started { scene: scene.display().to_string() });
-            if jobs.send(scene).is_err() {
+            if jobs.send((scene, cancel)).is_err() {
                 return;
             }
         }
@@ -275,7 +289,7 @@ impl Scheduler {
 
     /// When the next waiting scene becomes ready.
     fn next_deadline(&self) -> Option<Instant> {
-        self.scenes.iter().filter(|(path, s)| s.pending && !self.running.contains(*path)).filter_map(|(_, s)| s.ready_at).min()
+        self.scenes.iter().filter(|(path, s)| s.pending && !self.running.contains_key(*path)).filter_map(|(_, s)| s.ready_at).min()
     }
 
     fn set_resources(&mut self, scene: &Path, resources: Vec<PathBuf>) {

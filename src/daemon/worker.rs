@@ -5,21 +5,36 @@ use super::Options;
 use crate::cache::Store;
 use crate::config;
 use crate::output;
-use crate::pipeline::{self, PlaceError, Silent};
+use crate::pipeline::{self, PlaceError, Progress};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// How a job ended.
 pub enum Outcome {
     Placed(Event),
+    /// Given up for a newer save or a stop; the cells traced by then are in the cache.
+    Cancelled,
     /// Possibly a save in progress (the scene or a side-car does not load): try again later.
     Retry(String),
     /// The scene is readable but cannot be placed; retrying will not help until it changes.
     Failed(String),
 }
 
-/// Places `scene` and writes `<stem>.probes.json` beside it.
-pub fn place(scene: &Path, options: &Options, store: &Store) -> Outcome {
+/// Asks the pipeline to give up once `cancel` is set.
+struct Cancellable<'a>(&'a AtomicBool);
+
+impl Progress for Cancellable<'_> {
+    fn start(&self, _: &'static str, _: u64) {}
+    fn advance(&self, _: u64) {}
+    fn finish(&self) {}
+    fn cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Places `scene` and writes `<stem>.probes.json` beside it, unless `cancel` is set first.
+pub fn place(scene: &Path, options: &Options, store: &Store, cancel: &AtomicBool) -> Outcome {
     let t = Instant::now();
     let config = match config::for_scene(scene, options.extra_config.as_deref(), None) {
         Ok((config, _)) => config,
@@ -29,8 +44,9 @@ pub fn place(scene: &Path, options: &Options, store: &Store) -> Outcome {
         Ok(method) => method,
         Err(e) => return Outcome::Failed(e),
     };
-    let placement = match pipeline::place_cached(scene, &config, method, &Silent, Some(store)) {
+    let placement = match pipeline::place_cached(scene, &config, method, &Cancellable(cancel), Some(store)) {
         Ok(placement) => placement,
+        Err(PlaceError::Cancelled { .. }) => return Outcome::Cancelled,
         Err(PlaceError::Scene(e)) => return Outcome::Retry(e.to_string()),
         Err(e) => return Outcome::Failed(e.to_string()),
     };
