@@ -3,7 +3,8 @@
 use super::SceneArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use lpnn::select::{Method, Stop};
+use lpnn::config::Config;
+use lpnn::select::{Method, ModelRule, Stop};
 use std::time::Instant;
 
 #[derive(Args, Debug)]
@@ -15,6 +16,9 @@ pub struct PlaceArgs {
     pub output: Option<std::path::PathBuf>,
     #[command(flatten)]
     pub method: MethodArgs,
+    /// Model: the ONNX importance model to use (default `select.model`, else the built-in one).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<std::path::PathBuf>,
     /// Reuse and update the incremental cache at FILE (the daemon's is `DIR/.lpnn/cache.redb`).
     #[arg(long, value_name = "FILE")]
     pub cache: Option<std::path::PathBuf>,
@@ -24,7 +28,7 @@ pub struct PlaceArgs {
 #[derive(Args, Debug)]
 pub struct MethodArgs {
     /// How probes are chosen among the valid ELPs.
-    #[arg(long, value_enum, default_value_t = MethodArg::All)]
+    #[arg(long, value_enum, default_value_t = MethodArg::Model)]
     pub method: MethodArg,
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]
@@ -32,6 +36,12 @@ pub struct MethodArgs {
     /// Greedy: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
+    /// Model: keep the top (1 − T) fraction of the valid ELPs by score (default `select.threshold`).
+    #[arg(long, value_name = "T")]
+    pub threshold: Option<f64>,
+    /// Model: the fewest probes whose luminance SMAPE at the evaluation points is at most E.
+    #[arg(long, value_name = "E")]
+    pub target_error: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -44,15 +54,33 @@ pub enum MethodArg {
     Greedy,
     /// The published LumiProbes decimation down to `--budget` probes (slow: for comparisons).
     Lumiprobes,
+    /// The learned importance model's best-scored ELPs, by `--threshold`, `--budget` or `--target-error`.
+    Model,
 }
 
 impl MethodArgs {
-    /// The method these flags ask for.
-    pub fn method(&self) -> Result<Method> {
+    /// The method these flags ask for, with `config` supplying what they leave open (the model's
+    /// threshold and spread rule).
+    pub fn method(&self, config: &Config) -> Result<Method> {
         if self.max_error.is_some() && !matches!(self.method, MethodArg::Greedy) {
-            bail!("--max-error is a stopping rule of --method greedy only");
+            bail!("--max-error is a stopping rule of --method greedy only (the model's is --target-error)");
+        }
+        if !matches!(self.method, MethodArg::Model) && (self.threshold.is_some() || self.target_error.is_some()) {
+            bail!("--threshold and --target-error belong to --method model");
         }
         Ok(match (self.method, self.budget) {
+            (MethodArg::Model, budget) => {
+                let rule = match (self.threshold, budget, self.target_error) {
+                    (None, None, None) => ModelRule::Threshold(config.select.threshold),
+                    (Some(t), None, None) if (0.0..=1.0).contains(&t) => ModelRule::Threshold(t),
+                    (Some(t), None, None) => bail!("--threshold must be within 0..=1 (0.9 keeps the top 10 %), found {t}"),
+                    (None, Some(n), None) => ModelRule::Budget(n),
+                    (None, None, Some(e)) if e.is_finite() && e >= 0.0 => ModelRule::TargetError(e),
+                    (None, None, Some(e)) => bail!("--target-error must be a non-negative luminance SMAPE, found {e}"),
+                    _ => bail!("--method model takes one of --threshold, --budget and --target-error"),
+                };
+                Method::Model { rule, spread: config.select.spread() }
+            }
             (MethodArg::All, None) => Method::All,
             (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
             (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
@@ -66,8 +94,14 @@ impl MethodArgs {
 }
 
 pub fn run(args: PlaceArgs) -> Result<()> {
-    let method = args.method.method()?;
-    let (config, _) = args.scene.settings()?;
+    let (mut config, _) = args.scene.settings()?;
+    if let Some(model) = &args.model {
+        config.select.model = model.to_string_lossy().into_owned();
+    }
+    let method = args.method.method(&config)?;
+    if args.model.is_some() && !matches!(method, Method::Model { .. }) {
+        bail!("--model belongs to --method model");
+    }
     let store = args.cache.as_deref().map(lpnn::cache::Store::open).transpose()?;
     let mut placement = lpnn::pipeline::place_cached(&args.scene.scene, &config, method, &super::TerminalProgress::default(), store.as_ref())?;
     let path = args.output.clone().unwrap_or_else(|| lpnn::output::default_path(&args.scene.scene));
