@@ -1,6 +1,7 @@
 //! One placement, start to finish: the pipeline in the order it runs. `lpnnd place` calls it
 //! once; the daemon calls it for every scene that changed.
 
+use crate::cache::{CacheStats, Store};
 use crate::config::Config;
 use crate::features::{self, FeatureVector};
 use crate::grid::{Grid, GridError};
@@ -26,6 +27,9 @@ pub enum PlaceError {
     NoVolume { scene: String },
     #[error("{scene}: {source}")]
     Select { scene: String, source: SelectError },
+    /// [`Progress::cancelled`] said so; what was traced by then is in the cache.
+    #[error("{scene}: cancelled")]
+    Cancelled { scene: String },
     #[error(transparent)]
     Model(#[from] ModelError),
 }
@@ -42,6 +46,8 @@ pub struct Placement {
     /// The probes kept (indices into `grid.elps`) and what the method knows about them.
     pub selection: Selection,
     pub file: ProbeFile,
+    /// What the cache reused and re-traced, when the bake used one.
+    pub cache: Option<CacheStats>,
 }
 
 /// Told how far a long stage has got (a progress bar on a terminal, events in the daemon).
@@ -49,6 +55,11 @@ pub trait Progress: Sync {
     fn start(&self, stage: &'static str, total: u64);
     fn advance(&self, done: u64);
     fn finish(&self);
+    /// Whether the result is no longer wanted (a newer save, a stop): a cached bake then stops
+    /// between cells, keeping what it traced.
+    fn cancelled(&self) -> bool {
+        false
+    }
 }
 
 /// Reports nothing.
@@ -65,6 +76,11 @@ pub fn place(scene_path: &Path, config: &Config, method: Method) -> Result<Place
 }
 
 pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress) -> Result<Placement, PlaceError> {
+    place_cached(scene_path, config, method, progress, None)
+}
+
+/// [`place_with_progress`], taking what it can of the bake from `cache` (same result, faster).
+pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>) -> Result<Placement, PlaceError> {
     let mut timings = BTreeMap::new();
     let mut stage = |name: &'static str, start: Instant| {
         let ms = start.elapsed().as_secs_f64() * 1e3;
@@ -91,7 +107,12 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
 
     let t = Instant::now();
     progress.start("trace", grid.elps.len() as u64);
-    let bake = transport::bake(&scene, &tracer, &grid, config, &plan, &|| progress.advance(1));
+    let elp_done = || progress.advance(1);
+    let (bake, cache_stats) = match cache {
+        Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done, &|| progress.cancelled())
+            .ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?,
+        None => (transport::bake(&scene, &tracer, &grid, config, &plan, &elp_done), None),
+    };
     progress.finish();
     stage("trace", t);
 
@@ -184,7 +205,7 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
             versions: BTreeMap::from([("lpnnd", env!("CARGO_PKG_VERSION")), ("features", features::FEATURE_LAYOUT)]),
         },
     };
-    Ok(Placement { scene, grid, plan, bake, features, eval, selection, file })
+    Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
 }
 
 /// Evaluation points over the scene's probe volume with their traced reference; `None` without a

@@ -3,6 +3,7 @@
 use super::SceneArgs;
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use lpnn::config::Config;
 use lpnn::select::{Method, ModelRule, Stop};
 use std::time::Instant;
 
@@ -13,6 +14,19 @@ pub struct PlaceArgs {
     /// Output file (default: `<scene-stem>.probes.json` next to the scene).
     #[arg(short, long, value_name = "FILE")]
     pub output: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    pub method: MethodArgs,
+    /// Model: the ONNX importance model to use (default `select.model`, else the built-in one).
+    #[arg(long, value_name = "FILE")]
+    pub model: Option<std::path::PathBuf>,
+    /// Reuse and update the incremental cache at FILE (the daemon's is `DIR/.lpnn/cache.redb`).
+    #[arg(long, value_name = "FILE")]
+    pub cache: Option<std::path::PathBuf>,
+}
+
+/// How probes are chosen: shared by `place` and the daemon.
+#[derive(Args, Debug)]
+pub struct MethodArgs {
     /// How probes are chosen among the valid ELPs.
     #[arg(long, value_enum, default_value_t = MethodArg::Model)]
     pub method: MethodArg,
@@ -28,9 +42,6 @@ pub struct PlaceArgs {
     /// Model: the fewest probes whose luminance SMAPE at the evaluation points is at most E.
     #[arg(long, value_name = "E")]
     pub target_error: Option<f64>,
-    /// Model: the ONNX importance model to use (default `select.model`, else the built-in one).
-    #[arg(long, value_name = "FILE")]
-    pub model: Option<std::path::PathBuf>,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -47,41 +58,52 @@ pub enum MethodArg {
     Model,
 }
 
+impl MethodArgs {
+    /// The method these flags ask for, with `config` supplying what they leave open (the model's
+    /// threshold and spread rule).
+    pub fn method(&self, config: &Config) -> Result<Method> {
+        if self.max_error.is_some() && !matches!(self.method, MethodArg::Greedy) {
+            bail!("--max-error is a stopping rule of --method greedy only (the model's is --target-error)");
+        }
+        if !matches!(self.method, MethodArg::Model) && (self.threshold.is_some() || self.target_error.is_some()) {
+            bail!("--threshold and --target-error belong to --method model");
+        }
+        Ok(match (self.method, self.budget) {
+            (MethodArg::Model, budget) => {
+                let rule = match (self.threshold, budget, self.target_error) {
+                    (None, None, None) => ModelRule::Threshold(config.select.threshold),
+                    (Some(t), None, None) if (0.0..=1.0).contains(&t) => ModelRule::Threshold(t),
+                    (Some(t), None, None) => bail!("--threshold must be within 0..=1 (0.9 keeps the top 10 %), found {t}"),
+                    (None, Some(n), None) => ModelRule::Budget(n),
+                    (None, None, Some(e)) if e.is_finite() && e >= 0.0 => ModelRule::TargetError(e),
+                    (None, None, Some(e)) => bail!("--target-error must be a non-negative luminance SMAPE, found {e}"),
+                    _ => bail!("--method model takes one of --threshold, --budget and --target-error"),
+                };
+                Method::Model { rule, spread: config.select.spread() }
+            }
+            (MethodArg::All, None) => Method::All,
+            (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
+            (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
+            (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
+            (MethodArg::Greedy, budget) if budget.is_some() || self.max_error.is_some() => Method::Greedy { stop: Stop { budget, max_error: self.max_error } },
+            (MethodArg::Greedy, _) => bail!("--method greedy needs --budget N (probes to keep) or --max-error E (luminance SMAPE to stay within), or both"),
+            (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
+            (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
+        })
+    }
+}
+
 pub fn run(args: PlaceArgs) -> Result<()> {
-    if args.max_error.is_some() && !matches!(args.method, MethodArg::Greedy) {
-        bail!("--max-error is a stopping rule of --method greedy only (the model's is --target-error)");
-    }
-    let is_model = matches!(args.method, MethodArg::Model);
-    if !is_model && (args.threshold.is_some() || args.target_error.is_some() || args.model.is_some()) {
-        bail!("--threshold, --target-error and --model belong to --method model");
-    }
     let (mut config, _) = args.scene.settings()?;
     if let Some(model) = &args.model {
         config.select.model = model.to_string_lossy().into_owned();
     }
-    let method = match (args.method, args.budget) {
-        (MethodArg::Model, budget) => {
-            let rule = match (args.threshold, budget, args.target_error) {
-                (None, None, None) => ModelRule::Threshold(config.select.threshold),
-                (Some(t), None, None) if (0.0..=1.0).contains(&t) => ModelRule::Threshold(t),
-                (Some(t), None, None) => bail!("--threshold must be within 0..=1 (0.9 keeps the top 10 %), found {t}"),
-                (None, Some(n), None) => ModelRule::Budget(n),
-                (None, None, Some(e)) if e.is_finite() && e >= 0.0 => ModelRule::TargetError(e),
-                (None, None, Some(e)) => bail!("--target-error must be a non-negative luminance SMAPE, found {e}"),
-                _ => bail!("--method model takes one of --threshold, --budget and --target-error"),
-            };
-            Method::Model { rule, spread: config.select.spread() }
-        }
-        (MethodArg::All, None) => Method::All,
-        (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
-        (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
-        (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
-        (MethodArg::Greedy, budget) if budget.is_some() || args.max_error.is_some() => Method::Greedy { stop: Stop { budget, max_error: args.max_error } },
-        (MethodArg::Greedy, _) => bail!("--method greedy needs --budget N (probes to keep) or --max-error E (luminance SMAPE to stay within), or both"),
-        (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
-        (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
-    };
-    let mut placement = lpnn::pipeline::place_with_progress(&args.scene.scene, &config, method, &super::TerminalProgress::default())?;
+    let method = args.method.method(&config)?;
+    if args.model.is_some() && !matches!(method, Method::Model { .. }) {
+        bail!("--model belongs to --method model");
+    }
+    let store = args.cache.as_deref().map(lpnn::cache::Store::open).transpose()?;
+    let mut placement = lpnn::pipeline::place_cached(&args.scene.scene, &config, method, &super::TerminalProgress::default(), store.as_ref())?;
     let path = args.output.clone().unwrap_or_else(|| lpnn::output::default_path(&args.scene.scene));
     let t = Instant::now();
     // Timing the write would need writing twice; the file records everything before it.
