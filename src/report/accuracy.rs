@@ -139,9 +139,17 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     let mut points = Vec::with_capacity(runs.len());
     for (knob, value, c, method) in runs {
         tracing::info!("accuracy: {knob} = {value}");
-        let t = Instant::now();
-        let placement = pipeline::place(scene_path, &c, method)?;
-        let seconds = t.elapsed().as_secs_f64();
+        // The faster of two runs (the same bytes each time): a shared machine adds, never removes.
+        let mut fastest: Option<(f64, Placement)> = None;
+        for _ in 0..TIMED_RUNS {
+            let t = Instant::now();
+            let placement = pipeline::place(scene_path, &c, method)?;
+            let seconds = t.elapsed().as_secs_f64();
+            if fastest.as_ref().is_none_or(|(best, _)| seconds < *best) {
+                fastest = Some((seconds, placement));
+            }
+        }
+        let (seconds, placement) = fastest.expect("at least one timed run");
         points.push(measure(knob, value, &placement, &reference, seconds));
     }
     let accuracy = Accuracy {
@@ -166,6 +174,9 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     };
     Ok((accuracy, default_placement))
 }
+
+/// Runs per point; the fastest is kept.
+const TIMED_RUNS: usize = 2;
 
 /// LumiProbes is O(E·P³): it runs only where it finishes in minutes.
 const LUMIPROBES_LIMIT: usize = 300;
