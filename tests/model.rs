@@ -201,3 +201,50 @@ fn the_target_error_is_met_with_fewer_probes_than_the_dense_set() {
     let reached = error_of(&p.selection.kept);
     assert!(reached <= target, "luminance SMAPE {reached} above the target {target} (dense {floor})");
 }
+
+#[test]
+fn the_shipped_model_gives_finite_scores_at_the_edges_of_its_inputs() {
+    use lpnn::features::FEATURE_COUNT;
+    let mut model = Model::open(None).unwrap();
+    let mut cases: Vec<[f32; FEATURE_COUNT]> = vec![[0.0; FEATURE_COUNT], [1e-30; FEATURE_COUNT], [1e30; FEATURE_COUNT], [f32::MIN_POSITIVE; FEATURE_COUNT]];
+    // A black ELP beside a blinding one, in one scene: the exposure normalisation sees both.
+    let mut bright = [0.0; FEATURE_COUNT];
+    bright[..24].fill(1e9);
+    cases.push(bright);
+    let mut context_only = [0.0; FEATURE_COUNT];
+    context_only[30..].fill(1.0);
+    cases.push(context_only);
+    for (i, case) in cases.iter().enumerate() {
+        let alone = model.score(&[*case]).unwrap();
+        assert!(alone[0].is_finite() && (0.0..=1.0).contains(&alone[0]), "case {i} alone: {alone:?}");
+    }
+    let together = model.score(&cases).unwrap();
+    assert!(together.iter().all(|s| s.is_finite() && (0.0..=1.0).contains(s)), "{together:?}");
+}
+
+#[test]
+fn a_global_exposure_factor_leaves_the_models_selection_unchanged() {
+    let (scene, config) = two_rooms_fast();
+    let p = place(&scene, &config, Method::All).unwrap();
+    let features: Vec<_> = p.selection.candidates.iter().map(|&i| p.features[i]).collect();
+    let mut model = Model::open(None).unwrap();
+    let method = Method::Model { rule: lpnn::select::ModelRule::Budget(features.len() / 10), spread: config.select.spread() };
+    let kept = |scores: &[f32]| lpnn::select::select(&p.grid, &p.bake.elps, method, None, Some(scores), &lpnn::pipeline::Silent).unwrap().kept;
+    let reference = kept(&model.score(&features).unwrap());
+    // Irradiance scales with the exposure, variances with its square, the rest not at all.
+    for exposure in [1e-4f32, 1e3] {
+        let scaled: Vec<_> = features
+            .iter()
+            .map(|f| {
+                let mut g = *f;
+                g[..24].iter_mut().for_each(|v| *v *= exposure);
+                for i in [24, 27, 28, 29] {
+                    g[i] *= exposure * exposure;
+                }
+                g
+            })
+            .collect();
+        let scores = model.score(&scaled).unwrap();
+        assert_eq!(kept(&scores), reference, "exposure {exposure}");
+    }
+}
