@@ -48,11 +48,21 @@ impl Point {
 }
 
 #[derive(Clone, Debug, Serialize)]
+pub struct ReferencePoint {
+    pub rays: u32,
+    pub noise: Errors,
+    pub seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
 pub struct Accuracy {
     pub scene: String,
     pub reference_points: usize,
     pub reference_rays: u32,
     pub reference_noise: Errors,
+    /// What a better reference costs: per reference ray count, the noise of two independent
+    /// references against each other and the seconds to trace both.
+    pub reference_sweep: Vec<ReferencePoint>,
     /// The knobs' values in the scene's settings (the default point).
     pub settings: String,
     /// The effects plan the scene's settings choose, one line per effect.
@@ -82,9 +92,20 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     reference_config.trace.seed ^= HELD_OUT_SEED_SALT;
     reference_config.trace.bounces = Bounces::Auto;
     let reference_plan = EffectsPlan::new(&dense.scene, &reference_config, crate::transport::reach(&dense.scene, &dense.grid));
-    let reference = pipeline::eval_set(&dense.scene, &tracer, &reference_config, &reference_plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_path.display().to_string() })?;
+    let volume = crate::grid::volume_local(&dense.scene, config).ok_or_else(|| PlaceError::NoVolume { scene: scene_path.display().to_string() })?;
+    let reference = EvalSet::build(&dense.scene, &tracer, volume, &reference_config, &reference_plan);
 
     let quick = matches!(extent, Extent::Quick);
+    let reference_sweep = pick_rays(quick)
+        .into_iter()
+        .map(|rays| {
+            let mut c = reference_config.clone();
+            c.eval.reference_rays = rays;
+            let t = Instant::now();
+            let set = EvalSet::build(&dense.scene, &tracer, volume, &c, &reference_plan);
+            ReferencePoint { rays, noise: set.reference_noise, seconds: t.elapsed().as_secs_f64() }
+        })
+        .collect();
     let pick = |full: &[f64], short: &[f64]| -> Vec<f64> { if quick { short.to_vec() } else { full.to_vec() } };
     let base = config.clone();
     let count = crate::dataset::budget(1.0 - config.select.threshold, dense.selection.candidates.len());
@@ -157,6 +178,7 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         reference_points: reference.points.len(),
         reference_rays: config.eval.reference_rays,
         reference_noise: reference.reference_noise,
+        reference_sweep,
         settings: format!(
             "{} rays, bounces {}, spacing {} m, threshold {} (the model keeps {count} of {} valid ELPs), {} evaluation points for greedy",
             config.trace.rays,
@@ -173,6 +195,11 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         points,
     };
     Ok((accuracy, default_placement))
+}
+
+/// Reference ray counts whose noise is measured.
+fn pick_rays(quick: bool) -> Vec<u32> {
+    if quick { vec![64, 256] } else { vec![128, 256, 512, 1024, 2048] }
 }
 
 /// Runs per point; the fastest is kept.
@@ -262,6 +289,10 @@ impl Accuracy {
         );
         for line in &self.plan {
             md += &format!("- `{line}`\n");
+        }
+        md += "\nWhat a better reference costs (two independent references of every evaluation point, against each other):\n\n| reference rays | noise, lum SMAPE | noise, chroma SMAPE | seconds (both) |\n|---|---|---|---|\n";
+        for r in &self.reference_sweep {
+            md += &format!("| {} | {:.4} | {:.4} | {:.2} |\n", r.rays, r.noise.lum_smape, r.noise.chroma_smape, r.seconds);
         }
         md += "\n| knob | value | method | ELPs (valid) | probes | lum SMAPE | chroma SMAPE | total s | trace ms | features ms | placement ms | front |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
         for (i, p) in self.points.iter().enumerate() {
