@@ -73,6 +73,23 @@ pub struct ProbeIn {
     pub score: Option<f32>,
 }
 
+impl ProbeFileIn {
+    /// Checks that the file at `path` was placed for `scene` (loaded from `scene_path`) as it is
+    /// now: positions and SH of a file made for other bytes would be silently wrong.
+    pub fn check_made_for(&self, path: &Path, scene_path: &Path, scene: &crate::scene::Scene) -> Result<(), String> {
+        if scene.source_hash == self.scene.blake3 {
+            return Ok(());
+        }
+        Err(format!(
+            "{} was made for another version of {} (scene blake3 {} vs {}); run `lpnnd place` again",
+            path.display(),
+            scene_path.display(),
+            &self.scene.blake3[..12.min(self.scene.blake3.len())],
+            &scene.source_hash[..12.min(scene.source_hash.len())]
+        ))
+    }
+}
+
 /// Reads a probe file, checking that it is one and of a version this build understands.
 pub fn read(path: &Path) -> Result<ProbeFileIn, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;

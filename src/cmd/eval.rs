@@ -2,7 +2,7 @@
 //! the dense set's error (the floor) and the reference's own noise.
 
 use super::SceneArgs;
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, Result};
 use clap::Args;
 use glam::DVec3;
 use lpnn::eval::metric::Errors;
@@ -50,15 +50,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let mut config = file.settings.clone();
     config.eval = current.eval;
     let scene = args.scene.load(&config)?;
-    if scene.source_hash != file.scene.blake3 {
-        bail!(
-            "{} was made for another version of {} (scene blake3 {} vs {}); run `lpnnd place` again",
-            args.probes.display(),
-            args.scene.scene.display(),
-            &file.scene.blake3[..12.min(file.scene.blake3.len())],
-            &scene.source_hash[..12]
-        );
-    }
+    file.check_made_for(&args.probes, &args.scene.scene, &scene).map_err(|e| anyhow!(e))?;
     let tracer = Tracer::build(&scene.triangles);
     let grid = Grid::for_scene(&scene, &config)?;
     let plan = EffectsPlan::new(&scene, &config, transport::reach(&scene, &grid));

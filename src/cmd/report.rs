@@ -198,9 +198,7 @@ fn run_picture(args: PictureArgs) -> Result<()> {
     let scores = file.probes.iter().map(|p| p.score).collect::<Option<Vec<f32>>>().map(|s| lpnn::select::learned::normalise(&s));
     // The positions are in the scene units of the settings the file was placed with.
     let scene = lpnn::scene::load(&args.scene, &file.settings)?;
-    if scene.source_hash != file.scene.blake3 {
-        anyhow::bail!("{} was not made for {} as it is now (the scene's blake3 differs); run `lpnnd place` again", args.probes.display(), args.scene.display());
-    }
+    file.check_made_for(&args.probes, &args.scene, &scene).map_err(|e| anyhow::anyhow!(e))?;
     let probes: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(glam::DVec3::from(p.position))).collect();
     let tracer = lpnn::trace::Tracer::build(&scene.triangles);
     let image = picture::render(&scene, &tracer, &probes, scores.as_deref(), args.width, args.height);
