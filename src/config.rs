@@ -28,7 +28,11 @@ pub struct Config {
     pub features: FeaturesConfig,
     pub output: OutputConfig,
     pub eval: EvalConfig,
+    // Sections added after probe files began recording their settings default to the built-in
+    // values, so older files still read (user settings always arrive merged onto the defaults).
+    #[serde(default = "built_in_cache")]
     pub cache: CacheConfig,
+    #[serde(default = "built_in_select")]
     pub select: SelectConfig,
     /// `None` = no sky: rays that escape see black.
     pub sky: Option<SkyConfig>,
@@ -273,6 +277,18 @@ pub fn for_scene(scene: &Path, extra: Option<&Path>, overrides: Option<Layer>) -
 }
 
 /// Merges `layers` onto the built-in defaults, validating after each one.
+fn built_in() -> Config {
+    merge([]).expect("the built-in defaults are valid (tested)")
+}
+
+fn built_in_cache() -> CacheConfig {
+    built_in().cache
+}
+
+fn built_in_select() -> SelectConfig {
+    built_in().select
+}
+
 pub fn merge(layers: impl IntoIterator<Item = Layer>) -> Result<Config, ConfigError> {
     let defaults = Layer { origin: "config/default.toml (built in)".into(), table: DEFAULT_TOML.parse().expect("built-in defaults are valid TOML") };
     let mut merged = toml::Table::new();

@@ -129,3 +129,24 @@ fn place_explains_bad_arguments() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no/such/level.glb"));
 }
+
+/// Probe files record their settings; one written before a settings section existed still reads,
+/// with that section's built-in values.
+#[test]
+fn probe_files_from_before_a_settings_section_existed_still_read() {
+    let scene = demo();
+    let config = small_settings(&scene, "[trace]\nrays = 8");
+    let p = place(&scene, &config, Method::All).unwrap();
+    let mut json: serde_json::Value = serde_json::from_slice(&p.file.to_json()).unwrap();
+    for section in ["select", "cache"] {
+        json["settings"].as_object_mut().unwrap().remove(section).expect("the section is written");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let old = dir.path().join("old.probes.json");
+    std::fs::write(&old, serde_json::to_vec(&json).unwrap()).unwrap();
+    let read = lpnn::output::read(&old).unwrap();
+    let defaults = config::merge([]).unwrap();
+    assert_eq!(read.settings.select, defaults.select);
+    assert_eq!(read.settings.cache, defaults.cache);
+    assert_eq!(read.probes.len(), p.file.probes.len());
+}
