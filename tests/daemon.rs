@@ -204,6 +204,12 @@ fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
     let second = Command::new(LPNND).args(["--watch", dir.path().to_str().unwrap()]).output().unwrap();
     assert_eq!(second.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&second.stderr).contains("in use by another lpnnd"), "{}", String::from_utf8_lossy(&second.stderr));
+    // A one-shot placement pointed at the held cache goes on without it, and says so (and then
+    // meets the broken scene saved above, which it names).
+    let cache = dir.path().join(".lpnn").join("cache.redb");
+    let place = Command::new(LPNND).args(["place", scene.to_str().unwrap(), "--cache", cache.to_str().unwrap(), "-o", "/dev/null"]).output().unwrap();
+    let said = String::from_utf8_lossy(&place.stderr);
+    assert!(said.contains("placing without the cache") && said.contains("room.glb: not a valid glTF"), "{said}");
 
     assert!(daemon.interrupt().success(), "SIGINT stops it cleanly");
 }
