@@ -18,11 +18,15 @@
 #[path = "util/cpu.rs"]
 mod cpu;
 
+#[path = "../tests/util/rng.rs"]
+mod rng;
+
 use cpu::cpu_seconds;
 use glam::Vec3;
 use lpnn::scene::Triangle;
 use lpnn::trace::{Ray, Tracer};
 use rayon::prelude::*;
+use rng::Rng;
 use std::path::Path;
 use std::time::Instant;
 
@@ -156,30 +160,6 @@ fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
         best = best.min(start.elapsed().as_secs_f64());
     }
     (best, out.unwrap())
-}
-
-/// SplitMix64: a fixed seed gives the same rays on every run.
-struct Rng(u64);
-
-impl Rng {
-    fn next_f32(&mut self) -> f32 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    fn in_box(&mut self, lo: Vec3, hi: Vec3) -> Vec3 {
-        lo + (hi - lo) * Vec3::new(self.next_f32(), self.next_f32(), self.next_f32())
-    }
-
-    fn on_sphere(&mut self) -> Vec3 {
-        let z = 1.0 - 2.0 * self.next_f32();
-        let phi = std::f32::consts::TAU * self.next_f32();
-        let r = (1.0 - z * z).max(0.0).sqrt();
-        Vec3::new(r * phi.cos(), r * phi.sin(), z)
-    }
 }
 
 /// Embree 3 through a minimal FFI, the same queries as `Tracer`.

@@ -8,33 +8,13 @@
 
 mod util;
 
+#[path = "util/rng.rs"]
+mod rng;
+
 use glam::{vec3, DVec3, Mat3, Vec3};
 use lpnn::scene::Triangle;
 use lpnn::trace::{Hit, Ray, Tracer, MIN_T};
-
-/// SplitMix64, so every run traces the same rays.
-struct Rng(u64);
-
-impl Rng {
-    fn f32(&mut self) -> f32 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    fn in_box(&mut self, lo: Vec3, hi: Vec3) -> Vec3 {
-        lo + (hi - lo) * vec3(self.f32(), self.f32(), self.f32())
-    }
-
-    fn on_sphere(&mut self) -> Vec3 {
-        let z = 1.0 - 2.0 * self.f32();
-        let phi = std::f32::consts::TAU * self.f32();
-        let r = (1.0 - z * z).max(0.0).sqrt();
-        vec3(r * phi.cos(), r * phi.sin(), z)
-    }
-}
+use rng::Rng;
 
 fn tri(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
     Triangle { v: [a, b, c], material: 0 }
