@@ -51,7 +51,7 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
     let position = |k: usize| grid.elps[candidates[k]].position;
     let lattice = (grid.spacing_m * (candidates.len() as f64 / count.max(1) as f64).cbrt()) as f32;
     let exclusion = spread.min_distance as f32 * lattice;
-    let mut kept = KeptProbes::new(lattice);
+    let mut kept = Cubes::new(lattice);
     let mut chosen: Vec<usize> = anchors.iter().filter_map(|a| candidates.binary_search(a).ok()).take(count).collect();
     if chosen.is_empty() && count > 0 {
         // No hull to span (a flat or tiny set): start from the best-scored ELP.
@@ -60,7 +60,7 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
     let mut is_kept = vec![false; candidates.len()];
     for &k in &chosen {
         is_kept[k] = true;
-        kept.insert(position(k));
+        kept.insert(k, position(k));
     }
     let weight = |k: usize| SCORE_FLOOR + scores[k];
     // `distance[k]` is exact wherever it is at most `reach`: every kept probe updates the
@@ -71,7 +71,8 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
     // fall, so a refreshed top is the true best (as in lazy greedy); an entry whose distance has
     // fallen since it was queued goes back in with its current key.
     let reach = UPDATE_REACH * lattice;
-    let nearby = Cubes::new(reach, (0..candidates.len()).map(position));
+    let mut nearby = Cubes::new(reach);
+    (0..candidates.len()).for_each(|k| nearby.insert(k, position(k)));
     let mut distance: Vec<f32> = (0..candidates.len())
         .map(|k| chosen.iter().map(|&c| position(c).distance(position(k))).fold(f32::INFINITY, f32::min))
         .collect();
@@ -103,12 +104,9 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
         let p = position(top.k);
         chosen.push(top.k);
         is_kept[top.k] = true;
-        kept.insert(p);
-        for k in nearby.within(p, top.distance.clamp(reach, WIDEST_UPDATE * lattice)) {
-            let d = position(k).distance(p);
-            if d < distance[k] {
-                distance[k] = d;
-            }
+        kept.insert(top.k, p);
+        for (k, q) in nearby.within(p, top.distance.clamp(reach, WIDEST_UPDATE * lattice)) {
+            distance[k] = distance[k].min(q.distance(p));
         }
     }
     // Passed over in key order: the best of them first.
@@ -146,55 +144,38 @@ impl PartialEq for Candidate {
 
 impl Eq for Candidate {}
 
-/// Points (the candidates) by index, hashed into cubes of a fixed size.
+/// Points with their indices, hashed into cubes of a fixed size: the candidates (to update those
+/// near a new probe) and the probes kept so far (to find the nearest one).
 struct Cubes {
     cube: f32,
-    members: HashMap<IVec3, Vec<usize>>,
+    members: HashMap<IVec3, Vec<(usize, Vec3)>>,
 }
 
 impl Cubes {
-    fn new(cube: f32, points: impl Iterator<Item = Vec3>) -> Self {
-        let cube = cube.max(f32::MIN_POSITIVE);
-        let mut members: HashMap<IVec3, Vec<usize>> = HashMap::new();
-        for (k, p) in points.enumerate() {
-            members.entry((p / cube).floor().as_ivec3()).or_default().push(k);
-        }
-        Cubes { cube, members }
-    }
-
-    /// The indices of the points in the cubes that can hold points within `radius` of `p`.
-    fn within(&self, p: Vec3, radius: f32) -> impl Iterator<Item = usize> + '_ {
-        let lo = ((p - radius) / self.cube).floor().as_ivec3();
-        let hi = ((p + radius) / self.cube).floor().as_ivec3();
-        (lo.x..=hi.x)
-            .flat_map(move |x| (lo.y..=hi.y).flat_map(move |y| (lo.z..=hi.z).map(move |z| IVec3::new(x, y, z))))
-            .filter_map(|c| self.members.get(&c))
-            .flatten()
-            .copied()
-    }
-}
-
-/// The probes kept so far, hashed into cubes of about the final spacing.
-struct KeptProbes {
-    cube: f32,
-    cubes: HashMap<IVec3, Vec<Vec3>>,
-}
-
-impl KeptProbes {
     fn new(cube: f32) -> Self {
-        KeptProbes { cube: cube.max(f32::MIN_POSITIVE), cubes: HashMap::new() }
+        Cubes { cube: cube.max(f32::MIN_POSITIVE), members: HashMap::new() }
     }
 
     fn cube_of(&self, p: Vec3) -> IVec3 {
         (p / self.cube).floor().as_ivec3()
     }
 
-    fn insert(&mut self, p: Vec3) {
-        self.cubes.entry(self.cube_of(p)).or_default().push(p);
+    fn insert(&mut self, k: usize, p: Vec3) {
+        self.members.entry(self.cube_of(p)).or_default().push((k, p));
     }
 
-    /// The distance from `p` to the nearest kept probe, or `bound` if none is closer: searches
-    /// shells of cubes outward until the next shell cannot hold anything closer.
+    /// The points in the cubes that can hold points within `radius` of `p`.
+    fn within(&self, p: Vec3, radius: f32) -> impl Iterator<Item = (usize, Vec3)> + '_ {
+        let (lo, hi) = (self.cube_of(p - radius), self.cube_of(p + radius));
+        (lo.x..=hi.x)
+            .flat_map(move |x| (lo.y..=hi.y).flat_map(move |y| (lo.z..=hi.z).map(move |z| IVec3::new(x, y, z))))
+            .filter_map(|c| self.members.get(&c))
+            .flatten()
+            .copied()
+    }
+
+    /// The distance from `p` to the nearest point, or `bound` if none is closer: searches shells
+    /// of cubes outward until the next shell cannot hold anything closer.
     fn nearest_within(&self, p: Vec3, bound: f32) -> f32 {
         let centre = self.cube_of(p);
         let mut best = bound;
@@ -209,8 +190,8 @@ impl KeptProbes {
                         if x.abs().max(y.abs()).max(z.abs()) != shell {
                             continue;
                         }
-                        if let Some(points) = self.cubes.get(&(centre + IVec3::new(x, y, z))) {
-                            best = points.iter().map(|q| q.distance(p)).fold(best, f32::min);
+                        if let Some(points) = self.members.get(&(centre + IVec3::new(x, y, z))) {
+                            best = points.iter().map(|(_, q)| q.distance(p)).fold(best, f32::min);
                         }
                     }
                 }
