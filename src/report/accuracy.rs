@@ -108,7 +108,8 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         .collect();
     let pick = |full: &[f64], short: &[f64]| -> Vec<f64> { if quick { short.to_vec() } else { full.to_vec() } };
     let base = config.clone();
-    let count = crate::dataset::budget(1.0 - config.select.threshold, dense.selection.candidates.len());
+    // The count the default placement keeps, so the other methods are compared at equal count.
+    let count = crate::select::learned::count_for_threshold(config.select.threshold, dense.selection.candidates.len());
     let mut runs: Vec<(&'static str, String, Config, Method)> = vec![("default", "scene settings".into(), base.clone(), default_method(&base))];
     for rays in pick(&[16.0, 32.0, 64.0, 128.0, 256.0, 512.0, 1024.0], &[16.0, 64.0, 256.0]) {
         let mut c = base.clone();
