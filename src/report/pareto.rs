@@ -105,13 +105,16 @@ pub fn pareto(scene_path: &Path, config: &Config, settings: &ParetoSettings) -> 
         points.push(Point { method: "uniform", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
     }
     let features: Vec<_> = candidates.iter().map(|&i| bench.dense.features[i]).collect();
+    // The scores do not depend on the count: inferred once, their time added to every count's.
     let mut model = crate::model::Model::open(config.select.model_path())?;
+    let t = Instant::now();
+    let scores = model.score(&features)?;
+    let inference_seconds = t.elapsed().as_secs_f64();
     for &count in &counts {
         let t = Instant::now();
-        let scores = model.score(&features)?;
         let method = Method::Model { rule: select::ModelRule::Budget(count), spread: config.select.spread() };
         let kept = select::select(grid, light, method, None, Some(&scores), &pipeline::Silent).map_err(select_error)?.kept;
-        let seconds = t.elapsed().as_secs_f64();
+        let seconds = inference_seconds + t.elapsed().as_secs_f64();
         points.push(Point { method: "model", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
     }
     points.extend(decimation_curve("greedy", grid, light, Method::Greedy { stop: Stop::at_budget(counts.iter().copied().min().unwrap_or(0)) }, &counts, eval, &error).map_err(select_error)?);
