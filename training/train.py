@@ -31,6 +31,7 @@ Usage: python3 training/train.py DATASET_DIR --out models/lpnn.onnx [--steps 300
 """
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -211,22 +212,13 @@ def predict(params, stats, x, paper):
     """Inference scores for one scene's points [N, F], padded like training (one compile per size)."""
     n = len(x)
     size = padded(n)
-    scores, _ = _predict(params, stats, jnp.asarray(pad(x, size)), jnp.asarray(pad(np.ones(n, np.float32), size)), paper)
+    scores, _ = _predict(params, stats, jnp.asarray(pad(x, size)), jnp.asarray(pad(np.ones(n, np.float32), size)), paper=paper)
     return np.asarray(scores)[:n]
 
 
-@jax.jit
-def _predict_normalised(params, stats, x, mask):
-    return forward(params, stats, x, mask, normalised=True, train=False)
-
-
-@jax.jit
-def _predict_raw(params, stats, x, mask):
-    return forward(params, stats, x, mask, normalised=False, train=False)
-
-
+@functools.partial(jax.jit, static_argnames="paper")
 def _predict(params, stats, x, mask, paper):
-    return (_predict_raw if paper else _predict_normalised)(params, stats, x, mask)
+    return forward(params, stats, x, mask, normalised=not paper, train=False)
 
 
 def export(params, stats, paper, layout, configuration_name, path):
