@@ -93,7 +93,7 @@ def init(key, features, scale):
 
 
 def forward(params, stats, x, mask, *, normalised, train, key=None):
-    """Scores for one scene's points [N, F] (mask [N]: 1 = real point); returns (scores [N], batch statistics)."""
+    """Logits for one scene's points [N, F] (mask [N]: 1 = real point); returns (logits [N], batch statistics)."""
     h = normalise(x, mask, normalised)
     batch_stats = []
     for layer, running in zip(params["enc"], stats):
@@ -115,7 +115,7 @@ def forward(params, stats, x, mask, *, normalised, train, key=None):
                 key, k = jax.random.split(key)
                 keep = jax.random.bernoulli(k, 0.7, h.shape)
                 h = jnp.where(keep, h / 0.7, 0.0)
-    return jax.nn.sigmoid(h[:, 0]), batch_stats
+    return h[:, 0], batch_stats
 
 
 def load(dataset, layout):
@@ -173,9 +173,8 @@ def train(scenes, args):
     soft = args.label == "rank" and not args.paper
 
     def loss_fn(p, x, mask, target, k):
-        scores, batch_stats = forward(p, stats, x, mask, normalised=not args.paper, train=True, key=k)
-        s = jnp.clip(scores, 1e-6, 1 - 1e-6)
-        bce = -(target * jnp.log(s) + (1 - target) * jnp.log(1 - s))
+        logits, batch_stats = forward(p, stats, x, mask, normalised=not args.paper, train=True, key=k)
+        bce = optax.sigmoid_binary_cross_entropy(logits, target)
         return jnp.sum(bce * mask) / jnp.sum(mask), batch_stats
 
     @jax.jit
@@ -218,70 +217,84 @@ def predict(params, stats, x, paper):
 
 @functools.partial(jax.jit, static_argnames="paper")
 def _predict(params, stats, x, mask, paper):
-    return forward(params, stats, x, mask, normalised=not paper, train=False)
+    logits, batch_stats = forward(params, stats, x, mask, normalised=not paper, train=False)
+    return jax.nn.sigmoid(logits), batch_stats
 
 
 def export(params, stats, paper, layout, configuration_name, path):
-    """Writes the network as ONNX: BatchNorm as Mul + Add, the global feature as a broadcast Add."""
+    """Writes the network as ONNX, folded for inference: the points as rows of a 2-D matrix, so each
+    layer is one Gemm (+ Relu, which ONNX Runtime fuses); every BatchNorm folded into the layer
+    after it (exact for any sign); the global feature folded into the head's first bias."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
     nodes, inits = [], []
 
-    def const(name, value):
-        inits.append(numpy_helper.from_array(np.asarray(value, dtype=np.float32), name))
+    def const(name, value, dtype=np.float32):
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype=dtype), name))
         return name
 
     def op(kind, inputs, name, **attrs):
         nodes.append(helper.make_node(kind, inputs, [name], name=name, **attrs))
         return name
 
-    def axes(name, values):
-        inits.append(numpy_helper.from_array(np.asarray(values, dtype=np.int64), name))
-        return name
-
-    x = "features"
+    width = LAYOUTS[layout]
+    x = op("Reshape", ["features", const("rows", [-1, width], np.int64)], "points")
     if not paper:
-        sl = lambda name, lo, hi: op("Slice", [x, axes(name + "_s", [lo]), axes(name + "_e", [hi]), axes(name + "_a", [2])], name)
-        lum = op("Concat", [sl(f"lum{c}", c, c + 1) for c in LUMINANCE_COLUMNS], "lum", axis=2)
-        scale = op("Add", [op("ReduceMean", [lum], "lum_mean", axes=[1, 2], keepdims=1), const("eps", 1e-12)], "scale")
+        starts = lambda name, lo, hi: [const(name + "_s", [lo], np.int64), const(name + "_e", [hi], np.int64), const(name + "_a", [1], np.int64)]
+        sl = lambda name, lo, hi: op("Slice", [x] + starts(name, lo, hi), name)
+        lum = op("Concat", [sl(f"lum{c}", c, c + 1) for c in LUMINANCE_COLUMNS], "lum", axis=1)
+        scale = op("Add", [op("ReduceMean", [lum], "lum_mean", axes=[0, 1], keepdims=1), const("eps", 1e-12)], "scale")
         one = const("one", 1.0)
         zero = const("zero", 0.0)
-        light = op("Log", [op("Add", [op("Div", [op("Max", [sl("light_raw", 0, 24), zero], "light_pos"), scale], "light_rel"), one], "light_1p")], "light")
-        lum_std = op("Log", [op("Add", [op("Div", [op("Sqrt", [op("Max", [sl("lumvar", 24, 25), zero], "lumvar_pos")], "lumstd"), scale], "lumstd_rel"), one], "lumstd_1p")], "lum_std")
+        relative = lambda name, v: op("Log", [op("Add", [op("Div", [v, scale], name + "_rel"), one], name + "_1p")], name)
+        light = relative("light", op("Max", [sl("light_raw", 0, 24), zero], "light_pos"))
+        lum_std = relative("lum_std", op("Sqrt", [op("Max", [sl("lumvar", 24, 25), zero], "lumvar_pos")], "lumstd"))
         geometry = sl("geometry", 25, 27)
-        rgb_std = op("Log", [op("Add", [op("Div", [op("Sqrt", [op("Max", [sl("rgbvar", 27, 30), zero], "rgbvar_pos")], "rgbstd"), scale], "rgbstd_rel"), one], "rgbstd_1p")], "rgb_std")
-        parts = [light, lum_std, geometry, rgb_std] + ([sl("context", PAPER, LAYOUTS[layout])] if LAYOUTS[layout] > PAPER else [])
-        x = op("Concat", parts, "normalised", axis=2)
-    h = x
+        rgb_std = relative("rgb_std", op("Sqrt", [op("Max", [sl("rgbvar", 27, 30), zero], "rgbvar_pos")], "rgbstd"))
+        parts = [light, lum_std, geometry, rgb_std] + ([sl("context", PAPER, width)] if width > PAPER else [])
+        x = op("Concat", parts, "normalised", axis=1)
+    # BatchNorm after layer i is y = a * scale + shift; layer i + 1 reads y @ W + b
+    # = a @ (scale[:, None] * W) + (shift @ W + b).
+    h, scale, shift = x, None, None
     for i, (layer, running) in enumerate(zip(params["enc"], stats)):
-        h = op("Relu", [op("Add", [op("MatMul", [h, const(f"enc{i}_w", layer["w"])], f"enc{i}_mm"), const(f"enc{i}_b", layer["b"])], f"enc{i}_lin")], f"enc{i}_relu")
+        w, b = np.asarray(layer["w"]), np.asarray(layer["b"])
+        if scale is not None:
+            w, b = scale[:, None] * w, b + shift @ w
+        h = op("Relu", [op("Gemm", [h, const(f"enc{i}_w", w), const(f"enc{i}_b", b)], f"enc{i}_gemm")], f"enc{i}_relu")
         scale = np.asarray(layer["gamma"]) / np.sqrt(np.asarray(running["var"]) + BN_EPS)
         shift = np.asarray(layer["beta"]) - scale * np.asarray(running["mean"])
-        h = op("Add", [op("Mul", [h, const(f"bn{i}_scale", scale)], f"bn{i}_mul"), const(f"bn{i}_shift", shift)], f"bn{i}")
-    gmax = op("ReduceMax", [h], "global_max", axes=[1], keepdims=1)
-    gmean = op("ReduceMean", [h], "global_mean", axes=[1], keepdims=1)
-    glob = op("Concat", [gmax, gmean], "global", axis=2)
+    # The last BatchNorm reaches the pooled features too: the mean of a * scale + shift is
+    # mean(a) * scale + shift, and its max is max(a) * scale + shift where scale >= 0, min(a) * scale +
+    # shift where it is negative.
     first = params["head"][0]
-    w = np.asarray(first["w"])
-    local = w.shape[0] // 3  # rows for the point's own feature, then global max and mean
-    local_part = op("MatMul", [h, const("head0_w_local", w[:local])], "head0_local")
-    global_part = op("MatMul", [glob, const("head0_w_global", w[local:])], "head0_global")
-    h = op("Relu", [op("Add", [op("Add", [local_part, global_part], "head0_sum"), const("head0_b", first["b"])], "head0_lin")], "head0_relu")
+    w, b = np.asarray(first["w"]), np.asarray(first["b"])
+    c = w.shape[0] // 3  # rows for the point's own feature, then global max and mean
+    w_local, w_max, w_mean = w[:c], w[c:2 * c], w[2 * c:]
+    gmax = op("ReduceMax", [h], "global_max", axes=[0], keepdims=1)
+    if np.any(scale < 0):
+        gmin = op("ReduceMin", [h], "global_min", axes=[0], keepdims=1)
+        gmax = op("Where", [const("scale_negative", scale < 0, bool), gmin, gmax], "global_extreme")
+    gmean = op("ReduceMean", [h], "global_mean", axes=[0], keepdims=1)
+    glob = op("Concat", [gmax, gmean], "global", axis=1)
+    w_glob = np.concatenate([scale[:, None] * w_max, scale[:, None] * w_mean])
+    bias = b + shift @ (w_local + w_max + w_mean)
+    head_bias = op("Gemm", [glob, const("head0_w_global", w_glob), const("head0_b", bias)], "head0_bias")
+    h = op("Relu", [op("Gemm", [h, const("head0_w_local", scale[:, None] * w_local), head_bias], "head0_gemm")], "head0_relu")
     for i, layer in enumerate(params["head"][1:], start=1):
-        h = op("Add", [op("MatMul", [h, const(f"head{i}_w", layer["w"])], f"head{i}_mm"), const(f"head{i}_b", layer["b"])], f"head{i}_lin")
+        h = op("Gemm", [h, const(f"head{i}_w", layer["w"]), const(f"head{i}_b", layer["b"])], f"head{i}_gemm")
         if i + 1 < len(params["head"]):
             h = op("Relu", [h], f"head{i}_relu")
-    op("Sigmoid", [h], "scores")
+    op("Reshape", [op("Sigmoid", [h], "point_scores"), const("scores_shape", [1, -1, 1], np.int64)], "scores")
     graph = helper.make_graph(
         nodes, "lpnn_importance",
-        [helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, "N", LAYOUTS[layout]])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, "N", width])],
         [helper.make_tensor_value_info("scores", TensorProto.FLOAT, [1, "N", 1])],
         inits,
     )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="lpnnd training/train.py")
     model.ir_version = 8
-    for k, v in {"lpnn.feature_layout": layout, "lpnn.feature_count": str(LAYOUTS[layout]), "lpnn.configuration": configuration_name}.items():
+    for k, v in {"lpnn.feature_layout": layout, "lpnn.feature_count": str(width), "lpnn.configuration": configuration_name}.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
     onnx.checker.check_model(model, full_check=True)

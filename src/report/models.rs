@@ -4,7 +4,7 @@
 //! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
 //! the bench's decimation set) and each model choose that many; every selection is measured on the
 //! held-out set. Times are the placement stage alone (for a model: inference and selection, not
-//! loading it), on the same bake.
+//! loading it), on the same bake, the fastest of three runs.
 
 use super::Bench;
 use crate::config::Config;
@@ -53,6 +53,9 @@ pub enum CompareError {
     Select { scene: String, source: select::SelectError },
 }
 
+/// Timed runs per method; the fastest counts.
+const TIMED_RUNS: usize = 3;
+
 /// Measures every method at `fraction` of the valid ELPs of `scene_path`.
 pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[Contender]) -> Result<Row, CompareError> {
     let bench = Bench::new(scene_path, config)?;
@@ -60,23 +63,39 @@ pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[
     let candidates = &p.selection.candidates;
     let probes = crate::dataset::budget(fraction, candidates.len());
     let select_error = |source| CompareError::Select { scene: scene_path.display().to_string(), source };
-    let run = |name: &str, method: Method, scores: Option<&[f32]>, extra_ms: f64| -> Result<Entry, CompareError> {
+    let select_timed = |method: Method, scores: Option<&[f32]>| -> Result<(Selection, f64), CompareError> {
         let t = Instant::now();
-        let selection: Selection = select::select(&p.grid, &p.bake.elps, method, Some(&bench.eval), scores, &Silent).map_err(select_error)?;
-        let milliseconds = extra_ms + t.elapsed().as_secs_f64() * 1e3;
-        Ok(Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds })
+        let selection = select::select(&p.grid, &p.bake.elps, method, Some(&bench.eval), scores, &Silent).map_err(select_error)?;
+        Ok((selection, t.elapsed().as_secs_f64() * 1e3))
     };
-    let mut entries = vec![run("uniform", Method::Uniform { budget: probes }, None, 0.0)?, run("greedy", Method::Greedy { stop: Stop::at_budget(probes) }, None, 0.0)?];
+    let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
+    let baseline = |method: Method| fastest(|| select_timed(method, None));
+    let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", baseline(Method::Greedy { stop: Stop::at_budget(probes) })?)];
     let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
     for contender in contenders {
-        let mut model = Model::open(contender.path.as_deref())?;
-        let t = Instant::now();
-        let scores = model.score(&features)?;
-        let inference_ms = t.elapsed().as_secs_f64() * 1e3;
-        let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
-        entries.push(run(&contender.name, method, Some(&scores), inference_ms)?);
+        // Opened afresh each run, so each pays a one-shot placement's first inference.
+        let timed = fastest(|| {
+            let mut model = Model::open(contender.path.as_deref())?;
+            let t = Instant::now();
+            let scores = model.score(&features)?;
+            let inference_ms = t.elapsed().as_secs_f64() * 1e3;
+            let (selection, selection_ms) = select_timed(method, Some(&scores))?;
+            Ok((selection, inference_ms + selection_ms))
+        })?;
+        entries.push(entry(&contender.name, timed));
     }
     Ok(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), entries })
+}
+
+/// `once()`'s result with the least of `TIMED_RUNS` runs' milliseconds (the result is the same
+/// each run): a shared machine adds time, never removes it.
+fn fastest<T>(mut once: impl FnMut() -> Result<(T, f64), CompareError>) -> Result<(T, f64), CompareError> {
+    let mut best = once()?;
+    for _ in 1..TIMED_RUNS {
+        best.1 = best.1.min(once()?.1);
+    }
+    Ok(best)
 }
 
 /// A Markdown table of `rows`: luminance SMAPE per method, each contender's ratio to uniform and

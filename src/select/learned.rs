@@ -20,7 +20,7 @@ use super::Spread;
 use crate::grid::Grid;
 use glam::{IVec3, Vec3};
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::BinaryHeap;
 
 /// Added to every score in the weight, so a score of 0 still counts distance.
 const SCORE_FLOOR: f32 = 0.05;
@@ -51,7 +51,8 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
     let position = |k: usize| grid.elps[candidates[k]].position;
     let lattice = (grid.spacing_m * (candidates.len() as f64 / count.max(1) as f64).cbrt()) as f32;
     let exclusion = spread.min_distance as f32 * lattice;
-    let mut kept = Cubes::new(lattice);
+    let bounds = (0..candidates.len()).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), k| (lo.min(position(k)), hi.max(position(k))));
+    let mut kept = Cubes::new(lattice, bounds);
     let mut chosen: Vec<usize> = anchors.iter().filter_map(|a| candidates.binary_search(a).ok()).take(count).collect();
     if chosen.is_empty() && count > 0 {
         // No hull to span (a flat or tiny set): start from the best-scored ELP.
@@ -71,7 +72,7 @@ pub fn choose(grid: &Grid, candidates: &[usize], scores: &[f32], anchors: &[usiz
     // fall, so a refreshed top is the true best (as in lazy greedy); an entry whose distance has
     // fallen since it was queued goes back in with its current key.
     let reach = UPDATE_REACH * lattice;
-    let mut nearby = Cubes::new(reach);
+    let mut nearby = Cubes::new(reach, bounds);
     (0..candidates.len()).for_each(|k| nearby.insert(k, position(k)));
     let mut distance: Vec<f32> = (0..candidates.len())
         .map(|k| chosen.iter().map(|&c| position(c).distance(position(k))).fold(f32::INFINITY, f32::min))
@@ -144,55 +145,78 @@ impl PartialEq for Candidate {
 
 impl Eq for Candidate {}
 
-/// Points with their indices, hashed into cubes of a fixed size: the candidates (to update those
-/// near a new probe) and the probes kept so far (to find the nearest one).
+/// Points with their indices, binned into cubes of a fixed size over a fixed box (the
+/// candidates' bounds): the candidates (to update those near a new probe) and the probes kept
+/// so far (to find the nearest one). Dense, since candidates fill their lattice's box.
 struct Cubes {
     cube: f32,
-    members: HashMap<IVec3, Vec<(usize, Vec3)>>,
+    origin: Vec3,
+    dims: IVec3,
+    members: Vec<Vec<(usize, Vec3)>>,
+    /// Every point inserted: scanned instead of the cubes when there are fewer of them.
+    points: Vec<Vec3>,
 }
 
 impl Cubes {
-    fn new(cube: f32) -> Self {
-        Cubes { cube: cube.max(f32::MIN_POSITIVE), members: HashMap::new() }
+    /// Cubes of edge `cube` over the box `min..=max`.
+    fn new(cube: f32, (min, max): (Vec3, Vec3)) -> Self {
+        let cube = cube.max(f32::MIN_POSITIVE);
+        let dims = ((max - min) / cube).floor().as_ivec3().max(IVec3::ZERO) + IVec3::ONE;
+        Cubes { cube, origin: min, dims, members: vec![Vec::new(); (dims.x * dims.y * dims.z) as usize], points: Vec::new() }
     }
 
+    /// The cube holding `p`, unclamped.
     fn cube_of(&self, p: Vec3) -> IVec3 {
-        (p / self.cube).floor().as_ivec3()
+        ((p - self.origin) / self.cube).floor().as_ivec3()
+    }
+
+    fn members_of(&self, c: IVec3) -> &[(usize, Vec3)] {
+        if c.cmplt(IVec3::ZERO).any() || c.cmpge(self.dims).any() {
+            return &[];
+        }
+        &self.members[((c.z * self.dims.y + c.y) * self.dims.x + c.x) as usize]
     }
 
     fn insert(&mut self, k: usize, p: Vec3) {
-        self.members.entry(self.cube_of(p)).or_default().push((k, p));
+        let c = self.cube_of(p).clamp(IVec3::ZERO, self.dims - IVec3::ONE);
+        self.members[((c.z * self.dims.y + c.y) * self.dims.x + c.x) as usize].push((k, p));
+        self.points.push(p);
     }
 
     /// The points in the cubes that can hold points within `radius` of `p`.
     fn within(&self, p: Vec3, radius: f32) -> impl Iterator<Item = (usize, Vec3)> + '_ {
-        let (lo, hi) = (self.cube_of(p - radius), self.cube_of(p + radius));
-        (lo.x..=hi.x)
-            .flat_map(move |x| (lo.y..=hi.y).flat_map(move |y| (lo.z..=hi.z).map(move |z| IVec3::new(x, y, z))))
-            .filter_map(|c| self.members.get(&c))
-            .flatten()
+        let lo = self.cube_of(p - radius).max(IVec3::ZERO);
+        let hi = self.cube_of(p + radius).min(self.dims - IVec3::ONE);
+        (lo.z..=hi.z)
+            .flat_map(move |z| (lo.y..=hi.y).flat_map(move |y| (lo.x..=hi.x).map(move |x| IVec3::new(x, y, z))))
+            .flat_map(|c| self.members_of(c))
             .copied()
     }
 
     /// The distance from `p` to the nearest point, or `bound` if none is closer: searches shells
-    /// of cubes outward until the next shell cannot hold anything closer.
+    /// of cubes outward until the next shell cannot hold anything closer, or every point if
+    /// there are fewer of them than cubes in those shells (few points, far apart).
     fn nearest_within(&self, p: Vec3, bound: f32) -> f32 {
+        let shells = (bound / self.cube).min(self.dims.max_element() as f32) + 2.0;
+        if (2.0 * shells + 1.0).powi(3) > self.points.len() as f32 {
+            return self.points.iter().map(|q| q.distance(p)).fold(bound, f32::min);
+        }
         let centre = self.cube_of(p);
+        // Past this shell every cube is outside the box.
+        let last = (centre.max(self.dims - IVec3::ONE - centre)).max_element().max(0);
         let mut best = bound;
-        for shell in 0i32.. {
+        for shell in 0..=last {
             // Every point in shell `r` is at least (r − 1) cubes away from p.
             if (shell - 1).max(0) as f32 * self.cube >= best {
                 break;
             }
             for x in -shell..=shell {
                 for y in -shell..=shell {
-                    for z in -shell..=shell {
-                        if x.abs().max(y.abs()).max(z.abs()) != shell {
-                            continue;
-                        }
-                        if let Some(points) = self.members.get(&(centre + IVec3::new(x, y, z))) {
-                            best = points.iter().map(|(_, q)| q.distance(p)).fold(best, f32::min);
-                        }
+                    // Only the shell's surface: inside a face's rim, just its two z ends.
+                    let on_rim = x.abs() == shell || y.abs() == shell;
+                    let step = if on_rim { 1 } else { (2 * shell).max(1) as usize };
+                    for z in (-shell..=shell).step_by(step) {
+                        best = self.members_of(centre + IVec3::new(x, y, z)).iter().map(|(_, q)| q.distance(p)).fold(best, f32::min);
                     }
                 }
             }
@@ -296,6 +320,34 @@ mod tests {
             let uniform = super::super::select(&grid, &light, super::super::Method::Uniform { budget: count }, None, None, &crate::pipeline::Silent).unwrap().kept;
             let off = Spread { min_distance: 0.0, exempt_score: 1.0 };
             assert_eq!(choose(&grid, &candidates, &normalise(&vec![0.3; candidates.len()]), &anchors, count, off), uniform, "count {count}");
+        }
+    }
+
+    #[test]
+    fn the_cubes_find_the_nearest_point_and_the_points_nearby() {
+        // Points on a jittered lattice with a gap, queried from everywhere: both search paths
+        // (shells of cubes, and all points when they are fewer) must agree with brute force.
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut random = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let bounds = (Vec3::ZERO, Vec3::splat(20.0));
+        for count in [3, 40, 4000] {
+            let mut cubes = Cubes::new(1.5, bounds);
+            let points: Vec<Vec3> = (0..count).map(|_| Vec3::new(random(), random(), random()) * 20.0).filter(|p| p.x > 5.0 || p.x < 2.0).collect();
+            points.iter().enumerate().for_each(|(k, &p)| cubes.insert(k, p));
+            for _ in 0..200 {
+                let q = Vec3::new(random(), random(), random()) * 20.0;
+                let bound = random() * 40.0;
+                let expected = points.iter().map(|p| p.distance(q)).fold(bound, f32::min);
+                assert_eq!(cubes.nearest_within(q, bound), expected, "{count} points, from {q}");
+                let radius = random() * 4.0;
+                let mut near: Vec<usize> = cubes.within(q, radius).filter(|(_, p)| p.distance(q) <= radius).map(|(k, _)| k).collect();
+                near.sort_unstable();
+                let all: Vec<usize> = (0..points.len()).filter(|&k| points[k].distance(q) <= radius).collect();
+                assert_eq!(near, all);
+            }
         }
     }
 
