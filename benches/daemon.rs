@@ -205,10 +205,11 @@ fn main() {
     );
 }
 
-/// The real daemon on the warm folder: one save's latency, then 200 saves in 2 s.
+/// The real daemon on the warm folder: one save's latency, then 200 saves in 2 s. It places
+/// with `--method all`, as [`place`] does, so its final file can be compared with a fresh one.
 fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_lpnnd"))
-        .args(["--watch", dir.to_str().unwrap(), "--events", "json"])
+        .args(["--watch", dir.to_str().unwrap(), "--events", "json", "--method", "all"])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -273,7 +274,7 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
 
     // A restart with every probe file up to date places nothing.
     let t = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_lpnnd")).args(["--watch", dir.to_str().unwrap(), "--events", "json"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lpnnd")).args(["--watch", dir.to_str().unwrap(), "--events", "json", "--method", "all"]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let first: serde_json::Value = serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap();
     let up = t.elapsed().as_secs_f64();
