@@ -5,15 +5,19 @@
 //! nothing can be hit) and every point where lights are evaluated lies in one of its cells.
 //!
 //! Cell `c` covers world metres `[c, c + 1) × size` on each axis, `size = cache.cell_elps ×
-//! grid.spacing`, so ELP cell `c` (the ELPs with `id.div_euclid(cell_elps) == c`) lies inside
-//! spatial cell `c`. A triangle belongs to every cell its bounding box touches, widened by a
-//! margin larger than f32 rounding, and a cell's hash covers its triangles (vertices, whether
-//! closed, material index) in scene order; what a material is (albedo, emission, sidedness)
-//! matters only where a ray hit it, so footprints list the materials hit instead. A
-//! ray's answer is a function of the triangles its reported segment touches, and the footprint
-//! marks every cell that segment's widened boxes touch: a superset. So if no footprint cell's
-//! hash changed, every answer is the same, ties included (two triangles tie only where both
-//! contain the hit point, so both are in that point's cell, in the order hashed).
+//! grid.spacing / split` (`split` = `cache.footprint_split`, lowered if the space would have
+//! more than [`MAX_CELLS`]), so ELP cell `e` (the ELPs with `id.div_euclid(cell_elps) == e`) lies
+//! inside the spatial cells `e × split ..= e × split + split − 1`, and an edit makes only the
+//! footprints through its finer cells stale. A triangle belongs to every cell its bounding box
+//! touches, widened by a margin larger than f32 rounding, and a cell's hash covers its triangles
+//! (vertices, whether closed, material index) in scene order; what a material is (albedo,
+//! emission, sidedness) matters only where a ray hit it, so footprints list the materials hit
+//! instead. A ray's answer is a function of the triangles its reported segment touches (up to f32
+//! rounding, less than the margin), and the footprint marks every cell the segment passes
+//! through: each such triangle is within the margin of a segment point, so its widened box
+//! holds that point's cell, which is marked (up to f64 rounding, far less again). So if no
+//! footprint cell's hash changed, every answer is the same, ties included (two triangles tie only
+//! where both contain the hit point, so both are in that point's cell, in the order hashed).
 
 use crate::scene::{Aabb, Scene};
 use crate::trace::Ray;
@@ -33,6 +37,9 @@ pub const EMPTY_CELL: [u8; 32] = [0; 32];
 pub struct CellSpace {
     /// Edge of a cell, metres.
     pub size_m: f64,
+    /// Cells per ELP cell edge: `cache.footprint_split`, or less where that would make more than
+    /// [`MAX_CELLS`].
+    pub split: u32,
     origin_m: DVec3,
     /// Inclusive range of the cells that hold geometry (`lo > hi` on some axis when none does).
     pub lo: IVec3,
@@ -50,8 +57,9 @@ pub struct TooManyCells {
 
 impl CellSpace {
     /// The cells over the scene's geometry and `also` (the ELPs' box, so every point where
-    /// lights are evaluated lies in the space).
-    pub fn new(scene: &Scene, also: Aabb, size_m: f64) -> Result<CellSpace, TooManyCells> {
+    /// lights are evaluated lies in the space): `split` per edge of an ELP cell of `elp_cell_m`
+    /// metres, or the finest split below that keeps the space within [`MAX_CELLS`].
+    pub fn new(scene: &Scene, also: Aabb, elp_cell_m: f64, split: u32) -> Result<CellSpace, TooManyCells> {
         let mut bounds = also;
         for t in scene.triangles.iter().filter(|t| is_traceable(&t.v)) {
             t.v.iter().for_each(|&p| bounds.grow(p));
@@ -59,18 +67,24 @@ impl CellSpace {
         let largest = bounds.min.abs().max(bounds.max.abs()).max_element() as f64;
         // f32 positions near `largest` are off by ~6e-8 of it; a millimetre covers the rest.
         let margin_m = 1e-3 + 1e-6 * if largest.is_finite() { largest } else { 0.0 };
-        let mut space = CellSpace { size_m, origin_m: scene.frame.origin_m, lo: IVec3::ONE, hi: IVec3::ZERO, margin_m };
-        if bounds.is_empty() {
-            return Ok(space);
+        let mut split = split.max(1);
+        loop {
+            let mut space = CellSpace { size_m: elp_cell_m / split as f64, split, origin_m: scene.frame.origin_m, lo: IVec3::ONE, hi: IVec3::ZERO, margin_m };
+            if bounds.is_empty() {
+                return Ok(space);
+            }
+            let (lo, hi) = space.unclamped_range(bounds.min.as_dvec3(), bounds.max.as_dvec3());
+            let count = (hi - lo + IVec3::ONE).as_i64vec3();
+            let count = (count.x * count.y * count.z) as u64;
+            if count <= MAX_CELLS {
+                (space.lo, space.hi) = (lo, hi);
+                return Ok(space);
+            }
+            if split == 1 {
+                return Err(TooManyCells { count, size_m: space.size_m });
+            }
+            split -= 1;
         }
-        let (lo, hi) = space.unclamped_range(bounds.min.as_dvec3(), bounds.max.as_dvec3());
-        let count = (hi - lo + IVec3::ONE).as_i64vec3();
-        let count = (count.x * count.y * count.z) as u64;
-        if count > MAX_CELLS {
-            return Err(TooManyCells { count, size_m });
-        }
-        (space.lo, space.hi) = (lo, hi);
-        Ok(space)
     }
 
     pub fn dims(&self) -> IVec3 {
@@ -132,10 +146,72 @@ impl CellSpace {
         (corner(c) - self.margin_m, corner(c + IVec3::ONE) + self.margin_m)
     }
 
-    /// The space as a local-frame box, widened by the margin.
-    fn local_box(&self) -> (DVec3, DVec3) {
-        (self.cell_box(self.lo).0, self.cell_box(self.hi).1)
+    /// Calls `f` with the index of every cell of the space the segment `origin + t·dir`,
+    /// `t ∈ [0, t_end]`, passes through, in order: a 3D DDA (Amanatides & Woo) in f64. Each
+    /// crossing is computed from its boundary, not accumulated, so a point of the segment is off
+    /// its marked cell by f64 rounding at most.
+    fn for_each_crossed(&self, origin: DVec3, dir: DVec3, t_end: f64, mut f: impl FnMut(u32)) {
+        if self.is_empty() {
+            return;
+        }
+        // Cell coordinates relative to `lo`: the space is [0, dims) on each axis.
+        let inv_size = 1.0 / self.size_m;
+        let q = (origin + self.origin_m) * inv_size - self.lo.as_dvec3();
+        let v = dir * inv_size;
+        let dims = self.dims();
+        // Clip [0, t_end] to the space: nothing outside it can be hit.
+        let (mut t0, mut t1) = (0.0f64, t_end);
+        for a in 0..3 {
+            if v[a] == 0.0 {
+                if !(0.0..=dims[a] as f64).contains(&q[a]) {
+                    return;
+                }
+                continue;
+            }
+            let (ta, tb) = (-q[a] / v[a], (dims[a] as f64 - q[a]) / v[a]);
+            t0 = t0.max(ta.min(tb));
+            t1 = t1.min(ta.max(tb));
+        }
+        if !(t0 <= t1) {
+            return;
+        }
+        let start = q + v * t0;
+        let mut cell = IVec3::new(floor(start.x), floor(start.y), floor(start.z)).clamp(IVec3::ZERO, dims - IVec3::ONE);
+        let stride = IVec3::new(1, dims.x, dims.x * dims.y);
+        let mut index = cell.dot(stride);
+        let step = IVec3::new(sign(v.x), sign(v.y), sign(v.z));
+        // The t at which the segment crosses into the next cell along axis `a` (∞ if it never does).
+        let crossing = |a: usize, cell: IVec3| match step[a] {
+            0 => f64::INFINITY,
+            s => ((cell[a] + i32::from(s > 0)) as f64 - q[a]) / v[a],
+        };
+        let mut next = DVec3::new(crossing(0, cell), crossing(1, cell), crossing(2, cell));
+        loop {
+            f(index as u32);
+            let a = if next.x <= next.y && next.x <= next.z { 0 } else if next.y <= next.z { 1 } else { 2 };
+            // An axis the segment does not move along is never next unless none moves (∞).
+            if !(next[a] <= t1) || step[a] == 0 {
+                return;
+            }
+            cell[a] += step[a];
+            if cell[a] < 0 || cell[a] >= dims[a] {
+                return;
+            }
+            index += step[a] * stride[a];
+            next[a] = crossing(a, cell);
+        }
     }
+
+    /// The index of the cell holding `p`, if the space has one.
+    fn cell_of(&self, p: DVec3) -> Option<u32> {
+        let c = (p + self.origin_m) / self.size_m;
+        let c = IVec3::new(floor(c.x), floor(c.y), floor(c.z));
+        (c.cmpge(self.lo).all() && c.cmple(self.hi).all()).then(|| self.index(c))
+    }
+}
+
+fn sign(x: f64) -> i32 {
+    i32::from(x > 0.0) - i32::from(x < 0.0)
 }
 
 /// `x.floor()` as an i32 (saturating), without the libm call `f64::floor` compiles to on
@@ -207,7 +283,8 @@ pub fn material_bytes(m: &crate::scene::Material) -> Vec<u8> {
     bytes
 }
 
-/// A set of indices below a known bound (cells of a [`CellSpace`], materials), as a bitset.
+/// A set of indices below a known bound (cells of a [`CellSpace`], materials), as a bitset: what
+/// recording inserts into.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct IndexSet(pub Vec<u64>);
 
@@ -220,7 +297,7 @@ impl IndexSet {
         self.0[i as usize / 64] |= 1 << (i % 64);
     }
 
-    pub fn union_with(&mut self, other: &IndexSet) {
+    fn union_with(&mut self, other: &IndexSet) {
         self.0.iter_mut().zip(&other.0).for_each(|(a, b)| *a |= b);
     }
 
@@ -229,23 +306,81 @@ impl IndexSet {
         self.0.iter().enumerate().flat_map(|(w, &word)| (0..64).filter(move |b| word >> b & 1 == 1).map(move |b| (w * 64 + b) as u32))
     }
 
-    pub fn len(&self) -> usize {
-        self.0.iter().map(|w| w.count_ones() as usize).sum()
-    }
-
     /// The set holding `indices` (a bitset just long enough).
     pub fn from_indices(indices: &[u32]) -> IndexSet {
         let mut set = IndexSet(vec![0; indices.iter().max().map_or(0, |&m| m as usize / 64 + 1)]);
         indices.iter().for_each(|&i| set.insert(i));
         set
     }
+
+    /// The set as runs, a word at a time.
+    pub fn runs(&self) -> CellRuns {
+        let mut runs: Vec<(u32, u32)> = Vec::new();
+        for (w, &word) in self.0.iter().enumerate() {
+            let mut rest = word;
+            while rest != 0 {
+                let start = rest.trailing_zeros();
+                // The zeros shifted in above bit 63 − start end the run at the word's end.
+                let len = (!(rest >> start)).trailing_zeros();
+                let (a, b) = (w as u32 * 64 + start, w as u32 * 64 + start + len);
+                match runs.last_mut() {
+                    Some(last) if last.1 == a => last.1 = b,
+                    _ => runs.push((a, b)),
+                }
+                rest = rest.checked_shr(start + len).map_or(0, |r| r << (start + len));
+            }
+        }
+        CellRuns(runs)
+    }
 }
 
-/// What one ELP's (or one cell's) result depended on, recorded while tracing.
+/// A set of cell indices as ascending, disjoint, non-touching runs `start..end`: the form records
+/// keep (footprints are mostly blobs of space, a few runs per row of cells, where a bitset over
+/// the whole space would cost one bit per cell of it).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct CellRuns(pub Vec<(u32, u32)>);
+
+impl CellRuns {
+    /// The cells, ascending.
+    pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
+        self.0.iter().flat_map(|&(start, end)| start..end)
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.iter().map(|&(start, end)| (end - start) as usize).sum()
+    }
+
+    /// The set as a bitset just long enough.
+    pub fn to_set(&self) -> IndexSet {
+        let mut set = IndexSet::with_len(self.0.last().map_or(0, |r| r.1 as usize));
+        self.iter().for_each(|i| set.insert(i));
+        set
+    }
+}
+
+impl CellSpace {
+    /// The cells of `set` in the space as local-frame boxes widened by the margin, one per row
+    /// of cells a run covers (a light reaches the box iff it reaches one of its cells' boxes).
+    pub fn boxes(&self, set: &CellRuns) -> Vec<(DVec3, DVec3)> {
+        let (row, n) = (self.dims().x.max(1) as u32, self.len() as u32);
+        let mut boxes = Vec::new();
+        for &(start, end) in &set.0 {
+            let (mut a, end) = (start.min(n), end.min(n));
+            while a < end {
+                let b = end.min((a / row + 1) * row);
+                boxes.push((self.cell_box(self.coords(a)).0, self.cell_box(self.coords(b - 1)).1));
+                a = b;
+            }
+        }
+        boxes
+    }
+}
+
+/// What a batch of ELPs' results depended on, recorded while tracing.
 #[derive(Clone, Debug)]
 pub struct Footprint<'a> {
     space: &'a CellSpace,
-    /// The cells the rays' segments touched.
+    /// The cells the rays' segments passed through.
     pub rays: IndexSet,
     /// The materials of the triangles hit.
     pub materials: IndexSet,
@@ -263,53 +398,21 @@ impl<'a> Footprint<'a> {
         let cells = || IndexSet::with_len(space.len());
         Footprint { space, rays: cells(), materials: IndexSet::with_len(n_materials), lit: cells(), lit_outside: false, escaped: false }
     }
+}
 
-    /// Adds `other`'s dependencies to these.
-    pub fn absorb(&mut self, other: &Footprint) {
+impl Recorder for Footprint<'_> {
+    const RECORDS: bool = true;
+
+    fn absorb(&mut self, other: &Self) {
         self.rays.union_with(&other.rays);
         self.materials.union_with(&other.materials);
         self.lit.union_with(&other.lit);
         self.lit_outside |= other.lit_outside;
         self.escaped |= other.escaped;
     }
-}
-
-impl Recorder for Footprint<'_> {
-    const RECORDS: bool = true;
 
     fn segment(&mut self, ray: &Ray, t_end: f32) {
-        let space = self.space;
-        if space.is_empty() {
-            return;
-        }
-        let (origin, dir) = (ray.origin.as_dvec3(), ray.dir.as_dvec3());
-        let (box_min, box_max) = space.local_box();
-        // Clip [0, t_end] to the space: nothing outside it can be hit.
-        let (mut t0, mut t1) = (0.0f64, t_end as f64);
-        for axis in 0..3 {
-            if dir[axis] == 0.0 {
-                if origin[axis] < box_min[axis] || origin[axis] > box_max[axis] {
-                    return;
-                }
-                continue;
-            }
-            let (ta, tb) = ((box_min[axis] - origin[axis]) / dir[axis], (box_max[axis] - origin[axis]) / dir[axis]);
-            t0 = t0.max(ta.min(tb));
-            t1 = t1.min(ta.max(tb));
-        }
-        if t0 > t1 {
-            return;
-        }
-        // Pieces shorter than a cell less its margins touch at most two cells per axis.
-        let piece = space.size_m - 3.0 * space.margin_m;
-        let n = ((t1 - t0) / piece).ceil().max(1.0) as usize;
-        let at = |k: usize| origin + dir * (t0 + (t1 - t0) * k as f64 / n as f64);
-        let mut a = at(0);
-        for k in 1..=n {
-            let b = at(k);
-            space.for_each_in_box(a.min(b), a.max(b), |c| self.rays.insert(c));
-            a = b;
-        }
+        self.space.for_each_crossed(ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64, |c| self.rays.insert(c));
     }
 
     fn material(&mut self, index: u32) {
@@ -317,10 +420,11 @@ impl Recorder for Footprint<'_> {
     }
 
     fn shading_point(&mut self, point: Vec3) {
-        let p = point.as_dvec3();
-        let (lo, hi) = self.space.unclamped_range(p, p);
-        self.lit_outside |= lo.cmplt(self.space.lo).any() || hi.cmpgt(self.space.hi).any();
-        self.space.for_each_in_box(p, p, |c| self.lit.insert(c));
+        // The point's own cell is enough: reach is tested against cells widened by the margin.
+        match self.space.cell_of(point.as_dvec3()) {
+            Some(c) => self.lit.insert(c),
+            None => self.lit_outside = true,
+        }
     }
 
     fn escaped(&mut self) {
@@ -345,7 +449,7 @@ mod tests {
     #[test]
     fn a_box_touches_the_cells_its_bounds_cover_plus_the_margin() {
         let scene = scene_with_box([0.5, 0.5, 0.5], [3.5, 1.5, 4.0]);
-        let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0).unwrap();
+        let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0, 1).unwrap();
         // 4.0 is on a cell boundary: the margin takes in the next cell too.
         assert_eq!((space.lo, space.hi), (IVec3::ZERO, IVec3::new(3, 1, 4)));
         let hashes = hash_cells(&scene, &space);
@@ -355,7 +459,9 @@ mod tests {
     #[test]
     fn a_segment_marks_the_cells_it_crosses_and_stops_at_its_end() {
         let scene = scene_with_box([0.0; 3], [8.0, 1.0, 1.0]);
-        let space = CellSpace::new(&scene, Aabb::EMPTY, 1.0).unwrap();
+        // Cache cells of 2 m cut in 2: geometry cells of 1 m.
+        let space = CellSpace::new(&scene, Aabb::EMPTY, 2.0, 2).unwrap();
+        assert_eq!((space.size_m, space.split), (1.0, 2));
         let mut f = Footprint::new(&space, 1);
         f.segment(&Ray::new(Vec3::new(0.5, 0.5, 0.5), Vec3::X), 2.0);
         // The margin takes in the cells at -1, just outside the box's faces at 0.
@@ -367,9 +473,9 @@ mod tests {
         assert_eq!(escaping.rays.iter().map(|i| x(&i)).collect::<Vec<_>>(), (-1..=8).collect::<Vec<_>>(), "clipped to the space");
         let mut outside = Footprint::new(&space, 1);
         outside.segment(&Ray::new(Vec3::new(0.5, 5.0, 0.5), Vec3::X), f32::INFINITY);
-        assert_eq!(outside.rays.len(), 0);
+        assert_eq!(outside.rays.iter().count(), 0);
         outside.shading_point(Vec3::new(0.5, 0.5, 0.5));
-        assert_eq!((outside.lit.len(), outside.lit_outside), (1, false));
+        assert_eq!((outside.lit.iter().count(), outside.lit_outside), (1, false));
         outside.shading_point(Vec3::new(0.5, 9.0, 0.5));
         assert!(outside.lit_outside);
     }
@@ -389,11 +495,77 @@ mod tests {
             crate::scene::gltf::load(&path, 1.0).unwrap()
         };
         let (sa, sb) = (load("a.glb", &a), load("b.glb", &b));
-        let space = CellSpace::new(&sa, Aabb::EMPTY, 1.0).unwrap();
+        let space = CellSpace::new(&sa, Aabb::EMPTY, 1.0, 1).unwrap();
         let (ha, hb) = (hash_cells(&sa, &space), hash_cells(&sb, &space));
         let changed: Vec<usize> = (0..ha.len()).filter(|&i| ha[i] != hb[i]).collect();
         let xs: Vec<i32> = changed.iter().map(|&i| i as i32 % space.dims().x + space.lo.x).collect();
         assert!(xs.iter().all(|&x| x == 2 || x == 6), "{xs:?}");
         assert!(xs.contains(&2) && xs.contains(&6));
+    }
+
+    #[test]
+    fn a_split_too_fine_for_a_large_level_is_lowered() {
+        // 400 × 40 × 400 m: 0.25 M cells of 2 m, 2 M of 1.33 m, 6.4 M of 1 m.
+        let scene = scene_with_box([0.0; 3], [400.0, 40.0, 400.0]);
+        let space = CellSpace::new(&scene, Aabb::EMPTY, 4.0, 4).unwrap();
+        assert_eq!(space.split, 2);
+        assert!(space.len() as u64 <= MAX_CELLS);
+        assert!(CellSpace::new(&scene, Aabb::EMPTY, 0.25, 1).is_err(), "no split to lower");
+    }
+
+    #[test]
+    fn bitsets_become_runs() {
+        let set = IndexSet::from_indices(&[0, 1, 2, 5, 63, 64, 65, 127, 128, 200]);
+        let runs = set.runs();
+        assert_eq!(runs.0, [(0, 3), (5, 6), (63, 66), (127, 129), (200, 201)]);
+        assert_eq!(runs.iter().collect::<Vec<_>>(), set.iter().collect::<Vec<_>>());
+        assert_eq!(runs.to_set().runs(), runs);
+        assert_eq!(IndexSet(vec![u64::MAX; 2]).runs().0, [(0, 128)]);
+    }
+
+    /// What footprints used to mark: the boxes of pieces shorter than a cell, widened.
+    fn piece_boxes(space: &CellSpace, origin: DVec3, dir: DVec3, t_end: f64) -> std::collections::BTreeSet<u32> {
+        let mut cells = std::collections::BTreeSet::new();
+        let n = (t_end / (space.size_m - 3.0 * space.margin_m)).ceil().max(1.0) as usize;
+        let at = |k: usize| origin + dir * (t_end * k as f64 / n as f64);
+        for k in 1..=n {
+            let (a, b) = (at(k - 1), at(k));
+            space.for_each_in_box(a.min(b), a.max(b), |c| {
+                cells.insert(c);
+            });
+        }
+        cells
+    }
+
+    proptest::proptest! {
+        /// Every point of a segment (sampled every 0.2 mm) is in a cell it marks, and it marks no
+        /// more than the widened pieces of a cell did.
+        #[test]
+        fn a_segment_marks_every_cell_it_passes_through_and_no_more_than_pieces_did(
+            origin in proptest::array::uniform3(-3.0f32..9.0),
+            dir in proptest::array::uniform3(-1.0f32..1.0),
+            flat in proptest::array::uniform3(proptest::bool::weighted(0.2)),
+            t_end in 0.0f32..12.0,
+            split in 1u32..4,
+        ) {
+            let dir = Vec3::from(dir) * Vec3::from(flat.map(|f| if f { 0.0 } else { 1.0 }));
+            proptest::prop_assume!(dir.length() > 1e-3);
+            let (origin, dir) = (Vec3::from(origin), dir.normalize());
+            let scene = scene_with_box([0.0; 3], [6.0, 3.0, 5.0]);
+            let space = CellSpace::new(&scene, Aabb::EMPTY, 2.0, split).unwrap();
+            let mut f = Footprint::new(&space, 1);
+            f.segment(&Ray::new(origin, dir), t_end);
+            let marked: std::collections::BTreeSet<u32> = f.rays.iter().collect();
+            let (o, d) = (origin.as_dvec3(), dir.as_dvec3());
+            let samples = (t_end / 2e-4) as usize;
+            for k in 0..=samples {
+                let p = o + d * (t_end as f64 * k as f64 / samples.max(1) as f64);
+                if let Some(c) = space.cell_of(p) {
+                    proptest::prop_assert!(marked.contains(&c), "{p} in cell {c} not marked");
+                }
+            }
+            let pieces = piece_boxes(&space, o, d, t_end as f64);
+            proptest::prop_assert!(marked.is_subset(&pieces), "{:?} not in {pieces:?}", marked.difference(&pieces).collect::<Vec<_>>());
+        }
     }
 }

@@ -37,7 +37,7 @@ use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::Tracer;
 use crate::transport::{self, plan::EffectsPlan, Bake, Work};
-use cells::{IndexSet, Footprint};
+use cells::{CellRuns, Footprint, IndexSet};
 use glam::{DVec3, IVec3};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -70,7 +70,7 @@ pub fn bake(
     cancelled: &(dyn Fn() -> bool + Sync),
 ) -> Option<(Bake, Option<CacheStats>)> {
     let n = config.cache.cell_elps as i32;
-    let space = match CellSpace::new(scene, grid.bounds(), n as f64 * grid.spacing_m) {
+    let space = match CellSpace::new(scene, grid.bounds(), n as f64 * grid.spacing_m, config.cache.footprint_split) {
         Ok(space) => space,
         Err(e) => {
             tracing::warn!("{}: not using the cache: {e}", scene.source.display());
@@ -159,18 +159,25 @@ struct Context<'a> {
 impl Context<'_> {
     /// The digest of a cell's dependencies as they are now (see the module doc).
     #[allow(clippy::too_many_arguments)]
-    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &IndexSet, materials: &IndexSet, lit: &IndexSet, lit_outside: bool, escaped: bool) -> [u8; 32] {
+    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &CellRuns, materials: &IndexSet, lit: &CellRuns, lit_outside: bool, escaped: bool) -> [u8; 32] {
         let mut h = blake3::Hasher::new();
         h.update(&self.global);
         for c in lo.to_array().into_iter().chain(hi.to_array()) {
             h.update(&c.to_le_bytes());
         }
-        for cell in footprint.iter() {
-            // A footprint from another cell space cannot match: the space is in the global hash.
-            let hash = self.cell_hashes.get(cell as usize).unwrap_or(&cells::EMPTY_CELL);
-            h.update(&cell.to_le_bytes());
-            h.update(hash);
+        // The footprint's cells that hold geometry, with their index: with the footprint fixed by
+        // the record, this names every cell's state (the others are empty), in far fewer bytes
+        // where rays crossed open air. A footprint from another cell space cannot match: the
+        // space is in the global hash.
+        let mut cells = Vec::new();
+        for cell in footprint.iter().take_while(|&c| (c as usize) < self.cell_hashes.len()) {
+            let hash = &self.cell_hashes[cell as usize];
+            if *hash != cells::EMPTY_CELL {
+                cells.extend(cell.to_le_bytes());
+                cells.extend(hash);
+            }
         }
+        h.update(&cells);
         h.update(b"materials");
         for m in materials.iter() {
             h.update(&m.to_le_bytes());
@@ -178,7 +185,7 @@ impl Context<'_> {
             h.update(&self.scene.materials.get(m as usize).map_or_else(|| b"gone".to_vec(), cells::material_bytes));
         }
         h.update(b"lights");
-        let lit_boxes: Vec<(DVec3, DVec3)> = lit.iter().map(|c| self.space.cell_box(self.space.coords(c))).collect();
+        let lit_boxes = self.space.boxes(lit);
         for (i, (light, light_plan)) in self.scene.lights.iter().zip(&self.plan.lights).enumerate() {
             if light_plan.enabled && (lit_outside || lit_boxes.iter().any(|&b| reaches(light, b))) {
                 h.update(&(i as u32).to_le_bytes());
@@ -200,18 +207,16 @@ impl Context<'_> {
     /// Traces the ELPs of `lo..=hi` and records what they depended on.
     fn trace(&self, tracer: &Tracer, grid: &Grid, lo: IVec3, hi: IVec3, elp_done: &(dyn Fn() + Sync)) -> Record {
         let points = store::elps_of(lo, hi, grid);
-        let traced = transport::bake_recorded(self.scene, tracer, &points, self.config, self.plan, || Footprint::new(self.space, self.scene.materials.len()), elp_done);
-        let mut footprint = Footprint::new(self.space, self.scene.materials.len());
+        let (traced, f) = transport::bake_recorded(self.scene, tracer, &points, self.config, self.plan, || Footprint::new(self.space, self.scene.materials.len()), elp_done);
         let mut work = Work::default();
         let mut elps = Vec::with_capacity(traced.len());
-        for (light, elp_work, elp_footprint) in traced {
+        for (light, elp_work) in traced {
             elps.push(light);
             work.add(&elp_work);
-            footprint.absorb(&elp_footprint);
         }
-        let f = footprint;
-        let digest = self.digest(lo, hi, &f.rays, &f.materials, &f.lit, f.lit_outside, f.escaped);
-        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint: f.rays, materials: f.materials, lit: f.lit, elps }
+        let (footprint, lit) = (f.rays.runs(), f.lit.runs());
+        let digest = self.digest(lo, hi, &footprint, &f.materials, &lit, f.lit_outside, f.escaped);
+        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint, materials: f.materials, lit, elps }
     }
 }
 
@@ -248,6 +253,7 @@ fn global_hash(config: &Config, plan: &EffectsPlan, space: &CellSpace) -> [u8; 3
         unit_scale: f64,
         spacing: f64,
         cell_elps: u32,
+        footprint_split: u32,
         trace: &'a crate::config::TraceConfig,
         validity: &'a crate::config::ValidityConfig,
         occlusion_distance: f64,
@@ -264,6 +270,7 @@ fn global_hash(config: &Config, plan: &EffectsPlan, space: &CellSpace) -> [u8; 3
         unit_scale: config.unit_scale,
         spacing: config.grid.spacing,
         cell_elps: config.cache.cell_elps,
+        footprint_split: space.split,
         trace: &config.trace,
         validity: &config.validity,
         occlusion_distance: config.features.occlusion_distance,

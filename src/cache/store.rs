@@ -20,16 +20,16 @@
 //! per ELP       u8 valid; if valid: f32 occlusion, 27 × f32 SH (coefficient-major)
 //! ```
 //!
-//! A cell set (indices into the scene's cell space) is whichever is shorter of
-//! `u8 0, u32 n, n × u64` (a bitset) and `u8 1, u32 n, n × u32` (the indices, ascending).
-//!
-//! ```text
-//! ```
+//! A cell set (indices into the scene's cell space, ascending runs `start..end` of them) is
+//! whichever is shorter of `u8 0, u32 n, n × u64` (a bitset) and `u8 1, varint n, n × (varint
+//! start − previous end, varint end − start − 1)` (the runs; the first from 0; varints are
+//! LEB128). Footprints are blobs of space, so runs of cells along x take a few bytes each where
+//! a bitset would cost a bit per cell of the whole space.
 //!
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
 //! committed state. One process at a time: redb locks the file, and a second opener is told.
 
-use super::cells::IndexSet;
+use super::cells::{CellRuns, IndexSet, MAX_CELLS};
 use crate::grid::Elp;
 use crate::sh::Sh9Rgb;
 use crate::transport::{ElpLight, Work};
@@ -38,7 +38,7 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 1;
+pub const SCHEMA: u32 = 2;
 
 const CELLS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("cells");
 const META: TableDefinition<&str, &str> = TableDefinition::new("meta");
@@ -193,16 +193,16 @@ pub struct Record {
     pub lit_outside: bool,
     /// The cell's work, `channels` left at 0 (it is the plan's).
     pub work: Work,
-    pub footprint: IndexSet,
+    pub footprint: CellRuns,
     pub materials: IndexSet,
-    pub lit: IndexSet,
+    pub lit: CellRuns,
     /// In canonical order over `elps_lo..=elps_hi`.
     pub elps: Vec<ElpLight>,
 }
 
 impl Record {
     pub fn encode(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(128 + 4 * self.footprint.len() + 113 * self.elps.len());
+        let mut out = Vec::with_capacity(128 + 4 * self.footprint.0.len() + 113 * self.elps.len());
         out.extend(self.digest);
         for c in self.elps_lo.to_array().into_iter().chain(self.elps_hi.to_array()) {
             out.extend(c.to_le_bytes());
@@ -294,17 +294,32 @@ pub fn elps_of(lo: IVec3, hi: IVec3, grid: &crate::grid::Grid) -> Vec<Elp> {
     lattice_ids(lo, hi).filter_map(|id| grid.index(id)).map(|i| grid.elps[i]).collect()
 }
 
-fn encode_set(set: &IndexSet, out: &mut Vec<u8>) {
-    let n = set.len();
-    if 4 * n < 8 * set.0.len() {
+fn encode_set(set: &CellRuns, out: &mut Vec<u8>) {
+    let mut runs = Vec::new();
+    write_varint(set.0.len() as u32, &mut runs);
+    let mut end = 0;
+    for &(start, next_end) in &set.0 {
+        write_varint(start - end, &mut runs);
+        write_varint(next_end - start - 1, &mut runs);
+        end = next_end;
+    }
+    let words = end.div_ceil(64) as usize;
+    if runs.len() < 4 + 8 * words {
         out.push(1);
-        out.extend((n as u32).to_le_bytes());
-        set.iter().for_each(|i| out.extend(i.to_le_bytes()));
+        out.extend(runs);
     } else {
         out.push(0);
-        out.extend((set.0.len() as u32).to_le_bytes());
-        set.0.iter().for_each(|w| out.extend(w.to_le_bytes()));
+        out.extend((words as u32).to_le_bytes());
+        set.to_set().0.iter().for_each(|w| out.extend(w.to_le_bytes()));
     }
+}
+
+fn write_varint(mut n: u32, out: &mut Vec<u8>) {
+    while n >= 0x80 {
+        out.push(n as u8 | 0x80);
+        n >>= 7;
+    }
+    out.push(n as u8);
 }
 
 struct Reader<'a>(&'a [u8]);
@@ -336,16 +351,46 @@ impl Reader<'_> {
     fn ivec3(&mut self) -> Option<IVec3> {
         Some(IVec3::new(self.i32()?, self.i32()?, self.i32()?))
     }
-    /// A cell set; `None` when the bytes run out (never allocating more than they hold).
-    fn cell_set(&mut self) -> Option<IndexSet> {
-        let (tag, n) = (self.u8()?, self.u32()? as usize);
-        let width = if tag == 0 { 8 } else { 4 };
-        if tag > 1 || n.checked_mul(width)? > self.0.len() {
-            return None;
+    fn varint(&mut self) -> Option<u32> {
+        let mut n = 0u32;
+        for shift in (0..35).step_by(7) {
+            let byte = self.u8()?;
+            n |= u32::from(byte & 0x7f).checked_shl(shift)?;
+            if byte & 0x80 == 0 {
+                return Some(n);
+            }
         }
-        match tag {
-            0 => (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(IndexSet),
-            _ => (0..n).map(|_| self.u32()).collect::<Option<Vec<u32>>>().map(|indices| IndexSet::from_indices(&indices)),
+        None
+    }
+    /// A cell set; `None` when the bytes run out (never allocating more than they hold) or it
+    /// reaches past [`MAX_CELLS`].
+    fn cell_set(&mut self) -> Option<CellRuns> {
+        match self.u8()? {
+            0 => {
+                let n = self.u32()? as usize;
+                if n.checked_mul(8)? > self.0.len() || n * 64 > MAX_CELLS as usize {
+                    return None;
+                }
+                (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(|words| IndexSet(words).runs())
+            }
+            1 => {
+                let n = self.varint()? as usize;
+                if n.checked_mul(2)? > self.0.len() {
+                    return None;
+                }
+                let mut runs = Vec::with_capacity(n);
+                let mut end = 0u64;
+                for _ in 0..n {
+                    let start = end + u64::from(self.varint()?);
+                    end = start + u64::from(self.varint()?) + 1;
+                    if end > MAX_CELLS {
+                        return None;
+                    }
+                    runs.push((start as u32, end as u32));
+                }
+                Some(CellRuns(runs))
+            }
+            _ => None,
         }
     }
 }
@@ -364,9 +409,10 @@ mod tests {
             escaped: true,
             lit_outside: false,
             work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 3, shadow_rays: vec![0, 5, 0, 9], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
-            footprint: IndexSet::from_indices(&[0, 3, 17]),
+            // Every other cell: a bitset is shorter than its runs; `lit`'s runs are shorter.
+            footprint: CellRuns((0..70).map(|i| (2 * i, 2 * i + 1)).collect()),
             materials: IndexSet::from_indices(&[2]),
-            lit: IndexSet(vec![u64::MAX, 5]),
+            lit: IndexSet(vec![u64::MAX, 5]).runs(),
             elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25 }, invalid_elp()],
         }
     }

@@ -101,11 +101,11 @@ pub fn bake(scene: &Scene, tracer: &Tracer, grid: &Grid, config: &Config, plan: 
 
 /// Traces arbitrary points, each seeded by its `id` (evaluation points use ids of their own).
 pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Config, plan: &EffectsPlan, elp_done: &(dyn Fn() + Sync)) -> Bake {
-    let results = bake_recorded(scene, tracer, points, config, plan, || (), elp_done);
+    let (results, ()) = bake_recorded(scene, tracer, points, config, plan, || (), elp_done);
     let mut work = Work::none(scene, plan);
     let elps = results
         .into_iter()
-        .map(|(light, elp_work, ())| {
+        .map(|(light, elp_work)| {
             work.add(&elp_work);
             light
         })
@@ -113,8 +113,9 @@ pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Conf
     Bake { elps, work }
 }
 
-/// Traces `points` in parallel, each with a fresh recorder from `new_recorder` that is told what
-/// that point's result depends on; results in the order of `points`.
+/// Traces `points` in parallel, each batch a thread takes with a fresh recorder from
+/// `new_recorder`, then absorbs them all into one: what all the points' results depend on
+/// (a recorder per point would cost its size per point). Results in the order of `points`.
 pub fn bake_recorded<R: Recorder + Send>(
     scene: &Scene,
     tracer: &Tracer,
@@ -123,17 +124,27 @@ pub fn bake_recorded<R: Recorder + Send>(
     plan: &EffectsPlan,
     new_recorder: impl Fn() -> R + Sync,
     elp_done: &(dyn Fn() + Sync),
-) -> Vec<(ElpLight, Work, R)> {
+) -> (Vec<(ElpLight, Work)>, R) {
     let transport = Transport::new(scene, tracer, config, plan);
     points
         .par_iter()
-        .map(|elp| {
-            let mut recorder = new_recorder();
-            let (light, work) = transport.elp(elp, &mut recorder);
-            elp_done();
-            (light, work, recorder)
-        })
-        .collect()
+        .fold(
+            || (Vec::new(), new_recorder()),
+            |(mut done, mut recorder), elp| {
+                done.push(transport.elp(elp, &mut recorder));
+                elp_done();
+                (done, recorder)
+            },
+        )
+        // Rayon reduces adjacent batches in order, so the results stay in the order of `points`.
+        .reduce(
+            || (Vec::new(), new_recorder()),
+            |(mut left, mut recorder), (right, other)| {
+                left.extend(right);
+                recorder.absorb(&other);
+                (left, recorder)
+            },
+        )
 }
 
 /// Told, while an ELP is traced, everything its result depends on (the cache's footprints).
@@ -142,6 +153,8 @@ pub fn bake_recorded<R: Recorder + Send>(
 pub trait Recorder {
     /// Whether anything is recorded; `false` lets shadow rays use the cheaper occlusion query.
     const RECORDS: bool;
+    /// Adds what `other` recorded to this one's record.
+    fn absorb(&mut self, other: &Self);
     /// A query along `ray` was answered by the triangles on its first `t_end` (up to `INFINITY`).
     fn segment(&mut self, ray: &Ray, t_end: f32);
     /// Material `index` (a hit triangle's) was read.
@@ -155,6 +168,7 @@ pub trait Recorder {
 /// Records nothing: the plain bake.
 impl Recorder for () {
     const RECORDS: bool = false;
+    fn absorb(&mut self, _: &()) {}
     fn segment(&mut self, _: &Ray, _: f32) {}
     fn material(&mut self, _: u32) {}
     fn shading_point(&mut self, _: Vec3) {}
