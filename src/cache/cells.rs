@@ -346,10 +346,6 @@ impl CellRuns {
         self.0.iter().flat_map(|&(start, end)| start..end)
     }
 
-    pub fn len(&self) -> usize {
-        self.0.iter().map(|&(start, end)| (end - start) as usize).sum()
-    }
-
     /// The set as a bitset just long enough.
     pub fn to_set(&self) -> IndexSet {
         let mut set = IndexSet::with_len(self.0.last().map_or(0, |r| r.1 as usize));
