@@ -37,3 +37,23 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
     assert!(report.time_plot_svg().unwrap().contains("<svg"));
     assert_eq!(default_placement.selection.kept.len(), default.probes, "the placement returned is the default point's");
 }
+
+#[test]
+fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points() {
+    use lpnn::report::models::{compare, to_markdown, Contender, TEACHER_RANKS};
+    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/two_rooms.glb");
+    let small = "[grid]\nspacing = 1.0\n[trace]\nrays = 32\n[eval]\npoints = 200\nreference_rays = 64";
+    let (config, _) = config::for_scene(&scene, None, Some(Layer { origin: "test".into(), table: small.parse().unwrap() })).unwrap();
+    let row = compare(&scene, &config, 0.1, &[Contender { name: "built-in".into(), path: None }]).unwrap();
+    let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
+    assert_eq!(names, ["uniform", "greedy", TEACHER_RANKS, "built-in"]);
+    assert_eq!(row.probes, lpnn::dataset::budget(0.1, row.valid));
+    for e in &row.entries {
+        assert!(e.errors.lum_smape.is_finite() && e.milliseconds > 0.0, "{e:?}");
+        // A tenth of the ELPs cannot beat all of them by more than the held-out points' noise.
+        assert!(e.errors.lum_smape >= row.dense.lum_smape * 0.9, "{} beats dense: {e:?}", e.method);
+    }
+    let table = to_markdown(&[row]);
+    assert!(table.contains("built-in / greedy") && table.contains(&format!("{TEACHER_RANKS} / uniform")));
+    assert_eq!(table.lines().count(), 3, "header, rule, one scene");
+}

@@ -2,8 +2,8 @@
 //! in `models/README.md` (`lpnnd report models`).
 //!
 //! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
-//! the bench's decimation set) and each model choose that many; every selection is measured on the
-//! held-out set. Times are the placement stage alone (for a model: inference and selection, not
+//! the bench's decimation set), the model's selection rule fed greedy's own ranks, and each model
+//! choose that many; every selection is measured on the held-out set. Times are the placement stage alone (for a model: inference and selection, not
 //! loading it), on the same bake, the fastest of three runs.
 
 use super::Bench;
@@ -53,6 +53,9 @@ pub enum CompareError {
     Select { scene: String, source: select::SelectError },
 }
 
+/// The column of the teacher's ranks through the model's selection rule.
+pub const TEACHER_RANKS: &str = "greedy ranks as scores";
+
 /// Timed runs per method; the fastest counts.
 const TIMED_RUNS: usize = 3;
 
@@ -70,9 +73,14 @@ pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[
     };
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
     let baseline = |method: Method| fastest(|| select_timed(method, None));
-    let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", baseline(Method::Greedy { stop: Stop::at_budget(probes) })?)];
-    let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    let greedy = baseline(Method::Greedy { stop: Stop::at_budget(probes) })?;
     let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
+    // What the model's selection rule makes of a perfect scorer's order: the teacher's own
+    // ranks as the scores. Its gap to greedy is the rule's; the model's gap to it, the scores'.
+    let ranks = greedy.0.decimation.as_ref().expect("greedy records its decimation").rank.clone();
+    let teacher = select_timed(method, Some(&ranks))?;
+    let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", greedy), entry(TEACHER_RANKS, teacher)];
+    let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
     for contender in contenders {
         // Opened afresh each run, so each pays a one-shot placement's first inference.
         let timed = fastest(|| {
