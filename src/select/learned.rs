@@ -10,8 +10,8 @@
 //! clump of probes spends the budget on one place while another goes without. So the choice is
 //! score-weighted farthest-point sampling: from the hull anchors, repeatedly keep the ELP with
 //! the largest `d · (SCORE_FLOOR + s)`, its distance `d` to the nearest kept probe weighted by its
-//! score `s`. With equal scores this is the uniform method; a score of 1 lets an ELP win at about
-//! a twentieth of the distance a score of 0 needs. On top, a hard rule: no ELP closer than
+//! score `s`. With equal scores this is the uniform method; a score of 1 lets an ELP win at half
+//! the distance a score of 0 needs (scores steer the spread; they do not override it). On top, a hard rule: no ELP closer than
 //! `min_distance × L` to a kept probe is kept, where `L` is the spacing a uniform lattice with
 //! the same count would have, unless its score is at least `exempt_score` (the model says both
 //! matter); ELPs passed over by that rule fill the count, best first, only if nothing else is left.
@@ -22,8 +22,10 @@ use glam::{IVec3, Vec3};
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-/// Added to every score in the weight, so a score of 0 still counts distance.
-const SCORE_FLOOR: f32 = 0.05;
+/// Added to every score in the weight, so a score of 0 still counts distance: a score of 1 wins
+/// at half the distance a score of 0 needs. Chosen on validation levels 96–107 (mean placement
+/// error against uniform at 10 %: 1.01 at 0.05, 0.98 at 0.2, 0.96 at 0.5, 0.955 at 0.7 and 1, 0.96 at 2).
+const SCORE_FLOOR: f32 = 1.0;
 /// How far (in final lattice spacings) a new probe updates its neighbours' distances at once.
 const UPDATE_REACH: f32 = 1.0;
 /// The farthest (in final lattice spacings) a new probe updates at once; beyond, the queue refreshes.
@@ -277,23 +279,36 @@ mod tests {
     }
 
     #[test]
-    fn score_and_distance_trade_off_and_the_spread_rule_breaks_clumps() {
+    fn a_top_score_wins_at_half_the_distance() {
         let grid = line(20);
         let candidates: Vec<usize> = (0..20).collect();
-        // ELPs 8..=11 score highest, in a clump; two probes, no anchors: the best (10) first.
-        let mut scores = vec![0.1f32; 20];
-        for (k, s) in [(8, 0.9), (9, 0.92), (10, 0.94), (11, 0.93)] {
-            scores[k] = s;
-        }
         let off = Spread { min_distance: 0.0, exempt_score: 1.0 };
-        // Keys d·(0.05 + s): ELP 8 has 2 × 0.95 = 1.9, ELP 0 has 10 × 0.15 = 1.5.
-        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, off), [8, 10]);
-        // Two probes over 20 ELPs would sit 10^(1/3) ≈ 2.15 m apart; min_distance 1 excludes ELP 8…
-        let strict = Spread { min_distance: 1.0, exempt_score: 0.99 };
-        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, strict), [0, 10]);
-        // …unless its score says it matters.
-        let exempt = Spread { min_distance: 1.0, exempt_score: 0.9 };
-        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, exempt), [8, 10]);
+        // No anchors: the best-scored ELP (10) first; then ELP 4 at 6 m with score 0.99 (key
+        // 6 × 1.99) against ELP 0 at 10 m with score 0 (key 10 × 1)…
+        let mut scores = vec![0.0f32; 20];
+        (scores[10], scores[4]) = (1.0, 0.99);
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, off), [4, 10]);
+        // …which a score of 0.5 (key 6 × 1.5) does not beat.
+        scores[4] = 0.5;
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, off), [0, 10]);
+    }
+
+    #[test]
+    fn the_spread_rule_breaks_clumps_unless_the_scores_say_both_matter() {
+        // Three ELPs at x = 0.5, 1.0, 1.3; two probes would sit 1.5^(1/3) ≈ 1.14 m apart.
+        let xs = [0.5, 1.0, 1.3];
+        let grid = Grid::new(1.0, DVec3::ZERO, DVec3::new(2.0, 0.0, 0.0), |id| Vec3::new(xs[id.x as usize], 0.0, 0.0)).unwrap();
+        let candidates = vec![0, 1, 2];
+        let scores = [0.0, 1.0, 0.95];
+        // After ELP 1, ELP 2 (key 0.3 × 1.95) beats ELP 0 (key 0.5 × 1)…
+        let off = Spread { min_distance: 0.0, exempt_score: 1.0 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, off), [1, 2]);
+        // …but is closer than 0.4 × 1.14 m to it, so the rule passes it over…
+        let strict = Spread { min_distance: 0.4, exempt_score: 0.99 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, strict), [0, 1]);
+        // …unless its score is high enough to be exempt.
+        let exempt = Spread { min_distance: 0.4, exempt_score: 0.9 };
+        assert_eq!(choose(&grid, &candidates, &scores, &[], 2, exempt), [1, 2]);
     }
 
     #[test]
