@@ -47,7 +47,7 @@ fn main() {
         let config = config::merge([Layer { origin: "bench rig".into(), table: rig.parse().unwrap() }]).unwrap();
         let p = place(&scenes.join(file), &config, Method::All).unwrap();
         let w = &p.bake.work;
-        let rays = w.validity_rays + w.primary_rays + w.bounce_rays + w.shadow_rays.iter().sum::<u64>();
+        let rays = w.rays();
         let trace_s = p.file.run.timings_ms["trace"] / 1e3;
         println!(
             "{name:<42} {:>8} {:>8} {:>9.2} {:>9.0} {:>10.1} {:>9.2} {:>9.2}",

@@ -107,10 +107,11 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
     let s = stats.as_ref().expect("the cache was used");
     let truly = truly_changed.map(|t| format!(" (results differ in {t:.1} %)")).unwrap_or_default();
     println!(
-        "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
+        "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %, {:>5.1} % of the rays){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
         s.cells_retraced,
         s.cells,
         100.0 * s.cells_retraced as f64 / s.cells as f64,
+        100.0 * s.rays_retraced as f64 / s.rays.max(1) as f64,
         seconds,
         100.0 * seconds / full,
         stages(file)

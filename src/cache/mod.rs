@@ -52,6 +52,10 @@ pub struct CacheStats {
     pub cells_retraced: usize,
     pub cells_reused: usize,
     pub elps_retraced: usize,
+    /// Rays cast by the re-traced cells, and by all cells (reused ones as recorded): the share
+    /// of tracing work an update redid, which cells alone do not tell (cells differ in cost).
+    pub rays_retraced: u64,
+    pub rays: u64,
     /// Bytes of the store file after the bake.
     pub store_bytes: u64,
 }
@@ -113,9 +117,11 @@ pub fn bake(
             elps[grid.index(id).expect("cell ranges lie in the grid")] = light.clone();
         }
         work.add(&record.work);
+        stats.rays += record.work.rays();
         if traced {
             stats.cells_retraced += 1;
             stats.elps_retraced += record.elps.len();
+            stats.rays_retraced += record.work.rays();
             puts.push((cell, record.encode()));
         } else {
             stats.cells_reused += 1;

@@ -65,6 +65,11 @@ pub struct Work {
 }
 
 impl Work {
+    /// Every ray cast: validity, primary, bounce and shadow.
+    pub fn rays(&self) -> u64 {
+        self.validity_rays + self.primary_rays + self.bounce_rays + self.shadow_rays.iter().sum::<u64>()
+    }
+
     /// No work yet, for a bake of `scene` under `plan`.
     pub fn none(scene: &Scene, plan: &EffectsPlan) -> Work {
         Work { channels: plan_channels(plan), shadow_rays: vec![0; scene.lights.len()], ..Work::default() }
