@@ -1,15 +1,21 @@
 //! The accuracy report: every knob is swept, every point is measured against the one fixed
 //! reference, and the Pareto front and the defaults' verdict follow from the numbers.
 
-use lpnn::config::{self, Layer};
+use lpnn::config::{self, Config, Layer};
 use lpnn::report::accuracy::{sweep, Extent};
 use std::path::PathBuf;
 
-#[test]
-fn the_quick_sweep_measures_every_knob_against_one_reference() {
+/// The shipped example with settings small enough for a test.
+fn small_example() -> (PathBuf, Config) {
     let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/two_rooms.glb");
     let small = "[grid]\nspacing = 1.0\n[trace]\nrays = 32\n[eval]\npoints = 200\nreference_rays = 64";
     let (config, _) = config::for_scene(&scene, None, Some(Layer { origin: "test".into(), table: small.parse().unwrap() })).unwrap();
+    (scene, config)
+}
+
+#[test]
+fn the_quick_sweep_measures_every_knob_against_one_reference() {
+    let (scene, config) = small_example();
     let (report, default_placement) = sweep(&scene, &config, Extent::Quick).unwrap();
     let knobs: Vec<&str> = report.points.iter().map(|p| p.knob).collect();
     for knob in ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"] {
@@ -41,9 +47,7 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
 #[test]
 fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points() {
     use lpnn::report::models::{compare, to_markdown, Contender, TEACHER_RANKS};
-    let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("examples/two_rooms.glb");
-    let small = "[grid]\nspacing = 1.0\n[trace]\nrays = 32\n[eval]\npoints = 200\nreference_rays = 64";
-    let (config, _) = config::for_scene(&scene, None, Some(Layer { origin: "test".into(), table: small.parse().unwrap() })).unwrap();
+    let (scene, config) = small_example();
     let row = compare(&scene, &config, 0.1, &[Contender { name: "built-in".into(), path: None }]).unwrap();
     let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
     assert_eq!(names, ["uniform", "greedy", TEACHER_RANKS, "built-in"]);

@@ -161,17 +161,12 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     let mut points = Vec::with_capacity(runs.len());
     for (knob, value, c, method) in runs {
         tracing::info!("accuracy: {knob} = {value}");
-        // The faster of two runs (the same bytes each time): a shared machine adds, never removes.
-        let mut fastest: Option<(f64, Placement)> = None;
-        for _ in 0..TIMED_RUNS {
+        // The faster of two runs (the same bytes each time), with that run's stage times.
+        let (placement, seconds) = super::fastest(TIMED_RUNS, || {
             let t = Instant::now();
             let placement = pipeline::place(scene_path, &c, method)?;
-            let seconds = t.elapsed().as_secs_f64();
-            if fastest.as_ref().is_none_or(|(best, _)| seconds < *best) {
-                fastest = Some((seconds, placement));
-            }
-        }
-        let (seconds, placement) = fastest.expect("at least one timed run");
+            Ok::<_, PlaceError>((placement, t.elapsed().as_secs_f64()))
+        })?;
         points.push(measure(knob, value, &placement, &reference, seconds));
     }
     let accuracy = Accuracy {

@@ -15,6 +15,19 @@ use std::path::Path;
 /// Mixed into `trace.seed` for the held-out evaluation points.
 pub(crate) const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
 
+/// The fastest of `runs` calls of `once` (which returns a result and its milliseconds or seconds),
+/// the first on ties: a shared machine adds time, never removes it.
+pub(crate) fn fastest<T, E>(runs: usize, mut once: impl FnMut() -> Result<(T, f64), E>) -> Result<(T, f64), E> {
+    let mut best = once()?;
+    for _ in 1..runs {
+        let next = once()?;
+        if next.1 < best.1 {
+            best = next;
+        }
+    }
+    Ok(best)
+}
+
 /// One bake of a scene with two sets of evaluation points: `eval`, which error-driven methods may
 /// decimate against, and `held_out` (other points, other reference rays), on which every
 /// selection is measured, so a method that fits the first set's noise gains nothing from it.

@@ -72,38 +72,27 @@ pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[
         Ok((selection, t.elapsed().as_secs_f64() * 1e3))
     };
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
-    let baseline = |method: Method| fastest(|| select_timed(method, None));
+    let baseline = |method: Method| super::fastest(TIMED_RUNS, || select_timed(method, None));
     let greedy = baseline(Method::Greedy { stop: Stop::at_budget(probes) })?;
     let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
     // What the model's selection rule makes of a perfect scorer's order: the teacher's own
     // ranks as the scores. Its gap to greedy is the rule's; the model's gap to it, the scores'.
-    let ranks = greedy.0.decimation.as_ref().expect("greedy records its decimation").rank.clone();
-    let teacher = select_timed(method, Some(&ranks))?;
+    let teacher = select_timed(method, Some(&greedy.0.decimation.as_ref().expect("greedy records its decimation").rank))?;
     let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", greedy), entry(TEACHER_RANKS, teacher)];
     let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
     for contender in contenders {
         // Opened afresh each run, so each pays a one-shot placement's first inference.
-        let timed = fastest(|| {
+        let timed = super::fastest(TIMED_RUNS, || {
             let mut model = Model::open(contender.path.as_deref())?;
             let t = Instant::now();
             let scores = model.score(&features)?;
             let inference_ms = t.elapsed().as_secs_f64() * 1e3;
             let (selection, selection_ms) = select_timed(method, Some(&scores))?;
-            Ok((selection, inference_ms + selection_ms))
+            Ok::<_, CompareError>((selection, inference_ms + selection_ms))
         })?;
         entries.push(entry(&contender.name, timed));
     }
     Ok(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), entries })
-}
-
-/// `once()`'s result with the least of `TIMED_RUNS` runs' milliseconds (the result is the same
-/// each run): a shared machine adds time, never removes it.
-fn fastest<T>(mut once: impl FnMut() -> Result<(T, f64), CompareError>) -> Result<(T, f64), CompareError> {
-    let mut best = once()?;
-    for _ in 1..TIMED_RUNS {
-        best.1 = best.1.min(once()?.1);
-    }
-    Ok(best)
 }
 
 /// A Markdown table of `rows`: luminance SMAPE per method, each contender's ratio to uniform and

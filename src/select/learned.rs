@@ -172,16 +172,21 @@ impl Cubes {
         ((p - self.origin) / self.cube).floor().as_ivec3()
     }
 
+    /// Where cube `c` (inside the box) is in `members`.
+    fn slot(&self, c: IVec3) -> usize {
+        ((c.z * self.dims.y + c.y) * self.dims.x + c.x) as usize
+    }
+
     fn members_of(&self, c: IVec3) -> &[(usize, Vec3)] {
         if c.cmplt(IVec3::ZERO).any() || c.cmpge(self.dims).any() {
             return &[];
         }
-        &self.members[((c.z * self.dims.y + c.y) * self.dims.x + c.x) as usize]
+        &self.members[self.slot(c)]
     }
 
     fn insert(&mut self, k: usize, p: Vec3) {
-        let c = self.cube_of(p).clamp(IVec3::ZERO, self.dims - IVec3::ONE);
-        self.members[((c.z * self.dims.y + c.y) * self.dims.x + c.x) as usize].push((k, p));
+        let slot = self.slot(self.cube_of(p).clamp(IVec3::ZERO, self.dims - IVec3::ONE));
+        self.members[slot].push((k, p));
         self.points.push(p);
     }
 
