@@ -7,7 +7,7 @@
 //! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
 //! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"
 //! counts the cells holding an ELP whose traced result changed between fresh bakes before and
-//! after the edit: what any exact rule must re-trace.
+//! after the edit (what any exact rule must re-trace at this cell size), and those ELPs.
 
 use lpnn::cache::{CacheStats, Store};
 use lpnn::config::{self, Config};
@@ -83,13 +83,15 @@ fn bake(scene: &Path) -> std::collections::HashMap<glam::IVec3, lpnn::transport:
     placement.grid.elps.iter().map(|e| e.id).zip(placement.bake.elps).collect()
 }
 
-/// The share of 4³-ELP cells holding an ELP whose result differs between two bakes: what any
-/// exact rule must re-trace.
-fn changed_cells(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> f64 {
+/// The shares of 4³-ELP cells holding an ELP whose result differs between two bakes (what any
+/// exact rule at that cell size must re-trace) and of the ELPs themselves (the floor for one ELP
+/// per cell), percent.
+fn changed(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> (f64, f64) {
     let cell = |id: &glam::IVec3| id.div_euclid(glam::IVec3::splat(4)).to_array();
     let all: std::collections::HashSet<[i32; 3]> = after.keys().map(cell).collect();
-    let changed: std::collections::HashSet<[i32; 3]> = after.iter().filter(|(id, light)| before.get(id) != Some(light)).map(|(id, _)| cell(id)).collect();
-    100.0 * changed.len() as f64 / all.len() as f64
+    let differ: Vec<&glam::IVec3> = after.iter().filter(|(id, light)| before.get(id) != Some(light)).map(|(id, _)| id).collect();
+    let cells: std::collections::HashSet<[i32; 3]> = differ.iter().map(|id| cell(id)).collect();
+    (100.0 * cells.len() as f64 / all.len() as f64, 100.0 * differ.len() as f64 / after.len() as f64)
 }
 
 /// Stage timings of a probe file, for seeing where a run's time went.
@@ -103,9 +105,9 @@ fn peak_rss_mb() -> f64 {
     kb.map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<f64>) {
+fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<(f64, f64)>) {
     let s = stats.as_ref().expect("the cache was used");
-    let truly = truly_changed.map(|t| format!(" (results differ in {t:.1} %)")).unwrap_or_default();
+    let truly = truly_changed.map(|(cells, elps)| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of ELPs)")).unwrap_or_default();
     println!(
         "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %, {:>5.1} % of the rays){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
         s.cells_retraced,
@@ -173,7 +175,7 @@ fn main() {
         rig.write(&level, work.path());
         let result = place(&scene, Some(&store));
         let after = bake(&scene);
-        report_edit(what, full, &result, Some(changed_cells(&before, &after)));
+        report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
     };
     let moved = Rig { crate_x: 3.0, ..base.clone() };
@@ -311,7 +313,7 @@ fn indoor() {
         std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
         let result = place(&scene, Some(&store));
         let after = bake(&scene);
-        report_edit(what, full, &result, Some(changed_cells(&before, &after)));
+        report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
     };
     edit("move the last box 0.3 m", &|doc| {
