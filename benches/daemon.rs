@@ -7,7 +7,8 @@
 //! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
 //! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"
 //! counts the cells holding an ELP whose traced result changed between fresh bakes before and
-//! after the edit (what any exact rule must re-trace at this cell size), and those ELPs.
+//! after the edit (what any exact rule must re-trace at this cell size), and those ELPs' share of
+//! the valid ELPs (the floor with one ELP per cell).
 
 use lpnn::cache::{CacheStats, Store};
 use lpnn::config::{self, Config};
@@ -84,14 +85,16 @@ fn bake(scene: &Path) -> std::collections::HashMap<glam::IVec3, lpnn::transport:
 }
 
 /// The shares of 4³-ELP cells holding an ELP whose result differs between two bakes (what any
-/// exact rule at that cell size must re-trace) and of the ELPs themselves (the floor for one ELP
-/// per cell), percent.
+/// exact rule at that cell size must re-trace) and of the valid ELPs (valid in either bake: the
+/// floor for one ELP per cell; invalid ones cast only validity rays), percent.
 fn changed(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> (f64, f64) {
     let cell = |id: &glam::IVec3| id.div_euclid(glam::IVec3::splat(4)).to_array();
     let all: std::collections::HashSet<[i32; 3]> = after.keys().map(cell).collect();
     let differ: Vec<&glam::IVec3> = after.iter().filter(|(id, light)| before.get(id) != Some(light)).map(|(id, _)| id).collect();
     let cells: std::collections::HashSet<[i32; 3]> = differ.iter().map(|id| cell(id)).collect();
-    (100.0 * cells.len() as f64 / all.len() as f64, 100.0 * differ.len() as f64 / after.len() as f64)
+    let valid = |id: &glam::IVec3| after[id].valid || before.get(id).is_some_and(|b| b.valid);
+    let valid_differ = differ.iter().filter(|id| valid(id)).count();
+    (100.0 * cells.len() as f64 / all.len() as f64, 100.0 * valid_differ as f64 / after.keys().filter(|id| valid(id)).count() as f64)
 }
 
 /// Stage timings of a probe file, for seeing where a run's time went.
@@ -107,7 +110,7 @@ fn peak_rss_mb() -> f64 {
 
 fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<(f64, f64)>) {
     let s = stats.as_ref().expect("the cache was used");
-    let truly = truly_changed.map(|(cells, elps)| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of ELPs)")).unwrap_or_default();
+    let truly = truly_changed.map(|(cells, elps)| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs)")).unwrap_or_default();
     println!(
         "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %, {:>5.1} % of the rays){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
         s.cells_retraced,
@@ -125,6 +128,11 @@ fn without_run(text: &str) -> &str {
 }
 
 fn main() {
+    // `cargo bench --bench daemon -- indoor`: only the generated level (quick, needs no shared scenes).
+    if std::env::args().skip(1).any(|a| a == "indoor") {
+        indoor();
+        return;
+    }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     if !zdm2.is_file() {
         println!("SKIP daemon bench: {} is absent", zdm2.display());

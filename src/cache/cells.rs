@@ -397,8 +397,6 @@ impl<'a> Footprint<'a> {
 }
 
 impl Recorder for Footprint<'_> {
-    const RECORDS: bool = true;
-
     fn absorb(&mut self, other: &Self) {
         self.rays.union_with(&other.rays);
         self.materials.union_with(&other.materials);

@@ -13,7 +13,7 @@
 //! - the lattice range of the cell's ELPs (a changed volume re-traces a cut cell);
 //! - its **footprint**: the hash of every geometry cell (`cache.footprint_split` per cell edge)
 //!   its validity, primary, bounce and shadow rays passed through, up to their hit (shadow rays
-//!   up to the blocker: [`cells`]), with the cell's index; a cell's hash covers its triangles'
+//!   up to the first blocker their search found: [`cells`]), with the cell's index; a cell's hash covers its triangles'
 //!   vertices, closedness and material index;
 //! - every **material** its rays hit (index, albedo, emission, sidedness): recolouring a material
 //!   re-traces only the cells that saw it;

@@ -98,12 +98,13 @@ impl Bvh {
         })
     }
 
-    pub(super) fn occluded(&self, ray: &Ray) -> bool {
+    /// The `t` of the first hit the traversal finds in `[tmin, tmax]`, not necessarily the closest.
+    pub(super) fn blocker(&self, ray: &Ray) -> Option<f32> {
         let r = to_obvhs(ray);
         match self.kernel {
             // SAFETY: as in `closest_hit`.
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { self.occluded_avx2(&r) },
+            Kernel::Avx2 => unsafe { self.any_hit_avx2(&r) },
             Kernel::Portable => self.any_hit(&r, node_portable),
         }
     }
@@ -140,18 +141,19 @@ impl Bvh {
         &self,
         ray: &obvhs::ray::Ray,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
-    ) -> bool {
+    ) -> Option<f32> {
         let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(ray.direction);
         let mut node;
         // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
         'found: {
             obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                if self.tris[state.primitive_id as usize].intersect(ray, &shear) <= ray.tmax {
-                    break 'found true;
+                let t = self.tris[state.primitive_id as usize].intersect(ray, &shear);
+                if t <= ray.tmax {
+                    break 'found Some(t);
                 }
             });
-            false
+            None
         }
     }
 
@@ -164,7 +166,7 @@ impl Bvh {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn occluded_avx2(&self, ray: &obvhs::ray::Ray) -> bool {
+    unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray) -> Option<f32> {
         self.any_hit(ray, |node, r, oct| node_avx2(node, r, oct))
     }
 }
@@ -434,7 +436,7 @@ mod tests {
             let bvh = build(&wall, kernel);
             let ray = Ray::new(vec3(0.0, 1.0 - 1e-6, 0.0), vec3(1.0, 0.0, 0.0));
             assert_eq!(bvh.closest_hit(&ray).map(|h| h.t), Some(10.0), "{kernel:?}");
-            assert!(bvh.occluded(&ray), "{kernel:?}");
+            assert!(bvh.blocker(&ray).is_some(), "{kernel:?}");
         }
     }
 
@@ -447,7 +449,7 @@ mod tests {
             for dir in [vec3(-0.0, -1.0, 0.0), vec3(0.0, -1.0, -0.0), vec3(-0.0, -1.0, -0.0)] {
                 let ray = Ray::new(vec3(0.25, 2.0, 0.5), dir);
                 assert_eq!(bvh.closest_hit(&ray).map(|h| h.t), Some(2.0), "{kernel:?} {dir}");
-                assert!(bvh.occluded(&ray), "{kernel:?} {dir}");
+                assert!(bvh.blocker(&ray).is_some(), "{kernel:?} {dir}");
             }
         }
     }
@@ -476,7 +478,7 @@ mod tests {
                 for (o, d) in [(p + Vec3::Y, -Vec3::Y), (p - Vec3::Y, Vec3::Y)] {
                     let ray = Ray::new(o, d);
                     assert!(bvh.closest_hit(&ray).is_some(), "{kernel:?} {ray:?}");
-                    assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
+                    assert!(bvh.blocker(&ray).is_some(), "{kernel:?} {ray:?}");
                 }
             }
         }
@@ -503,7 +505,7 @@ mod tests {
         for kernel in kernels() {
             let bvh = build(&tris, kernel);
             assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), Some(brute[0]), "{kernel:?}");
-            assert!(bvh.occluded(&ray), "{kernel:?}");
+            assert!(bvh.blocker(&ray).is_some(), "{kernel:?}");
         }
     }
 
@@ -528,7 +530,7 @@ mod tests {
                     let ray = Ray::new(origin, (corner - origin).normalize());
                     let hit = bvh.closest_hit(&ray);
                     assert!(hit.is_some_and(|h| (h.t - (corner - origin).length()).abs() < 1e-4), "{kernel:?} {ray:?}: {hit:?}");
-                    assert!(bvh.occluded(&ray), "{kernel:?} {ray:?}");
+                    assert!(bvh.blocker(&ray).is_some(), "{kernel:?} {ray:?}");
                 }
             }
         }
@@ -550,9 +552,15 @@ mod tests {
             let key = |h: Option<Hit>| {
                 h.map(|h| (h.t.to_bits(), h.triangle, h.u.to_bits(), h.v.to_bits(), h.front))
             };
-            let first = (key(bvhs[0].closest_hit(&ray)), bvhs[0].occluded(&ray));
+            let first = (key(bvhs[0].closest_hit(&ray)), bvhs[0].blocker(&ray).map(f32::to_bits));
             for bvh in &bvhs[1..] {
-                assert_eq!((key(bvh.closest_hit(&ray)), bvh.occluded(&ray)), first, "{ray:?}");
+                assert_eq!((key(bvh.closest_hit(&ray)), bvh.blocker(&ray).map(f32::to_bits)), first, "{ray:?}");
+            }
+            // Any hit exists exactly when a closest one does, and lies at or beyond it.
+            match (bvhs[0].closest_hit(&ray), bvhs[0].blocker(&ray)) {
+                (Some(hit), Some(t)) => assert!(hit.t <= t && t <= ray.tmax, "{ray:?}: closest {} blocker {t}", hit.t),
+                (None, None) => {}
+                other => panic!("{ray:?}: {other:?}"),
             }
         }
     }

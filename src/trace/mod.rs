@@ -108,7 +108,13 @@ impl Tracer {
     /// Whether anything is hit in `[tmin, tmax]`; stops at the first hit found.
     /// Always equals `closest_hit(ray).is_some()`.
     pub fn occluded(&self, ray: &Ray) -> bool {
-        self.bvh.occluded(ray)
+        self.blocker(ray).is_some()
+    }
+
+    /// The distance to some hit in `[tmin, tmax]`, the first the traversal finds (at or beyond
+    /// the closest), if there is one: what answers [`occluded`](Self::occluded).
+    pub fn blocker(&self, ray: &Ray) -> Option<f32> {
+        self.bvh.blocker(ray)
     }
 
     /// [`closest_hit`](Self::closest_hit) for every ray, in parallel; `out[i]` is the answer for

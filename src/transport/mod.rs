@@ -156,8 +156,6 @@ pub fn bake_recorded<R: Recorder + Send>(
 /// Every query's answer is a function of the triangles on the part of the ray it reports, the
 /// materials it reports and the lights evaluated at the points it reports, nothing else.
 pub trait Recorder {
-    /// Whether anything is recorded; `false` lets shadow rays use the cheaper occlusion query.
-    const RECORDS: bool;
     /// Adds what `other` recorded to this one's record.
     fn absorb(&mut self, other: &Self);
     /// A query along `ray` was answered by the triangles on its first `t_end` (up to `INFINITY`).
@@ -172,7 +170,6 @@ pub trait Recorder {
 
 /// Records nothing: the plain bake.
 impl Recorder for () {
-    const RECORDS: bool = false;
     fn absorb(&mut self, _: &()) {}
     fn segment(&mut self, _: &Ray, _: f32) {}
     fn material(&mut self, _: u32) {}
@@ -364,15 +361,15 @@ impl<'a> Transport<'a> {
     }
 }
 
-/// Whether `ray` is blocked. A recorder gets the segment up to the blocker (the closest hit, which
-/// exists exactly when the ray is occluded), not the whole ray: only that part decides the answer.
+/// Whether `ray` is blocked. A recorder gets the segment up to the blocker found (any hit, which
+/// exists exactly when the ray is occluded), or the whole ray if none: only that part decides the
+/// answer, since the blocker's triangle lies in a cell at the segment's end and keeps the ray
+/// blocked while that cell is unchanged. Any hit, not the closest, because the search stops at
+/// the first (shadow rays indoors are mostly blocked, often by more than one surface).
 fn occluded<R: Recorder>(tracer: &Tracer, ray: &Ray, recorder: &mut R) -> bool {
-    if !R::RECORDS {
-        return tracer.occluded(ray);
-    }
-    let hit = tracer.closest_hit(ray);
-    recorder.segment(ray, hit.map_or(ray.tmax, |h| h.t));
-    hit.is_some()
+    let blocker = tracer.blocker(ray);
+    recorder.segment(ray, blocker.unwrap_or(ray.tmax));
+    blocker.is_some()
 }
 
 fn shadow_ray(origin: Vec3, kind: LightKind, light_position: Vec3, to_light: Vec3) -> Ray {
