@@ -43,7 +43,7 @@ struct Case {
 
 fn case(dims: IVec3, eval_points: usize) -> Case {
     let grid = Grid::new(1.0, DVec3::ZERO, (dims - 1).as_dvec3(), |id| id.as_vec3()).unwrap();
-    let light = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: true, occlusion: 0.0 }).collect();
+    let light = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: true, occlusion: 0.0, normal_variance: 0.0 }).collect();
     let mut rng = HashRng::new(IVec3::ZERO, 1, 0);
     let extent = (dims - 1).as_vec3();
     let points: Vec<Vec3> = (0..eval_points).map(|_| Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * extent).collect();

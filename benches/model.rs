@@ -46,7 +46,7 @@ fn main() {
         let (infer_ms, scores) = best_of(REPEATS, || model.score(&input).expect("inference runs"));
         let side = (n as f64).cbrt().ceil() as i32;
         let grid = Grid::new(1.0, DVec3::ZERO, DVec3::splat(side as f64 - 1.0), |id| id.as_vec3()).expect("a lattice");
-        let light: Vec<ElpLight> = (0..grid.elps.len()).map(|i| ElpLight { sh: Sh9Rgb::ZERO, valid: i < n, occlusion: 0.0 }).collect();
+        let light: Vec<ElpLight> = (0..grid.elps.len()).map(|i| ElpLight { sh: Sh9Rgb::ZERO, valid: i < n, occlusion: 0.0, normal_variance: 0.0 }).collect();
         let method = Method::Model { rule: ModelRule::Threshold(0.9), spread: config.select.spread() };
         let (select_ms, selection) = best_of(3, || select::select(&grid, &light, method, None, Some(&scores), &Silent).expect("selection runs"));
         let candidates = select::candidates(&light);

@@ -11,7 +11,7 @@ use crate::scene::{self, gltf::SceneError, Scene};
 use crate::eval::EvalSet;
 use crate::model::{Model, ModelError};
 use crate::select::{self, Method, SelectError, Selection};
-use crate::trace::Tracer;
+use crate::trace::{LazyTracer, Tracer};
 use crate::transport::{self, plan::EffectsPlan, Bake};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -82,8 +82,7 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
 /// [`place_with_progress`], taking what it can of the bake from `cache` (same result, faster).
 pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>) -> Result<Placement, PlaceError> {
     let mut timings = BTreeMap::new();
-    let mut stage = |name: &'static str, start: Instant| {
-        let ms = start.elapsed().as_secs_f64() * 1e3;
+    let mut stage = |name: &'static str, ms: f64| {
         tracing::debug!("{name}: {ms:.1} ms");
         timings.insert(name, ms);
     };
@@ -93,11 +92,10 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
     for warning in &scene.warnings {
         tracing::warn!("{}: {warning}", scene_path.display());
     }
-    stage("load", t);
+    stage("load", ms_since(t));
 
-    let t = Instant::now();
-    let tracer = Tracer::build(&scene.triangles);
-    stage("bvh", t);
+    // Built when first needed: a cached bake that reuses every cell, and the features, never trace.
+    let tracer = LazyTracer::new(&scene.triangles);
 
     let grid = Grid::for_scene(&scene, config).map_err(|source| PlaceError::Grid { scene: scene_path.display().to_string(), source })?;
     let plan = EffectsPlan::new(&scene, config, transport::reach(&scene, &grid));
@@ -111,21 +109,26 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
     let (bake, cache_stats) = match cache {
         Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done, &|| progress.cancelled())
             .ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?,
-        None => (transport::bake(&scene, &tracer, &grid, config, &plan, &elp_done), None),
+        None => (transport::bake(&scene, tracer.get(), &grid, config, &plan, &elp_done), None),
     };
     progress.finish();
-    stage("trace", t);
+    // The BVH was built inside this stage, if at all: report it as its own.
+    let bvh_ms = tracer.build_ms();
+    stage("trace", ms_since(t) - bvh_ms.unwrap_or(0.0));
+    if let Some(ms) = bvh_ms {
+        stage("bvh", ms);
+    }
 
     let t = Instant::now();
-    let features = features::extract(&scene, &tracer, &grid, &bake, config);
-    stage("features", t);
+    let features = features::extract(&scene, &grid, &bake, config);
+    stage("features", ms_since(t));
 
     let scene_name = || scene_path.display().to_string();
     let eval = match method.needs_eval() {
         true => {
             let t = Instant::now();
-            let eval = eval_set(&scene, &tracer, config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
-            stage("eval_points", t);
+            let eval = eval_set(&scene, tracer.get(), config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
+            stage("eval_points", ms_since(t));
             Some(eval)
         }
         false => None,
@@ -135,7 +138,7 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         Method::Model { .. } => {
             let t = Instant::now();
             let model = Model::open(config.select.model_path())?;
-            stage("model_load", t);
+            stage("model_load", ms_since(t));
             Some(model)
         }
         _ => None,
@@ -148,7 +151,7 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         None => None,
     };
     let selection = select::select(&grid, &bake.elps, method, eval.as_ref(), scores.as_deref(), progress).map_err(|source| PlaceError::Select { scene: scene_name(), source })?;
-    stage("placement", t);
+    stage("placement", ms_since(t));
     let selected = &selection.kept;
 
     let n_valid = selection.candidates.len();
@@ -170,7 +173,7 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
             (None, Some(e.to_string()))
         }
     };
-    stage("tetrahedralize", t);
+    stage("tetrahedralize", ms_since(t));
     let (probe_sh, deringing) = probe_sh(selected, &bake, config.output.dering);
     let probes = selected
         .iter()
@@ -206,6 +209,10 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         },
     };
     Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
+}
+
+fn ms_since(start: Instant) -> f64 {
+    start.elapsed().as_secs_f64() * 1e3
 }
 
 /// Evaluation points over the scene's probe volume with their traced reference; `None` without a

@@ -140,12 +140,13 @@ fn without_run(mut file: lpnn::output::ProbeFile) -> Vec<u8> {
     file.to_json()
 }
 
-/// The cached placement's file and stats, and the fresh placement's file.
-fn place_both(scene: &Path, config: &Config, store: &Store) -> (Vec<u8>, CacheStats, Vec<u8>) {
+/// Whether the cached placement equals a fresh one (the file outside `run`, and the features,
+/// which a `--method all` file leaves out), and what the cache did.
+fn place_both(scene: &Path, config: &Config, store: &Store) -> (bool, CacheStats) {
     let cached = place_cached(scene, config, Method::All, &Silent, Some(store)).unwrap();
     let stats = cached.cache.clone().expect("the cache was used");
     let fresh = place_cached(scene, config, Method::All, &Silent, None).unwrap();
-    (without_run(cached.file), stats, without_run(fresh.file))
+    (cached.features == fresh.features && without_run(cached.file) == without_run(fresh.file), stats)
 }
 
 proptest! {
@@ -165,8 +166,8 @@ proptest! {
             world.write(&scene);
             // Reopened every step: what one run stored, the next one reads.
             let store = Store::open(&store_path).unwrap();
-            let (cached, _, fresh) = place_both(&scene, &world.config(), &store);
-            prop_assert!(cached == fresh, "step {step} differs, world {world:?}");
+            let (same, _) = place_both(&scene, &world.config(), &store);
+            prop_assert!(same, "step {step} differs, world {world:?}");
         }
     }
 }
@@ -185,8 +186,8 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
     let run = |world: &World| {
         world.write(&scene);
         let store = Store::open(&store_path).unwrap();
-        let (cached, stats, fresh) = place_both(&scene, &world.config(), &store);
-        assert!(cached == fresh, "the cached placement differs from a fresh one");
+        let (same, stats) = place_both(&scene, &world.config(), &store);
+        assert!(same, "the cached placement differs from a fresh one");
         stats
     };
 
@@ -219,6 +220,27 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
 }
 
 #[test]
+fn a_placement_with_every_cell_reused_builds_no_bvh_and_has_the_same_features() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let world = World::new();
+    world.write(&scene);
+    let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    // The suite's four normal-variance rays per ELP all meet the same kind of surface here.
+    let config = Config { features: lpnn::config::FeaturesConfig { samples: 32, ..world.config().features }, ..world.config() };
+    let place = |store: Option<&Store>| place_cached(&scene, &config, Method::All, &Silent, store).unwrap();
+    let (first, second, fresh) = (place(Some(&store)), place(Some(&store)), place(None));
+    assert!(first.file.run.timings_ms.contains_key("bvh"), "the first placement traced");
+    assert_eq!(second.cache.as_ref().unwrap().cells_retraced, 0);
+    assert!(!second.file.run.timings_ms.contains_key("bvh"), "{:?}", second.file.run.timings_ms);
+    // Features are not in a `--method all` file, so compare them directly (normal variance comes
+    // from the store now).
+    assert!(fresh.features.iter().any(|f| f[25] > 0.0), "the room has ELPs near differently facing surfaces");
+    assert!(second.features == fresh.features, "features from reused cells differ");
+    assert!(without_run(second.file) == without_run(fresh.file));
+}
+
+#[test]
 fn a_corrupt_store_is_rebuilt_and_still_gives_the_fresh_result() {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("room.glb");
@@ -228,7 +250,7 @@ fn a_corrupt_store_is_rebuilt_and_still_gives_the_fresh_result() {
     std::fs::write(&store_path, vec![0xA5; 8192]).unwrap();
     let store = Store::open(&store_path).unwrap();
     assert!(store.rebuilt.is_some(), "the garbage file was noticed");
-    let (cached, stats, fresh) = place_both(&scene, &world.config(), &store);
-    assert!(cached == fresh);
+    let (same, stats) = place_both(&scene, &world.config(), &store);
+    assert!(same);
     assert_eq!(stats.cells_retraced, stats.cells);
 }

@@ -6,7 +6,7 @@
 //!
 //! - the **global** inputs: the cache schema and lpnnd version; the settings transport reads
 //!   (`unit_scale`, `grid.spacing`, `cache.cell_elps`, the footprint split, `[trace]`, `[validity]`,
-//!   `features.occlusion_distance`); the local frame's origin and the range of cells holding
+//!   `[features]`: occlusion and normal variance are measured with the light); the local frame's origin and the range of cells holding
 //!   geometry (rays that leave it can hit nothing); the plan's scene-wide decisions (bounce count,
 //!   which depends on the scene-wide albedo, colour channels, shading, emission, direct light at
 //!   probes);
@@ -36,7 +36,7 @@ pub use store::{schema_tag, SceneKey, Store, StoreError, SCHEMA};
 use crate::config::Config;
 use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
-use crate::trace::Tracer;
+use crate::trace::{LazyTracer, Tracer};
 use crate::transport::{self, plan::EffectsPlan, Bake, Work};
 use cells::{CellRuns, Footprint, IndexSet};
 use glam::{DVec3, IVec3};
@@ -60,14 +60,15 @@ pub struct CacheStats {
     pub store_bytes: u64,
 }
 
-/// [`transport::bake`], reusing what `store` holds for `scene` and storing what it traced.
+/// [`transport::bake`], reusing what `store` holds for `scene` and storing what it traced; the
+/// BVH is built only if some cell must be traced.
 /// Store failures are warnings: the bake is always complete and exact. `None` when `cancelled`
 /// said so before every cell was done (the cells traced by then are stored).
 #[allow(clippy::too_many_arguments)]
 pub fn bake(
     store: &Store,
     scene: &Scene,
-    tracer: &Tracer,
+    tracer: &LazyTracer,
     grid: &Grid,
     config: &Config,
     plan: &EffectsPlan,
@@ -79,7 +80,7 @@ pub fn bake(
         Ok(space) => space,
         Err(e) => {
             tracing::warn!("{}: not using the cache: {e}", scene.source.display());
-            return Some((transport::bake(scene, tracer, grid, config, plan, elp_done), None));
+            return Some((transport::bake(scene, tracer.get(), grid, config, plan, elp_done), None));
         }
     };
     let context = Context { scene, space: &space, plan, config, cell_hashes: cells::hash_cells(scene, &space), global: global_hash(config, plan, &space) };
@@ -103,12 +104,12 @@ pub fn bake(
                 record.elps.iter().for_each(|_| elp_done());
                 return Some((record, false));
             }
-            (!cancelled()).then(|| (context.trace(tracer, grid, lo, hi, elp_done), true))
+            (!cancelled()).then(|| (context.trace(tracer.get(), grid, lo, hi, elp_done), true))
         })
         .collect();
     let complete = outcomes.iter().all(Option::is_some);
 
-    let mut elps = vec![store::invalid_elp(); grid.elps.len()];
+    let mut elps = vec![transport::ElpLight::INSIDE_GEOMETRY; grid.elps.len()];
     let mut work = Work::none(scene, plan);
     let mut stats = CacheStats { cells: cells.len(), ..CacheStats::default() };
     let mut puts = Vec::new();
@@ -263,7 +264,7 @@ fn global_hash(config: &Config, plan: &EffectsPlan, space: &CellSpace) -> [u8; 3
         footprint_split: u32,
         trace: &'a crate::config::TraceConfig,
         validity: &'a crate::config::ValidityConfig,
-        occlusion_distance: f64,
+        features: &'a crate::config::FeaturesConfig,
         origin_m: [f64; 3],
         cells: [[i32; 3]; 2],
         bounces: u32,
@@ -280,7 +281,7 @@ fn global_hash(config: &Config, plan: &EffectsPlan, space: &CellSpace) -> [u8; 3
         footprint_split: space.split,
         trace: &config.trace,
         validity: &config.validity,
-        occlusion_distance: config.features.occlusion_distance,
+        features: &config.features,
         origin_m: space.origin_m().to_array(),
         cells: [space.lo.to_array(), space.hi.to_array()],
         bounces: plan.bounces.count,

@@ -17,7 +17,7 @@
 //! footprint     cell set: the cells the rays passed through
 //! materials     u32 n, then n × u64: the bitset of the materials hit
 //! lit cells     cell set: the cells where lights were evaluated
-//! per ELP       u8 valid; if valid: f32 occlusion, 27 × f32 SH (coefficient-major)
+//! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH (coefficient-major)
 //! ```
 //!
 //! A cell set (indices into the scene's cell space, ascending runs `start..end` of them) is
@@ -38,7 +38,7 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 2;
+pub const SCHEMA: u32 = 3;
 
 const CELLS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("cells");
 const META: TableDefinition<&str, &str> = TableDefinition::new("meta");
@@ -226,6 +226,7 @@ impl Record {
             out.push(u8::from(elp.valid));
             if elp.valid {
                 out.extend(elp.occlusion.to_le_bytes());
+                out.extend(elp.normal_variance.to_le_bytes());
                 for c in elp.sh.to_array() {
                     out.extend(c.to_le_bytes());
                 }
@@ -265,23 +266,18 @@ impl Record {
             let valid = r.u8()? != 0;
             elps.push(match valid {
                 true => {
-                    let occlusion = r.f32()?;
+                    let (occlusion, normal_variance) = (r.f32()?, r.f32()?);
                     let mut sh = [0f32; 27];
                     for c in &mut sh {
                         *c = r.f32()?;
                     }
-                    ElpLight { sh: Sh9Rgb::from_array(sh), valid, occlusion }
+                    ElpLight { sh: Sh9Rgb::from_array(sh), valid, occlusion, normal_variance }
                 }
-                false => invalid_elp(),
+                false => ElpLight::INSIDE_GEOMETRY,
             });
         }
         r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, lit_outside, work, footprint, materials, lit, elps })
     }
-}
-
-/// What transport finds at an ELP inside geometry (so it need not be stored).
-pub fn invalid_elp() -> ElpLight {
-    ElpLight { sh: Sh9Rgb::ZERO, valid: false, occlusion: 1.0 }
 }
 
 /// ELPs of the lattice range `lo..=hi`, in canonical order.
@@ -413,7 +409,7 @@ mod tests {
             footprint: CellRuns((0..70).map(|i| (2 * i, 2 * i + 1)).collect()),
             materials: IndexSet::from_indices(&[2]),
             lit: IndexSet(vec![u64::MAX, 5]).runs(),
-            elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25 }, invalid_elp()],
+            elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 }, ElpLight::INSIDE_GEOMETRY],
         }
     }
 

@@ -23,7 +23,6 @@ use crate::grid::Grid;
 use crate::sampling::fibonacci_sphere;
 use crate::scene::Scene;
 use crate::sh::{luminance, Sh9Rgb};
-use crate::trace::{Ray, Tracer};
 use crate::transport::Bake;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -53,8 +52,8 @@ const AXES: [Vec3; 6] = [Vec3::X, Vec3::NEG_X, Vec3::Y, Vec3::NEG_Y, Vec3::Z, Ve
 pub type FeatureVector = [f32; FEATURE_COUNT];
 
 /// Features of every ELP, in grid order (all zero for ELPs inside geometry).
-pub fn extract(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config: &Config) -> Vec<FeatureVector> {
-    let paper = extract_paper(scene, tracer, grid, bake, config);
+pub fn extract(scene: &Scene, grid: &Grid, bake: &Bake, config: &Config) -> Vec<FeatureVector> {
+    let paper = extract_paper(scene, grid, bake, config);
     let valid: Vec<bool> = bake.elps.iter().map(|e| e.valid).collect();
     let context = context::extract(grid, &valid, &paper);
     paper
@@ -70,7 +69,7 @@ pub fn extract(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config:
 }
 
 /// The `lpnn-30` features of every ELP.
-fn extract_paper(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, config: &Config) -> Vec<[f32; PAPER_COUNT]> {
+fn extract_paper(scene: &Scene, grid: &Grid, bake: &Bake, config: &Config) -> Vec<[f32; PAPER_COUNT]> {
     let radius = (config.features.radius_spacings * grid.spacing_m) as f32;
     let sphere = fibonacci_sphere(config.features.samples as usize);
     grid.elps
@@ -91,7 +90,7 @@ fn extract_paper(scene: &Scene, tracer: &Tracer, grid: &Grid, bake: &Bake, confi
                 .collect();
             let lum: Vec<f64> = samples.iter().map(|e| luminance(e.as_vec3()) as f64).collect();
             f[24] = variance(&lum) as f32;
-            f[25] = normal_variance(scene, tracer, elp.position, &sphere, radius);
+            f[25] = light.normal_variance;
             f[26] = light.occlusion;
             for c in 0..3 {
                 let channel: Vec<f64> = samples.iter().map(|e| e[c]).collect();
@@ -135,22 +134,6 @@ fn variance(values: &[f64]) -> f64 {
     let n = values.len() as f64;
     let mean = values.iter().sum::<f64>() / n;
     values.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n
-}
-
-/// `1 − ‖Σn‖/k` over the k surfaces hit by rays from the sphere back through `centre`; normals face
-/// the ray. It equals the mean of `1 − n·n̄` for the mean direction n̄, and is 0 with no hit.
-fn normal_variance(scene: &Scene, tracer: &Tracer, centre: Vec3, sphere: &[Vec3], radius: f32) -> f32 {
-    let mut sum = Vec3::ZERO;
-    let mut n_hits = 0u32;
-    for &s in sphere {
-        let ray = Ray { tmax: 2.0 * radius, ..Ray::new(centre + s * radius, -s) };
-        if let Some(hit) = tracer.closest_hit(&ray) {
-            let n = scene.triangles[hit.triangle as usize].normal_raw().normalize_or_zero();
-            sum += if n.dot(ray.dir) > 0.0 { -n } else { n };
-            n_hits += 1;
-        }
-    }
-    if n_hits == 0 { 0.0 } else { (1.0 - sum.length() / n_hits as f32).max(0.0) }
 }
 
 #[cfg(test)]

@@ -33,7 +33,7 @@ fn eval_points(extent: f32, margin: f32, count: usize, stream: u64) -> EvalSet {
 fn lattice(n: i32, holes: f32, stream: u64) -> (Grid, Vec<ElpLight>) {
     let grid = Grid::new(1.0, DVec3::ZERO, DVec3::splat(n as f64 - 1.0), |id| id.as_vec3()).unwrap();
     let mut r = rng(stream);
-    let light = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: r.next_f32() >= holes, occlusion: 0.0 }).collect();
+    let light = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: r.next_f32() >= holes, occlusion: 0.0, normal_variance: 0.0 }).collect();
     (grid, light)
 }
 

@@ -333,7 +333,7 @@ mod tests {
     fn equal_scores_give_the_uniform_methods_set() {
         let grid = Grid::new(1.0, DVec3::ZERO, DVec3::splat(5.0), |id| id.as_vec3()).unwrap();
         let valid = vec![true; grid.elps.len()];
-        let light: Vec<crate::transport::ElpLight> = valid.iter().map(|&valid| crate::transport::ElpLight { sh: crate::sh::Sh9Rgb::ZERO, valid, occlusion: 0.0 }).collect();
+        let light: Vec<crate::transport::ElpLight> = valid.iter().map(|&valid| crate::transport::ElpLight { sh: crate::sh::Sh9Rgb::ZERO, valid, occlusion: 0.0, normal_variance: 0.0 }).collect();
         let candidates: Vec<usize> = (0..grid.elps.len()).collect();
         let anchors = super::super::hull_anchors(&grid, &candidates);
         for count in [8, 9, 20, 50] {

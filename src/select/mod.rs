@@ -284,7 +284,7 @@ mod tests {
     use glam::DVec3;
 
     fn chosen(grid: &Grid, valid: &[bool], method: Method) -> Vec<usize> {
-        let light: Vec<ElpLight> = valid.iter().map(|&valid| ElpLight { sh: Sh9Rgb::ZERO, valid, occlusion: 0.0 }).collect();
+        let light: Vec<ElpLight> = valid.iter().map(|&valid| ElpLight { sh: Sh9Rgb::ZERO, valid, occlusion: 0.0, normal_variance: 0.0 }).collect();
         select(grid, &light, method, None, None, &crate::pipeline::Silent).unwrap().kept
     }
 

@@ -140,6 +140,37 @@ impl Tracer {
     }
 }
 
+/// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
+/// nothing, and the BVH build is half of such a run.
+pub struct LazyTracer<'a> {
+    triangles: &'a [Triangle],
+    /// The tracer and how long its build took, milliseconds.
+    built: std::sync::OnceLock<(Tracer, f64)>,
+}
+
+impl<'a> LazyTracer<'a> {
+    pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
+        LazyTracer { triangles, built: std::sync::OnceLock::new() }
+    }
+
+    /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
+    pub fn get(&self) -> &Tracer {
+        &self
+            .built
+            .get_or_init(|| {
+                let start = std::time::Instant::now();
+                let tracer = Tracer::build(self.triangles);
+                (tracer, start.elapsed().as_secs_f64() * 1e3)
+            })
+            .0
+    }
+
+    /// How long the build took, milliseconds, if it happened.
+    pub fn build_ms(&self) -> Option<f64> {
+        self.built.get().map(|b| b.1)
+    }
+}
+
 /// Rays per rayon task: a ray costs 0.1–0.3 µs, so smaller tasks are mostly overhead.
 const BATCH_MIN: usize = 256;
 

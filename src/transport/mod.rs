@@ -45,6 +45,16 @@ pub struct ElpLight {
     pub valid: bool,
     /// Fraction of the ELP's rays that hit geometry within `features.occlusion_distance`.
     pub occlusion: f32,
+    /// How much the normals of the surfaces around the ELP differ (feature 25; see
+    /// [`normal_variance`]). Measured here, with the ELP's other rays, so that features never
+    /// trace and a placement whose results all come from the cache needs no BVH (evaluation
+    /// points measure it too: `features.samples` rays beside their hundreds).
+    pub normal_variance: f32,
+}
+
+impl ElpLight {
+    /// What transport finds at an ELP inside geometry: no light, fully occluded.
+    pub const INSIDE_GEOMETRY: ElpLight = ElpLight { sh: Sh9Rgb::ZERO, valid: false, occlusion: 1.0, normal_variance: 0.0 };
 }
 
 /// Work done, per effect. Pure function of scene + settings (it is part of the output).
@@ -207,6 +217,10 @@ struct Transport<'a> {
     seed: u64,
     backface_limit: f64,
     occlusion_distance: f32,
+    /// Where the normal-variance rays start, around the ELP: `features.samples` directions
+    /// and `features.radius_spacings` grid spacings.
+    normal_sphere: Vec<Vec3>,
+    normal_radius: f32,
 }
 
 impl<'a> Transport<'a> {
@@ -226,6 +240,8 @@ impl<'a> Transport<'a> {
             seed: config.trace.seed,
             backface_limit: config.validity.backface_fraction,
             occlusion_distance: config.features.occlusion_distance as f32,
+            normal_sphere: fibonacci_sphere(config.features.samples as usize),
+            normal_radius: (config.features.radius_spacings * config.grid.spacing) as f32,
         }
     }
 
@@ -234,13 +250,14 @@ impl<'a> Transport<'a> {
         let (valid, n_cast) = validity::is_free_space_recorded(self.scene, self.tracer, elp.position, &self.validity_directions, self.backface_limit, recorder);
         work.validity_rays += n_cast;
         if !valid {
-            return (ElpLight { sh: Sh9Rgb::ZERO, valid, occlusion: 1.0 }, work);
+            return (ElpLight::INSIDE_GEOMETRY, work);
         }
         let (sh, occlusion) = match self.plan.channels {
             Channels::Luminance => self.gather::<f64, R>(elp, &mut work, recorder),
             Channels::Rgb => self.gather::<DVec3, R>(elp, &mut work, recorder),
         };
-        (ElpLight { sh, valid, occlusion }, work)
+        let normal_variance = normal_variance(self.scene, self.tracer, elp.position, &self.normal_sphere, self.normal_radius, recorder);
+        (ElpLight { sh, valid, occlusion, normal_variance }, work)
     }
 
     /// Projects the radiance arriving at `elp` and measures its occlusion.
@@ -359,6 +376,25 @@ impl<'a> Transport<'a> {
         let visible = !occluded(self.tracer, &shadow_ray(point, light.kind, light.position, inc.to_light), recorder);
         visible.then_some((inc.to_light, inc.irradiance))
     }
+}
+
+/// `1 − ‖Σn‖/k` over the k surfaces hit by rays from the points `centre + radius · s` back
+/// through `centre`, normals facing the ray: the mean of `1 − n·n̄` for the mean direction n̄,
+/// 0 with no hit. Geometry, not light, so these rays are not counted in [`Work`].
+fn normal_variance<R: Recorder>(scene: &Scene, tracer: &Tracer, centre: Vec3, sphere: &[Vec3], radius: f32, recorder: &mut R) -> f32 {
+    let mut sum = Vec3::ZERO;
+    let mut n_hits = 0u32;
+    for &s in sphere {
+        let ray = Ray { tmax: 2.0 * radius, ..Ray::new(centre + s * radius, -s) };
+        let hit = tracer.closest_hit(&ray);
+        recorder.segment(&ray, hit.map_or(ray.tmax, |h| h.t));
+        if let Some(hit) = hit {
+            let n = scene.triangles[hit.triangle as usize].normal_raw().normalize_or_zero();
+            sum += if n.dot(ray.dir) > 0.0 { -n } else { n };
+            n_hits += 1;
+        }
+    }
+    if n_hits == 0 { 0.0 } else { (1.0 - sum.length() / n_hits as f32).max(0.0) }
 }
 
 /// Whether `ray` is blocked. A recorder gets the segment up to the blocker found (any hit, which
