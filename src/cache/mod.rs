@@ -94,17 +94,28 @@ pub fn bake(
     };
 
     let cells = elp_cells(grid, n);
-    let outcomes: Vec<Option<(Record, bool)>> = cells
+    // Decided before anything is traced, so the BVH is built only if a cell needs it, and then
+    // once, with the whole thread pool (not inside a task the other threads would wait on).
+    let reusable: Vec<Option<Record>> = cells
         .par_iter()
         .map(|&(cell, lo, hi)| {
-            let reusable = stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
+            stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
                 (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.materials, &r.lit, r.lit_outside, r.escaped) == r.digest
-            });
-            if let Some(record) = reusable {
+            })
+        })
+        .collect();
+    if reusable.iter().any(Option::is_none) {
+        tracer.get();
+    }
+    let outcomes: Vec<Option<(Record, bool)>> = cells
+        .par_iter()
+        .zip(reusable)
+        .map(|(&(_, lo, hi), reusable)| match reusable {
+            Some(record) => {
                 record.elps.iter().for_each(|_| elp_done());
-                return Some((record, false));
+                Some((record, false))
             }
-            (!cancelled()).then(|| (context.trace(tracer.get(), grid, lo, hi, elp_done), true))
+            None => (!cancelled()).then(|| (context.trace(tracer.get(), grid, lo, hi, elp_done), true)),
         })
         .collect();
     let complete = outcomes.iter().all(Option::is_some);
