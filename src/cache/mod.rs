@@ -6,15 +6,15 @@
 //!
 //! - the **global** inputs: the cache schema and lpnnd version; the settings transport reads
 //!   (`unit_scale`, `grid.spacing`, `cache.cell_elps`, the footprint split, `[trace]`, `[validity]`,
-//!   `[features]`: occlusion and normal variance are measured with the light); the local frame's origin and the range of cells holding
-//!   geometry (rays that leave it can hit nothing); the plan's scene-wide decisions (bounce count,
-//!   which depends on the scene-wide albedo, colour channels, shading, emission, direct light at
-//!   probes);
+//!   `[features]`: occlusion and normal variance are measured with the light); the local frame's
+//!   origin and the range of cells holding geometry (rays that leave it can hit nothing); the
+//!   plan's scene-wide decisions (bounce count, which depends on the scene-wide albedo, colour
+//!   channels, shading, emission, direct light at probes);
 //! - the lattice range of the cell's ELPs (a changed volume re-traces a cut cell);
 //! - its **footprint**: the hash of every geometry cell (`cache.footprint_split` per cell edge)
-//!   its validity, primary, bounce and shadow rays passed through, up to their hit (shadow rays
-//!   up to the first blocker their search found: [`cells`]), with the cell's index; a cell's hash covers its triangles'
-//!   vertices, closedness and material index;
+//!   its validity, primary, bounce, shadow and normal-variance rays passed through, up to their
+//!   hit (shadow rays up to the first blocker their search found: [`cells`]), with the cell's
+//!   index; a cell's hash covers its triangles' vertices, closedness and material index;
 //! - every **material** its rays hit (index, albedo, emission, sidedness): recolouring a material
 //!   re-traces only the cells that saw it;
 //! - every **light** in the plan that can reach one of the cells holding a point where the cell's
