@@ -112,12 +112,14 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         None => (transport::bake(&scene, tracer.get(), &grid, config, &plan, &elp_done), None),
     };
     progress.finish();
-    // The BVH was built inside this stage, if at all: report it as its own.
-    let bvh_ms = tracer.build_ms();
-    stage("trace", ms_since(t) - bvh_ms.unwrap_or(0.0));
-    if let Some(ms) = bvh_ms {
-        stage("bvh", ms);
-    }
+    // The BVH is built inside the first stage that needs it (this one, or the evaluation points'
+    // after a fully reused bake), and reported as a stage of its own.
+    let mut bvh_counted = false;
+    let mut bvh_built_now = |tracer: &LazyTracer| match tracer.build_ms() {
+        Some(ms) if !std::mem::replace(&mut bvh_counted, true) => ms,
+        _ => 0.0,
+    };
+    stage("trace", ms_since(t) - bvh_built_now(&tracer));
 
     let t = Instant::now();
     let features = features::extract(&scene, &grid, &bake, config);
@@ -128,7 +130,7 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         true => {
             let t = Instant::now();
             let eval = eval_set(&scene, tracer.get(), config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
-            stage("eval_points", ms_since(t));
+            stage("eval_points", ms_since(t) - bvh_built_now(&tracer));
             Some(eval)
         }
         false => None,
@@ -174,6 +176,9 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         }
     };
     stage("tetrahedralize", ms_since(t));
+    if let Some(ms) = tracer.build_ms() {
+        stage("bvh", ms);
+    }
     let (probe_sh, deringing) = probe_sh(selected, &bake, config.output.dering);
     let probes = selected
         .iter()
