@@ -14,8 +14,14 @@ use std::time::Duration;
 pub type Watcher = Debouncer<notify_debouncer_full::notify::RecommendedWatcher, RecommendedCache>;
 
 /// Starts watching `dir`; events arrive on `tx` until the returned watcher is dropped.
+///
+/// A path is reported once it has been quiet for a third of `debounce` (10 ms at least): enough to
+/// fold an editor's burst of writes into one report; the scheduler's own quiet window of a whole
+/// `debounce` per scene does the coalescing that matters (a gltf and its bin written one after
+/// the other), so waiting the full time here too would only add to every save's latency.
 pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher, String> {
-    let mut debouncer = new_debouncer(debounce, None, move |result: DebounceEventResult| {
+    let quiet = (debounce / 3).max(Duration::from_millis(10));
+    let mut debouncer = new_debouncer(quiet, None, move |result: DebounceEventResult| {
         let msg = match result {
             Ok(events) => {
                 let mut paths = Vec::new();
