@@ -7,8 +7,8 @@
 //! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
 //! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"
 //! counts the cells holding an ELP whose traced result changed between fresh bakes before and
-//! after the edit (what any exact rule must re-trace at this cell size), and those ELPs' share of
-//! the valid ELPs (the floor with one ELP per cell).
+//! after the edit (what any exact rule must re-trace at this cell size), those ELPs' share of the
+//! valid ELPs (the floor with one ELP per cell), and the share whose irradiance moved by > 1 %.
 
 use lpnn::cache::{CacheStats, Store};
 use lpnn::config::{self, Config};
@@ -84,17 +84,30 @@ fn bake(scene: &Path) -> std::collections::HashMap<glam::IVec3, lpnn::transport:
     placement.grid.elps.iter().map(|e| e.id).zip(placement.bake.elps).collect()
 }
 
-/// The shares of 4³-ELP cells holding an ELP whose result differs between two bakes (what any
-/// exact rule at that cell size must re-trace) and of the valid ELPs (valid in either bake: the
-/// floor for one ELP per cell; invalid ones cast only validity rays), percent.
-fn changed(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> (f64, f64) {
+/// How much an edit changed the traced results, percent: of the 4³-ELP cells, those holding an ELP
+/// whose result differs between two bakes (what any exact rule at that cell size must re-trace);
+/// of the valid ELPs (valid in either bake; invalid ones cast only validity rays), those whose
+/// result differs (the floor with one ELP per cell), and those whose luminance irradiance toward
+/// ±x, ±y or ±z moved by more than 1 % (what a reuse within 1 % would have to re-trace).
+fn changed(before: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, after: &std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>) -> [f64; 3] {
     let cell = |id: &glam::IVec3| id.div_euclid(glam::IVec3::splat(4)).to_array();
     let all: std::collections::HashSet<[i32; 3]> = after.keys().map(cell).collect();
     let differ: Vec<&glam::IVec3> = after.iter().filter(|(id, light)| before.get(id) != Some(light)).map(|(id, _)| id).collect();
     let cells: std::collections::HashSet<[i32; 3]> = differ.iter().map(|id| cell(id)).collect();
     let valid = |id: &glam::IVec3| after[id].valid || before.get(id).is_some_and(|b| b.valid);
+    let n_valid = after.keys().filter(|id| valid(id)).count() as f64;
     let valid_differ = differ.iter().filter(|id| valid(id)).count();
-    (100.0 * cells.len() as f64 / all.len() as f64, 100.0 * valid_differ as f64 / after.keys().filter(|id| valid(id)).count() as f64)
+    let moved = |id: &glam::IVec3| {
+        let (a, b) = (&after[id], &before[id]);
+        let axes = [glam::Vec3::X, glam::Vec3::NEG_X, glam::Vec3::Y, glam::Vec3::NEG_Y, glam::Vec3::Z, glam::Vec3::NEG_Z];
+        a.valid != b.valid
+            || axes.iter().any(|&d| {
+                let (ea, eb) = (lpnn::sh::luminance(a.sh.irradiance(d)), lpnn::sh::luminance(b.sh.irradiance(d)));
+                (ea - eb).abs() > 0.01 * ea.abs().max(eb.abs())
+            })
+    };
+    let above_1pct = differ.iter().filter(|id| valid(id) && before.contains_key(**id) && moved(id)).count();
+    [100.0 * cells.len() as f64 / all.len() as f64, 100.0 * valid_differ as f64 / n_valid, 100.0 * above_1pct as f64 / n_valid]
 }
 
 /// Stage timings of a probe file, for seeing where a run's time went.
@@ -108,9 +121,9 @@ fn peak_rss_mb() -> f64 {
     kb.map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<(f64, f64)>) {
+fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<[f64; 3]>) {
     let s = stats.as_ref().expect("the cache was used");
-    let truly = truly_changed.map(|(cells, elps)| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs)")).unwrap_or_default();
+    let truly = truly_changed.map(|[cells, elps, moved]| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %)")).unwrap_or_default();
     println!(
         "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %, {:>5.1} % of the rays){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
         s.cells_retraced,
