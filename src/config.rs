@@ -139,6 +139,14 @@ pub struct FeaturesConfig {
     pub occlusion_distance: f64,
 }
 
+impl Config {
+    /// Radius of the features' sample sphere around each ELP, metres (the variance features read
+    /// the light field on it; transport casts the normal-variance rays from it).
+    pub fn feature_sphere_radius_m(&self) -> f32 {
+        (self.features.radius_spacings * self.grid.spacing) as f32
+    }
+}
+
 /// Number of indirect bounces: fixed, or chosen from the scene's albedos.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Bounces {

@@ -70,7 +70,7 @@ pub fn extract(scene: &Scene, grid: &Grid, bake: &Bake, config: &Config) -> Vec<
 
 /// The `lpnn-30` features of every ELP.
 fn extract_paper(scene: &Scene, grid: &Grid, bake: &Bake, config: &Config) -> Vec<[f32; PAPER_COUNT]> {
-    let radius = (config.features.radius_spacings * grid.spacing_m) as f32;
+    let radius = config.feature_sphere_radius_m();
     let sphere = fibonacci_sphere(config.features.samples as usize);
     grid.elps
         .par_iter()

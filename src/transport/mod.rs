@@ -241,7 +241,7 @@ impl<'a> Transport<'a> {
             backface_limit: config.validity.backface_fraction,
             occlusion_distance: config.features.occlusion_distance as f32,
             normal_sphere: fibonacci_sphere(config.features.samples as usize),
-            normal_radius: (config.features.radius_spacings * config.grid.spacing) as f32,
+            normal_radius: config.feature_sphere_radius_m(),
         }
     }
 
