@@ -129,7 +129,7 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
         s.cells_retraced,
         s.cells,
         100.0 * s.cells_retraced as f64 / s.cells as f64,
-        100.0 * s.rays_retraced as f64 / s.rays.max(1) as f64,
+        100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
         seconds,
         100.0 * seconds / full,
         stages(file)

@@ -96,10 +96,6 @@ pub struct EvalConfig {
 pub struct CacheConfig {
     /// Edge of a cache cell, in ELPs: the unit the cache stores and re-traces.
     pub cell_elps: u32,
-    /// Geometry cells (what footprints are made of) per cache cell edge. Added after probe files
-    /// began recording their settings, so it defaults like a missing section.
-    #[serde(default = "built_in_footprint_split")]
-    pub footprint_split: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -297,9 +293,6 @@ fn built_in_cache() -> CacheConfig {
     built_in().cache
 }
 
-fn built_in_footprint_split() -> u32 {
-    built_in().cache.footprint_split
-}
 
 fn built_in_select() -> SelectConfig {
     built_in().select
@@ -382,9 +375,6 @@ impl Config {
         }
         if !(1..=64).contains(&self.cache.cell_elps) {
             return Err(format!("`cache.cell_elps` must be between 1 and 64, found {}", self.cache.cell_elps));
-        }
-        if !(1..=16).contains(&self.cache.footprint_split) {
-            return Err(format!("`cache.footprint_split` must be between 1 and 16, found {}", self.cache.footprint_split));
         }
         if let Some(v) = &self.volume {
             if !(0..3).all(|i| v.min[i].is_finite() && v.max[i].is_finite() && v.min[i] <= v.max[i]) {

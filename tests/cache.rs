@@ -195,8 +195,8 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
     assert_eq!(first.cells_retraced, first.cells, "an empty store re-traces everything");
     let again = run(&world);
     assert_eq!((again.cells_retraced, again.cells_reused), (0, again.cells), "nothing changed, nothing re-traced (after a reopen)");
-    assert!(first.rays > 0 && first.rays_retraced == first.rays);
-    assert_eq!((again.rays_retraced, again.rays), (0, first.rays), "reused cells count the rays they were traced with");
+    assert!(first.rays > 0 && first.rays_traced == first.rays);
+    assert_eq!((again.rays_traced, again.rays), (0, first.rays), "reused cells count the rays they were traced with");
 
     // A light far from every surface the lamp lights, out of reach of everything: nothing.
     world.lights.push(Lamp { position: [1.0, 1.0, 7.0], colour: [1.0; 3], intensity: 0.0, range: Some(0.5) });

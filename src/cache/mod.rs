@@ -1,69 +1,86 @@
-//! The incremental bake: per-ELP transport results kept per cell in a [`Store`], re-traced only
-//! where something they depend on changed. A cache makes a placement faster, never different.
+//! The incremental bake: memoised path tracing. Every ray query an ELP's bake asks is kept with
+//! its answer (the *tape*, [`memo`]); an update re-runs transport with the tape as its oracle,
+//! which answers whatever an edit cannot have changed and traces the rest, so an edit costs the
+//! rays it touches and a re-shade of the cells it reaches. A cache makes a placement faster,
+//! never different.
 //!
-//! **The rule.** A cell (a world-anchored cube of `cache.cell_elps`³ ELPs) is reused when the
-//! blake3 *digest* of everything its results depended on equals the digest stored with them:
+//! Where a path goes is a function of geometry alone, so the tape separates what the geometry
+//! decided (hits, the skeleton; shadow-ray answers, visibility) from what lights and materials
+//! add (shading, redone from the tape without rays). Per cell (a world-anchored cube of
+//! `cache.cell_elps`³ ELPs) the store keeps a [`Head`] (results, and what they were computed
+//! from) and the cell's tapes.
 //!
-//! - the **global** inputs: the cache schema and lpnnd version; the settings transport reads
-//!   (`unit_scale`, `grid.spacing`, `cache.cell_elps`, the footprint split, `[trace]`, `[validity]`,
-//!   `[features]`: occlusion and normal variance are measured with the light); the local frame's
-//!   origin and the range of cells holding geometry (rays that leave it can hit nothing); the
-//!   plan's scene-wide decisions (bounce count, which depends on the scene-wide albedo, colour
-//!   channels, shading, emission, direct light at probes);
-//! - the lattice range of the cell's ELPs (a changed volume re-traces a cut cell);
-//! - its **footprint**: the hash of every geometry cell (`cache.footprint_split` per cell edge)
-//!   its validity, primary, bounce, shadow and normal-variance rays passed through, up to their
-//!   hit (shadow rays up to the first blocker their search found: [`cells`]), with the cell's
-//!   index; a cell's hash covers its triangles' vertices, closedness and material index;
-//! - every **material** its rays hit (index, albedo, emission, sidedness): recolouring a material
-//!   re-traces only the cells that saw it;
-//! - every **light** in the plan that can reach one of the cells holding a point where the cell's
-//!   paths evaluated lights (within its range, or unbounded), with its index and all its
-//!   parameters: a light out of reach there adds nothing and counts no work, whatever it is, so
-//!   moving, recolouring, adding or removing it cannot change the cell;
-//! - the **sky** (on or off, colour, intensity), if one of the cell's paths escaped.
+//! **Reuse without replay.** A cell's stored results are used as they are when
+//! - its *tape digest* matches: the cache schema and lpnnd version, the settings that decide
+//!   where rays go (`unit_scale`, `grid.spacing`, `cache.cell_elps`, `trace.rays`, `trace.seed`,
+//!   `validity.rays`, `[features]`), the local frame's origin and the cell's lattice range;
+//! - its tape was proven valid for the current triangles (`valid_table` is the current
+//!   [`Table`]);
+//! - its *shade digest* matches: every other setting transport reads (`[trace]`, `[validity]`,
+//!   the plan's scene-wide decisions), the content (albedo, emission, sidedness, closedness) of
+//!   every triangle its rays hit, every enabled light that can reach the box of its shading
+//!   points (index and all parameters: a light out of reach there adds nothing and counts no
+//!   work), and the sky if a path escaped.
 //!
-//! The digest is recomputed from the current scene and the stored footprint, so reuse does not
-//! depend on the edit history, and a cache written by any earlier state is used correctly.
-//! Features, selection and output are recomputed from the (partly reused) bake every run.
+//! **Replay.** Otherwise the cell is re-run with its tape (if the tape digest matches): the
+//! answers are exact where they stand (see [`memo`]: the segment test against the triangles
+//! that changed since `valid_table`, [`geometry::change`]), traced where not, and shading is the
+//! same code in the same order as a bake without a cache, so the result is the same bits. The
+//! tape is rewritten only if an answer changed; the head records that it now holds for the
+//! current table. Reuse never depends on the edit history: every check compares the stored
+//! state with the current scene.
 
-mod cells;
+mod geometry;
+mod memo;
 mod store;
 
-pub use cells::{CellSpace, TooManyCells, MAX_CELLS};
 pub use store::{schema_tag, SceneKey, Store, StoreError, SCHEMA};
 
 use crate::config::Config;
 use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
-use crate::trace::{LazyTracer, Tracer};
-use crate::transport::{self, plan::EffectsPlan, Bake, Work};
-use cells::{CellRuns, Footprint, IndexSet};
-use glam::{DVec3, IVec3};
+use crate::trace::LazyTracer;
+use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Transport, Work};
+use geometry::{Change, Dirty, Table, GONE};
+use glam::{DVec3, IVec3, Vec3};
+use memo::{Context, Counts, LightKey, Memo, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
-use store::Record;
+use store::{Head, Writes};
 
 /// What the cache did for one bake.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct CacheStats {
     pub cells: usize,
-    pub cells_retraced: usize,
+    /// Cells whose stored results were used as they are.
     pub cells_reused: usize,
-    pub elps_retraced: usize,
-    /// Rays cast by the re-traced cells, and by all cells (reused ones as recorded): the share
-    /// of tracing work an update redid, which cells alone do not tell (cells differ in cost).
-    pub rays_retraced: u64,
+    /// Cells re-run from their tapes (re-shaded), and of those, the ones that traced a ray.
+    pub cells_replayed: usize,
+    pub cells_retraced: usize,
+    /// ELPs re-shaded (in replayed cells).
+    pub elps_reshaded: usize,
+    /// Ray queries of the whole bake (what a bake without a cache casts), and those traced.
     pub rays: u64,
-    /// Bytes of the store file after the bake.
+    pub rays_traced: u64,
+    /// Stored answers tested against the triangles an edit changed.
+    pub segments_tested: u64,
+    /// Closest-hit rays traced where a stored answer could have changed.
+    pub segments_retraced: u64,
+    /// Closest-hit rays traced with nothing stored (after a vertex that changed, a deeper
+    /// path, a new ELP), and the paths that left their tape at a changed vertex.
+    pub segments_extended: u64,
+    pub suffixes: u64,
+    pub shadow_rays_traced: u64,
+    /// Bytes written to the store, and of the store file after the bake.
+    pub bytes_written: u64,
     pub store_bytes: u64,
 }
 
-/// [`transport::bake`], reusing what `store` holds for `scene` and storing what it traced; the
-/// BVH is built only if some cell must be traced.
-/// Store failures are warnings: the bake is always complete and exact. `None` when `cancelled`
-/// said so before every cell was done (the cells traced by then are stored).
+/// [`transport::bake`], reusing what `store` holds for `scene` and storing what it computed;
+/// the BVH is built only if some ray must be traced. Store failures are warnings: the bake is
+/// always complete and exact. `None` when `cancelled` said so before every cell was done (the
+/// cells done by then are stored).
 #[allow(clippy::too_many_arguments)]
 pub fn bake(
     store: &Store,
@@ -75,82 +92,173 @@ pub fn bake(
     elp_done: &(dyn Fn() + Sync),
     cancelled: &(dyn Fn() -> bool + Sync),
 ) -> Option<(Bake, Option<CacheStats>)> {
-    let n = config.cache.cell_elps as i32;
-    let space = match CellSpace::new(scene, grid.bounds(), n as f64 * grid.spacing_m, config.cache.footprint_split) {
-        Ok(space) => space,
-        Err(e) => {
-            tracing::warn!("{}: not using the cache: {e}", scene.source.display());
-            return Some((transport::bake(scene, tracer.get(), grid, config, plan, elp_done), None));
-        }
-    };
-    let context = Context { scene, space: &space, plan, config, cell_hashes: cells::hash_cells(scene, &space), global: global_hash(config, plan, &space) };
     let key = SceneKey::of(&scene.source);
-    let stored: HashMap<IVec3, Vec<u8>> = match store.records(key) {
-        Ok(records) => records.into_iter().collect(),
+    let warn_read = |e: redb::Error| tracing::warn!("{}: cannot read the cache, re-tracing: {e}", store.path().display());
+    let heads: HashMap<IVec3, Head> = store.heads(key).map_err(warn_read).unwrap_or_default().into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
+    let table = Table::of(scene);
+    let margin = margin_m(scene);
+    // How each table a head names maps to the current triangles (`None`: not stored, or damaged).
+    let mut changes: HashMap<[u8; 16], Option<Change>> = HashMap::new();
+    for id in heads.values().flat_map(|h| [h.tape_table, h.valid_table]) {
+        changes.entry(id).or_insert_with(|| match id == table.id {
+            true => Some(Change { remap: (0..table.vertices.len() as u32).collect(), dirty: Dirty::default() }),
+            false => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| geometry::change(&old, &table, margin)),
+        });
+    }
+    let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
+
+    let cells = elp_cells(grid, config.cache.cell_elps as i32);
+    let decisions: Vec<Decision> = cells
+        .par_iter()
+        .map(|&(cell, lo, hi)| {
+            let Some(head) = heads.get(&cell).filter(|h| (h.elps_lo, h.elps_hi) == (lo, hi) && h.tape_digest == context.tape_digest(lo, hi)) else {
+                return Decision::Fresh;
+            };
+            let (Some(Some(tape_change)), Some(Some(valid_change))) = (changes.get(&head.tape_table), changes.get(&head.valid_table)) else {
+                return Decision::Fresh;
+            };
+            let triangles: Option<Vec<u32>> = head.triangles.iter().map(|&t| tape_change.remap.get(t as usize).copied()).collect();
+            let Some(triangles) = triangles else { return Decision::Fresh };
+            if head.valid_table == table.id && context.shade_digest(&triangles, head.shading_box, head.escaped) == head.shade_digest {
+                return Decision::Reuse;
+            }
+            Decision::Replay { triangles, dirty: &valid_change.dirty }
+        })
+        .collect();
+    // Read before the parallel part, in one read transaction.
+    let replayed: Vec<IVec3> = cells.iter().zip(&decisions).filter(|(_, d)| matches!(d, Decision::Replay { .. })).map(|(c, _)| c.0).collect();
+    let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &replayed) {
+        Ok(tapes) => replayed.iter().zip(tapes).filter_map(|(&c, t)| Some((c, t?))).collect(),
         Err(e) => {
-            tracing::warn!("{}: cannot read the cache, re-tracing everything: {e}", store.path().display());
+            warn_read(e);
             HashMap::new()
         }
     };
-
-    let cells = elp_cells(grid, n);
-    // Decided before anything is traced, so the BVH is built only if a cell needs it, and then
-    // once, with the whole thread pool (not inside a task the other threads would wait on).
-    let reusable: Vec<Option<Record>> = cells
-        .par_iter()
-        .map(|&(cell, lo, hi)| {
-            stored.get(&cell).and_then(|bytes| Record::decode(bytes)).filter(|r| {
-                (r.elps_lo, r.elps_hi) == (lo, hi) && context.digest(lo, hi, &r.footprint, &r.materials, &r.lit, r.lit_outside, r.escaped) == r.digest
-            })
-        })
-        .collect();
-    if reusable.iter().any(Option::is_none) {
+    // A BVH is needed when a cell has nothing stored or geometry changed; it is built here,
+    // with the whole pool, rather than inside a task the other threads would wait on (a light
+    // edit that needs shadow rays builds it on first use).
+    if decisions.iter().any(|d| matches!(d, Decision::Fresh) || matches!(d, Decision::Replay { dirty, .. } if !dirty.is_empty())) {
         tracer.get();
     }
-    let outcomes: Vec<Option<(Record, bool)>> = cells
+
+    let transport = Transport::new(scene, config, plan);
+    let table_id = table.id;
+    let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
-        .zip(reusable)
-        .map(|(&(_, lo, hi), reusable)| match reusable {
-            Some(record) => {
-                record.elps.iter().for_each(|_| elp_done());
-                Some((record, false))
+        .zip(&decisions)
+        .map(|(&(cell, lo, hi), decision)| {
+            let head = heads.get(&cell);
+            match decision {
+                Decision::Reuse => {
+                    let head = head.expect("reused cells have a head");
+                    head.elps.iter().for_each(|_| elp_done());
+                    Some(Outcome { elps: head.elps.clone(), work: head.work.clone(), queries: head.queries, counts: Counts::default(), head: None, tape: None, replayed: false })
+                }
+                _ if cancelled() => None,
+                Decision::Replay { triangles, dirty } => {
+                    let head = head.expect("replayed cells have a head");
+                    let n = head.elps.len();
+                    let tapes = tape_bytes.get(&cell).and_then(|b| store::decode_tapes(b, head.tape_id, n, triangles, head.lights.len()));
+                    Some(context.replay(&transport, tracer, grid, (lo, hi), tapes.map(|t| (head, t, triangles.as_slice())), dirty, table_id, elp_done))
+                }
+                Decision::Fresh => Some(context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, elp_done)),
             }
-            None => (!cancelled()).then(|| (context.trace(tracer.get(), grid, lo, hi, elp_done), true)),
         })
         .collect();
+    tape_bytes.clear();
     let complete = outcomes.iter().all(Option::is_some);
 
-    let mut elps = vec![transport::ElpLight::INSIDE_GEOMETRY; grid.elps.len()];
+    let mut elps = vec![ElpLight::INSIDE_GEOMETRY; grid.elps.len()];
     let mut work = Work::none(scene, plan);
     let mut stats = CacheStats { cells: cells.len(), ..CacheStats::default() };
-    let mut puts = Vec::new();
-    for (&(cell, lo, hi), (record, traced)) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
-        for (id, light) in store::lattice_ids(lo, hi).zip(&record.elps) {
-            elps[grid.index(id).expect("cell ranges lie in the grid")] = light.clone();
+    let mut counts = Counts::default();
+    let mut writes = Writes::default();
+    for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
+        for (id, light) in store::lattice_ids(lo, hi).zip(outcome.elps) {
+            elps[grid.index(id).expect("cell ranges lie in the grid")] = light;
         }
-        work.add(&record.work);
-        stats.rays += record.work.rays();
-        if traced {
-            stats.cells_retraced += 1;
-            stats.elps_retraced += record.elps.len();
-            stats.rays_retraced += record.work.rays();
-            puts.push((cell, record.encode()));
+        work.add(&outcome.work);
+        stats.rays += outcome.queries;
+        if outcome.replayed {
+            stats.cells_replayed += 1;
+            stats.elps_reshaded += store::lattice_ids(lo, hi).count();
+            stats.cells_retraced += usize::from(outcome.counts.traced() > 0);
         } else {
             stats.cells_reused += 1;
         }
+        counts.add(&outcome.counts);
+        if let Some(head) = outcome.head {
+            writes.heads.push((cell, head));
+        }
+        if let Some(tape) = outcome.tape {
+            writes.tapes.push((cell, tape));
+        }
     }
-    let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
-    let removes: Vec<IVec3> = match complete {
-        true => stored.keys().filter(|c| !current.contains(c)).copied().collect(),
-        false => Vec::new(),
-    };
-    if !puts.is_empty() || !removes.is_empty() {
-        if let Err(e) = store.write(key, &puts, &removes) {
+    stats.rays_traced = counts.traced();
+    stats.segments_tested = counts.tested;
+    stats.segments_retraced = counts.retraced;
+    stats.segments_extended = counts.extended;
+    stats.suffixes = counts.suffixes;
+    stats.shadow_rays_traced = counts.shadow_rays;
+
+    if complete {
+        let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
+        writes.removes = heads.keys().filter(|c| !current.contains(c)).copied().collect();
+    }
+    // Tables still named: the current one, and those of heads this bake did not rewrite.
+    let rewritten: std::collections::HashSet<IVec3> = writes.heads.iter().map(|(c, _)| *c).collect();
+    let mut keep = vec![table.id];
+    for (cell, head) in &heads {
+        if !rewritten.contains(cell) && (!complete || current_cell(&cells, cell)) {
+            keep.extend([head.tape_table, head.valid_table]);
+        }
+    }
+    for (_, bytes) in &writes.heads {
+        if let Some(h) = Head::decode(bytes) {
+            keep.push(h.tape_table);
+        }
+    }
+    keep.sort_unstable();
+    keep.dedup();
+    if !writes.is_empty() {
+        stats.bytes_written = writes.bytes() as u64;
+        if let Err(e) = store.write(key, &writes, &table, &keep) {
             tracing::warn!("{}: cannot write the cache (the placement is unaffected): {e}", store.path().display());
         }
     }
     stats.store_bytes = store.file_bytes();
     complete.then_some((Bake { elps, work }, Some(stats)))
+}
+
+fn current_cell(cells: &[(IVec3, IVec3, IVec3)], cell: &IVec3) -> bool {
+    cells.binary_search_by(|c| cmp_cell(c.0, *cell)).is_ok()
+}
+
+/// The order of [`elp_cells`]: z, then y, then x.
+fn cmp_cell(a: IVec3, b: IVec3) -> std::cmp::Ordering {
+    (a.z, a.y, a.x).cmp(&(b.z, b.y, b.x))
+}
+
+/// What to do with one cell.
+enum Decision<'a> {
+    /// Nothing usable is stored: trace it.
+    Fresh,
+    /// The stored results stand.
+    Reuse,
+    /// Re-run from its tape; `triangles` are the current indices of the head's hit triangles,
+    /// `dirty` the triangles changed since its tape was last proven valid.
+    Replay { triangles: Vec<u32>, dirty: &'a Dirty },
+}
+
+/// One cell's results, and what to store for it.
+struct Outcome {
+    elps: Vec<ElpLight>,
+    work: Work,
+    queries: u64,
+    counts: Counts,
+    head: Option<Vec<u8>>,
+    tape: Option<Vec<u8>>,
+    replayed: bool,
 }
 
 /// The ELP cells of `grid` in canonical order: cell coordinates and the lattice range of its
@@ -165,48 +273,54 @@ fn elp_cells(grid: &Grid, n: i32) -> Vec<(IVec3, IVec3, IVec3)> {
         .collect()
 }
 
-/// Everything the digests of one bake share.
-struct Context<'a> {
-    scene: &'a Scene,
-    space: &'a CellSpace,
-    plan: &'a EffectsPlan,
-    config: &'a Config,
-    cell_hashes: Vec<[u8; 32]>,
-    global: [u8; 32],
+/// How far (metres) a changed triangle's box is widened: f32 positions near the scene's
+/// largest coordinate are off by ~6e-8 of it, and a millimetre covers the rest.
+fn margin_m(scene: &Scene) -> f32 {
+    let largest = scene.triangles.iter().flat_map(|t| t.v).filter(|p| p.is_finite()).fold(0.0f32, |m, p| m.max(p.abs().max_element()));
+    1e-3 + 1e-6 * largest
 }
 
-impl Context<'_> {
-    /// The digest of a cell's dependencies as they are now (see the module doc).
-    #[allow(clippy::too_many_arguments)]
-    fn digest(&self, lo: IVec3, hi: IVec3, footprint: &CellRuns, materials: &IndexSet, lit: &CellRuns, lit_outside: bool, escaped: bool) -> [u8; 32] {
+/// Everything the digests of one bake share.
+struct Digests<'a> {
+    scene: &'a Scene,
+    plan: &'a EffectsPlan,
+    config: &'a Config,
+    tape_global: [u8; 32],
+    shade_global: [u8; 32],
+}
+
+impl Digests<'_> {
+    fn tape_digest(&self, lo: IVec3, hi: IVec3) -> [u8; 32] {
         let mut h = blake3::Hasher::new();
-        h.update(&self.global);
+        h.update(&self.tape_global);
         for c in lo.to_array().into_iter().chain(hi.to_array()) {
             h.update(&c.to_le_bytes());
         }
-        // The footprint's cells that hold geometry, with their index: with the footprint fixed by
-        // the record, this names every cell's state (the others are empty), in far fewer bytes
-        // where rays crossed open air. A footprint from another cell space cannot match: the
-        // space is in the global hash.
-        let mut cells = Vec::new();
-        for cell in footprint.iter().take_while(|&c| (c as usize) < self.cell_hashes.len()) {
-            let hash = &self.cell_hashes[cell as usize];
-            if *hash != cells::EMPTY_CELL {
-                cells.extend(cell.to_le_bytes());
-                cells.extend(hash);
+        *h.finalize().as_bytes()
+    }
+
+    /// What shading read, as it is now: `triangles` the current indices of the hit triangles.
+    fn shade_digest(&self, triangles: &[u32], (min, max): (Vec3, Vec3), escaped: bool) -> [u8; 32] {
+        let mut h = blake3::Hasher::new();
+        h.update(&self.shade_global);
+        h.update(b"hit triangles");
+        for &t in triangles {
+            match self.scene.triangles.get(t as usize) {
+                Some(tri) if t != GONE => {
+                    h.update(&material_bytes(&self.scene.materials[tri.material as usize]));
+                    h.update(&[u8::from(self.scene.closed[t as usize])]);
+                }
+                _ => {
+                    h.update(b"gone");
+                }
             }
         }
-        h.update(&cells);
-        h.update(b"materials");
-        for m in materials.iter() {
-            h.update(&m.to_le_bytes());
-            // A material index past the end cannot match: the triangles that used it changed.
-            h.update(&self.scene.materials.get(m as usize).map_or_else(|| b"gone".to_vec(), cells::material_bytes));
-        }
         h.update(b"lights");
-        let lit_boxes = self.space.boxes(lit);
+        // Shading points sit SURFACE_OFFSET off the hits the box was grown by.
+        let pad = DVec3::splat(1e-3);
+        let reach = (min.as_dvec3() - pad, max.as_dvec3() + pad);
         for (i, (light, light_plan)) in self.scene.lights.iter().zip(&self.plan.lights).enumerate() {
-            if light_plan.enabled && (lit_outside || lit_boxes.iter().any(|&b| reaches(light, b))) {
+            if light_plan.enabled && reaches(light, reach) {
                 h.update(&(i as u32).to_le_bytes());
                 h.update(&light_bytes(light));
             }
@@ -223,19 +337,81 @@ impl Context<'_> {
         *h.finalize().as_bytes()
     }
 
-    /// Traces the ELPs of `lo..=hi` and records what they depended on.
-    fn trace(&self, tracer: &Tracer, grid: &Grid, lo: IVec3, hi: IVec3, elp_done: &(dyn Fn() + Sync)) -> Record {
+    /// Runs the cell's ELPs with their stored tapes (if any) as the oracle, and makes what to
+    /// store: a new head always, a new tape only if an answer changed.
+    #[allow(clippy::too_many_arguments)]
+    fn replay(
+        &self,
+        transport: &Transport,
+        tracer: &LazyTracer,
+        grid: &Grid,
+        (lo, hi): (IVec3, IVec3),
+        stored: Option<(&Head, Vec<Tape>, &[u32])>,
+        dirty: &Dirty,
+        table: [u8; 16],
+        elp_done: &(dyn Fn() + Sync),
+    ) -> Outcome {
+        let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |(h, _, _)| &h.lights);
+        let cx = Context { scene: self.scene, tracer, dirty, near: self.config.features.occlusion_distance as f32, stored_light: memo::match_lights(self.scene, stored_lights) };
         let points = store::elps_of(lo, hi, grid);
-        let (traced, f) = transport::bake_recorded(self.scene, tracer, &points, self.config, self.plan, || Footprint::new(self.space, self.scene.materials.len()), elp_done);
+        let mut elps = Vec::with_capacity(points.len());
         let mut work = Work::default();
-        let mut elps = Vec::with_capacity(traced.len());
-        for (light, elp_work) in traced {
+        let mut counts = Counts::default();
+        let mut tapes = Vec::with_capacity(points.len());
+        let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
+        for (k, elp) in points.iter().enumerate() {
+            let mut memo = Memo::new(&cx, stored.as_ref().map(|(_, t, _)| &t[k]), elp.position);
+            let (light, elp_work) = transport.elp(elp, &mut memo);
+            elp_done();
             elps.push(light);
             work.add(&elp_work);
+            counts.add(&memo.counts);
+            shading_box = (shading_box.0.min(memo.shading_box.0), shading_box.1.max(memo.shading_box.1));
+            escaped |= memo.escaped;
+            tapes.push(memo.new);
         }
-        let (footprint, lit) = (f.rays.runs(), f.lit.runs());
-        let digest = self.digest(lo, hi, &footprint, &f.materials, &lit, f.lit_outside, f.escaped);
-        Record { digest, elps_lo: lo, elps_hi: hi, escaped: f.escaped, lit_outside: f.lit_outside, work, footprint, materials: f.materials, lit, elps }
+        let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
+        let unchanged = stored.as_ref().filter(|(_, old, _)| tapes.iter().zip(old).all(|(new, old)| new.same_as(old, &current_keys, stored_lights)));
+        let (head, tape) = match unchanged {
+            Some((old, _, _)) => {
+                let triangles = old.triangles.clone();
+                (Head { valid_table: table, triangles, lights: old.lights.clone(), ..self.head(old.tape_id, old.tape_table, lo, hi, &elps, &work, &counts, shading_box, escaped) }, None)
+            }
+            None => {
+                let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|a| a.map(|h| h.triangle)).collect();
+                triangles.sort_unstable();
+                triangles.dedup();
+                let bytes = store::encode_tapes(&tapes, |t| triangles.binary_search(&t).expect("every hit is listed") as u32);
+                (Head { triangles, lights: current_keys, ..self.head(store::checksum(&bytes), table, lo, hi, &elps, &work, &counts, shading_box, escaped) }, Some(bytes))
+            }
+        };
+        // The digest of what was just read, with the hit triangles' current indices.
+        let current = match (&stored, &tape) {
+            (Some((_, _, resolved)), None) => resolved.to_vec(),
+            _ => head.triangles.clone(),
+        };
+        let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
+        Outcome { elps, work, queries: counts.queries, counts, head: Some(head.encode()), tape, replayed: true }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn head(&self, tape_id: [u8; 16], tape_table: [u8; 16], lo: IVec3, hi: IVec3, elps: &[ElpLight], work: &Work, counts: &Counts, shading_box: (Vec3, Vec3), escaped: bool) -> Head {
+        Head {
+            tape_id,
+            tape_table,
+            valid_table: tape_table,
+            tape_digest: self.tape_digest(lo, hi),
+            shade_digest: [0; 32],
+            elps_lo: lo,
+            elps_hi: hi,
+            escaped,
+            shading_box,
+            queries: counts.queries,
+            work: work.clone(),
+            triangles: Vec::new(),
+            lights: Vec::new(),
+            elps: elps.to_vec(),
+        }
     }
 }
 
@@ -264,37 +440,56 @@ fn light_bytes(light: &Light) -> Vec<u8> {
     bytes
 }
 
-/// The inputs every cell of a bake depends on (see the module doc).
-fn global_hash(config: &Config, plan: &EffectsPlan, space: &CellSpace) -> [u8; 32] {
+/// What transport reads of a material: albedo, emission, sidedness.
+fn material_bytes(m: &crate::scene::Material) -> Vec<u8> {
+    let mut bytes: Vec<u8> = [m.albedo, m.emission].iter().flat_map(|v| v.to_array()).flat_map(f32::to_le_bytes).collect();
+    bytes.push(u8::from(m.double_sided));
+    bytes
+}
+
+/// The inputs that decide where every ray of a bake goes (see the module doc).
+fn tape_global(config: &Config, scene: &Scene) -> [u8; 32] {
     #[derive(Serialize)]
-    struct Global<'a> {
+    struct TapeGlobal<'a> {
         schema: String,
         unit_scale: f64,
         spacing: f64,
         cell_elps: u32,
-        footprint_split: u32,
-        trace: &'a crate::config::TraceConfig,
-        validity: &'a crate::config::ValidityConfig,
+        rays: u32,
+        seed: u64,
+        validity_rays: u32,
         features: &'a crate::config::FeaturesConfig,
         origin_m: [f64; 3],
-        cells: [[i32; 3]; 2],
+    }
+    let global = TapeGlobal {
+        schema: schema_tag(),
+        unit_scale: config.unit_scale,
+        spacing: config.grid.spacing,
+        cell_elps: config.cache.cell_elps,
+        rays: config.trace.rays,
+        seed: config.trace.seed,
+        validity_rays: config.validity.rays,
+        features: &config.features,
+        origin_m: scene.frame.origin_m.to_array(),
+    };
+    *blake3::hash(&serde_json::to_vec(&global).expect("plain data serializes")).as_bytes()
+}
+
+/// The rest of what shading reads for every cell (see the module doc).
+fn shade_global(config: &Config, plan: &EffectsPlan) -> [u8; 32] {
+    #[derive(Serialize)]
+    struct ShadeGlobal<'a> {
+        trace: &'a crate::config::TraceConfig,
+        validity: &'a crate::config::ValidityConfig,
         bounces: u32,
         channels: transport::plan::Channels,
         shading: bool,
         emission: bool,
         probe_direct_light: bool,
     }
-    let global = Global {
-        schema: schema_tag(),
-        unit_scale: config.unit_scale,
-        spacing: config.grid.spacing,
-        cell_elps: config.cache.cell_elps,
-        footprint_split: space.split,
+    let global = ShadeGlobal {
         trace: &config.trace,
         validity: &config.validity,
-        features: &config.features,
-        origin_m: space.origin_m().to_array(),
-        cells: [space.lo.to_array(), space.hi.to_array()],
         bounces: plan.bounces.count,
         channels: plan.channels,
         shading: plan.shading.enabled,

@@ -1,48 +1,61 @@
-//! The on-disk store: a redb database (the only redb user) with two tables.
+//! The on-disk store: a redb database (the only redb user) with four tables.
 //!
 //! - `meta` (`&str → &str`): `"schema"` → [`schema_tag`], the cache schema and the lpnnd version
 //!   that wrote it. Any other value, or a file redb cannot open, is rebuilt with a warning.
-//! - `cells` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the scene's
-//!   canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign bit
-//!   flipped, so one scene's cells are one contiguous range); value = a [`Record`].
+//! - `heads` and `tapes` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the
+//!   scene's canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign
+//!   bit flipped, so one scene's cells are one contiguous range); values: a [`Head`] (the cell's
+//!   results and what they were computed from, small, rewritten whenever they change) and its
+//!   tape (every ray query of the cell's ELPs with its answer, large, rewritten only when an
+//!   answer changed).
+//! - `tables` (`[u8; 32] → &[u8]`): scene key then a table id → the scene's triangles as they
+//!   were when a tape was written or proven valid ([`Table`]); kept while a head names it.
 //!
-//! A record, little-endian throughout:
+//! Every value proves its integrity: a head ends with 16 bytes of blake3 of what precedes it,
+//! a tape's bytes hash to the `tape_id` its head names, a table's to its id. A value that fails
+//! is a miss (traced again), never used. A head, little-endian throughout:
 //!
 //! ```text
-//! digest        32 B   blake3 of everything the cell's result depends on (see cache/mod.rs)
-//! elps lo, hi   6 × i32  the lattice range of the cell's ELPs when traced
-//! flags         u8     bit 0: a path saw the sky; bit 1: lights were evaluated outside the space
+//! tape id, tape table, valid table   3 × 16 B
+//! tape digest, shade digest          2 × 32 B   (see cache/mod.rs)
+//! elps lo, hi   6 × i32  the lattice range of the cell's ELPs
+//! flags         u8     bit 0: a path left the level
+//! shading box   6 × f32  bounds of the points where lights were evaluated (local frame)
+//! queries       u64    ray queries of the cell (what a bake without a cache casts)
 //! work          6 × u64  validity, primary, bounce rays, spot-cone tests, emission, sky terms
 //! shadow rays   u16 n, then n × (u16 light index, u64 rays)   (lights with any)
-//! footprint     cell set: the cells the rays passed through
-//! materials     u32 n, then n × u64: the bitset of the materials hit
-//! lit cells     cell set: the cells where lights were evaluated
+//! triangles     varint n, n × varint (gap to the previous index): the tape's hit triangles,
+//!               ascending indices into its tape table
+//! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH (coefficient-major)
+//! checksum      16 B
 //! ```
 //!
-//! A cell set (indices into the scene's cell space, ascending runs `start..end` of them) is
-//! whichever is shorter of `u8 0, u32 n, n × u64` (a bitset) and `u8 1, varint n, n × (varint
-//! start − previous end, varint end − start − 1)` (the runs; the first from 0; varints are
-//! LEB128). Footprints are blobs of space, so runs of cells along x take a few bytes each where
-//! a bitset would cost a bit per cell of the whole space.
+//! A tape holds, per ELP in canonical order: `varint n` validity answers, `varint n` normal
+//! answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
+//! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 3 |
+//! near << 2 | front << 1 | 1)` then `f32 u, f32 v`, the triangle its position in the head's
+//! triangle list; a shadow is `varint (light << 1 | blocked)`.
 //!
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
 //! committed state. One process at a time: redb locks the file, and a second opener is told.
 
-use super::cells::{CellRuns, IndexSet, MAX_CELLS};
+use super::geometry::Table;
+use super::memo::{Answer, LightKey, Shadow, Tape, Vertex};
 use crate::grid::Elp;
 use crate::sh::Sh9Rgb;
-use crate::transport::{ElpLight, Work};
-use glam::IVec3;
+use crate::transport::{ElpLight, SurfaceHit, Work};
+use glam::{IVec3, Vec3};
 use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefinition};
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 3;
+pub const SCHEMA: u32 = 4;
 
-const CELLS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("cells");
+const HEADS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("heads");
+const TAPES: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("tapes");
+const TABLES: TableDefinition<[u8; 32], &[u8]> = TableDefinition::new("tables");
 const META: TableDefinition<&str, &str> = TableDefinition::new("meta");
-
 /// What `meta.schema` holds for stores this build can read.
 pub fn schema_tag() -> String {
     format!("lpnn-cache {SCHEMA}, lpnnd {}", env!("CARGO_PKG_VERSION"))
@@ -73,6 +86,13 @@ impl SceneKey {
         let path = scene.canonicalize().unwrap_or_else(|_| scene.to_path_buf());
         let hash = blake3::hash(path.to_string_lossy().as_bytes());
         SceneKey(hash.as_bytes()[..16].try_into().expect("16 of 32 bytes"))
+    }
+
+    fn table_key(&self, id: [u8; 16]) -> [u8; 32] {
+        let mut key = [0u8; 32];
+        key[..16].copy_from_slice(&self.0);
+        key[16..].copy_from_slice(&id);
+        key
     }
 
     fn key(&self, cell: IVec3) -> [u8; 28] {
@@ -136,7 +156,10 @@ impl Store {
                     meta.insert("schema", schema_tag().as_str()).map_err(|e| unusable(e.into()))?;
                 }
             }
-            txn.open_table(CELLS).map_err(|e| unusable(e.into()))?;
+            for table in [HEADS, TAPES] {
+                txn.open_table(table).map_err(|e| unusable(e.into()))?;
+            }
+            txn.open_table(TABLES).map_err(|e| unusable(e.into()))?;
         }
         txn.commit().map_err(|e| unusable(e.into()))?;
         Ok(Store { db, path: path.to_path_buf(), rebuilt: None })
@@ -146,30 +169,63 @@ impl Store {
         &self.path
     }
 
-    /// Every stored record of `scene`, by cell.
-    pub fn records(&self, scene: SceneKey) -> Result<Vec<(IVec3, Vec<u8>)>, redb::Error> {
+    /// Every stored head of `scene`, by cell (undecoded).
+    pub fn heads(&self, scene: SceneKey) -> Result<Vec<(IVec3, Vec<u8>)>, redb::Error> {
         let txn = self.db.begin_read()?;
-        let table = txn.open_table(CELLS)?;
-        let lo = scene.key(IVec3::MIN);
-        let hi = scene.key(IVec3::MAX);
+        let table = txn.open_table(HEADS)?;
         let mut out = Vec::new();
-        for entry in table.range(lo..=hi)? {
+        for entry in table.range(scene.key(IVec3::MIN)..=scene.key(IVec3::MAX))? {
             let (key, value) = entry?;
             out.push((SceneKey::cell(&key.value()), value.value().to_vec()));
         }
         Ok(out)
     }
 
-    /// In one durable transaction: stores `puts` and deletes `removes` for `scene`.
-    pub fn write(&self, scene: SceneKey, puts: &[(IVec3, Vec<u8>)], removes: &[IVec3]) -> Result<(), redb::Error> {
+    /// The tapes of `cells` of `scene` (undecoded), `None` where there is none.
+    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<u8>>>, redb::Error> {
+        let txn = self.db.begin_read()?;
+        let table = txn.open_table(TAPES)?;
+        cells.iter().map(|&c| Ok(table.get(scene.key(c))?.map(|v| v.value().to_vec()))).collect()
+    }
+
+    /// Triangle table `id` of `scene`, if stored and whole.
+    pub fn table(&self, scene: SceneKey, id: [u8; 16]) -> Result<Option<Table>, redb::Error> {
+        let txn = self.db.begin_read()?;
+        let table = txn.open_table(TABLES)?;
+        let found = table.get(scene.table_key(id))?.and_then(|v| Table::decode(id, v.value()));
+        Ok(found)
+    }
+
+    /// In one durable transaction, for `scene`: stores `heads` and `tapes`, deletes the cells
+    /// `removes`, stores `table` unless it is there, and keeps only the tables in `keep_tables`.
+    pub fn write(&self, scene: SceneKey, writes: &Writes, table: &Table, keep_tables: &[[u8; 16]]) -> Result<(), redb::Error> {
         let txn = self.db.begin_write()?;
         {
-            let mut table = txn.open_table(CELLS)?;
-            for (cell, bytes) in puts {
-                table.insert(scene.key(*cell), bytes.as_slice())?;
+            let mut heads = txn.open_table(HEADS)?;
+            for (cell, bytes) in &writes.heads {
+                heads.insert(scene.key(*cell), bytes.as_slice())?;
             }
-            for cell in removes {
-                table.remove(scene.key(*cell))?;
+            let mut tapes = txn.open_table(TAPES)?;
+            for (cell, bytes) in &writes.tapes {
+                tapes.insert(scene.key(*cell), bytes.as_slice())?;
+            }
+            for cell in &writes.removes {
+                heads.remove(scene.key(*cell))?;
+                tapes.remove(scene.key(*cell))?;
+            }
+            let mut tables = txn.open_table(TABLES)?;
+            if keep_tables.contains(&table.id) && tables.get(scene.table_key(table.id))?.is_none() {
+                tables.insert(scene.table_key(table.id), table.encode().as_slice())?;
+            }
+            let stale: Vec<[u8; 32]> = tables
+                .range(scene.table_key([0; 16])..=scene.table_key([0xff; 16]))?
+                .map(|e| e.map(|(k, _)| k.value()))
+                .collect::<Result<Vec<_>, _>>()?
+                .into_iter()
+                .filter(|k| !keep_tables.iter().any(|id| k[16..] == id[..]))
+                .collect();
+            for k in stale {
+                tables.remove(k)?;
             }
         }
         txn.commit()?;
@@ -182,32 +238,66 @@ impl Store {
     }
 }
 
-/// One ELP cell's stored results and what they depended on.
+/// What one bake writes to the store.
+#[derive(Default)]
+pub struct Writes {
+    pub heads: Vec<(IVec3, Vec<u8>)>,
+    pub tapes: Vec<(IVec3, Vec<u8>)>,
+    pub removes: Vec<IVec3>,
+}
+
+impl Writes {
+    pub fn is_empty(&self) -> bool {
+        self.heads.is_empty() && self.tapes.is_empty() && self.removes.is_empty()
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.heads.iter().chain(&self.tapes).map(|(_, b)| b.len()).sum()
+    }
+}
+
+/// One cell's results and what they were computed from (the layout is in the module doc).
 #[derive(Clone, Debug, PartialEq)]
-pub struct Record {
-    pub digest: [u8; 32],
+pub struct Head {
+    /// blake3 of the cell's tape bytes (first 16).
+    pub tape_id: [u8; 16],
+    /// The table the tape's triangle indices refer to.
+    pub tape_table: [u8; 16],
+    /// The latest table the tape's answers were proven to hold for.
+    pub valid_table: [u8; 16],
+    pub tape_digest: [u8; 32],
+    pub shade_digest: [u8; 32],
     /// Lattice range of the cell's ELPs (inclusive).
     pub elps_lo: IVec3,
     pub elps_hi: IVec3,
     pub escaped: bool,
-    pub lit_outside: bool,
+    pub shading_box: (Vec3, Vec3),
+    pub queries: u64,
     /// The cell's work, `channels` left at 0 (it is the plan's).
     pub work: Work,
-    pub footprint: CellRuns,
-    pub materials: IndexSet,
-    pub lit: CellRuns,
+    /// Ascending indices into the tape table.
+    pub triangles: Vec<u32>,
+    pub lights: Vec<LightKey>,
     /// In canonical order over `elps_lo..=elps_hi`.
     pub elps: Vec<ElpLight>,
 }
 
-impl Record {
+impl Head {
     pub fn encode(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(128 + 4 * self.footprint.0.len() + 113 * self.elps.len());
-        out.extend(self.digest);
+        let mut out = Vec::with_capacity(256 + 3 * self.triangles.len() + 113 * self.elps.len());
+        out.extend(self.tape_id);
+        out.extend(self.tape_table);
+        out.extend(self.valid_table);
+        out.extend(self.tape_digest);
+        out.extend(self.shade_digest);
         for c in self.elps_lo.to_array().into_iter().chain(self.elps_hi.to_array()) {
             out.extend(c.to_le_bytes());
         }
-        out.push(u8::from(self.escaped) | u8::from(self.lit_outside) << 1);
+        out.push(u8::from(self.escaped));
+        for c in self.shading_box.0.to_array().into_iter().chain(self.shading_box.1.to_array()) {
+            out.extend(c.to_le_bytes());
+        }
+        out.extend(self.queries.to_le_bytes());
         let w = &self.work;
         for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
             out.extend(n.to_le_bytes());
@@ -218,10 +308,17 @@ impl Record {
             out.extend(i.to_le_bytes());
             out.extend(n.to_le_bytes());
         }
-        encode_set(&self.footprint, &mut out);
-        out.extend((self.materials.0.len() as u32).to_le_bytes());
-        self.materials.0.iter().for_each(|w| out.extend(w.to_le_bytes()));
-        encode_set(&self.lit, &mut out);
+        write_varint(self.triangles.len() as u32, &mut out);
+        let mut previous = 0;
+        for &t in &self.triangles {
+            write_varint(t - previous, &mut out);
+            previous = t;
+        }
+        write_varint(self.lights.len() as u32, &mut out);
+        for l in &self.lights {
+            out.push(u8::from(l.directional));
+            l.vector.to_array().iter().for_each(|c| out.extend(c.to_le_bytes()));
+        }
         for elp in &self.elps {
             out.push(u8::from(elp.valid));
             if elp.valid {
@@ -232,16 +329,24 @@ impl Record {
                 }
             }
         }
+        let checksum = checksum(&out);
+        out.extend(checksum);
         out
     }
 
-    /// `None` for bytes that are not a whole record (a cell then counts as not cached).
-    pub fn decode(bytes: &[u8]) -> Option<Record> {
-        let mut r = Reader(bytes);
-        let digest = r.take::<32>()?;
+    /// `None` for bytes that are not a whole, intact head (the cell then counts as not cached).
+    pub fn decode(bytes: &[u8]) -> Option<Head> {
+        let (body, sum) = bytes.split_last_chunk::<16>()?;
+        if checksum(body) != *sum {
+            return None;
+        }
+        let mut r = Reader(body);
+        let (tape_id, tape_table, valid_table) = (r.take::<16>()?, r.take::<16>()?, r.take::<16>()?);
+        let (tape_digest, shade_digest) = (r.take::<32>()?, r.take::<32>()?);
         let (elps_lo, elps_hi) = (r.ivec3()?, r.ivec3()?);
-        let flags = r.u8()?;
-        let (escaped, lit_outside) = (flags & 1 != 0, flags & 2 != 0);
+        let escaped = r.u8()? & 1 != 0;
+        let shading_box = (r.vec3()?, r.vec3()?);
+        let queries = r.u64()?;
         let mut work = Work { validity_rays: r.u64()?, primary_rays: r.u64()?, bounce_rays: r.u64()?, spot_cone_tests: r.u64()?, emission_terms: r.u64()?, sky_terms: r.u64()?, ..Work::default() };
         for _ in 0..r.u16()? {
             let (i, n) = (r.u16()? as usize, r.u64()?);
@@ -250,13 +355,15 @@ impl Record {
             }
             work.shadow_rays[i] = n;
         }
-        let footprint = r.cell_set()?;
-        let n_words = r.u32()? as usize;
-        if n_words.checked_mul(8)? > r.0.len() {
-            return None;
+        let n = r.count()?;
+        let mut triangles = Vec::with_capacity(n);
+        let mut previous = 0u32;
+        for _ in 0..n {
+            previous = previous.checked_add(r.varint()?)?;
+            triangles.push(previous);
         }
-        let materials = IndexSet((0..n_words).map(|_| r.u64()).collect::<Option<Vec<u64>>>()?);
-        let lit = r.cell_set()?;
+        let n = r.count()?;
+        let lights = (0..n).map(|_| Some(LightKey { directional: r.u8()? != 0, vector: r.vec3()? })).collect::<Option<Vec<_>>>()?;
         let dims = elps_hi - elps_lo + IVec3::ONE;
         if dims.cmplt(IVec3::ONE).any() || dims.cmpgt(IVec3::splat(64)).any() {
             return None;
@@ -276,8 +383,94 @@ impl Record {
                 false => ElpLight::INSIDE_GEOMETRY,
             });
         }
-        r.0.is_empty().then_some(Record { digest, elps_lo, elps_hi, escaped, lit_outside, work, footprint, materials, lit, elps })
+        r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, work, triangles, lights, elps })
     }
+}
+
+/// 16 bytes of blake3: what every stored value is checked against.
+pub fn checksum(bytes: &[u8]) -> [u8; 16] {
+    blake3::hash(bytes).as_bytes()[..16].try_into().expect("16 of 32 bytes")
+}
+
+/// Encodes a cell's tapes; `position(t)` gives a hit triangle's place in the head's list.
+pub fn encode_tapes(tapes: &[Tape], position: impl Fn(u32) -> u32) -> Vec<u8> {
+    let mut out = Vec::new();
+    let answer = |a: &Answer, out: &mut Vec<u8>| match a {
+        None => out.push(0),
+        Some(h) => {
+            write_varint(position(h.triangle) << 3 | u32::from(h.near) << 2 | u32::from(h.front) << 1 | 1, out);
+            out.extend(h.u.to_le_bytes());
+            out.extend(h.v.to_le_bytes());
+        }
+    };
+    let shadows = |s: &[Shadow], out: &mut Vec<u8>| {
+        write_varint(s.len() as u32, out);
+        s.iter().for_each(|s| write_varint(u32::from(s.light) << 1 | u32::from(s.blocked), out));
+    };
+    for tape in tapes {
+        for answers in [&tape.validity, &tape.normals] {
+            write_varint(answers.len() as u32, &mut out);
+            answers.iter().for_each(|a| answer(a, &mut out));
+        }
+        shadows(&tape.direct, &mut out);
+        write_varint(tape.paths.len() as u32, &mut out);
+        for i in 0..tape.paths.len() {
+            let path = tape.path(i);
+            write_varint(path.len() as u32, &mut out);
+            for k in path {
+                answer(&tape.vertices[k].hit, &mut out);
+                shadows(tape.vertex_shadows(k), &mut out);
+            }
+        }
+    }
+    out
+}
+
+/// Decodes `n` tapes; `triangles[p]` is the current index of the head's `p`-th triangle (or
+/// [`GONE`](super::geometry::GONE)). `None` unless the bytes are whole, hash to `id` and name only listed triangles and
+/// lights.
+pub fn decode_tapes(bytes: &[u8], id: [u8; 16], n: usize, triangles: &[u32], n_lights: usize) -> Option<Vec<Tape>> {
+    if checksum(bytes) != id {
+        return None;
+    }
+    let mut r = Reader(bytes);
+    let answer = |r: &mut Reader| -> Option<Answer> {
+        let tag = r.varint()?;
+        if tag == 0 {
+            return Some(None);
+        }
+        let triangle = *triangles.get((tag >> 3) as usize)?;
+        let (u, v) = (r.f32()?, r.f32()?);
+        Some(Some(SurfaceHit { triangle, u, v, front: tag & 2 != 0, near: tag & 4 != 0 }))
+    };
+    let shadows = |r: &mut Reader, out: &mut Vec<Shadow>| -> Option<()> {
+        for _ in 0..r.count()? {
+            let s = r.varint()?;
+            let light = (s >> 1) as usize;
+            (light < n_lights).then_some(())?;
+            out.push(Shadow { light: light as u16, blocked: s & 1 != 0 });
+        }
+        Some(())
+    };
+    let mut tapes = Vec::with_capacity(n);
+    for _ in 0..n {
+        let mut tape = Tape::default();
+        for k in 0..2 {
+            let answers = (0..r.count()?).map(|_| answer(&mut r)).collect::<Option<Vec<_>>>()?;
+            if k == 0 { tape.validity = answers } else { tape.normals = answers }
+        }
+        shadows(&mut r, &mut tape.direct)?;
+        for _ in 0..r.count()? {
+            tape.paths.push(tape.vertices.len() as u32);
+            for _ in 0..r.count()? {
+                let hit = answer(&mut r)?;
+                tape.vertices.push(Vertex { hit, shadows_start: tape.shadows.len() as u32 });
+                shadows(&mut r, &mut tape.shadows)?;
+            }
+        }
+        tapes.push(tape);
+    }
+    r.0.is_empty().then_some(tapes)
 }
 
 /// ELPs of the lattice range `lo..=hi`, in canonical order.
@@ -288,26 +481,6 @@ pub fn lattice_ids(lo: IVec3, hi: IVec3) -> impl Iterator<Item = IVec3> {
 /// The ELPs' positions are not stored: they follow from the lattice ids.
 pub fn elps_of(lo: IVec3, hi: IVec3, grid: &crate::grid::Grid) -> Vec<Elp> {
     lattice_ids(lo, hi).filter_map(|id| grid.index(id)).map(|i| grid.elps[i]).collect()
-}
-
-fn encode_set(set: &CellRuns, out: &mut Vec<u8>) {
-    let mut runs = Vec::new();
-    write_varint(set.0.len() as u32, &mut runs);
-    let mut end = 0;
-    for &(start, next_end) in &set.0 {
-        write_varint(start - end, &mut runs);
-        write_varint(next_end - start - 1, &mut runs);
-        end = next_end;
-    }
-    let words = end.div_ceil(64) as usize;
-    if runs.len() < 4 + 8 * words {
-        out.push(1);
-        out.extend(runs);
-    } else {
-        out.push(0);
-        out.extend((words as u32).to_le_bytes());
-        set.to_set().0.iter().for_each(|w| out.extend(w.to_le_bytes()));
-    }
 }
 
 fn write_varint(mut n: u32, out: &mut Vec<u8>) {
@@ -332,9 +505,6 @@ impl Reader<'_> {
     fn u16(&mut self) -> Option<u16> {
         self.take().map(u16::from_le_bytes)
     }
-    fn u32(&mut self) -> Option<u32> {
-        self.take().map(u32::from_le_bytes)
-    }
     fn i32(&mut self) -> Option<i32> {
         self.take().map(i32::from_le_bytes)
     }
@@ -347,6 +517,9 @@ impl Reader<'_> {
     fn ivec3(&mut self) -> Option<IVec3> {
         Some(IVec3::new(self.i32()?, self.i32()?, self.i32()?))
     }
+    fn vec3(&mut self) -> Option<Vec3> {
+        Some(Vec3::new(self.f32()?, self.f32()?, self.f32()?))
+    }
     fn varint(&mut self) -> Option<u32> {
         let mut n = 0u32;
         for shift in (0..35).step_by(7) {
@@ -358,36 +531,10 @@ impl Reader<'_> {
         }
         None
     }
-    /// A cell set; `None` when the bytes run out (never allocating more than they hold) or it
-    /// reaches past [`MAX_CELLS`].
-    fn cell_set(&mut self) -> Option<CellRuns> {
-        match self.u8()? {
-            0 => {
-                let n = self.u32()? as usize;
-                if n.checked_mul(8)? > self.0.len() || n * 64 > MAX_CELLS as usize {
-                    return None;
-                }
-                (0..n).map(|_| self.u64()).collect::<Option<Vec<u64>>>().map(|words| IndexSet(words).runs())
-            }
-            1 => {
-                let n = self.varint()? as usize;
-                if n.checked_mul(2)? > self.0.len() {
-                    return None;
-                }
-                let mut runs = Vec::with_capacity(n);
-                let mut end = 0u64;
-                for _ in 0..n {
-                    let start = end + u64::from(self.varint()?);
-                    end = start + u64::from(self.varint()?) + 1;
-                    if end > MAX_CELLS {
-                        return None;
-                    }
-                    runs.push((start as u32, end as u32));
-                }
-                Some(CellRuns(runs))
-            }
-            _ => None,
-        }
+    /// A count of items of at least one byte each: never more than the bytes left.
+    fn count(&mut self) -> Option<usize> {
+        let n = self.varint()? as usize;
+        (n <= self.0.len()).then_some(n)
     }
 }
 
@@ -395,36 +542,75 @@ impl Reader<'_> {
 mod tests {
     use super::*;
 
-    fn record() -> Record {
+    fn head() -> Head {
         let mut sh = [0f32; 27];
         sh.iter_mut().enumerate().for_each(|(i, c)| *c = i as f32 * 0.5 - 3.0);
-        Record {
-            digest: [7; 32],
+        Head {
+            tape_id: [1; 16],
+            tape_table: [2; 16],
+            valid_table: [3; 16],
+            tape_digest: [4; 32],
+            shade_digest: [5; 32],
             elps_lo: IVec3::new(-4, 0, 8),
             elps_hi: IVec3::new(-3, 0, 8),
             escaped: true,
-            lit_outside: false,
+            shading_box: (Vec3::new(-1.0, 0.0, 2.0), Vec3::new(3.0, 4.5, 6.0)),
+            queries: 99,
             work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 3, shadow_rays: vec![0, 5, 0, 9], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
-            // Every other cell: a bitset is shorter than its runs; `lit`'s runs are shorter.
-            footprint: CellRuns((0..70).map(|i| (2 * i, 2 * i + 1)).collect()),
-            materials: IndexSet::from_indices(&[2]),
-            lit: IndexSet(vec![u64::MAX, 5]).runs(),
+            triangles: vec![0, 3, 200, 70_000],
+            lights: vec![LightKey { directional: true, vector: Vec3::NEG_Y }, LightKey { directional: false, vector: Vec3::new(1.0, 2.0, 3.0) }],
             elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 }, ElpLight::INSIDE_GEOMETRY],
         }
     }
 
-    #[test]
-    fn records_round_trip_and_truncations_are_refused() {
-        let r = record();
-        let bytes = r.encode();
-        assert_eq!(Record::decode(&bytes), Some(r));
-        for cut in [0, 1, 40, bytes.len() / 2, bytes.len() - 1] {
-            assert_eq!(Record::decode(&bytes[..cut]), None, "cut at {cut}");
-        }
-        let mut longer = bytes.clone();
-        longer.push(0);
-        assert_eq!(Record::decode(&longer), None);
+    fn tapes() -> Vec<Tape> {
+        let hit = |triangle, u| Some(SurfaceHit { triangle, u, v: 0.25, front: triangle % 2 == 0, near: u > 0.5 });
+        let shadow = |light, blocked| Shadow { light, blocked };
+        vec![
+            Tape {
+                validity: vec![hit(3, 0.1), None, hit(70_000, 0.9)],
+                paths: vec![0, 2, 2],
+                vertices: vec![Vertex { hit: hit(0, 0.7), shadows_start: 0 }, Vertex { hit: None, shadows_start: 2 }, Vertex { hit: hit(200, -0.0), shadows_start: 2 }],
+                shadows: vec![shadow(0, true), shadow(1, false), shadow(1, true)],
+                direct: vec![shadow(1, false)],
+                normals: vec![None, hit(3, 0.5)],
+            },
+            Tape { validity: vec![hit(3, 0.0)], ..Tape::default() },
+        ]
     }
+
+    #[test]
+    fn heads_and_tapes_round_trip_and_damage_is_refused() {
+        let h = head();
+        let bytes = h.encode();
+        assert_eq!(Head::decode(&bytes), Some(h.clone()));
+        for cut in [0, 1, 40, bytes.len() / 2, bytes.len() - 1] {
+            assert_eq!(Head::decode(&bytes[..cut]), None, "cut at {cut}");
+        }
+        for at in (0..bytes.len()).step_by(7) {
+            let mut flipped = bytes.clone();
+            flipped[at] ^= 0x10;
+            assert_eq!(Head::decode(&flipped), None, "flip at {at}");
+        }
+
+        let tapes = tapes();
+        let encoded = encode_tapes(&tapes, |t| h.triangles.binary_search(&t).unwrap() as u32);
+        let id = checksum(&encoded);
+        let decoded = decode_tapes(&encoded, id, 2, &h.triangles, 2).unwrap();
+        assert_eq!(decoded.len(), 2);
+        for (a, b) in decoded.iter().zip(&tapes) {
+            assert!(a.same_as(b, &h.lights, &h.lights), "{a:?} vs {b:?}");
+        }
+        assert_eq!(decoded[0].vertices[2].hit.unwrap().u.to_bits(), (-0.0f32).to_bits(), "bits kept");
+        assert!(decode_tapes(&encoded, [0; 16], 2, &h.triangles, 2).is_none(), "another tape's id");
+        assert!(decode_tapes(&encoded, id, 2, &h.triangles, 1).is_none(), "a light past the list");
+        assert!(decode_tapes(&encoded, id, 3, &h.triangles, 2).is_none(), "too few tapes");
+        // Resolved through a remap, a gone triangle stays gone.
+        let remapped = decode_tapes(&encoded, id, 2, &[5, GONE_FOR_TEST, 6, 7], 2).unwrap();
+        assert_eq!(remapped[0].validity[0].unwrap().triangle, GONE_FOR_TEST);
+    }
+
+    const GONE_FOR_TEST: u32 = super::super::geometry::GONE;
 
     #[test]
     fn scene_keys_order_cells_of_one_scene_together() {
@@ -436,20 +622,27 @@ mod tests {
     }
 
     #[test]
-    fn stores_reopen_lock_and_rebuild_foreign_or_corrupt_files() {
+    fn stores_reopen_lock_keep_named_tables_and_rebuild_foreign_or_corrupt_files() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(".lpnn/cache.redb");
         let scene = SceneKey([2; 16]);
+        let (t1, t2) = (Table::new(vec![[Vec3::ZERO, Vec3::X, Vec3::Y]]), Table::new(vec![[Vec3::ZERO, Vec3::Y, Vec3::Z]]));
+        let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, vec![4])], removes: vec![] };
         {
             let store = Store::open(&path).unwrap();
             assert!(store.rebuilt.is_none());
-            store.write(scene, &[(IVec3::ONE, vec![1, 2, 3])], &[]).unwrap();
+            store.write(scene, &writes, &t1, &[t1.id]).unwrap();
             assert!(matches!(Store::open(&path), Err(StoreError::Locked { .. })), "a second opener is refused");
         }
         let store = Store::open(&path).unwrap();
-        assert_eq!(store.records(scene).unwrap(), vec![(IVec3::ONE, vec![1, 2, 3])], "survives a reopen");
-        store.write(scene, &[], &[IVec3::ONE]).unwrap();
-        assert!(store.records(scene).unwrap().is_empty());
+        assert_eq!(store.heads(scene).unwrap(), vec![(IVec3::ONE, vec![1, 2, 3])], "survives a reopen");
+        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![Some(vec![4]), None]);
+        assert_eq!(store.table(scene, t1.id).unwrap(), Some(t1.clone()));
+        store.write(scene, &Writes { removes: vec![IVec3::ONE], ..Writes::default() }, &t2, &[t1.id, t2.id]).unwrap();
+        assert!(store.heads(scene).unwrap().is_empty());
+        assert_eq!(store.table(scene, t2.id).unwrap(), Some(t2.clone()));
+        store.write(scene, &Writes::default(), &t2, &[t2.id]).unwrap();
+        assert_eq!(store.table(scene, t1.id).unwrap(), None, "a table no head names is dropped");
         drop(store);
 
         std::fs::write(&path, b"not a redb file at all, just some bytes").unwrap();

@@ -24,6 +24,10 @@ pub enum Event {
         cells: usize,
         cells_retraced: usize,
         cells_reused: usize,
+        /// Ray queries of the bake, and those that were traced (the rest came from the cache).
+        rays: u64,
+        rays_traced: u64,
+        elps_reshaded: usize,
         /// Per pipeline stage, and `total` from the worker taking the job to the file's rename.
         timings_ms: BTreeMap<String, f64>,
     },
@@ -48,8 +52,8 @@ impl Event {
             Event::Queued { scene, reason } => format!("{scene}: queued ({reason})"),
             Event::Started { scene } => format!("{scene}: placing"),
             Event::Cancelled { scene } => format!("{scene}: run given up (newer save or stop)"),
-            Event::Placed { output, probes, cells, cells_retraced, timings_ms, .. } => format!(
-                "wrote {output}: {probes} probes; re-traced {cells_retraced} of {cells} cells in {:.0} ms",
+            Event::Placed { output, probes, rays, rays_traced, timings_ms, .. } => format!(
+                "wrote {output}: {probes} probes; traced {rays_traced} of {rays} rays in {:.0} ms",
                 timings_ms.get("total").copied().unwrap_or_default()
             ),
             Event::Retry { scene, attempt, error } => format!("{scene}: not readable yet (attempt {attempt}), retrying: {error}"),

@@ -65,6 +65,9 @@ pub fn place(scene: &Path, options: &Options, store: &Store, cancel: &AtomicBool
         cells: stats.cells,
         cells_retraced: stats.cells_retraced,
         cells_reused: stats.cells_reused,
+        rays: stats.rays,
+        rays_traced: stats.rays_traced,
+        elps_reshaded: stats.elps_reshaded,
         timings_ms,
     })
 }

@@ -116,7 +116,15 @@ pub fn bake(scene: &Scene, tracer: &Tracer, grid: &Grid, config: &Config, plan: 
 
 /// Traces arbitrary points, each seeded by its `id` (evaluation points use ids of their own).
 pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Config, plan: &EffectsPlan, elp_done: &(dyn Fn() + Sync)) -> Bake {
-    let (results, ()) = bake_recorded(scene, tracer, points, config, plan, || (), elp_done);
+    let transport = Transport::new(scene, config, plan);
+    let results: Vec<(ElpLight, Work)> = points
+        .par_iter()
+        .map(|elp| {
+            let result = transport.elp(elp, &mut Traced::new(tracer, config));
+            elp_done();
+            result
+        })
+        .collect();
     let mut work = Work::none(scene, plan);
     let elps = results
         .into_iter()
@@ -128,63 +136,80 @@ pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Conf
     Bake { elps, work }
 }
 
-/// Traces `points` in parallel, each batch a thread takes with a fresh recorder from
-/// `new_recorder`, then absorbs them all into one: what all the points' results depend on
-/// (a recorder per point would cost its size per point). Results in the order of `points`.
-pub fn bake_recorded<R: Recorder + Send>(
-    scene: &Scene,
-    tracer: &Tracer,
-    points: &[Elp],
-    config: &Config,
-    plan: &EffectsPlan,
-    new_recorder: impl Fn() -> R + Sync,
-    elp_done: &(dyn Fn() + Sync),
-) -> (Vec<(ElpLight, Work)>, R) {
-    let transport = Transport::new(scene, tracer, config, plan);
-    points
-        .par_iter()
-        .fold(
-            || (Vec::new(), new_recorder()),
-            |(mut done, mut recorder), elp| {
-                done.push(transport.elp(elp, &mut recorder));
-                elp_done();
-                (done, recorder)
-            },
-        )
-        // Rayon reduces adjacent batches in order, so the results stay in the order of `points`.
-        .reduce(
-            || (Vec::new(), new_recorder()),
-            |(mut left, mut recorder), (right, other)| {
-                left.extend(right);
-                recorder.absorb(&other);
-                (left, recorder)
-            },
-        )
+/// Which of an ELP's ray queries this is. Transport asks them in a fixed order (validity rays,
+/// then each path vertex by vertex with its shadow rays, the direct light at the ELP, the
+/// normal-variance rays), and every query's ray is a function of the ELP, the settings and the
+/// answers to the queries before it on the same path: the cache's memo is indexed by it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Query {
+    /// The `k`-th validity ray.
+    Validity(u32),
+    /// The ray leaving vertex `depth` (0: the ELP) of path `ray`.
+    Path { ray: u32, depth: u32 },
+    /// The `k`-th normal-variance ray.
+    Normal(u32),
 }
 
-/// Told, while an ELP is traced, everything its result depends on (the cache's footprints).
-/// Every query's answer is a function of the triangles on the part of the ray it reports, the
-/// materials it reports and the lights evaluated at the points it reports, nothing else.
-pub trait Recorder {
-    /// Adds what `other` recorded to this one's record.
-    fn absorb(&mut self, other: &Self);
-    /// A query along `ray` was answered by the triangles on its first `t_end` (up to `INFINITY`).
-    fn segment(&mut self, ray: &Ray, t_end: f32);
-    /// Material `index` (a hit triangle's) was read.
-    fn material(&mut self, index: u32);
-    /// Punctual lights were evaluated at `point`.
-    fn shading_point(&mut self, point: Vec3);
-    /// A path left the level, so the sky's radiance (if on) is part of the result.
-    fn escaped(&mut self);
+/// Where a shadow ray starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ShadowFrom {
+    /// The surface point the last [`Query::Path`] found.
+    Vertex,
+    /// The ELP (direct light at the probe).
+    Elp,
 }
 
-/// Records nothing: the plain bake.
-impl Recorder for () {
-    fn absorb(&mut self, _: &()) {}
-    fn segment(&mut self, _: &Ray, _: f32) {}
-    fn material(&mut self, _: u32) {}
-    fn shading_point(&mut self, _: Vec3) {}
-    fn escaped(&mut self) {}
+/// A surface a query's ray hit: what transport reads of a [`Hit`](crate::trace::Hit).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SurfaceHit {
+    /// Index into the scene's triangles.
+    pub triangle: u32,
+    /// Barycentrics, as the tracer computed them: the point is rebuilt from them bit for bit.
+    pub u: f32,
+    pub v: f32,
+    pub front: bool,
+    /// Closer than `features.occlusion_distance` (the occlusion feature reads it of primaries).
+    pub near: bool,
+}
+
+/// Answers transport's ray queries: the tracer itself ([`Traced`]), or the cache's memo of
+/// earlier answers, which must give exactly what the tracer would.
+pub trait Oracle {
+    fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit>;
+    /// Whether `ray`, toward scene light `light`, is blocked.
+    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool;
+}
+
+/// Every query goes to the tracer.
+pub struct Traced<'a> {
+    tracer: &'a Tracer,
+    near: f32,
+}
+
+impl<'a> Traced<'a> {
+    pub fn new(tracer: &'a Tracer, config: &Config) -> Traced<'a> {
+        Traced::new_with_near(tracer, config.features.occlusion_distance as f32)
+    }
+
+    /// Hits closer than `near` metres are [`SurfaceHit::near`].
+    pub fn new_with_near(tracer: &'a Tracer, near: f32) -> Traced<'a> {
+        Traced { tracer, near }
+    }
+
+    /// The tracer's answer as transport reads it.
+    pub fn closest_hit(tracer: &Tracer, ray: &Ray, near: f32) -> Option<SurfaceHit> {
+        tracer.closest_hit(ray).map(|h| SurfaceHit { triangle: h.triangle, u: h.u, v: h.v, front: h.front, near: h.t < near })
+    }
+}
+
+impl Oracle for Traced<'_> {
+    fn closest(&mut self, ray: &Ray, _: Query) -> Option<SurfaceHit> {
+        Traced::closest_hit(self.tracer, ray, self.near)
+    }
+
+    fn occluded(&mut self, ray: &Ray, _: ShadowFrom, _: usize) -> bool {
+        self.tracer.occluded(ray)
+    }
 }
 
 /// The region lights must reach to matter: the geometry and the probe volume.
@@ -205,9 +230,9 @@ fn plan_channels(plan: &EffectsPlan) -> u32 {
     }
 }
 
-struct Transport<'a> {
+/// One bake's settings and scene, shared by its ELPs.
+pub struct Transport<'a> {
     scene: &'a Scene,
-    tracer: &'a Tracer,
     plan: &'a EffectsPlan,
     /// Indices of the lights the plan enabled.
     lights: Vec<usize>,
@@ -216,7 +241,6 @@ struct Transport<'a> {
     validity_directions: Vec<Vec3>,
     seed: u64,
     backface_limit: f64,
-    occlusion_distance: f32,
     /// Where the normal-variance rays start, around the ELP: `features.samples` directions
     /// and `features.radius_spacings` grid spacings.
     normal_sphere: Vec<Vec3>,
@@ -224,14 +248,13 @@ struct Transport<'a> {
 }
 
 impl<'a> Transport<'a> {
-    fn new(scene: &'a Scene, tracer: &'a Tracer, config: &Config, plan: &'a EffectsPlan) -> Transport<'a> {
+    pub fn new(scene: &'a Scene, config: &Config, plan: &'a EffectsPlan) -> Transport<'a> {
         let sky = match (&config.sky, plan.sky.enabled) {
             (Some(sky), true) => Vec3::from(sky.color).as_dvec3() * sky.intensity as f64,
             _ => DVec3::ZERO,
         };
         Transport {
             scene,
-            tracer,
             plan,
             lights: plan.lights.iter().enumerate().filter(|(_, l)| l.enabled).map(|(i, _)| i).collect(),
             sky,
@@ -239,43 +262,42 @@ impl<'a> Transport<'a> {
             validity_directions: validity::directions(config.validity.rays),
             seed: config.trace.seed,
             backface_limit: config.validity.backface_fraction,
-            occlusion_distance: config.features.occlusion_distance as f32,
             normal_sphere: fibonacci_sphere(config.features.samples as usize),
             normal_radius: config.feature_sphere_radius_m(),
         }
     }
 
-    fn elp<R: Recorder>(&self, elp: &Elp, recorder: &mut R) -> (ElpLight, Work) {
+    /// What reaches one ELP, each ray query answered by `oracle`.
+    pub fn elp<O: Oracle>(&self, elp: &Elp, oracle: &mut O) -> (ElpLight, Work) {
         let mut work = Work { shadow_rays: vec![0; self.scene.lights.len()], ..Work::default() };
-        let (valid, n_cast) = validity::is_free_space_recorded(self.scene, self.tracer, elp.position, &self.validity_directions, self.backface_limit, recorder);
+        let (valid, n_cast) = validity::is_free_space_with(self.scene, elp.position, &self.validity_directions, self.backface_limit, oracle);
         work.validity_rays += n_cast;
         if !valid {
             return (ElpLight::INSIDE_GEOMETRY, work);
         }
         let (sh, occlusion) = match self.plan.channels {
-            Channels::Luminance => self.gather::<f64, R>(elp, &mut work, recorder),
-            Channels::Rgb => self.gather::<DVec3, R>(elp, &mut work, recorder),
+            Channels::Luminance => self.gather::<f64, O>(elp, &mut work, oracle),
+            Channels::Rgb => self.gather::<DVec3, O>(elp, &mut work, oracle),
         };
-        let normal_variance = normal_variance(self.scene, self.tracer, elp.position, &self.normal_sphere, self.normal_radius, recorder);
+        let normal_variance = normal_variance(self.scene, elp.position, &self.normal_sphere, self.normal_radius, oracle);
         (ElpLight { sh, valid, occlusion, normal_variance }, work)
     }
 
     /// Projects the radiance arriving at `elp` and measures its occlusion.
-    fn gather<L: Radiance, R: Recorder>(&self, elp: &Elp, work: &mut Work, recorder: &mut R) -> (Sh9Rgb, f32) {
+    fn gather<L: Radiance, O: Oracle>(&self, elp: &Elp, work: &mut Work, oracle: &mut O) -> (Sh9Rgb, f32) {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut sh = ShAccumulator::new();
         let mut n_near = 0u32;
         for (i, &d) in self.directions.iter().enumerate() {
             let dir = (rotation * d).normalize();
             let mut rng = HashRng::new(elp.id, self.seed, i as u64);
-            let (radiance, first_hit) = self.path::<L, R>(Ray::new(elp.position, dir), &mut rng, work, recorder);
-            n_near += u32::from(first_hit < self.occlusion_distance);
+            let (radiance, near) = self.path::<L, O>(i as u32, Ray::new(elp.position, dir), &mut rng, work, oracle);
+            n_near += u32::from(near);
             sh.add_sample(dir, radiance.to_rgb(), 1.0);
         }
         if self.plan.probe_direct_light.enabled {
-            recorder.shading_point(elp.position);
             for &li in &self.lights {
-                if let Some((to_light, irradiance)) = self.visible_light(li, elp.position, work, recorder) {
+                if let Some((to_light, irradiance)) = self.visible_light(li, elp.position, work, oracle) {
                     sh.add_delta(to_light, irradiance);
                 }
             }
@@ -283,27 +305,25 @@ impl<'a> Transport<'a> {
         (sh.finish(), n_near as f32 / self.directions.len().max(1) as f32)
     }
 
-    /// One path from an ELP; returns its radiance and the distance to its first hit.
-    fn path<L: Radiance, R: Recorder>(&self, mut ray: Ray, rng: &mut HashRng, work: &mut Work, recorder: &mut R) -> (L, f32) {
+    /// Path `index` from an ELP; returns its radiance and whether its first hit is near.
+    ///
+    /// Where a path goes is a function of geometry alone (directions from the RNG and the
+    /// geometric normal); materials and lights only weigh what it finds, so the cache can keep
+    /// the path and re-weigh it. A path ends where the estimator has nothing more to add: at
+    /// the planned depth, an escape, the back of a single-sided surface, a black surface.
+    fn path<L: Radiance, O: Oracle>(&self, index: u32, mut ray: Ray, rng: &mut HashRng, work: &mut Work, oracle: &mut O) -> (L, bool) {
         let mut radiance = L::default();
         let mut throughput = L::from_rgb(DVec3::ONE);
-        let mut first_hit = f32::INFINITY;
         if !self.plan.shading.enabled {
             work.primary_rays += 1;
             // Nothing emits: the radiance is zero, but occlusion still needs the first hit.
-            let hit = self.tracer.closest_hit(&ray);
-            recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
-            if let Some(hit) = hit {
-                first_hit = hit.t;
-            }
-            return (radiance, first_hit);
+            let near = oracle.closest(&ray, Query::Path { ray: index, depth: 0 }).is_some_and(|h| h.near);
+            return (radiance, near);
         }
+        let mut near = false;
         for depth in 0..=self.plan.bounces.count {
             if depth == 0 { work.primary_rays += 1 } else { work.bounce_rays += 1 }
-            let hit = self.tracer.closest_hit(&ray);
-            recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
-            let Some(hit) = hit else {
-                recorder.escaped();
+            let Some(hit) = oracle.closest(&ray, Query::Path { ray: index, depth }) else {
                 if self.plan.sky.enabled {
                     work.sky_terms += 1;
                     radiance += throughput * L::from_rgb(self.sky);
@@ -311,11 +331,10 @@ impl<'a> Transport<'a> {
                 break;
             };
             if depth == 0 {
-                first_hit = hit.t;
+                near = hit.near;
             }
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
-            recorder.material(triangle.material);
             // The back of a single-sided surface is the inside of a solid: opaque and black.
             if !hit.front && !material.double_sided {
                 break;
@@ -333,20 +352,19 @@ impl<'a> Transport<'a> {
             let point = a + (b - a) * hit.u + (c - a) * hit.v;
             let origin = point + normal * SURFACE_OFFSET;
             throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
-            radiance += throughput * self.direct_irradiance::<L, R>(origin, normal, work, recorder) * std::f64::consts::FRAC_1_PI;
+            radiance += throughput * self.direct_irradiance::<L, O>(origin, normal, work, oracle) * std::f64::consts::FRAC_1_PI;
             if depth == self.plan.bounces.count {
                 break;
             }
             let dir = cosine_hemisphere_direction(normal, rng.next_f32(), rng.next_f32());
             ray = Ray::new(origin, dir);
         }
-        (radiance, first_hit)
+        (radiance, near)
     }
 
     /// Irradiance at a surface point from every enabled light it can see.
-    fn direct_irradiance<L: Radiance, R: Recorder>(&self, origin: Vec3, normal: Vec3, work: &mut Work, recorder: &mut R) -> L {
+    fn direct_irradiance<L: Radiance, O: Oracle>(&self, origin: Vec3, normal: Vec3, work: &mut Work, oracle: &mut O) -> L {
         let mut irradiance = L::default();
-        recorder.shading_point(origin);
         for &li in &self.lights {
             let light = &self.scene.lights[li];
             let mut tests = LightTests::default();
@@ -358,7 +376,7 @@ impl<'a> Transport<'a> {
                 continue;
             }
             work.shadow_rays[li] += 1;
-            if !occluded(self.tracer, &shadow_ray(origin, light.kind, light.position, inc.to_light), recorder) {
+            if !oracle.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light), ShadowFrom::Vertex, li) {
                 irradiance += L::from_rgb(inc.irradiance * cos as f64);
             }
         }
@@ -366,14 +384,14 @@ impl<'a> Transport<'a> {
     }
 
     /// Direction to and irradiance from light `li` at `point`, if it reaches it unoccluded.
-    fn visible_light<R: Recorder>(&self, li: usize, point: Vec3, work: &mut Work, recorder: &mut R) -> Option<(Vec3, DVec3)> {
+    fn visible_light<O: Oracle>(&self, li: usize, point: Vec3, work: &mut Work, oracle: &mut O) -> Option<(Vec3, DVec3)> {
         let light = &self.scene.lights[li];
         let mut tests = LightTests::default();
         let incoming = incident(light, point, &mut tests);
         work.spot_cone_tests += tests.spot_cone_tests;
         let inc = incoming?;
         work.shadow_rays[li] += 1;
-        let visible = !occluded(self.tracer, &shadow_ray(point, light.kind, light.position, inc.to_light), recorder);
+        let visible = !oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li);
         visible.then_some((inc.to_light, inc.irradiance))
     }
 }
@@ -381,14 +399,12 @@ impl<'a> Transport<'a> {
 /// `1 − ‖Σn‖/k` over the k surfaces hit by rays from the points `centre + radius · s` back
 /// through `centre`, normals facing the ray: the mean of `1 − n·n̄` for the mean direction n̄,
 /// 0 with no hit. Geometry, not light, so these rays are not counted in [`Work`].
-fn normal_variance<R: Recorder>(scene: &Scene, tracer: &Tracer, centre: Vec3, sphere: &[Vec3], radius: f32, recorder: &mut R) -> f32 {
+fn normal_variance<O: Oracle>(scene: &Scene, centre: Vec3, sphere: &[Vec3], radius: f32, oracle: &mut O) -> f32 {
     let mut sum = Vec3::ZERO;
     let mut n_hits = 0u32;
-    for &s in sphere {
+    for (k, &s) in sphere.iter().enumerate() {
         let ray = Ray { tmax: 2.0 * radius, ..Ray::new(centre + s * radius, -s) };
-        let hit = tracer.closest_hit(&ray);
-        recorder.segment(&ray, hit.map_or(ray.tmax, |h| h.t));
-        if let Some(hit) = hit {
+        if let Some(hit) = oracle.closest(&ray, Query::Normal(k as u32)) {
             let n = scene.triangles[hit.triangle as usize].normal_raw().normalize_or_zero();
             sum += if n.dot(ray.dir) > 0.0 { -n } else { n };
             n_hits += 1;
@@ -397,18 +413,9 @@ fn normal_variance<R: Recorder>(scene: &Scene, tracer: &Tracer, centre: Vec3, sp
     if n_hits == 0 { 0.0 } else { (1.0 - sum.length() / n_hits as f32).max(0.0) }
 }
 
-/// Whether `ray` is blocked. A recorder gets the segment up to the blocker found (any hit, which
-/// exists exactly when the ray is occluded), or the whole ray if none: only that part decides the
-/// answer, since the blocker's triangle lies in a cell at the segment's end and keeps the ray
-/// blocked while that cell is unchanged. Any hit, not the closest, because the search stops at
-/// the first (shadow rays indoors are mostly blocked, often by more than one surface).
-fn occluded<R: Recorder>(tracer: &Tracer, ray: &Ray, recorder: &mut R) -> bool {
-    let blocker = tracer.blocker(ray);
-    recorder.segment(ray, blocker.unwrap_or(ray.tmax));
-    blocker.is_some()
-}
-
-fn shadow_ray(origin: Vec3, kind: LightKind, light_position: Vec3, to_light: Vec3) -> Ray {
+/// The shadow ray from `origin` toward a light: a function of the origin and the light's
+/// position (or, for a directional light, its direction) alone.
+pub fn shadow_ray(origin: Vec3, kind: LightKind, light_position: Vec3, to_light: Vec3) -> Ray {
     match kind {
         LightKind::Directional => Ray::new(origin, to_light),
         // Stop just short of the light: a light inside a lamp shade is not hidden by its bulb.

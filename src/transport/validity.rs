@@ -8,7 +8,7 @@
 
 use crate::sampling::fibonacci_sphere;
 use crate::scene::Scene;
-use super::Recorder;
+use super::{Oracle, Query, Traced};
 use crate::trace::{Ray, Tracer};
 use glam::Vec3;
 
@@ -21,21 +21,18 @@ pub fn directions(count: u32) -> Vec<Vec3> {
 /// first hit the back of a solid. Rays are cast in order and casting stops as soon as the answer
 /// is certain, so the result is exact; the second value is the number of rays cast.
 pub fn is_free_space(scene: &Scene, tracer: &Tracer, position: Vec3, directions: &[Vec3], limit: f64) -> (bool, u64) {
-    is_free_space_recorded(scene, tracer, position, directions, limit, &mut ())
+    // Validity reads no distances, so "near" is never asked for.
+    is_free_space_with(scene, position, directions, limit, &mut Traced::new_with_near(tracer, 0.0))
 }
 
-/// [`is_free_space`], telling `recorder` the part of each ray that decided it.
-pub fn is_free_space_recorded<R: Recorder>(scene: &Scene, tracer: &Tracer, position: Vec3, directions: &[Vec3], limit: f64, recorder: &mut R) -> (bool, u64) {
+/// [`is_free_space`], the rays answered by `oracle`.
+pub fn is_free_space_with<O: Oracle>(scene: &Scene, position: Vec3, directions: &[Vec3], limit: f64, oracle: &mut O) -> (bool, u64) {
     let n = directions.len();
     let max_back = (limit * n as f64).floor() as usize;
     let mut n_back = 0;
     for (cast, &dir) in directions.iter().enumerate() {
-        let ray = Ray::new(position, dir);
-        let hit = tracer.closest_hit(&ray);
-        recorder.segment(&ray, hit.map_or(f32::INFINITY, |h| h.t));
-        let back = hit.is_some_and(|hit| {
+        let back = oracle.closest(&Ray::new(position, dir), Query::Validity(cast as u32)).is_some_and(|hit| {
             let i = hit.triangle as usize;
-            recorder.material(scene.triangles[i].material);
             let material = &scene.materials[scene.triangles[i].material as usize];
             !hit.front && (!material.double_sided || scene.closed[i])
         });

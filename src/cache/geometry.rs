@@ -1,0 +1,257 @@
+//! Triangle identity across edits, and the triangles an edit changed.
+//!
+//! A triangle is its vertices: the cache remembers a scene's triangles as a [`Table`] of vertex
+//! bytes in scene order, and matches an old table to the current scene by content. A triangle
+//! that moved is a different triangle (the old one left, a new one came), so a re-export that
+//! reorders nodes, or an insertion elsewhere in the file, keeps every other triangle's identity.
+//!
+//! The tracer breaks exact ties by triangle index, so a match must also keep the triangles'
+//! relative order: of the matched triangles, those outside a longest run whose order is kept
+//! (a longest increasing subsequence of their new indices) count as changed too. Moving one
+//! node in the file then changes that node's triangles, not the level.
+
+use crate::scene::Scene;
+use crate::trace::Ray;
+use glam::{DVec3, Vec3};
+use std::collections::HashMap;
+
+/// Marks a triangle of an old table that has no counterpart in the current scene.
+pub const GONE: u32 = u32::MAX;
+
+/// A scene's triangles as the cache remembers them: their vertices, in scene order.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Table {
+    /// blake3 of the vertex bytes (first 16 bytes): names the table in the store.
+    pub id: [u8; 16],
+    pub vertices: Vec<[Vec3; 3]>,
+}
+
+impl Table {
+    pub fn of(scene: &Scene) -> Table {
+        Table::new(scene.triangles.iter().map(|t| t.v).collect())
+    }
+
+    pub fn new(vertices: Vec<[Vec3; 3]>) -> Table {
+        let bytes = encode(&vertices);
+        Table { id: blake3::hash(&bytes).as_bytes()[..16].try_into().expect("16 of 32 bytes"), vertices }
+    }
+
+    /// Nine little-endian f32 per triangle.
+    pub fn encode(&self) -> Vec<u8> {
+        encode(&self.vertices)
+    }
+
+    /// `None` unless `bytes` is a whole table whose hash is `id`.
+    pub fn decode(id: [u8; 16], bytes: &[u8]) -> Option<Table> {
+        if bytes.len() % 36 != 0 {
+            return None;
+        }
+        let f = |c: &[u8]| f32::from_le_bytes(c.try_into().expect("4 bytes"));
+        let vertices = bytes
+            .chunks_exact(36)
+            .map(|t| {
+                let p = |k: usize| Vec3::new(f(&t[12 * k..12 * k + 4]), f(&t[12 * k + 4..12 * k + 8]), f(&t[12 * k + 8..12 * k + 12]));
+                [p(0), p(1), p(2)]
+            })
+            .collect();
+        let table = Table::new(vertices);
+        (table.id == id).then_some(table)
+    }
+}
+
+fn encode(vertices: &[[Vec3; 3]]) -> Vec<u8> {
+    vertices.iter().flat_map(|v| v.iter().flat_map(|p| p.to_array())).flat_map(f32::to_le_bytes).collect()
+}
+
+/// How an old table's triangles map to the current scene's, and where the changed ones are.
+pub struct Change {
+    /// Old index → current index, or [`GONE`].
+    pub remap: Vec<u32>,
+    /// The boxes of every triangle that left (old position) or came (new position).
+    pub dirty: Dirty,
+}
+
+/// Matches `old` against `new` (see the module doc). `margin` widens the changed triangles'
+/// boxes (metres, more than f32 rounding at the scene's scale).
+pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
+    let mut by_content: HashMap<[u32; 9], Vec<u32>> = HashMap::with_capacity(new.vertices.len());
+    for (i, v) in new.vertices.iter().enumerate().rev() {
+        by_content.entry(bits(v)).or_default().push(i as u32);
+    }
+    // Equal triangles pair up in scene order (each list pops its lowest index first).
+    let mut remap: Vec<u32> = old.vertices.iter().map(|v| by_content.get_mut(&bits(v)).and_then(Vec::pop).unwrap_or(GONE)).collect();
+    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE).collect();
+    let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
+    let mut kept = vec![false; matched.len()];
+    keep.iter().for_each(|&k| kept[k] = true);
+    for (k, &i) in matched.iter().enumerate() {
+        if !kept[k] {
+            remap[i] = GONE;
+        }
+    }
+    let mut in_new = vec![false; new.vertices.len()];
+    remap.iter().filter(|&&j| j != GONE).for_each(|&j| in_new[j as usize] = true);
+    let left = (0..old.vertices.len()).filter(|&i| remap[i] == GONE).map(|i| &old.vertices[i]);
+    let came = (0..new.vertices.len()).filter(|&j| !in_new[j]).map(|j| &new.vertices[j]);
+    let dirty = Dirty::new(left.chain(came), margin);
+    Change { remap, dirty }
+}
+
+fn bits(v: &[Vec3; 3]) -> [u32; 9] {
+    let mut out = [0; 9];
+    for (k, c) in v.iter().flat_map(|p| p.to_array()).enumerate() {
+        out[k] = c.to_bits();
+    }
+    out
+}
+
+/// Positions (into `seq`) of a longest strictly increasing subsequence (patience sorting).
+fn longest_increasing(seq: &[u32]) -> Vec<usize> {
+    let mut tails: Vec<usize> = Vec::new();
+    let mut parent = vec![usize::MAX; seq.len()];
+    for (i, &x) in seq.iter().enumerate() {
+        let at = tails.partition_point(|&t| seq[t] < x);
+        if at > 0 {
+            parent[i] = tails[at - 1];
+        }
+        if at == tails.len() {
+            tails.push(i);
+        } else {
+            tails[at] = i;
+        }
+    }
+    let mut out = Vec::with_capacity(tails.len());
+    let mut i = tails.last().copied().unwrap_or(usize::MAX);
+    while i != usize::MAX {
+        out.push(i);
+        i = parent[i];
+    }
+    out.reverse();
+    out
+}
+
+/// The widened boxes of changed triangles, grouped by place so a ray tests a few groups first.
+#[derive(Debug, Default)]
+pub struct Dirty {
+    groups: Vec<Group>,
+}
+
+#[derive(Debug)]
+struct Group {
+    bounds: (DVec3, DVec3),
+    boxes: Vec<(DVec3, DVec3)>,
+}
+
+/// Edge of the cubes changed triangles are grouped by, metres.
+const GROUP_M: f64 = 4.0;
+
+impl Dirty {
+    /// Boxes of `triangles` (those with a non-finite vertex can never be hit and are left out).
+    pub fn new<'t>(triangles: impl Iterator<Item = &'t [Vec3; 3]>, margin: f32) -> Dirty {
+        let margin = DVec3::splat(margin as f64);
+        let mut boxes: Vec<((i64, i64, i64), (DVec3, DVec3))> = triangles
+            .filter(|v| v.iter().all(|p| p.is_finite()))
+            .map(|v| {
+                let (lo, hi) = v.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p.as_dvec3()), hi.max(p.as_dvec3())));
+                let c = ((lo + hi) * 0.5 / GROUP_M).floor();
+                ((c.x as i64, c.y as i64, c.z as i64), (lo - margin, hi + margin))
+            })
+            .collect();
+        boxes.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut groups: Vec<Group> = Vec::new();
+        let mut last = None;
+        for (key, b) in boxes {
+            match groups.last_mut() {
+                Some(g) if last == Some(key) => {
+                    g.bounds = (g.bounds.0.min(b.0), g.bounds.1.max(b.1));
+                    g.boxes.push(b);
+                }
+                _ => groups.push(Group { bounds: b, boxes: vec![b] }),
+            }
+            last = Some(key);
+        }
+        Dirty { groups }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.groups.is_empty()
+    }
+
+    /// Whether the segment `ray.origin + t·ray.dir`, `t ∈ [0, t_end]`, touches a changed
+    /// triangle's widened box: if not, no changed triangle can decide a query along it.
+    pub fn touches(&self, ray: &Ray, t_end: f32) -> bool {
+        if self.groups.is_empty() {
+            return false;
+        }
+        let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);
+        self.groups.iter().any(|g| slab(o, d, t_end, g.bounds) && g.boxes.iter().any(|&b| slab(o, d, t_end, b)))
+    }
+}
+
+/// Whether the segment meets the closed box `lo..=hi`. Conservative under rounding: the boxes
+/// are widened far beyond it.
+fn slab(o: DVec3, d: DVec3, t_end: f64, (lo, hi): (DVec3, DVec3)) -> bool {
+    let (mut t0, mut t1) = (0.0f64, t_end);
+    for a in 0..3 {
+        if d[a] == 0.0 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return false;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tri(x: f32) -> [Vec3; 3] {
+        [Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 0.0)]
+    }
+
+    #[test]
+    fn an_insertion_keeps_every_other_triangle_and_a_move_changes_only_the_moved_one() {
+        let old = Table::new(vec![tri(0.0), tri(2.0), tri(4.0)]);
+        let inserted = Table::new(vec![tri(0.0), tri(9.0), tri(2.0), tri(4.0)]);
+        let c = change(&old, &inserted, 1e-3);
+        assert_eq!(c.remap, [0, 2, 3]);
+        assert!(c.dirty.touches(&Ray::new(Vec3::new(9.2, 0.2, 5.0), -Vec3::Z), f32::INFINITY), "the new triangle is dirty");
+        assert!(!c.dirty.touches(&Ray::new(Vec3::new(0.2, 0.2, 5.0), -Vec3::Z), f32::INFINITY));
+        let moved = Table::new(vec![tri(0.0), tri(2.5), tri(4.0)]);
+        let c = change(&old, &moved, 1e-3);
+        assert_eq!(c.remap, [0, GONE, 2]);
+        for (x, dirty) in [(2.2, true), (3.3, true), (0.2, false), (4.2, false)] {
+            assert_eq!(c.dirty.touches(&Ray::new(Vec3::new(x, 0.2, 5.0), -Vec3::Z), f32::INFINITY), dirty, "x = {x}");
+        }
+        assert!(!c.dirty.touches(&Ray::new(Vec3::new(2.2, 0.2, 5.0), -Vec3::Z), 4.0), "the segment ends before the triangle");
+    }
+
+    #[test]
+    fn a_reorder_changes_the_fewest_triangles_that_restore_the_order_and_duplicates_pair_in_order() {
+        let old = Table::new(vec![tri(0.0), tri(2.0), tri(4.0), tri(6.0)]);
+        let swapped = Table::new(vec![tri(6.0), tri(0.0), tri(2.0), tri(4.0)]);
+        assert_eq!(change(&old, &swapped, 1e-3).remap, [1, 2, 3, GONE]);
+        let twice = Table::new(vec![tri(0.0), tri(0.0)]);
+        assert_eq!(change(&twice, &twice, 1e-3).remap, [0, 1]);
+        assert_eq!(change(&twice, &Table::new(vec![tri(0.0)]), 1e-3).remap, [0, GONE]);
+        assert!(change(&old, &old, 1e-3).dirty.is_empty());
+    }
+
+    #[test]
+    fn tables_round_trip_and_refuse_other_bytes() {
+        let t = Table::new(vec![tri(0.0), tri(-3.5)]);
+        assert_eq!(Table::decode(t.id, &t.encode()), Some(t.clone()));
+        let mut bytes = t.encode();
+        bytes[5] ^= 1;
+        assert_eq!(Table::decode(t.id, &bytes), None);
+        assert_eq!(Table::decode(t.id, &bytes[..35]), None);
+    }
+}

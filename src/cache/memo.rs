@@ -1,0 +1,296 @@
+//! The memo: every ray query an ELP's bake asked, with its answer, and an [`Oracle`] that
+//! answers from it whatever an edit cannot have changed and traces the rest.
+//!
+//! A stored answer is given again only when the query's ray is the one it answered and no
+//! changed triangle can decide it:
+//!
+//! - a query's ray is a function of the ELP, the settings that the tape digest covers, and the
+//!   answers before it on the same path (origins and normals from the hit triangle and its
+//!   barycentrics, directions from the RNG), so a path follows its tape while every answer on
+//!   it is the stored one, and leaves it (traces the rest) at the first that is not; a shadow
+//!   ray is a function of its vertex and the light's position or direction ([`LightKey`]);
+//! - a closest-hit answer is a function of the triangles on the segment up to the hit (the
+//!   smallest `(t, index)`), an occlusion answer of those on the whole shadow ray: if the
+//!   segment misses every changed triangle's widened box ([`Dirty`]), the answer stands, and the
+//!   hit triangle keeps its identity (an unchanged triangle, matched by content, whose relative
+//!   order the match kept, so ties break the same way).
+
+use super::geometry::{Dirty, GONE};
+use crate::scene::{Light, LightKind, Scene};
+use crate::trace::{LazyTracer, Ray};
+use crate::transport::{Oracle, Query, ShadowFrom, SurfaceHit, Traced};
+use glam::Vec3;
+
+/// One query's stored answer: a hit (its triangle a current scene index, or [`GONE`]) or a miss.
+pub type Answer = Option<SurfaceHit>;
+
+/// A shadow ray's stored answer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shadow {
+    /// Index into the record's light keys.
+    pub light: u16,
+    pub blocked: bool,
+}
+
+/// A path vertex: the answer of the ray that found it, and where its shadow rays start in
+/// [`Tape::shadows`] (they run to the next vertex's start).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Vertex {
+    pub hit: Answer,
+    pub shadows_start: u32,
+}
+
+/// One ELP's queries and answers, in the order transport asks them.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tape {
+    pub validity: Vec<Answer>,
+    /// Per path (one per primary ray), where its vertices start in `vertices`.
+    pub paths: Vec<u32>,
+    pub vertices: Vec<Vertex>,
+    pub shadows: Vec<Shadow>,
+    /// Direct light at the ELP.
+    pub direct: Vec<Shadow>,
+    pub normals: Vec<Answer>,
+}
+
+impl Tape {
+    /// The vertices of path `i`.
+    pub fn path(&self, i: usize) -> std::ops::Range<usize> {
+        let start = self.paths[i] as usize;
+        start..self.paths.get(i + 1).map_or(self.vertices.len(), |&e| e as usize)
+    }
+
+    /// The shadow rays of vertex `k`.
+    pub fn vertex_shadows(&self, k: usize) -> &[Shadow] {
+        let start = self.vertices[k].shadows_start as usize;
+        let end = self.vertices.get(k + 1).map_or(self.shadows.len(), |v| v.shadows_start as usize);
+        &self.shadows[start..end]
+    }
+}
+
+/// What a shadow ray toward a light depends on: a point or spot light's position (its direction
+/// only where the light sits on the point, and then the ray has no length), a directional
+/// light's direction.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LightKey {
+    pub directional: bool,
+    pub vector: Vec3,
+}
+
+impl LightKey {
+    pub fn of(light: &Light) -> LightKey {
+        match light.kind {
+            LightKind::Directional => LightKey { directional: true, vector: light.direction },
+            _ => LightKey { directional: false, vector: light.position },
+        }
+    }
+
+    fn same(&self, other: &LightKey) -> bool {
+        self.directional == other.directional && self.vector.to_array().map(f32::to_bits) == other.vector.to_array().map(f32::to_bits)
+    }
+}
+
+/// What every ELP of one replayed cell shares.
+pub struct Context<'a> {
+    pub scene: &'a Scene,
+    pub tracer: &'a LazyTracer<'a>,
+    /// The triangles that changed since the tape was proven valid.
+    pub dirty: &'a Dirty,
+    /// `features.occlusion_distance`.
+    pub near: f32,
+    /// Per current scene light, the index of the stored light key it matches, if any.
+    pub stored_light: Vec<Option<u16>>,
+}
+
+/// Counters of one replay, summed into the cache's stats.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Queries asked (the rays a bake without a cache casts).
+    pub queries: u64,
+    /// Stored answers tested against the changed triangles.
+    pub tested: u64,
+    /// Closest-hit rays traced where a stored answer was there but could have changed.
+    pub retraced: u64,
+    /// Closest-hit rays traced with nothing stored (a path that left its tape, went further,
+    /// or a new ELP).
+    pub extended: u64,
+    /// Paths that left their tape at a vertex whose answer changed.
+    pub suffixes: u64,
+    pub shadow_rays: u64,
+}
+
+impl Counts {
+    pub fn traced(&self) -> u64 {
+        self.retraced + self.extended + self.shadow_rays
+    }
+
+    pub fn add(&mut self, o: &Counts) {
+        self.queries += o.queries;
+        self.tested += o.tested;
+        self.retraced += o.retraced;
+        self.extended += o.extended;
+        self.suffixes += o.suffixes;
+        self.shadow_rays += o.shadow_rays;
+    }
+}
+
+/// The oracle of one ELP: answers from `old` where they stand, traces the rest, and writes
+/// the new tape (every query asked this time, in order).
+pub struct Memo<'a> {
+    cx: &'a Context<'a>,
+    old: Option<&'a Tape>,
+    pub new: Tape,
+    pub counts: Counts,
+    /// The old vertices of the current path, while it follows them.
+    following: Option<std::ops::Range<usize>>,
+    /// The old vertex the current vertex equals, if it does.
+    old_vertex: Option<usize>,
+    /// Bounds of the points where lights were evaluated, and whether a path escaped.
+    pub shading_box: (Vec3, Vec3),
+    pub escaped: bool,
+}
+
+impl<'a> Memo<'a> {
+    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>, elp: Vec3) -> Memo<'a> {
+        Memo { cx, old, new: Tape::default(), counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false }
+    }
+
+    /// Whether `stored`, the answer to `ray` before the edit, is still the answer.
+    fn holds(&mut self, ray: &Ray, stored: &Answer) -> bool {
+        self.counts.tested += u64::from(!self.cx.dirty.is_empty());
+        let t_end = match stored {
+            None => ray.tmax,
+            Some(h) if h.triangle == GONE => return false,
+            // Up to the hit, padded for the rounding of the rebuilt point.
+            Some(h) => ray.origin.distance(self.point(h)) * (1.0 + 1e-5) + 1e-5,
+        };
+        !self.cx.dirty.touches(ray, t_end)
+    }
+
+    fn point(&self, h: &SurfaceHit) -> Vec3 {
+        let [a, b, c] = self.cx.scene.triangles[h.triangle as usize].v;
+        a + (b - a) * h.u + (c - a) * h.v
+    }
+
+    fn trace(&self, ray: &Ray) -> Answer {
+        Traced::closest_hit(self.cx.tracer.get(), ray, self.cx.near)
+    }
+}
+
+impl Oracle for Memo<'_> {
+    fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit> {
+        self.counts.queries += 1;
+        let old = self.old;
+        let stored = match query {
+            Query::Validity(k) => old.and_then(|t| t.validity.get(k as usize)).copied(),
+            Query::Normal(k) => old.and_then(|t| t.normals.get(k as usize)).copied(),
+            Query::Path { ray: i, depth } => {
+                if depth == 0 {
+                    self.new.paths.push(self.new.vertices.len() as u32);
+                    self.following = old.filter(|t| (i as usize) < t.paths.len()).map(|t| t.path(i as usize));
+                }
+                self.old_vertex = self.following.as_ref().map(|r| r.start + depth as usize).filter(|&k| self.following.as_ref().is_some_and(|r| r.contains(&k)));
+                self.old_vertex.map(|k| old.expect("following a stored path").vertices[k].hit)
+            }
+        };
+        let answer = match stored {
+            Some(s) if self.holds(ray, &s) => s,
+            Some(s) => {
+                self.counts.retraced += 1;
+                let traced = self.trace(ray);
+                if !same(&traced, &s) && matches!(query, Query::Path { .. }) {
+                    self.counts.suffixes += 1;
+                    (self.following, self.old_vertex) = (None, None);
+                }
+                traced
+            }
+            None => {
+                self.counts.extended += 1;
+                if matches!(query, Query::Path { .. }) {
+                    (self.following, self.old_vertex) = (None, None);
+                }
+                self.trace(ray)
+            }
+        };
+        match query {
+            Query::Validity(_) => self.new.validity.push(answer),
+            Query::Normal(_) => self.new.normals.push(answer),
+            Query::Path { .. } => {
+                match &answer {
+                    None => self.escaped = true,
+                    Some(h) => {
+                        let p = self.point(h);
+                        self.shading_box = (self.shading_box.0.min(p), self.shading_box.1.max(p));
+                    }
+                }
+                self.new.vertices.push(Vertex { hit: answer, shadows_start: self.new.shadows.len() as u32 });
+            }
+        }
+        answer
+    }
+
+    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool {
+        self.counts.queries += 1;
+        let old = self.old;
+        let key = self.cx.stored_light[light];
+        let stored = key.and_then(|key| {
+            let list = match from {
+                ShadowFrom::Elp => old.map(|t| t.direct.as_slice()),
+                ShadowFrom::Vertex => self.old_vertex.map(|k| old.expect("following a stored path").vertex_shadows(k)),
+            };
+            list?.iter().find(|s| s.light == key).map(|s| s.blocked)
+        });
+        let tested = !self.cx.dirty.is_empty();
+        let blocked = match stored {
+            Some(b) if !tested || !self.cx.dirty.touches(ray, ray.tmax) => {
+                self.counts.tested += u64::from(tested);
+                b
+            }
+            _ => {
+                self.counts.tested += u64::from(stored.is_some() && tested);
+                self.counts.shadow_rays += 1;
+                self.cx.tracer.get().occluded(ray)
+            }
+        };
+        let shadow = Shadow { light: light as u16, blocked };
+        match from {
+            ShadowFrom::Elp => self.new.direct.push(shadow),
+            ShadowFrom::Vertex => self.new.shadows.push(shadow),
+        }
+        blocked
+    }
+}
+
+/// The stored light key each current light matches (the first equal one).
+pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
+    scene.lights.iter().map(|l| {
+        let key = LightKey::of(l);
+        stored.iter().position(|s| s.same(&key)).map(|i| i as u16)
+    }).collect()
+}
+
+impl Tape {
+    /// Whether this tape, written by a replay of `old` with lights numbered as the scene's,
+    /// holds exactly what `old` held (so the stored one can stay). Cheap: compares the
+    /// counts and, for the shadows, the lights' keys.
+    pub fn same_as(&self, old: &Tape, light_of_new: &[LightKey], old_keys: &[LightKey]) -> bool {
+        let shadows_same = |a: &[Shadow], b: &[Shadow]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.blocked == y.blocked && light_of_new[x.light as usize].same(&old_keys[y.light as usize]));
+        all_same(&self.validity, &old.validity)
+            && all_same(&self.normals, &old.normals)
+            && self.paths == old.paths
+            && self.vertices.len() == old.vertices.len()
+            && self.vertices.iter().zip(&old.vertices).all(|(a, b)| same(&a.hit, &b.hit) && a.shadows_start == b.shadows_start)
+            && shadows_same(&self.shadows, &old.shadows)
+            && shadows_same(&self.direct, &old.direct)
+    }
+}
+
+/// Bit for bit: the arithmetic after a hit reads these bits, and `-0.0 == 0.0`.
+pub fn same(a: &Answer, b: &Answer) -> bool {
+    let bits = |h: &SurfaceHit| (h.triangle, h.u.to_bits(), h.v.to_bits(), h.front, h.near);
+    a.as_ref().map(bits) == b.as_ref().map(bits)
+}
+
+fn all_same(a: &[Answer], b: &[Answer]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same(x, y))
+}
