@@ -33,8 +33,11 @@ struct Rig {
     crate_x: f32,
     crate_colour: [f32; 3],
     ground_colour: [f32; 3],
-    /// Three point lights, world metres.
+    /// Three point lights, world metres, and the first one's colour.
     lamps: [[f64; 3]; 3],
+    lamp_colour: [f32; 3],
+    sky_colour: [f32; 3],
+    sun_direction: [f64; 3],
 }
 
 impl Rig {
@@ -55,12 +58,12 @@ impl Rig {
         let (min, max) = self.volume;
         let sidecar = format!(
             "[volume]\nmin = {min:?}\nmax = {max:?}\n[trace]\nrays = 256\nbounces = 2\n\
-             [sky]\ncolor = [0.5, 0.6, 0.9]\nintensity = 1.0\n\
-             [[lights]]\ntype = \"directional\"\nname = \"sun\"\ndirection = [-0.4, -1.0, -0.3]\nintensity = 10.0\n\
-             [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n\
+             [sky]\ncolor = {:?}\nintensity = 1.0\n\
+             [[lights]]\ntype = \"directional\"\nname = \"sun\"\ndirection = {:?}\nintensity = 10.0\n\
+             [[lights]]\ntype = \"point\"\nposition = {:?}\ncolor = {:?}\nintensity = 200.0\nrange = 8.0\n\
              [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n\
              [[lights]]\ntype = \"point\"\nposition = {:?}\nintensity = 200.0\nrange = 8.0\n",
-            self.lamps[0], self.lamps[1], self.lamps[2]
+            self.sky_colour, self.sun_direction, self.lamps[0], self.lamp_colour, self.lamps[1], self.lamps[2]
         );
         std::fs::write(dir.join("zdm2_rig.lpnn.toml"), sidecar).unwrap();
         scene
@@ -123,13 +126,20 @@ fn peak_rss_mb() -> f64 {
 
 fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<[f64; 3]>) {
     let s = stats.as_ref().expect("the cache was used");
-    let truly = truly_changed.map(|[cells, elps, moved]| format!(" (results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %)")).unwrap_or_default();
+    let truly = truly_changed.map(|[cells, elps, moved]| format!("\n      results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %")).unwrap_or_default();
     println!(
-        "  {what:<26} re-traced {:>4} of {:>4} cells ({:>5.1} %, {:>5.1} % of the rays){truly}, {:>5.2} s = {:>5.1} % of a full bake [ms: {}]",
-        s.cells_retraced,
-        s.cells,
-        100.0 * s.cells_retraced as f64 / s.cells as f64,
+        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested), re-shaded {} ELPs in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
+        s.rays_traced,
+        s.rays,
         100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
+        s.segments_retraced,
+        s.segments_extended,
+        s.shadow_rays_traced,
+        s.segments_tested,
+        s.elps_reshaded,
+        s.cells_replayed,
+        s.cells,
+        s.bytes_written as f64 / 1e6,
         seconds,
         100.0 * seconds / full,
         stages(file)
@@ -144,6 +154,11 @@ fn main() {
     // `cargo bench --bench daemon -- indoor`: only the generated level (quick, needs no shared scenes).
     if std::env::args().skip(1).any(|a| a == "indoor") {
         indoor();
+        return;
+    }
+    // `-- reshade`: only re-shades from a warm cache (for a profiler).
+    if std::env::args().skip(1).any(|a| a == "reshade") {
+        reshade();
         return;
     }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
@@ -167,6 +182,9 @@ fn main() {
         crate_colour: [0.8, 0.2, 0.1],
         ground_colour: [0.5, 0.5, 0.5],
         lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
+        lamp_colour: [1.0, 1.0, 1.0],
+        sky_colour: [0.5, 0.6, 0.9],
+        sun_direction: [-0.4, -1.0, -0.3],
     };
     let scene = base.write(&level, work.path());
     let store_path = work.path().join(".lpnn/cache.redb");
@@ -207,10 +225,16 @@ fn main() {
     edit("recolour the ground", &ground);
     let lamp = Rig { lamps: [moved_lamp, ground.lamps[1], ground.lamps[2]], ..ground.clone() };
     edit("move a point light by ~1 m", &lamp);
+    let lamp_colour = Rig { lamp_colour: [1.0, 0.6, 0.3], ..lamp.clone() };
+    edit("recolour a point light", &lamp_colour);
+    let sky = Rig { sky_colour: [0.7, 0.6, 0.5], ..lamp_colour.clone() };
+    edit("recolour the sky", &sky);
+    let sun = Rig { sun_direction: [-0.5, -1.0, -0.1], ..sky.clone() };
+    edit("turn the sun", &sun);
     println!("  peak RSS {:.0} MB", peak_rss_mb());
     drop(store);
 
-    daemon_burst(&level, work.path(), &lamp, full);
+    daemon_burst(&level, work.path(), &sun, full);
     indoor();
 
     println!("~100k ELPs:");
@@ -255,16 +279,21 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     };
     // The folder has no probe file yet: the daemon places it from the warm cache.
     placed(Duration::from_secs(600)).expect("the first placement");
-    let t = Instant::now();
-    Rig { crate_x: 4.0, ..rig.clone() }.write(level, dir);
-    let event = placed(Duration::from_secs(600)).expect("a placement after the save");
-    println!(
-        "  daemon: save → probe file {:.2} s (debounce 150 ms included) = {:.1} % of a full bake; re-traced {} of {} cells",
-        t.elapsed().as_secs_f64(),
-        100.0 * t.elapsed().as_secs_f64() / full,
-        event["cells_retraced"],
-        event["cells"]
-    );
+    let mut lamp_moved = rig.lamps;
+    lamp_moved[0][0] += 1.0;
+    for (what, edited) in [("light move", Rig { lamps: lamp_moved, ..rig.clone() }), ("crate move", Rig { crate_x: 4.0, lamps: lamp_moved, ..rig.clone() })] {
+        let t = Instant::now();
+        edited.write(level, dir);
+        let event = placed(Duration::from_secs(600)).expect("a placement after the save");
+        let split = event["timings_ms"].as_object().unwrap().iter().map(|(k, v)| format!("{k} {:.0}", v.as_f64().unwrap())).collect::<Vec<_>>().join(", ");
+        println!(
+            "  daemon, {what}: save → probe file {:.2} s (debounce 150 ms included) = {:.1} % of a full bake; traced {} of {} rays [ms: {split}]",
+            t.elapsed().as_secs_f64(),
+            100.0 * t.elapsed().as_secs_f64() / full,
+            event["rays_traced"],
+            event["rays"]
+        );
+    }
     let start = Instant::now();
     for i in 0..200 {
         Rig { crate_x: 2.0 + 0.01 * i as f32, ..rig.clone() }.write(level, dir);
@@ -328,8 +357,9 @@ fn indoor() {
     place(&scene, Some(&store));
     let (json, bin) = split_glb(&level.glb);
     let mut before = bake(&scene);
+    // Each edit on top of the ones before, as an artist makes them.
+    let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
     let mut edit = |what: &str, change: &dyn Fn(&mut serde_json::Value)| {
-        let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
         change(&mut doc);
         std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
         let result = place(&scene, Some(&store));
@@ -357,4 +387,24 @@ fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
     let bin_at = 20 + json_len;
     let bin = if glb.len() > bin_at { glb[bin_at + 8..bin_at + 8 + u32_at(bin_at)].to_vec() } else { Vec::new() };
     (json, bin)
+}
+
+/// Recolours a material of the generated indoor level again and again from a warm cache: the
+/// cost of shading from the tapes alone, no rays.
+fn reshade() {
+    let (_, level) = (0..64).map(|i| (i, lpnn::gen::level(11, i))).find(|(_, l)| l.rooms >= 6 && l.lights >= 3).expect("a level with rooms and lights");
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("indoor.glb");
+    std::fs::write(&scene, &level.glb).unwrap();
+    std::fs::write(dir.path().join("indoor.lpnn.toml"), format!("{}\n[trace]\nrays = 256\nbounces = 2\n", level.sidecar)).unwrap();
+    let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    let (full, _, _) = place(&scene, Some(&store));
+    let (json, bin) = split_glb(&level.glb);
+    let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    for k in 0..6 {
+        doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = serde_json::json!([0.3, 0.6, 0.1 * k as f64, 1.0]);
+        std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
+        let result = place(&scene, Some(&store));
+        report_edit("recolour a material", full, &result, None);
+    }
 }

@@ -119,7 +119,15 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
         Some(ms) if !std::mem::replace(&mut bvh_counted, true) => ms,
         _ => 0.0,
     };
-    stage("trace", ms_since(t) - bvh_built_now(&tracer));
+    let store_ms = match &cache_stats {
+        Some(s) => {
+            stage("cache_read", s.read_ms);
+            stage("cache_write", s.write_ms);
+            s.read_ms + s.write_ms
+        }
+        None => 0.0,
+    };
+    stage("trace", ms_since(t) - bvh_built_now(&tracer) - store_ms);
 
     let t = Instant::now();
     let features = features::extract(&scene, &grid, &bake, config);

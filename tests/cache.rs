@@ -17,11 +17,16 @@ use std::path::Path;
 #[derive(Clone, Debug)]
 struct World {
     boxes: Vec<([f32; 3], [f32; 3], usize)>,
-    colours: Vec<[f32; 3]>,
+    /// Albedo, emission, double-sided.
+    colours: Vec<([f32; 3], [f32; 3], bool)>,
     lights: Vec<Lamp>,
-    sun: bool,
+    /// The sun's direction, if it shines.
+    sun: Option<[f32; 3]>,
     sky: Option<([f32; 3], f32)>,
     rays: u32,
+    bounces: u32,
+    /// The file lists the boxes from this one on, then the rest (a re-export that reorders nodes).
+    rotate: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -47,18 +52,28 @@ impl World {
         ];
         World {
             boxes: shell,
-            colours: vec![[0.7, 0.7, 0.7], [0.5, 0.5, 0.5], [0.8, 0.2, 0.1]],
+            colours: vec![([0.7, 0.7, 0.7], [0.0; 3], false), ([0.5, 0.5, 0.5], [0.0; 3], false), ([0.8, 0.2, 0.1], [0.0; 3], false)],
             lights: vec![Lamp { position: [2.0, 2.5, 2.0], colour: [1.0, 0.9, 0.8], intensity: 20.0, range: Some(3.0) }],
-            sun: true,
+            sun: Some([-0.3, -1.0, -0.4]),
             sky: Some(([0.4, 0.5, 0.8], 1.0)),
             rays: 16,
+            bounces: 2,
+            rotate: 0,
         }
     }
 
     fn write(&self, path: &Path) {
         let mut b = GltfBuilder::new();
-        let materials: Vec<usize> = self.colours.iter().enumerate().map(|(i, c)| b.material(&MaterialDesc::diffuse(&format!("m{i}"), *c))).collect();
-        for (i, (min, max, m)) in self.boxes.iter().enumerate() {
+        let materials: Vec<usize> = self
+            .colours
+            .iter()
+            .enumerate()
+            .map(|(i, &(albedo, emissive, double_sided))| b.material(&MaterialDesc { emissive, double_sided, ..MaterialDesc::diffuse(&format!("m{i}"), albedo) }))
+            .collect();
+        let n = self.boxes.len();
+        for k in 0..n {
+            let i = (k + self.rotate) % n;
+            let (min, max, m) = &self.boxes[i];
             b.add_box(&format!("box {i}"), *min, *max, Some(materials[*m]));
         }
         std::fs::write(path, b.to_glb()).unwrap();
@@ -66,15 +81,15 @@ impl World {
 
     fn config(&self) -> Config {
         let mut t = format!(
-            "[volume]\nmin = [0.5, 0.5, 0.5]\nmax = [7.5, 2.5, 7.5]\n[grid]\nspacing = 1.0\n[trace]\nrays = {}\nbounces = 2\n\
+            "[volume]\nmin = [0.5, 0.5, 0.5]\nmax = [7.5, 2.5, 7.5]\n[grid]\nspacing = 1.0\n[trace]\nrays = {}\nbounces = {}\n\
              [validity]\nrays = 16\n[features]\nsamples = 4\n[cache]\ncell_elps = 2\n",
-            self.rays
+            self.rays, self.bounces
         );
         if let Some((c, i)) = self.sky {
             writeln!(t, "[sky]\ncolor = {c:?}\nintensity = {i}").unwrap();
         }
-        if self.sun {
-            t.push_str("[[lights]]\ntype = \"directional\"\ndirection = [-0.3, -1.0, -0.4]\nintensity = 3.0\n");
+        if let Some(d) = self.sun {
+            writeln!(t, "[[lights]]\ntype = \"directional\"\ndirection = {d:?}\nintensity = 3.0").unwrap();
         }
         for l in &self.lights {
             writeln!(t, "[[lights]]\ntype = \"point\"\nposition = {:?}\ncolor = {:?}\nintensity = {}", l.position, l.colour, l.intensity).unwrap();
@@ -85,14 +100,18 @@ impl World {
         config::merge([Layer { origin: "test".into(), table: t.parse().unwrap() }]).unwrap()
     }
 
-    /// One random edit of the kinds an artist makes.
+    /// One random edit of the kinds an artist makes: every edit in the cache's table (move,
+    /// add, remove meshes; light moves, colours, intensities, ranges, additions, removals;
+    /// albedo, emission and sidedness; sky and sun), a re-export that reorders nodes, and the
+    /// settings that change how deep paths go or how many there are.
     fn edit(&mut self, rng: &mut HashRng) {
         let mut f = |lo: f32, hi: f32| lo + (hi - lo) * rng.next_f32();
-        let kind = (f(0.0, 10.0) as u32).min(9);
+        let kind = (f(0.0, 16.0) as u32).min(15);
         let n_fixed = 7;
+        let pick = |f: &mut dyn FnMut(f32, f32) -> f32, n: usize| (f(0.0, n as f32) as usize).min(n - 1);
         match kind {
             0 if self.boxes.len() > n_fixed => {
-                let i = n_fixed + (f(0.0, (self.boxes.len() - n_fixed) as f32) as usize).min(self.boxes.len() - n_fixed - 1);
+                let i = n_fixed + pick(&mut f, self.boxes.len() - n_fixed);
                 let d = [f(-1.0, 1.0), 0.0, f(-1.0, 1.0)];
                 let (min, max, _) = &mut self.boxes[i];
                 for a in [0, 2] {
@@ -103,32 +122,47 @@ impl World {
             }
             1 | 0 => {
                 let (x, z, s, h) = (f(0.3, 7.0), f(0.3, 7.0), f(0.2, 0.7), f(0.2, 2.0));
-                let m = (f(0.0, self.colours.len() as f32) as usize).min(self.colours.len() - 1);
+                let m = pick(&mut f, self.colours.len());
                 self.boxes.push(([x, 0.0, z], [x + s, h, z + s], m));
             }
             2 if self.boxes.len() > n_fixed => {
                 self.boxes.remove(n_fixed);
             }
             2 | 3 => {
-                let m = (f(0.0, self.colours.len() as f32) as usize).min(self.colours.len() - 1);
-                self.colours[m] = [f(0.1, 0.9), f(0.1, 0.9), f(0.1, 0.9)];
+                let m = pick(&mut f, self.colours.len());
+                self.colours[m].0 = [f(0.0, 0.9), f(0.1, 0.9), f(0.1, 0.9)];
             }
             4 => {
                 let range = if f(0.0, 1.0) < 0.7 { Some(f(1.0, 4.0)) } else { None };
                 self.lights.push(Lamp { position: [f(0.5, 7.5), f(0.5, 2.8), f(0.5, 7.5)], colour: [1.0, f(0.5, 1.0), 0.7], intensity: f(5.0, 30.0), range });
             }
-            5..=7 if !self.lights.is_empty() => {
-                let i = (f(0.0, self.lights.len() as f32) as usize).min(self.lights.len() - 1);
+            5..=8 if !self.lights.is_empty() => {
+                let i = pick(&mut f, self.lights.len());
                 match kind {
                     5 => self.lights[i].position[0] = f(0.5, 7.5),
                     6 => self.lights[i].colour = [f(0.2, 1.0), f(0.2, 1.0), f(0.2, 1.0)],
-                    _ => {
+                    7 => {
                         self.lights.remove(i);
+                    }
+                    _ => {
+                        self.lights[i].intensity = f(0.0, 30.0);
+                        self.lights[i].range = self.lights[i].range.map(|_| f(1.0, 4.0));
                     }
                 }
             }
-            5..=7 => self.sun = !self.sun,
-            8 => self.sky = if self.sky.is_some() && f(0.0, 1.0) < 0.4 { None } else { Some(([f(0.1, 1.0), f(0.1, 1.0), f(0.1, 1.0)], f(0.5, 2.0))) },
+            5..=8 => self.sun = if self.sun.is_some() { None } else { Some([-0.3, -1.0, -0.4]) },
+            9 => self.sky = if self.sky.is_some() && f(0.0, 1.0) < 0.4 { None } else { Some(([f(0.1, 1.0), f(0.1, 1.0), f(0.1, 1.0)], f(0.5, 2.0))) },
+            10 => self.sun = Some([f(-0.6, 0.6), -1.0, f(-0.6, 0.6)]),
+            11 => {
+                let m = pick(&mut f, self.colours.len());
+                self.colours[m].1 = if f(0.0, 1.0) < 0.5 { [0.0; 3] } else { [f(0.0, 2.0), f(0.0, 2.0), 0.5] };
+            }
+            12 => {
+                let m = pick(&mut f, self.colours.len());
+                self.colours[m].2 = !self.colours[m].2;
+            }
+            13 => self.rotate = pick(&mut f, self.boxes.len()),
+            14 => self.bounces = if self.bounces == 2 { 1 } else { 2 },
             _ => self.rays = if self.rays == 16 { 12 } else { 16 },
         }
     }
@@ -143,17 +177,24 @@ fn without_run(mut file: lpnn::output::ProbeFile) -> Vec<u8> {
 /// Whether the cached placement equals a fresh one (the file outside `run`, and the features,
 /// which a `--method all` file leaves out), and what the cache did.
 fn place_both(scene: &Path, config: &Config, store: &Store) -> (bool, CacheStats) {
-    let cached = place_cached(scene, config, Method::All, &Silent, Some(store)).unwrap();
+    place_both_on(scene, config, store, rayon::current_num_threads())
+}
+
+/// [`place_both`], the cached placement on `threads` threads.
+fn place_both_on(scene: &Path, config: &Config, store: &Store, threads: usize) -> (bool, CacheStats) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let cached = pool.install(|| place_cached(scene, config, Method::All, &Silent, Some(store))).unwrap();
     let stats = cached.cache.clone().expect("the cache was used");
     let fresh = place_cached(scene, config, Method::All, &Silent, None).unwrap();
     (cached.features == fresh.features && without_run(cached.file) == without_run(fresh.file), stats)
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 6, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 10, ..ProptestConfig::default() })]
 
+    /// On 1, 2 and 3 threads in turn.
     #[test]
-    fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 2usize..7) {
+    fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 3usize..9) {
         let dir = tempfile::tempdir().unwrap();
         let scene = dir.path().join("room.glb");
         let store_path = dir.path().join(".lpnn/cache.redb");
@@ -166,7 +207,7 @@ proptest! {
             world.write(&scene);
             // Reopened every step: what one run stored, the next one reads.
             let store = Store::open(&store_path).unwrap();
-            let (same, _) = place_both(&scene, &world.config(), &store);
+            let (same, _) = place_both_on(&scene, &world.config(), &store, 1 + step % 3);
             prop_assert!(same, "step {step} differs, world {world:?}");
         }
     }
@@ -181,7 +222,7 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
     // Two rooms sealed from each other by a full partition at x = 4, lit only by a short-range
     // lamp in the first: whatever happens there cannot reach the second room's cells.
     world.boxes[6] = ([4.0, 0.0, 0.0], [4.2, 3.0, 8.0], 1);
-    (world.sun, world.sky) = (false, None);
+    (world.sun, world.sky) = (None, None);
     world.lights = vec![Lamp { position: [1.5, 2.0, 2.0], colour: [1.0; 3], intensity: 20.0, range: Some(2.0) }];
     let run = |world: &World| {
         world.write(&scene);
@@ -253,4 +294,57 @@ fn a_corrupt_store_is_rebuilt_and_still_gives_the_fresh_result() {
     let (same, stats) = place_both(&scene, &world.config(), &store);
     assert!(same);
     assert_eq!(stats.cells_retraced, stats.cells);
+}
+
+/// What each kind of edit may trace (the cache's table): colours, intensities, removals and the
+/// sky nothing; a light move or a turned sun shadow rays only; a moved box a few of the rays.
+#[test]
+fn edits_trace_only_what_they_can_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let mut world = World::new();
+    world.lights.push(Lamp { position: [6.0, 2.0, 6.0], colour: [1.0; 3], intensity: 10.0, range: None });
+    world.rays = 64;
+    let run = |world: &World| {
+        world.write(&scene);
+        let store = Store::open(&store_path).unwrap();
+        let (same, stats) = place_both(&scene, &world.config(), &store);
+        assert!(same, "the cached placement differs from a fresh one");
+        stats
+    };
+    let first = run(&world);
+    assert_eq!(first.rays_traced, first.rays);
+    let no_rays = |what: &str, world: &World| {
+        let s = run(world);
+        assert_eq!(s.rays_traced, 0, "{what}: {s:?}");
+        assert!(s.elps_reshaded > 0, "{what} re-shades: {s:?}");
+    };
+    world.colours[2].0 = [0.1, 0.9, 0.2];
+    no_rays("an albedo", &world);
+    world.colours[0].1 = [0.5, 0.5, 0.5];
+    no_rays("an emission", &world);
+    world.lights[0].colour = [0.2, 0.4, 1.0];
+    world.lights[1].intensity = 3.0;
+    no_rays("a light's colour and another's intensity", &world);
+    world.sky = Some(([1.0, 0.5, 0.2], 2.0));
+    no_rays("the sky", &world);
+    world.lights.remove(0);
+    no_rays("a removed light", &world);
+
+    world.lights[0].position = [5.0, 2.0, 6.5];
+    let lamp = run(&world);
+    assert!(lamp.rays_traced > 0 && lamp.rays_traced == lamp.shadow_rays_traced, "a light move traces shadow rays only: {lamp:?}");
+    world.sun = Some([0.2, -1.0, -0.3]);
+    let sun = run(&world);
+    assert!(sun.rays_traced > 0 && sun.rays_traced == sun.shadow_rays_traced, "a turned sun traces shadow rays only: {sun:?}");
+
+    world.boxes[7].0[0] += 0.3;
+    world.boxes[7].1[0] += 0.3;
+    let moved = run(&world);
+    assert!(moved.segments_retraced > 0 && moved.segments_tested > 0, "{moved:?}");
+    assert!(moved.rays_traced * 10 < moved.rays, "a small box moved traces a small share of the rays: {moved:?}");
+    world.rotate = 3;
+    let reordered = run(&world);
+    assert!(reordered.rays_traced * 10 < reordered.rays, "a re-export that reorders nodes is not a new level: {reordered:?}");
 }

@@ -5,13 +5,15 @@
 //! that moved is a different triangle (the old one left, a new one came), so a re-export that
 //! reorders nodes, or an insertion elsewhere in the file, keeps every other triangle's identity.
 //!
-//! The tracer breaks exact ties by triangle index, so a match must also keep the triangles'
-//! relative order: of the matched triangles, those outside a longest run whose order is kept
-//! (a longest increasing subsequence of their new indices) count as changed too. Moving one
-//! node in the file then changes that node's triangles, not the level.
+//! The tracer breaks an exact tie by the triangles' [`tie_key`] (a hash of their vertices),
+//! and only between equal keys (copies of one triangle) by index, so the order of triangles in
+//! the file matters only among those: of the matched triangles whose key the scene holds more
+//! than once, those outside a longest run whose order is kept (a longest increasing
+//! subsequence of their new indices) count as changed. A re-export that reorders nodes keeps
+//! every other triangle.
 
 use crate::scene::Scene;
-use crate::trace::Ray;
+use crate::trace::{tie_key, Ray};
 use glam::{DVec3, Vec3};
 use std::collections::HashMap;
 
@@ -80,7 +82,10 @@ pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
     }
     // Equal triangles pair up in scene order (each list pops its lowest index first).
     let mut remap: Vec<u32> = old.vertices.iter().map(|v| by_content.get_mut(&bits(v)).and_then(Vec::pop).unwrap_or(GONE)).collect();
-    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE).collect();
+    let mut keys: HashMap<u64, u32> = HashMap::with_capacity(new.vertices.len());
+    new.vertices.iter().for_each(|v| *keys.entry(tie_key(v)).or_default() += 1);
+    let shared = |v: &[Vec3; 3]| keys.get(&tie_key(v)).is_some_and(|&n| n > 1);
+    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.vertices[i])).collect();
     let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
     let mut kept = vec![false; matched.len()];
     keep.iter().for_each(|&k| kept[k] = true);
@@ -235,10 +240,14 @@ mod tests {
     }
 
     #[test]
-    fn a_reorder_changes_the_fewest_triangles_that_restore_the_order_and_duplicates_pair_in_order() {
+    fn a_reorder_keeps_distinct_triangles_and_the_longest_ordered_run_of_copies() {
         let old = Table::new(vec![tri(0.0), tri(2.0), tri(4.0), tri(6.0)]);
         let swapped = Table::new(vec![tri(6.0), tri(0.0), tri(2.0), tri(4.0)]);
-        assert_eq!(change(&old, &swapped, 1e-3).remap, [1, 2, 3, GONE]);
+        assert_eq!(change(&old, &swapped, 1e-3).remap, [1, 2, 3, 0], "distinct triangles tie by key, not order");
+        let copies = Table::new(vec![tri(0.0), tri(1.0), tri(0.0), tri(2.0), tri(0.0)]);
+        let moved = Table::new(vec![tri(0.0), tri(0.0), tri(2.0), tri(1.0), tri(0.0)]);
+        // Copies pair up in order, so they keep theirs; the others may move.
+        assert_eq!(change(&copies, &moved, 1e-3).remap, [0, 3, 1, 2, 4]);
         let twice = Table::new(vec![tri(0.0), tri(0.0)]);
         assert_eq!(change(&twice, &twice, 1e-3).remap, [0, 1]);
         assert_eq!(change(&twice, &Table::new(vec![tri(0.0)]), 1e-3).remap, [0, GONE]);

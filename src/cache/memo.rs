@@ -60,6 +60,11 @@ impl Tape {
         start..self.paths.get(i + 1).map_or(self.vertices.len(), |&e| e as usize)
     }
 
+    /// Every stored query: the rays a bake without a cache casts for this ELP.
+    pub fn queries(&self) -> u64 {
+        (self.validity.len() + self.vertices.len() + self.shadows.len() + self.direct.len() + self.normals.len()) as u64
+    }
+
     /// The shadow rays of vertex `k`.
     pub fn vertex_shadows(&self, k: usize) -> &[Shadow] {
         let start = self.vertices[k].shadows_start as usize;
@@ -145,22 +150,33 @@ pub struct Memo<'a> {
     following: Option<std::ops::Range<usize>>,
     /// The old vertex the current vertex equals, if it does.
     old_vertex: Option<usize>,
-    /// Bounds of the points where lights were evaluated, and whether a path escaped.
-    pub shading_box: (Vec3, Vec3),
-    pub escaped: bool,
 }
 
 impl<'a> Memo<'a> {
-    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>, elp: Vec3) -> Memo<'a> {
-        Memo { cx, old, new: Tape::default(), counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false }
+    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>) -> Memo<'a> {
+        // Sized as the old tape: a replay mostly asks what it asked before.
+        let new = old.map_or_else(Tape::default, |t| Tape {
+            validity: Vec::with_capacity(t.validity.len()),
+            paths: Vec::with_capacity(t.paths.len()),
+            vertices: Vec::with_capacity(t.vertices.len()),
+            shadows: Vec::with_capacity(t.shadows.len()),
+            direct: Vec::with_capacity(t.direct.len()),
+            normals: Vec::with_capacity(t.normals.len()),
+        });
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None }
     }
 
     /// Whether `stored`, the answer to `ray` before the edit, is still the answer.
     fn holds(&mut self, ray: &Ray, stored: &Answer) -> bool {
-        self.counts.tested += u64::from(!self.cx.dirty.is_empty());
+        if stored.is_some_and(|h| h.triangle == GONE) {
+            return false;
+        }
+        if self.cx.dirty.is_empty() {
+            return true;
+        }
+        self.counts.tested += 1;
         let t_end = match stored {
             None => ray.tmax,
-            Some(h) if h.triangle == GONE => return false,
             // Up to the hit, padded for the rounding of the rebuilt point.
             Some(h) => ray.origin.distance(self.point(h)) * (1.0 + 1e-5) + 1e-5,
         };
@@ -216,13 +232,6 @@ impl Oracle for Memo<'_> {
             Query::Validity(_) => self.new.validity.push(answer),
             Query::Normal(_) => self.new.normals.push(answer),
             Query::Path { .. } => {
-                match &answer {
-                    None => self.escaped = true,
-                    Some(h) => {
-                        let p = self.point(h);
-                        self.shading_box = (self.shading_box.0.min(p), self.shading_box.1.max(p));
-                    }
-                }
                 self.new.vertices.push(Vertex { hit: answer, shadows_start: self.new.shadows.len() as u32 });
             }
         }

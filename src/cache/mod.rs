@@ -47,10 +47,10 @@ use memo::{Context, Counts, LightKey, Memo, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
-use store::{Head, Writes};
+use store::{Head, StoredElp, Writes};
 
 /// What the cache did for one bake.
-#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct CacheStats {
     pub cells: usize,
     /// Cells whose stored results were used as they are.
@@ -75,6 +75,9 @@ pub struct CacheStats {
     /// Bytes written to the store, and of the store file after the bake.
     pub bytes_written: u64,
     pub store_bytes: u64,
+    /// Time spent reading and writing the store, milliseconds (inside the bake's time).
+    pub read_ms: f64,
+    pub write_ms: f64,
 }
 
 /// [`transport::bake`], reusing what `store` holds for `scene` and storing what it computed;
@@ -92,6 +95,7 @@ pub fn bake(
     elp_done: &(dyn Fn() + Sync),
     cancelled: &(dyn Fn() -> bool + Sync),
 ) -> Option<(Bake, Option<CacheStats>)> {
+    let started = std::time::Instant::now();
     let key = SceneKey::of(&scene.source);
     let warn_read = |e: redb::Error| tracing::warn!("{}: cannot read the cache, re-tracing: {e}", store.path().display());
     let heads: HashMap<IVec3, Head> = store.heads(key).map_err(warn_read).unwrap_or_default().into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
@@ -134,6 +138,7 @@ pub fn bake(
             HashMap::new()
         }
     };
+    let read_ms = started.elapsed().as_secs_f64() * 1e3;
     // A BVH is needed when a cell has nothing stored or geometry changed; it is built here,
     // with the whole pool, rather than inside a task the other threads would wait on (a light
     // edit that needs shadow rays builds it on first use).
@@ -152,7 +157,7 @@ pub fn bake(
                 Decision::Reuse => {
                     let head = head.expect("reused cells have a head");
                     head.elps.iter().for_each(|_| elp_done());
-                    Some(Outcome { elps: head.elps.clone(), work: head.work.clone(), queries: head.queries, counts: Counts::default(), head: None, tape: None, replayed: false })
+                    Some(Outcome { replayed: false, ..Outcome::from_head(head, Counts::default(), 0) })
                 }
                 _ if cancelled() => None,
                 Decision::Replay { triangles, dirty } => {
@@ -181,7 +186,7 @@ pub fn bake(
         stats.rays += outcome.queries;
         if outcome.replayed {
             stats.cells_replayed += 1;
-            stats.elps_reshaded += store::lattice_ids(lo, hi).count();
+            stats.elps_reshaded += outcome.reshaded;
             stats.cells_retraced += usize::from(outcome.counts.traced() > 0);
         } else {
             stats.cells_reused += 1;
@@ -220,12 +225,15 @@ pub fn bake(
     }
     keep.sort_unstable();
     keep.dedup();
+    stats.read_ms = read_ms;
+    let writing = std::time::Instant::now();
     if !writes.is_empty() {
         stats.bytes_written = writes.bytes() as u64;
         if let Err(e) = store.write(key, &writes, &table, &keep) {
             tracing::warn!("{}: cannot write the cache (the placement is unaffected): {e}", store.path().display());
         }
     }
+    stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;
     stats.store_bytes = store.file_bytes();
     complete.then_some((Bake { elps, work }, Some(stats)))
 }
@@ -258,7 +266,17 @@ struct Outcome {
     counts: Counts,
     head: Option<Vec<u8>>,
     tape: Option<Vec<u8>>,
+    /// ELPs re-run through transport (0 for a cell reused as stored).
+    reshaded: usize,
     replayed: bool,
+}
+
+impl Outcome {
+    fn from_head(head: &Head, counts: Counts, reshaded: usize) -> Outcome {
+        let mut work = Work::default();
+        head.elps.iter().for_each(|e| work.add(&e.work));
+        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed: false }
+    }
 }
 
 /// The ELP cells of `grid` in canonical order: cell coordinates and the lattice range of its
@@ -315,6 +333,13 @@ impl Digests<'_> {
                 }
             }
         }
+        self.hash_lights_and_sky(&mut h, (min, max), escaped);
+        *h.finalize().as_bytes()
+    }
+
+    /// Every enabled light that can reach the box of shading points (index and parameters), and
+    /// the sky if a path escaped.
+    fn hash_lights_and_sky(&self, h: &mut blake3::Hasher, (min, max): (Vec3, Vec3), escaped: bool) {
         h.update(b"lights");
         // Shading points sit SURFACE_OFFSET off the hits the box was grown by.
         let pad = DVec3::splat(1e-3);
@@ -334,11 +359,45 @@ impl Digests<'_> {
                 }
             }
         }
-        *h.finalize().as_bytes()
+    }
+
+    /// What an ELP's shading reads besides its tape, as it is now (see the module doc), and
+    /// where it read lights: from its tape, with the hit triangles' current indices.
+    fn elp_inputs(&self, tape: &Tape, position: Vec3) -> ElpInputs {
+        let mut materials: Vec<(u32, bool)> = Vec::new();
+        for hit in tape.validity.iter().flatten() {
+            materials.push((self.scene.triangles[hit.triangle as usize].material, self.scene.closed[hit.triangle as usize]));
+        }
+        let mut shading_box = (position, position);
+        let mut escaped = false;
+        for vertex in &tape.vertices {
+            match vertex.hit {
+                None => escaped = true,
+                Some(h) => {
+                    let t = &self.scene.triangles[h.triangle as usize];
+                    materials.push((t.material, false));
+                    let [a, b, c] = t.v;
+                    let p = a + (b - a) * h.u + (c - a) * h.v;
+                    shading_box = (shading_box.0.min(p), shading_box.1.max(p));
+                }
+            }
+        }
+        materials.sort_unstable();
+        materials.dedup();
+        let mut h = blake3::Hasher::new();
+        h.update(&self.shade_global);
+        for (m, closed) in materials {
+            h.update(&m.to_le_bytes());
+            h.update(&material_bytes(&self.scene.materials[m as usize]));
+            h.update(&[u8::from(closed)]);
+        }
+        self.hash_lights_and_sky(&mut h, shading_box, escaped);
+        ElpInputs { digest: h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes"), shading_box, escaped }
     }
 
     /// Runs the cell's ELPs with their stored tapes (if any) as the oracle, and makes what to
-    /// store: a new head always, a new tape only if an answer changed.
+    /// store: a new head always, a new tape only if an answer changed. Where no triangle
+    /// changed, an ELP whose inputs are all as they were keeps its stored result, unshaded.
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -353,66 +412,65 @@ impl Digests<'_> {
     ) -> Outcome {
         let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |(h, _, _)| &h.lights);
         let cx = Context { scene: self.scene, tracer, dirty, near: self.config.features.occlusion_distance as f32, stored_light: memo::match_lights(self.scene, stored_lights) };
+        let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
         let points = store::elps_of(lo, hi, grid);
-        let mut elps = Vec::with_capacity(points.len());
-        let mut work = Work::default();
+        let mut results = Vec::with_capacity(points.len());
         let mut counts = Counts::default();
         let mut tapes = Vec::with_capacity(points.len());
-        let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
+        let mut unchanged = stored.is_some();
+        let mut reshaded = 0;
         for (k, elp) in points.iter().enumerate() {
-            let mut memo = Memo::new(&cx, stored.as_ref().map(|(_, t, _)| &t[k]), elp.position);
-            let (light, elp_work) = transport.elp(elp, &mut memo);
+            let old = stored.as_ref().map(|(head, tapes, _)| (&head.elps[k], &tapes[k]));
+            if let Some((old_result, old_tape)) = old.filter(|(r, t)| dirty.is_empty() && self.elp_inputs(t, elp.position).digest == r.digest) {
+                counts.queries += old_tape.queries();
+                results.push(old_result.clone());
+                tapes.push(old_tape.clone());
+                elp_done();
+                continue;
+            }
+            let mut memo = Memo::new(&cx, old.map(|(_, t)| t));
+            let (light, work) = transport.elp(elp, &mut memo);
             elp_done();
-            elps.push(light);
-            work.add(&elp_work);
+            reshaded += 1;
             counts.add(&memo.counts);
-            shading_box = (shading_box.0.min(memo.shading_box.0), shading_box.1.max(memo.shading_box.1));
-            escaped |= memo.escaped;
+            unchanged &= old.is_some_and(|(_, t)| memo.new.same_as(t, &current_keys, stored_lights));
+            let inputs = self.elp_inputs(&memo.new, elp.position);
+            results.push(StoredElp { light, work, digest: inputs.digest });
             tapes.push(memo.new);
         }
-        let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
-        let unchanged = stored.as_ref().filter(|(_, old, _)| tapes.iter().zip(old).all(|(new, old)| new.same_as(old, &current_keys, stored_lights)));
-        let (head, tape) = match unchanged {
-            Some((old, _, _)) => {
-                let triangles = old.triangles.clone();
-                (Head { valid_table: table, triangles, lights: old.lights.clone(), ..self.head(old.tape_id, old.tape_table, lo, hi, &elps, &work, &counts, shading_box, escaped) }, None)
+        let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
+        for (tape, elp) in tapes.iter().zip(&points) {
+            let inputs = self.elp_inputs(tape, elp.position);
+            shading_box = (shading_box.0.min(inputs.shading_box.0), shading_box.1.max(inputs.shading_box.1));
+            escaped |= inputs.escaped;
+        }
+        let tape_digest = self.tape_digest(lo, hi);
+        let (head, tape, current) = match stored.filter(|_| unchanged) {
+            Some((old, _, resolved)) => {
+                let head = Head { tape_id: old.tape_id, tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
+                (head, None, resolved.to_vec())
             }
             None => {
                 let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|a| a.map(|h| h.triangle)).collect();
                 triangles.sort_unstable();
                 triangles.dedup();
                 let bytes = store::encode_tapes(&tapes, |t| triangles.binary_search(&t).expect("every hit is listed") as u32);
-                (Head { triangles, lights: current_keys, ..self.head(store::checksum(&bytes), table, lo, hi, &elps, &work, &counts, shading_box, escaped) }, Some(bytes))
+                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: triangles.clone(), lights: current_keys, elps: results };
+                (head, Some(bytes), triangles)
             }
         };
         // The digest of what was just read, with the hit triangles' current indices.
-        let current = match (&stored, &tape) {
-            (Some((_, _, resolved)), None) => resolved.to_vec(),
-            _ => head.triangles.clone(),
-        };
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
-        Outcome { elps, work, queries: counts.queries, counts, head: Some(head.encode()), tape, replayed: true }
+        let outcome = Outcome::from_head(&head, counts, reshaded);
+        Outcome { head: Some(head.encode()), tape, replayed: true, ..outcome }
     }
+}
 
-    #[allow(clippy::too_many_arguments)]
-    fn head(&self, tape_id: [u8; 16], tape_table: [u8; 16], lo: IVec3, hi: IVec3, elps: &[ElpLight], work: &Work, counts: &Counts, shading_box: (Vec3, Vec3), escaped: bool) -> Head {
-        Head {
-            tape_id,
-            tape_table,
-            valid_table: tape_table,
-            tape_digest: self.tape_digest(lo, hi),
-            shade_digest: [0; 32],
-            elps_lo: lo,
-            elps_hi: hi,
-            escaped,
-            shading_box,
-            queries: counts.queries,
-            work: work.clone(),
-            triangles: Vec::new(),
-            lights: Vec::new(),
-            elps: elps.to_vec(),
-        }
-    }
+/// What an ELP's shading reads besides its tape, and where.
+struct ElpInputs {
+    digest: [u8; 16],
+    shading_box: (Vec3, Vec3),
+    escaped: bool,
 }
 
 /// Whether `light` can send anything to a point of the local-frame box `min..=max`

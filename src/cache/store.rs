@@ -22,12 +22,13 @@
 //! flags         u8     bit 0: a path left the level
 //! shading box   6 × f32  bounds of the points where lights were evaluated (local frame)
 //! queries       u64    ray queries of the cell (what a bake without a cache casts)
-//! work          6 × u64  validity, primary, bounce rays, spot-cone tests, emission, sky terms
-//! shadow rays   u16 n, then n × (u16 light index, u64 rays)   (lights with any)
 //! triangles     varint n, n × varint (gap to the previous index): the tape's hit triangles,
 //!               ascending indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
-//! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH (coefficient-major)
+//! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
+//!               (coefficient-major); 16 B digest of its shading's other inputs; its work:
+//!               6 varints (validity, primary, bounce rays, spot-cone tests, emission, sky
+//!               terms), varint n, n × (varint light index, varint shadow rays)
 //! checksum      16 B
 //! ```
 //!
@@ -272,14 +273,23 @@ pub struct Head {
     pub elps_hi: IVec3,
     pub escaped: bool,
     pub shading_box: (Vec3, Vec3),
+    /// Ray queries of the cell (what a bake without a cache casts).
     pub queries: u64,
-    /// The cell's work, `channels` left at 0 (it is the plan's).
-    pub work: Work,
     /// Ascending indices into the tape table.
     pub triangles: Vec<u32>,
     pub lights: Vec<LightKey>,
     /// In canonical order over `elps_lo..=elps_hi`.
-    pub elps: Vec<ElpLight>,
+    pub elps: Vec<StoredElp>,
+}
+
+/// One ELP's stored result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StoredElp {
+    pub light: ElpLight,
+    /// `channels` left at 0 (it is the plan's).
+    pub work: Work,
+    /// Of what its shading read besides its tape (see cache/mod.rs).
+    pub digest: [u8; 16],
 }
 
 impl Head {
@@ -298,16 +308,6 @@ impl Head {
             out.extend(c.to_le_bytes());
         }
         out.extend(self.queries.to_le_bytes());
-        let w = &self.work;
-        for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
-            out.extend(n.to_le_bytes());
-        }
-        let shadow: Vec<(u16, u64)> = w.shadow_rays.iter().enumerate().filter(|(_, &n)| n > 0).map(|(i, &n)| (i as u16, n)).collect();
-        out.extend((shadow.len() as u16).to_le_bytes());
-        for (i, n) in shadow {
-            out.extend(i.to_le_bytes());
-            out.extend(n.to_le_bytes());
-        }
         write_varint(self.triangles.len() as u32, &mut out);
         let mut previous = 0;
         for &t in &self.triangles {
@@ -320,13 +320,25 @@ impl Head {
             l.vector.to_array().iter().for_each(|c| out.extend(c.to_le_bytes()));
         }
         for elp in &self.elps {
-            out.push(u8::from(elp.valid));
-            if elp.valid {
-                out.extend(elp.occlusion.to_le_bytes());
-                out.extend(elp.normal_variance.to_le_bytes());
-                for c in elp.sh.to_array() {
+            let light = &elp.light;
+            out.push(u8::from(light.valid));
+            if light.valid {
+                out.extend(light.occlusion.to_le_bytes());
+                out.extend(light.normal_variance.to_le_bytes());
+                for c in light.sh.to_array() {
                     out.extend(c.to_le_bytes());
                 }
+            }
+            out.extend(elp.digest);
+            let w = &elp.work;
+            for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
+                write_varint64(n, &mut out);
+            }
+            let shadow: Vec<(usize, u64)> = w.shadow_rays.iter().copied().enumerate().filter(|&(_, n)| n > 0).collect();
+            write_varint(shadow.len() as u32, &mut out);
+            for (i, n) in shadow {
+                write_varint(i as u32, &mut out);
+                write_varint64(n, &mut out);
             }
         }
         let checksum = checksum(&out);
@@ -347,14 +359,6 @@ impl Head {
         let escaped = r.u8()? & 1 != 0;
         let shading_box = (r.vec3()?, r.vec3()?);
         let queries = r.u64()?;
-        let mut work = Work { validity_rays: r.u64()?, primary_rays: r.u64()?, bounce_rays: r.u64()?, spot_cone_tests: r.u64()?, emission_terms: r.u64()?, sky_terms: r.u64()?, ..Work::default() };
-        for _ in 0..r.u16()? {
-            let (i, n) = (r.u16()? as usize, r.u64()?);
-            if work.shadow_rays.len() <= i {
-                work.shadow_rays.resize(i + 1, 0);
-            }
-            work.shadow_rays[i] = n;
-        }
         let n = r.count()?;
         let mut triangles = Vec::with_capacity(n);
         let mut previous = 0u32;
@@ -371,7 +375,7 @@ impl Head {
         let mut elps = Vec::with_capacity((dims.x * dims.y * dims.z) as usize);
         for _ in 0..dims.x * dims.y * dims.z {
             let valid = r.u8()? != 0;
-            elps.push(match valid {
+            let light = match valid {
                 true => {
                     let (occlusion, normal_variance) = (r.f32()?, r.f32()?);
                     let mut sh = [0f32; 27];
@@ -381,9 +385,22 @@ impl Head {
                     ElpLight { sh: Sh9Rgb::from_array(sh), valid, occlusion, normal_variance }
                 }
                 false => ElpLight::INSIDE_GEOMETRY,
-            });
+            };
+            let digest = r.take::<16>()?;
+            let mut work = Work { validity_rays: r.varint64()?, primary_rays: r.varint64()?, bounce_rays: r.varint64()?, spot_cone_tests: r.varint64()?, emission_terms: r.varint64()?, sky_terms: r.varint64()?, ..Work::default() };
+            for _ in 0..r.count()? {
+                let (i, n) = (r.varint()? as usize, r.varint64()?);
+                if i > u16::MAX as usize {
+                    return None;
+                }
+                if work.shadow_rays.len() <= i {
+                    work.shadow_rays.resize(i + 1, 0);
+                }
+                work.shadow_rays[i] = n;
+            }
+            elps.push(StoredElp { light, work, digest });
         }
-        r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, work, triangles, lights, elps })
+        r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
     }
 }
 
@@ -483,12 +500,16 @@ pub fn elps_of(lo: IVec3, hi: IVec3, grid: &crate::grid::Grid) -> Vec<Elp> {
     lattice_ids(lo, hi).filter_map(|id| grid.index(id)).map(|i| grid.elps[i]).collect()
 }
 
-fn write_varint(mut n: u32, out: &mut Vec<u8>) {
+fn write_varint64(mut n: u64, out: &mut Vec<u8>) {
     while n >= 0x80 {
         out.push(n as u8 | 0x80);
         n >>= 7;
     }
     out.push(n as u8);
+}
+
+fn write_varint(n: u32, out: &mut Vec<u8>) {
+    write_varint64(u64::from(n), out);
 }
 
 struct Reader<'a>(&'a [u8]);
@@ -501,9 +522,6 @@ impl Reader<'_> {
     }
     fn u8(&mut self) -> Option<u8> {
         self.take::<1>().map(|b| b[0])
-    }
-    fn u16(&mut self) -> Option<u16> {
-        self.take().map(u16::from_le_bytes)
     }
     fn i32(&mut self) -> Option<i32> {
         self.take().map(i32::from_le_bytes)
@@ -520,16 +538,23 @@ impl Reader<'_> {
     fn vec3(&mut self) -> Option<Vec3> {
         Some(Vec3::new(self.f32()?, self.f32()?, self.f32()?))
     }
-    fn varint(&mut self) -> Option<u32> {
-        let mut n = 0u32;
-        for shift in (0..35).step_by(7) {
+    fn varint64(&mut self) -> Option<u64> {
+        let mut n = 0u64;
+        for shift in (0..70).step_by(7) {
             let byte = self.u8()?;
-            n |= u32::from(byte & 0x7f).checked_shl(shift)?;
+            let bits = u64::from(byte & 0x7f);
+            if shift > 0 && bits.leading_zeros() < shift {
+                return None;
+            }
+            n |= bits << shift;
             if byte & 0x80 == 0 {
                 return Some(n);
             }
         }
         None
+    }
+    fn varint(&mut self) -> Option<u32> {
+        self.varint64()?.try_into().ok()
     }
     /// A count of items of at least one byte each: never more than the bytes left.
     fn count(&mut self) -> Option<usize> {
@@ -556,10 +581,16 @@ mod tests {
             escaped: true,
             shading_box: (Vec3::new(-1.0, 0.0, 2.0), Vec3::new(3.0, 4.5, 6.0)),
             queries: 99,
-            work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 3, shadow_rays: vec![0, 5, 0, 9], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
             triangles: vec![0, 3, 200, 70_000],
             lights: vec![LightKey { directional: true, vector: Vec3::NEG_Y }, LightKey { directional: false, vector: Vec3::new(1.0, 2.0, 3.0) }],
-            elps: vec![ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 }, ElpLight::INSIDE_GEOMETRY],
+            elps: vec![
+                StoredElp {
+                    light: ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 },
+                    work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 300, shadow_rays: vec![0, 5, 0, 1 << 40], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
+                    digest: [6; 16],
+                },
+                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16] },
+            ],
         }
     }
 

@@ -5,7 +5,8 @@
 //! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
 //!   sheared frame, [`Shear`]), where obvhs' Möller–Trumbore lets rays slip through shared edges;
 //! - ray conversion ([`to_obvhs`]): obvhs' `Ray::new` mishandles zero and −0.0 components;
-//! - closest-hit bookkeeping: the smallest `(t, index)`, so ties do not depend on visiting order;
+//! - closest-hit bookkeeping: the smallest `(t, tie key, index)`, so ties do not depend on
+//!   visiting order, nor (but between equal triangles) on the triangles' order in the scene;
 //! - a child-box test ([`node_portable`], and [`node_avx2`], 8 boxes at once, for CPUs that have
 //!   it) whose slab distances are widened by a bound on their rounding ([`slab_slack`]), so it
 //!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
@@ -36,6 +37,8 @@ pub(super) struct Bvh {
     tris: Vec<Tri>,
     /// `index[slot]`: the triangle's index in the caller's slice.
     index: Vec<u32>,
+    /// `tie[slot]`: the triangle's [`tie_key`](super::tie_key), which decides exact ties first.
+    tie: Vec<u64>,
     /// Not `tris.len()`: with spatial splits a triangle can sit in several leaves.
     n_triangles: usize,
     kernel: Kernel,
@@ -76,7 +79,8 @@ impl Bvh {
         let cwbvh = build_cwbvh_from_tris(&input, BUILD_PARAMS, &mut Default::default());
         let index: Vec<u32> = cwbvh.primitive_indices.iter().map(|&p| kept[p as usize]).collect();
         let tris = index.iter().map(|&i| Tri::new(&triangles[i as usize])).collect();
-        Bvh { cwbvh, tris, index, n_triangles: kept.len(), kernel }
+        let tie = index.iter().map(|&i| super::tie_key(&triangles[i as usize].v)).collect();
+        Bvh { cwbvh, tris, index, tie, n_triangles: kept.len(), kernel }
     }
 
     pub(super) fn triangle_count(&self) -> usize {
@@ -109,8 +113,8 @@ impl Bvh {
         }
     }
 
-    /// The smallest `(t, index)` over the triangles hit in `[tmin, tmax]`, and its slot;
-    /// `index == u32::MAX` for a miss.
+    /// The smallest `(t, tie key, index)` over the triangles hit in `[tmin, tmax]`: its t,
+    /// index and slot; `index == u32::MAX` for a miss.
     #[inline(always)]
     fn closest(
         &self,
@@ -118,8 +122,9 @@ impl Bvh {
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
     ) -> (f32, u32, usize) {
         let mut best = (ray.tmax, u32::MAX, 0);
+        let mut best_tie = u64::MAX;
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
-        // exactly at that t is still visited, so an equal t with a lower index is found.
+        // exactly at that t is still visited, so an equal t with a lower key is found.
         let mut r = *ray;
         let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(r.direction);
@@ -128,8 +133,9 @@ impl Bvh {
             let slot = state.primitive_id as usize;
             let t = self.tris[slot].intersect(&r, &shear);
             let index = self.index[slot];
-            if t < best.0 || (t == best.0 && index < best.1) {
+            if t < best.0 || (t == best.0 && (self.tie[slot], index) < (best_tie, best.1)) {
                 best = (t, index, slot);
+                best_tie = self.tie[slot];
                 r.tmax = t;
             }
         });
@@ -500,11 +506,14 @@ mod tests {
         let block = cube(vec3(-0.5, -2.25, -0.5), vec3(0.5, -1.0, 0.5));
         tris.extend(block.iter().chain(&block).copied());
         let ray = Ray { tmax: 1.0, ..Ray::new(vec3(0.28507128, -2.1968923, -0.09375), vec3(0.42985743, 0.3937846, -0.8125)) };
-        let brute: Vec<u32> = (0..tris.len() as u32).filter(|&i| build(&tris[i as usize..=i as usize], Kernel::Portable).closest_hit(&ray).is_some()).collect();
-        assert!(!brute.is_empty(), "the ray hits the block's edge");
+        // Every triangle alone, and the tie rule over those hit: smallest (t, key, index).
+        let brute = (0..tris.len() as u32)
+            .filter_map(|i| build(&tris[i as usize..=i as usize], Kernel::Portable).closest_hit(&ray).map(|h| (h.t.to_bits(), super::super::tie_key(&tris[i as usize].v), i)))
+            .min();
+        assert!(brute.is_some(), "the ray hits the block's edge");
         for kernel in kernels() {
             let bvh = build(&tris, kernel);
-            assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), Some(brute[0]), "{kernel:?}");
+            assert_eq!(bvh.closest_hit(&ray).map(|h| h.triangle), brute.map(|b| b.2), "{kernel:?}");
             assert!(bvh.blocker(&ray).is_some(), "{kernel:?}");
         }
     }

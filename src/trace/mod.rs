@@ -7,8 +7,11 @@
 //! Results are deterministic by construction: a ray's answer is a function of that ray and the
 //! triangle list only. It does not depend on the BVH's shape, on the order in which leaves are
 //! visited, on the batch it came in or on the thread count, because the closest hit is the
-//! smallest `(t, triangle index)` pair over all triangles the ray hits in `[tmin, tmax]`, and
-//! the BVH only ever skips boxes that cannot hold a smaller pair. The AVX2 and portable kernels
+//! smallest `(t, tie key, triangle index)` over all triangles the ray hits in `[tmin, tmax]`,
+//! and the BVH only ever skips boxes that cannot hold a smaller one. The tie key is a hash of
+//! the triangle's vertices ([`tie_key`]), so an exact tie between two different triangles
+//! (surfaces that touch, coincident faces) goes the same way whatever their order in the file;
+//! only copies of one triangle fall back to the lower index. The AVX2 and portable kernels
 //! give the same bits.
 //!
 //! The triangle test is watertight: a ray through an edge or vertex shared by two triangles hits
@@ -27,6 +30,20 @@ use rayon::prelude::*;
 /// it. obvhs' box test clamps its entry distance to this value, so a smaller `tmin` would give
 /// answers that depend on the BVH's shape (a flat box closer than this is skipped).
 pub const MIN_T: f32 = 1e-4;
+
+/// What decides an exact tie between two triangles hit at the same `t`, before their index: a
+/// hash of the vertices' bits (FNV-1a over the nine floats, then a final mix), the same on
+/// every platform, and the same for a triangle wherever the file lists it.
+pub fn tie_key(v: &[Vec3; 3]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for c in v.iter().flat_map(|p| p.to_array()) {
+        h = (h ^ u64::from(c.to_bits())).wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    // splitmix64's finaliser: nearby vertices give unrelated keys.
+    h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^ (h >> 31)
+}
 
 /// A ray segment `origin + t·dir` for `t` in `[tmin, tmax]` (both ends included).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -257,13 +274,22 @@ mod tests {
     }
 
     #[test]
-    fn coincident_triangles_lower_index_wins() {
-        // Same plane, same t everywhere they overlap; the order in the input must decide.
+    fn coincident_copies_go_to_the_lower_index_and_other_ties_to_the_lower_key() {
+        // Same plane, same t everywhere they overlap: copies of one triangle tie by index.
         let [a, b] = square(1.0);
         let tris = [b, a, a, b, a];
         let tracer = Tracer::build(&tris);
         assert_eq!(tracer.closest_hit(&down(0.7, 0.2)).unwrap().triangle, 1, "inside `a`");
         assert_eq!(tracer.closest_hit(&down(0.2, 0.7)).unwrap().triangle, 0, "inside `b`");
+        // Two different triangles over the same point: the same one wins in either order.
+        let wide = tri(Vec3::new(-1.0, -1.0, 1.0), Vec3::new(3.0, -1.0, 1.0), Vec3::new(-1.0, 3.0, 1.0));
+        let winner = |tris: &[Triangle]| tris[tracer_hit(tris, down(0.7, 0.2)) as usize].v;
+        assert_eq!(winner(&[a, wide]), winner(&[wide, a]));
+        assert_eq!(winner(&[a, wide]), if tie_key(&a.v) < tie_key(&wide.v) { a.v } else { wide.v });
+    }
+
+    fn tracer_hit(tris: &[Triangle], ray: Ray) -> u32 {
+        Tracer::build(tris).closest_hit(&ray).unwrap().triangle
     }
 
     #[test]

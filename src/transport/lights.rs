@@ -27,18 +27,29 @@ pub struct LightTests {
 
 /// The light `light` sends to `point`, or `None` where it sends none (beyond its range, outside
 /// its cone). Visibility is the caller's (a shadow ray).
+#[inline]
 pub fn incident(light: &Light, point: Vec3, tests: &mut LightTests) -> Option<Incident> {
-    let color = light.color.as_dvec3() * light.intensity as f64;
+    let color = || light.color.as_dvec3() * light.intensity as f64;
     if light.kind == LightKind::Directional {
-        return Some(Incident { to_light: -light.direction, distance: f32::INFINITY, irradiance: color });
+        return Some(Incident { to_light: -light.direction, distance: f32::INFINITY, irradiance: color() });
     }
     let offset = light.position - point;
-    let true_distance = offset.length();
+    let squared = offset.length_squared();
+    if let Some(range) = light.range {
+        // Most lights are out of range of most points: decided without the square root where
+        // the squares alone are sure (`length` is `sqrt(length_squared)`, so this only skips
+        // points the exact test below would refuse).
+        if squared > range * range * (1.0 + 1e-3) {
+            return None;
+        }
+    }
+    let true_distance = squared.sqrt();
     if let Some(range) = light.range {
         if true_distance >= range {
             return None;
         }
     }
+    let color = color();
     let to_light = if true_distance > 0.0 { offset / true_distance } else { -light.direction };
     let distance = true_distance.max(MIN_LIGHT_DISTANCE);
     let mut attenuation = 1.0 / (distance as f64 * distance as f64);
