@@ -162,18 +162,8 @@ fn main() {
         return;
     }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
-    if !zdm2.is_file() {
-        println!("SKIP daemon bench: {} is absent", zdm2.display());
-        return;
-    }
-    let scene = lpnn::scene::gltf::load(&zdm2, 1.0).unwrap();
-    let mut level = Level { ground: Vec::new(), walls: Vec::new() };
-    for t in &scene.triangles {
-        let up = t.normal_raw().normalize_or_zero().y > 0.7;
-        let out = if up { &mut level.ground } else { &mut level.walls };
-        out.extend(t.v.map(|p| scene.frame.to_world(p).as_vec3().to_array()));
-    }
-    println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", scene.triangles.len(), rayon::current_num_threads());
+    let Some(level) = zdm2_level(&zdm2) else { return };
+    println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", (level.ground.len() + level.walls.len()) / 3, rayon::current_num_threads());
 
     let work = tempfile::tempdir().unwrap();
     let mut base = Rig {
@@ -251,6 +241,22 @@ fn main() {
         stats.store_bytes as f64 / file.elps.total as f64,
         peak_rss_mb()
     );
+}
+
+/// zdm2's triangles, split into ground and walls; `None` (saying so) without the shared scenes.
+fn zdm2_level(zdm2: &Path) -> Option<Level> {
+    if !zdm2.is_file() {
+        println!("SKIP daemon bench: {} is absent", zdm2.display());
+        return None;
+    }
+    let scene = lpnn::scene::gltf::load(zdm2, 1.0).unwrap();
+    let mut level = Level { ground: Vec::new(), walls: Vec::new() };
+    for t in &scene.triangles {
+        let up = t.normal_raw().normalize_or_zero().y > 0.7;
+        let out = if up { &mut level.ground } else { &mut level.walls };
+        out.extend(t.v.map(|p| scene.frame.to_world(p).as_vec3().to_array()));
+    }
+    Some(level)
 }
 
 /// The real daemon on the warm folder: one save's latency, then 200 saves in 2 s. It places
@@ -389,22 +395,28 @@ fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
     (json, bin)
 }
 
-/// Recolours a material of the generated indoor level again and again from a warm cache: the
-/// cost of shading from the tapes alone, no rays.
+/// Recolours the ground of the zdm2 rig again and again from a warm cache: the cost of
+/// shading from the tapes alone, no rays (for a profiler).
 fn reshade() {
-    let (_, level) = (0..64).map(|i| (i, lpnn::gen::level(11, i))).find(|(_, l)| l.rooms >= 6 && l.lights >= 3).expect("a level with rooms and lights");
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("indoor.glb");
-    std::fs::write(&scene, &level.glb).unwrap();
-    std::fs::write(dir.path().join("indoor.lpnn.toml"), format!("{}\n[trace]\nrays = 256\nbounces = 2\n", level.sidecar)).unwrap();
-    let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
+    let Some(level) = zdm2_level(&zdm2) else { return };
+    let work = tempfile::tempdir().unwrap();
+    let rig = Rig {
+        volume: ([-10.0, -2.0, -10.0], [15.0, 12.0, 15.0]),
+        crate_x: 2.0,
+        crate_colour: [0.8, 0.2, 0.1],
+        ground_colour: [0.5, 0.5, 0.5],
+        lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
+        lamp_colour: [1.0, 1.0, 1.0],
+        sky_colour: [0.5, 0.6, 0.9],
+        sun_direction: [-0.4, -1.0, -0.3],
+    };
+    let scene = rig.write(&level, work.path());
+    let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
     let (full, _, _) = place(&scene, Some(&store));
-    let (json, bin) = split_glb(&level.glb);
-    let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
     for k in 0..6 {
-        doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = serde_json::json!([0.3, 0.6, 0.1 * k as f64, 1.0]);
-        std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
+        Rig { ground_colour: [0.5, 0.4, 0.1 * k as f32], ..rig.clone() }.write(&level, work.path());
         let result = place(&scene, Some(&store));
-        report_edit("recolour a material", full, &result, None);
+        report_edit("recolour the ground", full, &result, None);
     }
 }

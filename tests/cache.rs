@@ -102,11 +102,12 @@ impl World {
 
     /// One random edit of the kinds an artist makes: every edit in the cache's table (move,
     /// add, remove meshes; light moves, colours, intensities, ranges, additions, removals;
-    /// albedo, emission and sidedness; sky and sun), a re-export that reorders nodes, and the
+    /// albedo, emission, sidedness and which material a mesh has; sky and sun), a re-export that
+    /// reorders nodes, and the
     /// settings that change how deep paths go or how many there are.
     fn edit(&mut self, rng: &mut HashRng) {
         let mut f = |lo: f32, hi: f32| lo + (hi - lo) * rng.next_f32();
-        let kind = (f(0.0, 16.0) as u32).min(15);
+        let kind = (f(0.0, 17.0) as u32).min(16);
         let n_fixed = 7;
         let pick = |f: &mut dyn FnMut(f32, f32) -> f32, n: usize| (f(0.0, n as f32) as usize).min(n - 1);
         match kind {
@@ -163,6 +164,10 @@ impl World {
             }
             13 => self.rotate = pick(&mut f, self.boxes.len()),
             14 => self.bounces = if self.bounces == 2 { 1 } else { 2 },
+            15 => {
+                let (i, m) = (pick(&mut f, self.boxes.len()), pick(&mut f, self.colours.len()));
+                self.boxes[i].2 = m;
+            }
             _ => self.rays = if self.rays == 16 { 12 } else { 16 },
         }
     }

@@ -1,9 +1,10 @@
 //! Triangle identity across edits, and the triangles an edit changed.
 //!
-//! A triangle is its vertices: the cache remembers a scene's triangles as a [`Table`] of vertex
-//! bytes in scene order, and matches an old table to the current scene by content. A triangle
-//! that moved is a different triangle (the old one left, a new one came), so a re-export that
-//! reorders nodes, or an insertion elsewhere in the file, keeps every other triangle's identity.
+//! A triangle is its content (vertices, material index, closedness): the cache remembers a
+//! scene's triangles as a [`Table`] in scene order, and matches an old table to the current
+//! scene by content. A triangle that moved is a different triangle (the old one left, a new one
+//! came), so a re-export that reorders nodes, or an insertion elsewhere in the file, keeps every
+//! other triangle's identity.
 //!
 //! The tracer breaks an exact tie by the triangles' [`tie_key`] (a hash of their vertices),
 //! and only between equal keys (copies of one triangle) by index, so the order of triangles in
@@ -20,49 +21,79 @@ use std::collections::HashMap;
 /// Marks a triangle of an old table that has no counterpart in the current scene.
 pub const GONE: u32 = u32::MAX;
 
-/// A scene's triangles as the cache remembers them: their vertices, in scene order.
+/// What the cache knows a triangle by: its vertices, its material index and whether it is
+/// closed (what transport reads of it besides the material's content). A triangle whose
+/// material is reassigned is a changed triangle, so a tape's hit triangles name their
+/// materials through the table it was proven valid for.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Entry {
+    pub v: [Vec3; 3],
+    pub material: u32,
+    pub closed: bool,
+}
+
+impl Entry {
+    fn bits(&self) -> [u32; 11] {
+        let mut out = [0; 11];
+        for (k, c) in self.v.iter().flat_map(|p| p.to_array()).enumerate() {
+            out[k] = c.to_bits();
+        }
+        out[9] = self.material;
+        out[10] = u32::from(self.closed);
+        out
+    }
+}
+
+/// A scene's triangles as the cache remembers them, in scene order.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Table {
-    /// blake3 of the vertex bytes (first 16 bytes): names the table in the store.
+    /// blake3 of the encoded entries (first 16 bytes): names the table in the store.
     pub id: [u8; 16],
-    pub vertices: Vec<[Vec3; 3]>,
+    pub entries: Vec<Entry>,
 }
 
 impl Table {
     pub fn of(scene: &Scene) -> Table {
-        Table::new(scene.triangles.iter().map(|t| t.v).collect())
+        Table::new(scene.triangles.iter().zip(&scene.closed).map(|(t, &closed)| Entry { v: t.v, material: t.material, closed }).collect())
     }
 
-    pub fn new(vertices: Vec<[Vec3; 3]>) -> Table {
-        let bytes = encode(&vertices);
-        Table { id: blake3::hash(&bytes).as_bytes()[..16].try_into().expect("16 of 32 bytes"), vertices }
+    pub fn new(entries: Vec<Entry>) -> Table {
+        let bytes = encode(&entries);
+        Table { id: super::store::checksum(&bytes), entries }
     }
 
-    /// Nine little-endian f32 per triangle.
+    /// Per entry: nine little-endian f32, the u32 material index, a u8 closed flag.
     pub fn encode(&self) -> Vec<u8> {
-        encode(&self.vertices)
+        encode(&self.entries)
     }
 
     /// `None` unless `bytes` is a whole table whose hash is `id`.
     pub fn decode(id: [u8; 16], bytes: &[u8]) -> Option<Table> {
-        if bytes.len() % 36 != 0 {
+        if bytes.len() % ENTRY_BYTES != 0 || super::store::checksum(bytes) != id {
             return None;
         }
         let f = |c: &[u8]| f32::from_le_bytes(c.try_into().expect("4 bytes"));
-        let vertices = bytes
-            .chunks_exact(36)
+        let entries = bytes
+            .chunks_exact(ENTRY_BYTES)
             .map(|t| {
                 let p = |k: usize| Vec3::new(f(&t[12 * k..12 * k + 4]), f(&t[12 * k + 4..12 * k + 8]), f(&t[12 * k + 8..12 * k + 12]));
-                [p(0), p(1), p(2)]
+                Entry { v: [p(0), p(1), p(2)], material: u32::from_le_bytes(t[36..40].try_into().expect("4 bytes")), closed: t[40] != 0 }
             })
             .collect();
-        let table = Table::new(vertices);
-        (table.id == id).then_some(table)
+        Some(Table { id, entries })
     }
 }
 
-fn encode(vertices: &[[Vec3; 3]]) -> Vec<u8> {
-    vertices.iter().flat_map(|v| v.iter().flat_map(|p| p.to_array())).flat_map(f32::to_le_bytes).collect()
+const ENTRY_BYTES: usize = 41;
+
+fn encode(entries: &[Entry]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(entries.len() * ENTRY_BYTES);
+    for e in entries {
+        e.v.iter().flat_map(|p| p.to_array()).for_each(|c| out.extend(c.to_le_bytes()));
+        out.extend(e.material.to_le_bytes());
+        out.push(u8::from(e.closed));
+    }
+    out
 }
 
 /// How an old table's triangles map to the current scene's, and where the changed ones are.
@@ -73,19 +104,41 @@ pub struct Change {
     pub dirty: Dirty,
 }
 
+impl Change {
+    /// Nothing changed: every triangle is itself.
+    pub fn none(table: &Table) -> Change {
+        Change { remap: (0..table.entries.len() as u32).collect(), dirty: Dirty::default() }
+    }
+}
+
 /// Matches `old` against `new` (see the module doc). `margin` widens the changed triangles'
 /// boxes (metres, more than f32 rounding at the scene's scale).
 pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
-    let mut by_content: HashMap<[u32; 9], Vec<u32>> = HashMap::with_capacity(new.vertices.len());
-    for (i, v) in new.vertices.iter().enumerate().rev() {
-        by_content.entry(bits(v)).or_default().push(i as u32);
+    // Equal entries pair up in scene order: the first of `new` for the first of `old`, ...
+    // (`first` holds the next unpaired one, `next` chains the rest).
+    let mut first: HashMap<[u32; 11], u32> = HashMap::with_capacity(new.entries.len());
+    let mut next = vec![GONE; new.entries.len()];
+    for (i, e) in new.entries.iter().enumerate().rev() {
+        if let Some(previous) = first.insert(e.bits(), i as u32) {
+            next[i] = previous;
+        }
     }
-    // Equal triangles pair up in scene order (each list pops its lowest index first).
-    let mut remap: Vec<u32> = old.vertices.iter().map(|v| by_content.get_mut(&bits(v)).and_then(Vec::pop).unwrap_or(GONE)).collect();
-    let mut keys: HashMap<u64, u32> = HashMap::with_capacity(new.vertices.len());
-    new.vertices.iter().for_each(|v| *keys.entry(tie_key(v)).or_default() += 1);
-    let shared = |v: &[Vec3; 3]| keys.get(&tie_key(v)).is_some_and(|&n| n > 1);
-    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.vertices[i])).collect();
+    let mut remap: Vec<u32> = old
+        .entries
+        .iter()
+        .map(|e| match first.get_mut(&e.bits()) {
+            Some(j) if *j != GONE => std::mem::replace(j, next[*j as usize]),
+            _ => GONE,
+        })
+        .collect();
+    let mut keys: Vec<u64> = new.entries.iter().map(|e| tie_key(&e.v)).collect();
+    keys.sort_unstable();
+    let shared = |v: &[Vec3; 3]| {
+        let k = tie_key(v);
+        let at = keys.partition_point(|&x| x < k);
+        keys.get(at + 1) == Some(&k)
+    };
+    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.entries[i].v)).collect();
     let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
     let mut kept = vec![false; matched.len()];
     keep.iter().for_each(|&k| kept[k] = true);
@@ -94,20 +147,12 @@ pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
             remap[i] = GONE;
         }
     }
-    let mut in_new = vec![false; new.vertices.len()];
+    let mut in_new = vec![false; new.entries.len()];
     remap.iter().filter(|&&j| j != GONE).for_each(|&j| in_new[j as usize] = true);
-    let left = (0..old.vertices.len()).filter(|&i| remap[i] == GONE).map(|i| &old.vertices[i]);
-    let came = (0..new.vertices.len()).filter(|&j| !in_new[j]).map(|j| &new.vertices[j]);
+    let left = (0..old.entries.len()).filter(|&i| remap[i] == GONE).map(|i| &old.entries[i].v);
+    let came = (0..new.entries.len()).filter(|&j| !in_new[j]).map(|j| &new.entries[j].v);
     let dirty = Dirty::new(left.chain(came), margin);
     Change { remap, dirty }
-}
-
-fn bits(v: &[Vec3; 3]) -> [u32; 9] {
-    let mut out = [0; 9];
-    for (k, c) in v.iter().flat_map(|p| p.to_array()).enumerate() {
-        out[k] = c.to_bits();
-    }
-    out
 }
 
 /// Positions (into `seq`) of a longest strictly increasing subsequence (patience sorting).
@@ -218,8 +263,8 @@ fn slab(o: DVec3, d: DVec3, t_end: f64, (lo, hi): (DVec3, DVec3)) -> bool {
 mod tests {
     use super::*;
 
-    fn tri(x: f32) -> [Vec3; 3] {
-        [Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 0.0)]
+    fn tri(x: f32) -> Entry {
+        Entry { v: [Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 0.0)], material: 0, closed: false }
     }
 
     #[test]
@@ -237,30 +282,40 @@ mod tests {
             assert_eq!(c.dirty.touches(&Ray::new(Vec3::new(x, 0.2, 5.0), -Vec3::Z), f32::INFINITY), dirty, "x = {x}");
         }
         assert!(!c.dirty.touches(&Ray::new(Vec3::new(2.2, 0.2, 5.0), -Vec3::Z), 4.0), "the segment ends before the triangle");
+        let reassigned = Table::new(vec![tri(0.0), Entry { material: 1, ..tri(2.0) }, tri(4.0)]);
+        assert_eq!(change(&old, &reassigned, 1e-3).remap, [0, GONE, 2], "another material is another triangle");
     }
 
     #[test]
-    fn a_reorder_keeps_distinct_triangles_and_the_longest_ordered_run_of_copies() {
+    fn a_reorder_keeps_distinct_triangles_and_copies_pair_in_order() {
         let old = Table::new(vec![tri(0.0), tri(2.0), tri(4.0), tri(6.0)]);
         let swapped = Table::new(vec![tri(6.0), tri(0.0), tri(2.0), tri(4.0)]);
         assert_eq!(change(&old, &swapped, 1e-3).remap, [1, 2, 3, 0], "distinct triangles tie by key, not order");
         let copies = Table::new(vec![tri(0.0), tri(1.0), tri(0.0), tri(2.0), tri(0.0)]);
         let moved = Table::new(vec![tri(0.0), tri(0.0), tri(2.0), tri(1.0), tri(0.0)]);
-        // Copies pair up in order, so they keep theirs; the others may move.
         assert_eq!(change(&copies, &moved, 1e-3).remap, [0, 3, 1, 2, 4]);
-        let twice = Table::new(vec![tri(0.0), tri(0.0)]);
-        assert_eq!(change(&twice, &twice, 1e-3).remap, [0, 1]);
-        assert_eq!(change(&twice, &Table::new(vec![tri(0.0)]), 1e-3).remap, [0, GONE]);
+        // A copy in another material ties with the original by index: their order is kept.
+        let dark = Table::new(vec![tri(0.0), Entry { material: 1, ..tri(0.0) }]);
+        let flipped = Table::new(vec![Entry { material: 1, ..tri(0.0) }, tri(0.0)]);
+        let c = change(&dark, &flipped, 1e-3);
+        assert_eq!(c.remap.iter().filter(|&&j| j == GONE).count(), 1, "{:?}", c.remap);
         assert!(change(&old, &old, 1e-3).dirty.is_empty());
     }
 
     #[test]
+    fn longest_increasing_subsequences() {
+        assert_eq!(longest_increasing(&[3, 1, 2, 0, 4]), [1, 2, 4]);
+        assert_eq!(longest_increasing(&[]), Vec::<usize>::new());
+        assert_eq!(longest_increasing(&[5, 4, 3]).len(), 1);
+    }
+
+    #[test]
     fn tables_round_trip_and_refuse_other_bytes() {
-        let t = Table::new(vec![tri(0.0), tri(-3.5)]);
+        let t = Table::new(vec![tri(0.0), Entry { closed: true, material: 7, ..tri(-3.5) }]);
         assert_eq!(Table::decode(t.id, &t.encode()), Some(t.clone()));
         let mut bytes = t.encode();
         bytes[5] ^= 1;
         assert_eq!(Table::decode(t.id, &bytes), None);
-        assert_eq!(Table::decode(t.id, &bytes[..35]), None);
+        assert_eq!(Table::decode(t.id, &bytes[..40]), None);
     }
 }

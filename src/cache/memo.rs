@@ -17,12 +17,14 @@
 
 use super::geometry::{Dirty, GONE};
 use crate::scene::{Light, LightKind, Scene};
-use crate::trace::{LazyTracer, Ray};
+use crate::trace::{self, LazyTracer, Ray};
 use crate::transport::{Oracle, Query, ShadowFrom, SurfaceHit, Traced};
 use glam::Vec3;
 
-/// One query's stored answer: a hit (its triangle a current scene index, or [`GONE`]) or a miss.
-pub type Answer = Option<SurfaceHit>;
+/// One query's stored answer: the hit triangle (a current scene index, or [`GONE`]), or a miss.
+/// Where on the triangle, and how far, follow from the ray and the triangle
+/// ([`trace::hit_on`]), so they are not stored.
+pub type Answer = Option<u32>;
 
 /// A shadow ray's stored answer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -150,10 +152,14 @@ pub struct Memo<'a> {
     following: Option<std::ops::Range<usize>>,
     /// The old vertex the current vertex equals, if it does.
     old_vertex: Option<usize>,
+    /// Bounds of the ELP and the path vertices (where lights were evaluated), and whether a
+    /// path escaped.
+    pub shading_box: (Vec3, Vec3),
+    pub escaped: bool,
 }
 
 impl<'a> Memo<'a> {
-    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>) -> Memo<'a> {
+    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>, elp: Vec3) -> Memo<'a> {
         // Sized as the old tape: a replay mostly asks what it asked before.
         let new = old.map_or_else(Tape::default, |t| Tape {
             validity: Vec::with_capacity(t.validity.len()),
@@ -163,34 +169,26 @@ impl<'a> Memo<'a> {
             direct: Vec::with_capacity(t.direct.len()),
             normals: Vec::with_capacity(t.normals.len()),
         });
-        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None }
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false }
     }
 
-    /// Whether `stored`, the answer to `ray` before the edit, is still the answer.
-    fn holds(&mut self, ray: &Ray, stored: &Answer) -> bool {
-        if stored.is_some_and(|h| h.triangle == GONE) {
-            return false;
+    /// The hit `stored` stands for on `ray` (`None` inside for a miss), and how far along the
+    /// ray it decided the answer; `None` if it cannot be rebuilt (a triangle gone).
+    fn rebuild(&self, ray: &Ray, stored: Answer) -> Option<(Option<SurfaceHit>, f32)> {
+        match stored {
+            None => Some((None, ray.tmax)),
+            Some(GONE) => None,
+            Some(t) => trace::hit_on(&self.cx.scene.triangles, t, ray).map(|h| (Some(surface(&h, self.cx.near)), h.t)),
         }
-        if self.cx.dirty.is_empty() {
-            return true;
-        }
-        self.counts.tested += 1;
-        let t_end = match stored {
-            None => ray.tmax,
-            // Up to the hit, padded for the rounding of the rebuilt point.
-            Some(h) => ray.origin.distance(self.point(h)) * (1.0 + 1e-5) + 1e-5,
-        };
-        !self.cx.dirty.touches(ray, t_end)
     }
 
-    fn point(&self, h: &SurfaceHit) -> Vec3 {
-        let [a, b, c] = self.cx.scene.triangles[h.triangle as usize].v;
-        a + (b - a) * h.u + (c - a) * h.v
-    }
-
-    fn trace(&self, ray: &Ray) -> Answer {
+    fn trace(&self, ray: &Ray) -> Option<SurfaceHit> {
         Traced::closest_hit(self.cx.tracer.get(), ray, self.cx.near)
     }
+}
+
+fn surface(h: &trace::Hit, near: f32) -> SurfaceHit {
+    SurfaceHit { triangle: h.triangle, u: h.u, v: h.v, front: h.front, near: h.t < near }
 }
 
 impl Oracle for Memo<'_> {
@@ -209,30 +207,46 @@ impl Oracle for Memo<'_> {
                 self.old_vertex.map(|k| old.expect("following a stored path").vertices[k].hit)
             }
         };
+        let is_path = matches!(query, Query::Path { .. });
         let answer = match stored {
-            Some(s) if self.holds(ray, &s) => s,
-            Some(s) => {
-                self.counts.retraced += 1;
-                let traced = self.trace(ray);
-                if !same(&traced, &s) && matches!(query, Query::Path { .. }) {
-                    self.counts.suffixes += 1;
-                    (self.following, self.old_vertex) = (None, None);
+            Some(s) => match self.rebuild(ray, s) {
+                // Unchanged if no changed triangle lies on the segment that decided it.
+                Some((hit, t_end)) if self.cx.dirty.is_empty() || {
+                    self.counts.tested += 1;
+                    !self.cx.dirty.touches(ray, t_end)
+                } => hit,
+                _ => {
+                    self.counts.retraced += 1;
+                    let traced = self.trace(ray);
+                    if traced.map(|h| h.triangle) != s && is_path {
+                        self.counts.suffixes += 1;
+                        (self.following, self.old_vertex) = (None, None);
+                    }
+                    traced
                 }
-                traced
-            }
+            },
             None => {
                 self.counts.extended += 1;
-                if matches!(query, Query::Path { .. }) {
+                if is_path {
                     (self.following, self.old_vertex) = (None, None);
                 }
                 self.trace(ray)
             }
         };
+        let triangle = answer.map(|h| h.triangle);
         match query {
-            Query::Validity(_) => self.new.validity.push(answer),
-            Query::Normal(_) => self.new.normals.push(answer),
+            Query::Validity(_) => self.new.validity.push(triangle),
+            Query::Normal(_) => self.new.normals.push(triangle),
             Query::Path { .. } => {
-                self.new.vertices.push(Vertex { hit: answer, shadows_start: self.new.shadows.len() as u32 });
+                match &answer {
+                    None => self.escaped = true,
+                    Some(h) => {
+                        let [a, b, c] = self.cx.scene.triangles[h.triangle as usize].v;
+                        let p = a + (b - a) * h.u + (c - a) * h.v;
+                        self.shading_box = (self.shading_box.0.min(p), self.shading_box.1.max(p));
+                    }
+                }
+                self.new.vertices.push(Vertex { hit: triangle, shadows_start: self.new.shadows.len() as u32 });
             }
         }
         answer
@@ -284,22 +298,13 @@ impl Tape {
     /// counts and, for the shadows, the lights' keys.
     pub fn same_as(&self, old: &Tape, light_of_new: &[LightKey], old_keys: &[LightKey]) -> bool {
         let shadows_same = |a: &[Shadow], b: &[Shadow]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.blocked == y.blocked && light_of_new[x.light as usize].same(&old_keys[y.light as usize]));
-        all_same(&self.validity, &old.validity)
-            && all_same(&self.normals, &old.normals)
+        self.validity == old.validity
+            && self.normals == old.normals
             && self.paths == old.paths
             && self.vertices.len() == old.vertices.len()
-            && self.vertices.iter().zip(&old.vertices).all(|(a, b)| same(&a.hit, &b.hit) && a.shadows_start == b.shadows_start)
+            && self.vertices.iter().zip(&old.vertices).all(|(a, b)| a.hit == b.hit && a.shadows_start == b.shadows_start)
             && shadows_same(&self.shadows, &old.shadows)
             && shadows_same(&self.direct, &old.direct)
     }
 }
 
-/// Bit for bit: the arithmetic after a hit reads these bits, and `-0.0 == 0.0`.
-pub fn same(a: &Answer, b: &Answer) -> bool {
-    let bits = |h: &SurfaceHit| (h.triangle, h.u.to_bits(), h.v.to_bits(), h.front, h.near);
-    a.as_ref().map(bits) == b.as_ref().map(bits)
-}
-
-fn all_same(a: &[Answer], b: &[Answer]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same(x, y))
-}

@@ -105,7 +105,7 @@ pub fn bake(
     let mut changes: HashMap<[u8; 16], Option<Change>> = HashMap::new();
     for id in heads.values().flat_map(|h| [h.tape_table, h.valid_table]) {
         changes.entry(id).or_insert_with(|| match id == table.id {
-            true => Some(Change { remap: (0..table.vertices.len() as u32).collect(), dirty: Dirty::default() }),
+            true => Some(Change::none(&table)),
             false => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| geometry::change(&old, &table, margin)),
         });
     }
@@ -318,23 +318,32 @@ impl Digests<'_> {
     }
 
     /// What shading read, as it is now: `triangles` the current indices of the hit triangles.
-    fn shade_digest(&self, triangles: &[u32], (min, max): (Vec3, Vec3), escaped: bool) -> [u8; 32] {
-        let mut h = blake3::Hasher::new();
-        h.update(&self.shade_global);
-        h.update(b"hit triangles");
+    fn shade_digest(&self, triangles: &[u32], shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 32] {
+        let mut materials = MaterialSet::default();
         for &t in triangles {
-            match self.scene.triangles.get(t as usize) {
-                Some(tri) if t != GONE => {
-                    h.update(&material_bytes(&self.scene.materials[tri.material as usize]));
-                    h.update(&[u8::from(self.scene.closed[t as usize])]);
-                }
-                _ => {
-                    h.update(b"gone");
-                }
+            if t == GONE {
+                materials.gone = true;
+            } else {
+                materials.insert(self.scene.triangles[t as usize].material, self.scene.closed[t as usize]);
             }
         }
-        self.hash_lights_and_sky(&mut h, (min, max), escaped);
+        let mut h = blake3::Hasher::new();
+        self.hash_inputs(&mut h, &materials, shading_box, escaped);
         *h.finalize().as_bytes()
+    }
+
+    /// The shading inputs every digest covers: the global ones, the content of the materials
+    /// read (with whether their triangles were closed), the lights that reach the box of
+    /// shading points, and the sky if a path escaped.
+    fn hash_inputs(&self, h: &mut blake3::Hasher, materials: &MaterialSet, shading_box: (Vec3, Vec3), escaped: bool) {
+        h.update(&self.shade_global);
+        h.update(&[u8::from(materials.gone)]);
+        for &(m, closed) in &materials.read {
+            h.update(&m.to_le_bytes());
+            h.update(&material_bytes(&self.scene.materials[m as usize]));
+            h.update(&[u8::from(closed)]);
+        }
+        self.hash_lights_and_sky(h, shading_box, escaped);
     }
 
     /// Every enabled light that can reach the box of shading points (index and parameters), and
@@ -361,38 +370,20 @@ impl Digests<'_> {
         }
     }
 
-    /// What an ELP's shading reads besides its tape, as it is now (see the module doc), and
-    /// where it read lights: from its tape, with the hit triangles' current indices.
-    fn elp_inputs(&self, tape: &Tape, position: Vec3) -> ElpInputs {
-        let mut materials: Vec<(u32, bool)> = Vec::new();
-        for hit in tape.validity.iter().flatten() {
-            materials.push((self.scene.triangles[hit.triangle as usize].material, self.scene.closed[hit.triangle as usize]));
+    /// The digest of what an ELP's shading reads besides its tape, as it is now (see the module
+    /// doc): the materials of its tape's hits (current indices), the lights that reach the box of
+    /// its shading points, the sky if a path escaped.
+    fn elp_digest(&self, tape: &Tape, shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 16] {
+        let mut materials = MaterialSet::default();
+        for &t in tape.validity.iter().flatten() {
+            materials.insert(self.scene.triangles[t as usize].material, self.scene.closed[t as usize]);
         }
-        let mut shading_box = (position, position);
-        let mut escaped = false;
-        for vertex in &tape.vertices {
-            match vertex.hit {
-                None => escaped = true,
-                Some(h) => {
-                    let t = &self.scene.triangles[h.triangle as usize];
-                    materials.push((t.material, false));
-                    let [a, b, c] = t.v;
-                    let p = a + (b - a) * h.u + (c - a) * h.v;
-                    shading_box = (shading_box.0.min(p), shading_box.1.max(p));
-                }
-            }
+        for &t in tape.vertices.iter().filter_map(|v| v.hit.as_ref()) {
+            materials.insert(self.scene.triangles[t as usize].material, false);
         }
-        materials.sort_unstable();
-        materials.dedup();
         let mut h = blake3::Hasher::new();
-        h.update(&self.shade_global);
-        for (m, closed) in materials {
-            h.update(&m.to_le_bytes());
-            h.update(&material_bytes(&self.scene.materials[m as usize]));
-            h.update(&[u8::from(closed)]);
-        }
-        self.hash_lights_and_sky(&mut h, shading_box, escaped);
-        ElpInputs { digest: h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes"), shading_box, escaped }
+        self.hash_inputs(&mut h, &materials, shading_box, escaped);
+        h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
     }
 
     /// Runs the cell's ELPs with their stored tapes (if any) as the oracle, and makes what to
@@ -419,30 +410,31 @@ impl Digests<'_> {
         let mut tapes = Vec::with_capacity(points.len());
         let mut unchanged = stored.is_some();
         let mut reshaded = 0;
+        let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
         for (k, elp) in points.iter().enumerate() {
             let old = stored.as_ref().map(|(head, tapes, _)| (&head.elps[k], &tapes[k]));
-            if let Some((old_result, old_tape)) = old.filter(|(r, t)| dirty.is_empty() && self.elp_inputs(t, elp.position).digest == r.digest) {
-                counts.queries += old_tape.queries();
-                results.push(old_result.clone());
-                tapes.push(old_tape.clone());
-                elp_done();
-                continue;
-            }
-            let mut memo = Memo::new(&cx, old.map(|(_, t)| t));
-            let (light, work) = transport.elp(elp, &mut memo);
+            let reused = old.filter(|(result, tape)| dirty.is_empty() && self.elp_digest(tape, result.shading_box, result.escaped) == result.digest);
+            let result = match reused {
+                Some((result, tape)) => {
+                    counts.queries += tape.queries();
+                    tapes.push(tape.clone());
+                    result.clone()
+                }
+                None => {
+                    let mut memo = Memo::new(&cx, old.map(|(_, t)| t), elp.position);
+                    let (light, work) = transport.elp(elp, &mut memo);
+                    reshaded += 1;
+                    counts.add(&memo.counts);
+                    unchanged &= old.is_some_and(|(_, t)| memo.new.same_as(t, &current_keys, stored_lights));
+                    let digest = self.elp_digest(&memo.new, memo.shading_box, memo.escaped);
+                    tapes.push(memo.new);
+                    StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped }
+                }
+            };
             elp_done();
-            reshaded += 1;
-            counts.add(&memo.counts);
-            unchanged &= old.is_some_and(|(_, t)| memo.new.same_as(t, &current_keys, stored_lights));
-            let inputs = self.elp_inputs(&memo.new, elp.position);
-            results.push(StoredElp { light, work, digest: inputs.digest });
-            tapes.push(memo.new);
-        }
-        let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
-        for (tape, elp) in tapes.iter().zip(&points) {
-            let inputs = self.elp_inputs(tape, elp.position);
-            shading_box = (shading_box.0.min(inputs.shading_box.0), shading_box.1.max(inputs.shading_box.1));
-            escaped |= inputs.escaped;
+            shading_box = (shading_box.0.min(result.shading_box.0), shading_box.1.max(result.shading_box.1));
+            escaped |= result.escaped;
+            results.push(result);
         }
         let tape_digest = self.tape_digest(lo, hi);
         let (head, tape, current) = match stored.filter(|_| unchanged) {
@@ -451,7 +443,7 @@ impl Digests<'_> {
                 (head, None, resolved.to_vec())
             }
             None => {
-                let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|a| a.map(|h| h.triangle)).collect();
+                let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|&a| a).collect();
                 triangles.sort_unstable();
                 triangles.dedup();
                 let bytes = store::encode_tapes(&tapes, |t| triangles.binary_search(&t).expect("every hit is listed") as u32);
@@ -466,11 +458,21 @@ impl Digests<'_> {
     }
 }
 
-/// What an ELP's shading reads besides its tape, and where.
-struct ElpInputs {
-    digest: [u8; 16],
-    shading_box: (Vec3, Vec3),
-    escaped: bool,
+/// The materials a tape's hits read (index, and whether the triangle was closed, which only
+/// validity reads), few per cell: a sorted list.
+#[derive(Default)]
+struct MaterialSet {
+    read: Vec<(u32, bool)>,
+    /// A hit triangle is no longer in the scene.
+    gone: bool,
+}
+
+impl MaterialSet {
+    fn insert(&mut self, material: u32, closed: bool) {
+        if let Err(at) = self.read.binary_search(&(material, closed)) {
+            self.read.insert(at, (material, closed));
+        }
+    }
 }
 
 /// Whether `light` can send anything to a point of the local-frame box `min..=max`

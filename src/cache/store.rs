@@ -26,7 +26,8 @@
 //!               ascending indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
-//!               (coefficient-major); 16 B digest of its shading's other inputs; its work:
+//!               (coefficient-major); 16 B digest of its shading's other inputs; u8 escaped,
+//!               6 × f32 the box of its shading points; its work:
 //!               6 varints (validity, primary, bounce rays, spot-cone tests, emission, sky
 //!               terms), varint n, n × (varint light index, varint shadow rays)
 //! checksum      16 B
@@ -34,9 +35,9 @@
 //!
 //! A tape holds, per ELP in canonical order: `varint n` validity answers, `varint n` normal
 //! answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
-//! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 3 |
-//! near << 2 | front << 1 | 1)` then `f32 u, f32 v`, the triangle its position in the head's
-//! triangle list; a shadow is `varint (light << 1 | blocked)`.
+//! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 1 |
+//! 1)`, the triangle its position in the head's triangle list (where on it, and how far, follow
+//! from the ray); a shadow is `varint (light << 1 | blocked)`.
 //!
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
 //! committed state. One process at a time: redb locks the file, and a second opener is told.
@@ -45,7 +46,7 @@ use super::geometry::Table;
 use super::memo::{Answer, LightKey, Shadow, Tape, Vertex};
 use crate::grid::Elp;
 use crate::sh::Sh9Rgb;
-use crate::transport::{ElpLight, SurfaceHit, Work};
+use crate::transport::{ElpLight, Work};
 use glam::{IVec3, Vec3};
 use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefinition};
 use std::path::{Path, PathBuf};
@@ -290,6 +291,9 @@ pub struct StoredElp {
     pub work: Work,
     /// Of what its shading read besides its tape (see cache/mod.rs).
     pub digest: [u8; 16],
+    /// Bounds of its shading points, and whether a path escaped: where lights and sky reach it.
+    pub shading_box: (Vec3, Vec3),
+    pub escaped: bool,
 }
 
 impl Head {
@@ -330,6 +334,10 @@ impl Head {
                 }
             }
             out.extend(elp.digest);
+            out.push(u8::from(elp.escaped));
+            for c in elp.shading_box.0.to_array().into_iter().chain(elp.shading_box.1.to_array()) {
+                out.extend(c.to_le_bytes());
+            }
             let w = &elp.work;
             for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
                 write_varint64(n, &mut out);
@@ -387,6 +395,8 @@ impl Head {
                 false => ElpLight::INSIDE_GEOMETRY,
             };
             let digest = r.take::<16>()?;
+            let escaped = r.u8()? != 0;
+            let shading_box = (r.vec3()?, r.vec3()?);
             let mut work = Work { validity_rays: r.varint64()?, primary_rays: r.varint64()?, bounce_rays: r.varint64()?, spot_cone_tests: r.varint64()?, emission_terms: r.varint64()?, sky_terms: r.varint64()?, ..Work::default() };
             for _ in 0..r.count()? {
                 let (i, n) = (r.varint()? as usize, r.varint64()?);
@@ -398,7 +408,7 @@ impl Head {
                 }
                 work.shadow_rays[i] = n;
             }
-            elps.push(StoredElp { light, work, digest });
+            elps.push(StoredElp { light, work, digest, shading_box, escaped });
         }
         r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
     }
@@ -414,11 +424,7 @@ pub fn encode_tapes(tapes: &[Tape], position: impl Fn(u32) -> u32) -> Vec<u8> {
     let mut out = Vec::new();
     let answer = |a: &Answer, out: &mut Vec<u8>| match a {
         None => out.push(0),
-        Some(h) => {
-            write_varint(position(h.triangle) << 3 | u32::from(h.near) << 2 | u32::from(h.front) << 1 | 1, out);
-            out.extend(h.u.to_le_bytes());
-            out.extend(h.v.to_le_bytes());
-        }
+        Some(t) => write_varint(position(*t) << 1 | 1, out),
     };
     let shadows = |s: &[Shadow], out: &mut Vec<u8>| {
         write_varint(s.len() as u32, out);
@@ -453,12 +459,11 @@ pub fn decode_tapes(bytes: &[u8], id: [u8; 16], n: usize, triangles: &[u32], n_l
     let mut r = Reader(bytes);
     let answer = |r: &mut Reader| -> Option<Answer> {
         let tag = r.varint()?;
-        if tag == 0 {
-            return Some(None);
+        match tag {
+            0 => Some(None),
+            _ if tag & 1 == 1 => Some(Some(*triangles.get((tag >> 1) as usize)?)),
+            _ => None,
         }
-        let triangle = *triangles.get((tag >> 3) as usize)?;
-        let (u, v) = (r.f32()?, r.f32()?);
-        Some(Some(SurfaceHit { triangle, u, v, front: tag & 2 != 0, near: tag & 4 != 0 }))
     };
     let shadows = |r: &mut Reader, out: &mut Vec<Shadow>| -> Option<()> {
         for _ in 0..r.count()? {
@@ -588,14 +593,16 @@ mod tests {
                     light: ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 },
                     work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 300, shadow_rays: vec![0, 5, 0, 1 << 40], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
                     digest: [6; 16],
+                    shading_box: (Vec3::splat(-1.0), Vec3::splat(2.5)),
+                    escaped: true,
                 },
-                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16] },
+                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false },
             ],
         }
     }
 
     fn tapes() -> Vec<Tape> {
-        let hit = |triangle, u| Some(SurfaceHit { triangle, u, v: 0.25, front: triangle % 2 == 0, near: u > 0.5 });
+        let hit = |triangle: u32, _: f32| Some(triangle);
         let shadow = |light, blocked| Shadow { light, blocked };
         vec![
             Tape {
@@ -632,13 +639,12 @@ mod tests {
         for (a, b) in decoded.iter().zip(&tapes) {
             assert!(a.same_as(b, &h.lights, &h.lights), "{a:?} vs {b:?}");
         }
-        assert_eq!(decoded[0].vertices[2].hit.unwrap().u.to_bits(), (-0.0f32).to_bits(), "bits kept");
         assert!(decode_tapes(&encoded, [0; 16], 2, &h.triangles, 2).is_none(), "another tape's id");
         assert!(decode_tapes(&encoded, id, 2, &h.triangles, 1).is_none(), "a light past the list");
         assert!(decode_tapes(&encoded, id, 3, &h.triangles, 2).is_none(), "too few tapes");
         // Resolved through a remap, a gone triangle stays gone.
         let remapped = decode_tapes(&encoded, id, 2, &[5, GONE_FOR_TEST, 6, 7], 2).unwrap();
-        assert_eq!(remapped[0].validity[0].unwrap().triangle, GONE_FOR_TEST);
+        assert_eq!(remapped[0].validity[0], Some(GONE_FOR_TEST));
     }
 
     const GONE_FOR_TEST: u32 = super::super::geometry::GONE;
@@ -657,7 +663,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join(".lpnn/cache.redb");
         let scene = SceneKey([2; 16]);
-        let (t1, t2) = (Table::new(vec![[Vec3::ZERO, Vec3::X, Vec3::Y]]), Table::new(vec![[Vec3::ZERO, Vec3::Y, Vec3::Z]]));
+        let entry = |v| super::super::geometry::Entry { v, material: 0, closed: false };
+        let (t1, t2) = (Table::new(vec![entry([Vec3::ZERO, Vec3::X, Vec3::Y])]), Table::new(vec![entry([Vec3::ZERO, Vec3::Y, Vec3::Z])]));
         let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, vec![4])], removes: vec![] };
         {
             let store = Store::open(&path).unwrap();

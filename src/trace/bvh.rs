@@ -283,6 +283,20 @@ impl Tri {
     }
 }
 
+/// The hit of `ray` on `triangle` (index `index`) alone: the test and the arithmetic
+/// [`Bvh::closest_hit`] runs, on the same inputs, so the same bits when that triangle is the
+/// closest hit.
+pub(super) fn hit_on(triangle: &Triangle, index: u32, ray: &Ray) -> Option<Hit> {
+    let r = to_obvhs(ray);
+    let shear = Shear::new(&r);
+    let tri = Tri::new(triangle);
+    let t = tri.intersect(&r, &shear);
+    (t != f32::INFINITY).then(|| {
+        let (u, v) = tri.barycentrics(&shear);
+        Hit { t, triangle: index, u, v, front: tri.n.dot(r.direction) < 0.0 }
+    })
+}
+
 /// How far a slab distance computed by the child-box tests may be from the exact one, per axis.
 ///
 /// A child plane's distance is `q·(extent·inv) + (p − o)·inv`, with `q` ≤ 255 and the extent a

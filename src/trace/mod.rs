@@ -157,6 +157,13 @@ impl Tracer {
     }
 }
 
+/// The hit of `ray` on `triangles[index]` alone, bit for bit what [`Tracer::closest_hit`]
+/// reports when that triangle is the closest hit (the cache rebuilds stored hits with it
+/// instead of storing their distances and barycentrics). No BVH needed.
+pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
+    bvh::hit_on(triangles.get(index as usize)?, index, ray)
+}
+
 /// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
 /// nothing, and the BVH build is half of such a run.
 pub struct LazyTracer<'a> {
@@ -286,6 +293,26 @@ mod tests {
         let winner = |tris: &[Triangle]| tris[tracer_hit(tris, down(0.7, 0.2)) as usize].v;
         assert_eq!(winner(&[a, wide]), winner(&[wide, a]));
         assert_eq!(winner(&[a, wide]), if tie_key(&a.v) < tie_key(&wide.v) { a.v } else { wide.v });
+    }
+
+    #[test]
+    fn a_hit_rebuilt_on_its_triangle_alone_has_the_same_bits() {
+        let mut tris = square(1.0).to_vec();
+        tris.extend(square(2.0));
+        tris.push(tri(Vec3::new(-5.0, -5.0, 0.3), Vec3::new(5.0, -5.0, 0.4), Vec3::new(0.0, 5.0, 0.2)));
+        let tracer = Tracer::build(&tris);
+        let mut checked = 0;
+        for i in 0..400 {
+            let (x, y) = ((i % 20) as f32 * 0.061 - 0.1, (i / 20) as f32 * 0.057 - 0.1);
+            let ray = Ray::new(Vec3::new(x, y, 3.0), Vec3::new(0.05 * x - 0.02, 0.03, -1.0).normalize());
+            if let Some(hit) = tracer.closest_hit(&ray) {
+                let again = hit_on(&tris, hit.triangle, &ray).unwrap();
+                assert_eq!((again.t.to_bits(), again.u.to_bits(), again.v.to_bits(), again.front), (hit.t.to_bits(), hit.u.to_bits(), hit.v.to_bits(), hit.front));
+                checked += 1;
+            }
+        }
+        assert!(checked > 300, "{checked}");
+        assert!(hit_on(&tris, 99, &down(0.5, 0.5)).is_none());
     }
 
     fn tracer_hit(tris: &[Triangle], ray: Ray) -> u32 {
