@@ -1,8 +1,10 @@
 //! The daemon's targets on zdm2 (`../shared/scenes/godot_zdm2`) with a sun, a sky and three point
-//! lights at 1 m spacing: the fraction of cells re-traced and the time after moving one small
-//! object, recolouring a material, moving a point light; a warm restart against a full bake; a
-//! burst of 200 saves in 2 s through the real daemon; cache bytes per ELP and peak RSS at about
-//! 10k and 100k ELPs. Prints numbers; asserts nothing but the burst's final output.
+//! lights at 1 m spacing: per edit (moving a small object, recolouring it and the ground, moving
+//! and recolouring a point light, recolouring the sky, turning the sun) the rays traced and
+//! their share of the bake's, the ELPs re-shaded, the bytes written and the time against a full
+//! bake; a warm restart; a light move and a crate move saved through the running daemon, with
+//! the stage split, and a burst of 200 saves; store bytes per valid ELP and peak RSS at about 10k
+//! and 100k ELPs. Prints numbers; asserts nothing but the burst's final output.
 //!
 //! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
 //! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"
@@ -194,8 +196,17 @@ fn main() {
     println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
     let store = Store::open(&store_path).unwrap();
     let cold = place(&scene, Some(&store));
-    let bytes = cold.1.as_ref().unwrap().store_bytes;
-    println!("  cold cache (records footprints) {:>5.2} s = {:.2}× the plain bake; store {:.0} B per ELP", cold.0, cold.0 / full, bytes as f64 / file.elps.total as f64);
+    let stats = cold.1.as_ref().unwrap();
+    let valid = file.elps.valid as f64;
+    println!(
+        "  cold cache (records the tapes)  {:>5.2} s = {:.2}× the plain bake; wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
+        cold.0,
+        cold.0 / full,
+        stats.bytes_written as f64 / 1e6,
+        stats.bytes_written as f64 / valid,
+        file.elps.valid,
+        stats.store_bytes as f64 / valid
+    );
     drop(store);
     let store = Store::open(&store_path).unwrap();
     report_edit("warm restart, no change", full, &place(&scene, Some(&store)), None);
@@ -235,10 +246,11 @@ fn main() {
     let (seconds, stats, file) = place(&scene, Some(&store));
     let stats = stats.unwrap();
     println!(
-        "  cold cache {seconds:.1} s, {} ELPs ({} valid): store {:.0} B per ELP; peak RSS {:.0} MB",
+        "  cold cache {seconds:.1} s, {} ELPs ({} valid): wrote {:.0} B per valid ELP, file {:.0} B per valid ELP; peak RSS {:.0} MB",
         file.elps.total,
         file.elps.valid,
-        stats.store_bytes as f64 / file.elps.total as f64,
+        stats.bytes_written as f64 / file.elps.valid as f64,
+        stats.store_bytes as f64 / file.elps.valid as f64,
         peak_rss_mb()
     );
 }

@@ -227,6 +227,13 @@ impl Dirty {
         self.groups.is_empty()
     }
 
+    /// Whether the box `lo..=hi` overlaps a changed triangle's widened box.
+    pub fn meets(&self, (lo, hi): (Vec3, Vec3)) -> bool {
+        let (lo, hi) = (lo.as_dvec3(), hi.as_dvec3());
+        let overlap = |b: &(DVec3, DVec3)| b.0.cmple(hi).all() && lo.cmple(b.1).all();
+        self.groups.iter().any(|g| overlap(&g.bounds) && g.boxes.iter().any(overlap))
+    }
+
     /// Whether the segment `ray.origin + t·ray.dir`, `t ∈ [0, t_end]`, touches a changed
     /// triangle's widened box: if not, no changed triangle can decide a query along it.
     pub fn touches(&self, ray: &Ray, t_end: f32) -> bool {
@@ -282,6 +289,8 @@ mod tests {
             assert_eq!(c.dirty.touches(&Ray::new(Vec3::new(x, 0.2, 5.0), -Vec3::Z), f32::INFINITY), dirty, "x = {x}");
         }
         assert!(!c.dirty.touches(&Ray::new(Vec3::new(2.2, 0.2, 5.0), -Vec3::Z), 4.0), "the segment ends before the triangle");
+        assert!(c.dirty.meets((Vec3::new(3.0, 0.5, -0.5), Vec3::new(3.2, 0.6, 0.5))));
+        assert!(!c.dirty.meets((Vec3::new(5.0, 0.5, -0.5), Vec3::new(6.0, 0.6, 0.5))));
         let reassigned = Table::new(vec![tri(0.0), Entry { material: 1, ..tri(2.0) }, tri(4.0)]);
         assert_eq!(change(&old, &reassigned, 1e-3).remap, [0, GONE, 2], "another material is another triangle");
     }

@@ -18,7 +18,7 @@
 use super::geometry::{Dirty, GONE};
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::{self, LazyTracer, Ray};
-use crate::transport::{Oracle, Query, ShadowFrom, SurfaceHit, Traced};
+use crate::transport::{Oracle, Query, ShadowFrom, SurfaceHit};
 use glam::Vec3;
 
 /// One query's stored answer: the hit triangle (a current scene index, or [`GONE`]), or a miss.
@@ -156,6 +156,8 @@ pub struct Memo<'a> {
     /// path escaped.
     pub shading_box: (Vec3, Vec3),
     pub escaped: bool,
+    /// Bounds of every segment the queries looked along; `None` once one was unbounded.
+    pub reach: Option<(Vec3, Vec3)>,
 }
 
 impl<'a> Memo<'a> {
@@ -169,7 +171,7 @@ impl<'a> Memo<'a> {
             direct: Vec::with_capacity(t.direct.len()),
             normals: Vec::with_capacity(t.normals.len()),
         });
-        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false }
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)) }
     }
 
     /// The hit `stored` stands for on `ray` (`None` inside for a miss), and how far along the
@@ -182,8 +184,17 @@ impl<'a> Memo<'a> {
         }
     }
 
-    fn trace(&self, ray: &Ray) -> Option<SurfaceHit> {
-        Traced::closest_hit(self.cx.tracer.get(), ray, self.cx.near)
+    /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`.
+    fn reached(&mut self, ray: &Ray, t_end: f32) {
+        let end = ray.origin + ray.dir * t_end;
+        self.reach = self.reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+    }
+
+    fn trace(&self, ray: &Ray) -> (Option<SurfaceHit>, f32) {
+        match self.cx.tracer.get().closest_hit(ray) {
+            Some(h) => (Some(surface(&h, self.cx.near)), h.t),
+            None => (None, ray.tmax),
+        }
     }
 }
 
@@ -208,17 +219,18 @@ impl Oracle for Memo<'_> {
             }
         };
         let is_path = matches!(query, Query::Path { .. });
-        let answer = match stored {
+        // The answer, and how far along the ray it was decided.
+        let (answer, t_end) = match stored {
             Some(s) => match self.rebuild(ray, s) {
                 // Unchanged if no changed triangle lies on the segment that decided it.
                 Some((hit, t_end)) if self.cx.dirty.is_empty() || {
                     self.counts.tested += 1;
                     !self.cx.dirty.touches(ray, t_end)
-                } => hit,
+                } => (hit, t_end),
                 _ => {
                     self.counts.retraced += 1;
                     let traced = self.trace(ray);
-                    if traced.map(|h| h.triangle) != s && is_path {
+                    if traced.0.map(|h| h.triangle) != s && is_path {
                         self.counts.suffixes += 1;
                         (self.following, self.old_vertex) = (None, None);
                     }
@@ -234,6 +246,7 @@ impl Oracle for Memo<'_> {
             }
         };
         let triangle = answer.map(|h| h.triangle);
+        self.reached(ray, t_end);
         match query {
             Query::Validity(_) => self.new.validity.push(triangle),
             Query::Normal(_) => self.new.normals.push(triangle),
@@ -275,6 +288,8 @@ impl Oracle for Memo<'_> {
                 self.cx.tracer.get().occluded(ray)
             }
         };
+        // A blocked ray's answer rests on a blocker somewhere along it: all of it counts.
+        self.reached(ray, ray.tmax);
         let shadow = Shadow { light: light as u16, blocked };
         match from {
             ShadowFrom::Elp => self.new.direct.push(shadow),

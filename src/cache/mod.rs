@@ -388,7 +388,8 @@ impl Digests<'_> {
 
     /// Runs the cell's ELPs with their stored tapes (if any) as the oracle, and makes what to
     /// store: a new head always, a new tape only if an answer changed. Where no triangle
-    /// changed, an ELP whose inputs are all as they were keeps its stored result, unshaded.
+    /// changed (or only away from all its segments), an ELP whose inputs are all as they were keeps
+    /// its stored result, unshaded.
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -413,7 +414,9 @@ impl Digests<'_> {
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
         for (k, elp) in points.iter().enumerate() {
             let old = stored.as_ref().map(|(head, tapes, _)| (&head.elps[k], &tapes[k]));
-            let reused = old.filter(|(result, tape)| dirty.is_empty() && self.elp_digest(tape, result.shading_box, result.escaped) == result.digest);
+            // Where triangles changed, only an ELP whose segments all lie away from them.
+            let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
+            let reused = old.filter(|(result, tape)| untouched(result) && self.elp_digest(tape, result.shading_box, result.escaped) == result.digest);
             let result = match reused {
                 Some((result, tape)) => {
                     counts.queries += tape.queries();
@@ -428,7 +431,7 @@ impl Digests<'_> {
                     unchanged &= old.is_some_and(|(_, t)| memo.new.same_as(t, &current_keys, stored_lights));
                     let digest = self.elp_digest(&memo.new, memo.shading_box, memo.escaped);
                     tapes.push(memo.new);
-                    StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped }
+                    StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach }
                 }
             };
             elp_done();

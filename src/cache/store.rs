@@ -26,8 +26,9 @@
 //!               ascending indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
-//!               (coefficient-major); 16 B digest of its shading's other inputs; u8 escaped,
-//!               6 × f32 the box of its shading points; its work:
+//!               (coefficient-major); 16 B digest of its shading's other inputs; u8 flags
+//!               (bit 0: a path escaped, bit 1: every segment was bounded); 6 × f32 the box of
+//!               its shading points; if bit 1, 6 × f32 the box of its segments; its work:
 //!               6 varints (validity, primary, bounce rays, spot-cone tests, emission, sky
 //!               terms), varint n, n × (varint light index, varint shadow rays)
 //! checksum      16 B
@@ -294,6 +295,9 @@ pub struct StoredElp {
     /// Bounds of its shading points, and whether a path escaped: where lights and sky reach it.
     pub shading_box: (Vec3, Vec3),
     pub escaped: bool,
+    /// Bounds of every segment its queries looked along, if all were bounded: no changed
+    /// triangle outside them can change an answer.
+    pub reach: Option<(Vec3, Vec3)>,
 }
 
 impl Head {
@@ -334,9 +338,11 @@ impl Head {
                 }
             }
             out.extend(elp.digest);
-            out.push(u8::from(elp.escaped));
-            for c in elp.shading_box.0.to_array().into_iter().chain(elp.shading_box.1.to_array()) {
-                out.extend(c.to_le_bytes());
+            out.push(u8::from(elp.escaped) | u8::from(elp.reach.is_some()) << 1);
+            for b in [Some(elp.shading_box), elp.reach].into_iter().flatten() {
+                for c in b.0.to_array().into_iter().chain(b.1.to_array()) {
+                    out.extend(c.to_le_bytes());
+                }
             }
             let w = &elp.work;
             for n in [w.validity_rays, w.primary_rays, w.bounce_rays, w.spot_cone_tests, w.emission_terms, w.sky_terms] {
@@ -395,8 +401,13 @@ impl Head {
                 false => ElpLight::INSIDE_GEOMETRY,
             };
             let digest = r.take::<16>()?;
-            let escaped = r.u8()? != 0;
+            let flags = r.u8()?;
+            let escaped = flags & 1 != 0;
             let shading_box = (r.vec3()?, r.vec3()?);
+            let reach = match flags & 2 != 0 {
+                true => Some((r.vec3()?, r.vec3()?)),
+                false => None,
+            };
             let mut work = Work { validity_rays: r.varint64()?, primary_rays: r.varint64()?, bounce_rays: r.varint64()?, spot_cone_tests: r.varint64()?, emission_terms: r.varint64()?, sky_terms: r.varint64()?, ..Work::default() };
             for _ in 0..r.count()? {
                 let (i, n) = (r.varint()? as usize, r.varint64()?);
@@ -408,7 +419,7 @@ impl Head {
                 }
                 work.shadow_rays[i] = n;
             }
-            elps.push(StoredElp { light, work, digest, shading_box, escaped });
+            elps.push(StoredElp { light, work, digest, shading_box, escaped, reach });
         }
         r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
     }
@@ -595,8 +606,9 @@ mod tests {
                     digest: [6; 16],
                     shading_box: (Vec3::splat(-1.0), Vec3::splat(2.5)),
                     escaped: true,
+                    reach: None,
                 },
-                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false },
+                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false, reach: Some((Vec3::NEG_ONE, Vec3::ONE)) },
             ],
         }
     }
