@@ -43,6 +43,20 @@ struct Rig {
 }
 
 impl Rig {
+    /// The rig before any edit: the ~10k-ELP volume, lamps where the bench first asks for them.
+    fn base() -> Rig {
+        Rig {
+            volume: ([-10.0, -2.0, -10.0], [15.0, 12.0, 15.0]),
+            crate_x: 2.0,
+            crate_colour: [0.8, 0.2, 0.1],
+            ground_colour: [0.5, 0.5, 0.5],
+            lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
+            lamp_colour: [1.0, 1.0, 1.0],
+            sky_colour: [0.5, 0.6, 0.9],
+            sun_direction: [-0.4, -1.0, -0.3],
+        }
+    }
+
     fn write(&self, level: &Level, dir: &Path) -> PathBuf {
         let mut b = GltfBuilder::new();
         let ground = b.material(&MaterialDesc::diffuse("ground", self.ground_colour));
@@ -168,16 +182,7 @@ fn main() {
     println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", (level.ground.len() + level.walls.len()) / 3, rayon::current_num_threads());
 
     let work = tempfile::tempdir().unwrap();
-    let mut base = Rig {
-        volume: ([-10.0, -2.0, -10.0], [15.0, 12.0, 15.0]),
-        crate_x: 2.0,
-        crate_colour: [0.8, 0.2, 0.1],
-        ground_colour: [0.5, 0.5, 0.5],
-        lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
-        lamp_colour: [1.0, 1.0, 1.0],
-        sky_colour: [0.5, 0.6, 0.9],
-        sun_direction: [-0.4, -1.0, -0.3],
-    };
+    let mut base = Rig::base();
     let scene = base.write(&level, work.path());
     let store_path = work.path().join(".lpnn/cache.redb");
 
@@ -413,16 +418,7 @@ fn reshade() {
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     let Some(level) = zdm2_level(&zdm2) else { return };
     let work = tempfile::tempdir().unwrap();
-    let rig = Rig {
-        volume: ([-10.0, -2.0, -10.0], [15.0, 12.0, 15.0]),
-        crate_x: 2.0,
-        crate_colour: [0.8, 0.2, 0.1],
-        ground_colour: [0.5, 0.5, 0.5],
-        lamps: [[0.0, 3.0, 0.0], [8.0, 3.0, 8.0], [-6.0, 3.0, 6.0]],
-        lamp_colour: [1.0, 1.0, 1.0],
-        sky_colour: [0.5, 0.6, 0.9],
-        sun_direction: [-0.4, -1.0, -0.3],
-    };
+    let rig = Rig::base();
     let scene = rig.write(&level, work.path());
     let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
     let (full, _, _) = place(&scene, Some(&store));

@@ -194,6 +194,16 @@ fn place_both_on(scene: &Path, config: &Config, store: &Store, threads: usize) -
     (cached.features == fresh.features && without_run(cached.file) == without_run(fresh.file), stats)
 }
 
+/// Writes `world`, places it with the store reopened, checks the result against a fresh
+/// placement, and says what the cache did.
+fn place_checked(world: &World, scene: &Path, store_path: &Path) -> CacheStats {
+    world.write(scene);
+    let store = Store::open(store_path).unwrap();
+    let (same, stats) = place_both(scene, &world.config(), &store);
+    assert!(same, "the cached placement differs from a fresh one");
+    stats
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 10, ..ProptestConfig::default() })]
 
@@ -229,13 +239,7 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
     world.boxes[6] = ([4.0, 0.0, 0.0], [4.2, 3.0, 8.0], 1);
     (world.sun, world.sky) = (None, None);
     world.lights = vec![Lamp { position: [1.5, 2.0, 2.0], colour: [1.0; 3], intensity: 20.0, range: Some(2.0) }];
-    let run = |world: &World| {
-        world.write(&scene);
-        let store = Store::open(&store_path).unwrap();
-        let (same, stats) = place_both(&scene, &world.config(), &store);
-        assert!(same, "the cached placement differs from a fresh one");
-        stats
-    };
+    let run = |world: &World| place_checked(world, &scene, &store_path);
 
     let first = run(&world);
     assert_eq!(first.cells_retraced, first.cells, "an empty store re-traces everything");
@@ -311,13 +315,7 @@ fn edits_trace_only_what_they_can_change() {
     let mut world = World::new();
     world.lights.push(Lamp { position: [6.0, 2.0, 6.0], colour: [1.0; 3], intensity: 10.0, range: None });
     world.rays = 64;
-    let run = |world: &World| {
-        world.write(&scene);
-        let store = Store::open(&store_path).unwrap();
-        let (same, stats) = place_both(&scene, &world.config(), &store);
-        assert!(same, "the cached placement differs from a fresh one");
-        stats
-    };
+    let run = |world: &World| place_checked(world, &scene, &store_path);
     let first = run(&world);
     assert_eq!(first.rays_traced, first.rays);
     let no_rays = |what: &str, world: &World| {
