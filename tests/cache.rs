@@ -351,3 +351,50 @@ fn edits_trace_only_what_they_can_change() {
     let reordered = run(&world);
     assert!(reordered.rays_traced * 10 < reordered.rays, "a re-export that reorders nodes is not a new level: {reordered:?}");
 }
+
+/// Damage to the store never gives a wrong placement nor a panic: bytes flipped at offsets
+/// across a real store (its header and its pages) and truncations; each damaged copy is opened
+/// and placed with, and the result compared with a fresh placement.
+#[test]
+fn a_damaged_store_never_gives_a_wrong_placement() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let world = World::new();
+    world.write(&scene);
+    let good = dir.path().join("good.redb");
+    {
+        let store = Store::open(&good).unwrap();
+        place_cached(&scene, &world.config(), Method::All, &Silent, Some(&store)).unwrap();
+    }
+    let bytes = std::fs::read(&good).unwrap();
+    let fresh = without_run(place_cached(&scene, &world.config(), Method::All, &Silent, None).unwrap().file);
+    let header = (0..8192).step_by(512);
+    let pages = (0..48).map(|k| 8192 + k * (bytes.len() - 8192) / 48);
+    let mut damaged: Vec<(String, Vec<u8>)> = header.chain(pages).map(|at| {
+        let mut b = bytes.clone();
+        b[at] ^= 0x5a;
+        (format!("byte {at} flipped"), b)
+    }).collect();
+    for cut in [0, 4096, bytes.len() / 2, bytes.len() - 1] {
+        damaged.push((format!("cut at {cut}"), bytes[..cut].to_vec()));
+    }
+    let (mut tries, mut wrong, mut unopened) = (0, Vec::new(), 0);
+    for (what, b) in &damaged {
+        let path = dir.path().join("damaged.redb");
+        std::fs::write(&path, b).unwrap();
+        tries += 1;
+        match Store::open(&path) {
+            Ok(store) => {
+                let placed = place_cached(&scene, &world.config(), Method::All, &Silent, Some(&store)).unwrap();
+                if without_run(placed.file) != fresh {
+                    wrong.push(what.clone());
+                }
+            }
+            Err(_) => unopened += 1,
+        }
+        std::fs::remove_file(&path).ok();
+    }
+    println!("damaged stores: {tries} tries, {} wrong placements, {unopened} refused at open (placed without the cache)", wrong.len());
+    assert!(wrong.is_empty(), "{wrong:?}");
+    assert!(unopened < tries, "most damaged stores open (rebuilt or partly usable)");
+}

@@ -72,6 +72,8 @@ pub struct CacheStats {
     pub segments_extended: u64,
     pub suffixes: u64,
     pub shadow_rays_traced: u64,
+    /// Stored records that failed their integrity check (or had no tape): traced again.
+    pub records_damaged: usize,
     /// Bytes written to the store, and of the store file after the bake.
     pub bytes_written: u64,
     pub store_bytes: u64,
@@ -97,8 +99,12 @@ pub fn bake(
 ) -> Option<(Bake, Option<CacheStats>)> {
     let started = std::time::Instant::now();
     let key = SceneKey::of(&scene.source);
-    let warn_read = |e: redb::Error| tracing::warn!("{}: cannot read the cache, re-tracing: {e}", store.path().display());
-    let heads: HashMap<IVec3, Head> = store.heads(key).map_err(warn_read).unwrap_or_default().into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
+    let warn_read = |e: StoreError| tracing::warn!("cannot read the cache ({e}); tracing what it held");
+    let stored_heads = store.heads(key).map_err(warn_read).unwrap_or_default();
+    let n_stored = stored_heads.len();
+    let heads: HashMap<IVec3, Head> = stored_heads.into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
+    // A record that fails its checksum is a miss, counted, never used.
+    let mut damaged = n_stored - heads.len();
     let table = Table::of(scene);
     let margin = margin_m(scene);
     // How each table a head names maps to the current triangles (`None`: not stored, or damaged).
@@ -148,6 +154,7 @@ pub fn bake(
 
     let transport = Transport::new(scene, config, plan);
     let table_id = table.id;
+    let damaged_tapes = std::sync::atomic::AtomicUsize::new(0);
     let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
         .zip(&decisions)
@@ -164,6 +171,7 @@ pub fn bake(
                     let head = head.expect("replayed cells have a head");
                     let n = head.elps.len();
                     let tapes = tape_bytes.get(&cell).and_then(|b| store::decode_tapes(b, head.tape_id, n, triangles, head.lights.len()));
+                    damaged_tapes.fetch_add(usize::from(tapes.is_none()), std::sync::atomic::Ordering::Relaxed);
                     Some(context.replay(&transport, tracer, grid, (lo, hi), tapes.map(|t| (head, t, triangles.as_slice())), dirty, table_id, elp_done))
                 }
                 Decision::Fresh => Some(context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, elp_done)),
@@ -171,11 +179,15 @@ pub fn bake(
         })
         .collect();
     tape_bytes.clear();
+    damaged += damaged_tapes.into_inner();
     let complete = outcomes.iter().all(Option::is_some);
 
     let mut elps = vec![ElpLight::INSIDE_GEOMETRY; grid.elps.len()];
     let mut work = Work::none(scene, plan);
-    let mut stats = CacheStats { cells: cells.len(), ..CacheStats::default() };
+    let mut stats = CacheStats { cells: cells.len(), records_damaged: damaged, ..CacheStats::default() };
+    if damaged > 0 {
+        tracing::warn!("{}: {damaged} damaged record(s) in the cache, traced again", store.path().display());
+    }
     let mut counts = Counts::default();
     let mut writes = Writes::default();
     for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
@@ -230,7 +242,7 @@ pub fn bake(
     if !writes.is_empty() {
         stats.bytes_written = writes.bytes() as u64;
         if let Err(e) = store.write(key, &writes, &table, &keep) {
-            tracing::warn!("{}: cannot write the cache (the placement is unaffected): {e}", store.path().display());
+            tracing::warn!("cannot write the cache ({e}); the placement is unaffected");
         }
     }
     stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;

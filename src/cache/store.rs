@@ -70,11 +70,17 @@ pub enum StoreError {
     Locked { path: String },
     #[error("{path}: cannot open the cache: {why}")]
     Open { path: String, why: String },
+    /// An operation failed; the store was reopened or rebuilt (or is unavailable) for the next.
+    #[error("{path}: {why}")]
+    Failed { path: String, why: String },
 }
 
-/// An open cache file.
+/// An open cache file. Every operation is guarded: an I/O error reopens the file, a damaged one
+/// (an error redb calls corruption, or a panic inside redb) is replaced by an empty store, and
+/// where neither works the store stays unavailable and every call fails (the cache is derived
+/// data: a placement without it is only slower).
 pub struct Store {
-    db: Database,
+    db: std::sync::RwLock<Option<Database>>,
     path: PathBuf,
     /// Why the file found there was replaced by an empty one, if it was.
     pub rebuilt: Option<String>,
@@ -115,57 +121,75 @@ impl SceneKey {
 
 enum OpenFailure {
     Locked,
+    /// The file is there and can be read and written, but is not a store this build reads.
     Unusable(String),
+    /// The file cannot be opened for reading and writing (permissions, a read-only or full disk).
+    Io(String),
 }
 
 impl Store {
-    /// Opens (or creates) the store at `path`; a file that is not a store this build can read is
-    /// replaced by an empty one, with a warning.
+    /// Opens (or creates) the store at `path`. A file proven damaged or foreign (readable and
+    /// writable, but not a store this build reads) is replaced by an empty one, with a warning;
+    /// any other failure is an error, and the file is left alone.
     pub fn open(path: &Path) -> Result<Store, StoreError> {
         let fail = |why: String| StoreError::Open { path: path.display().to_string(), why };
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| fail(format!("cannot create {}: {e}", dir.display())))?;
         }
-        match Store::try_open(path) {
-            Ok(store) => Ok(store),
-            Err(OpenFailure::Locked) => Err(StoreError::Locked { path: path.display().to_string() }),
+        let opened = |f: OpenFailure| match f {
+            OpenFailure::Locked => StoreError::Locked { path: path.display().to_string() },
+            OpenFailure::Unusable(why) | OpenFailure::Io(why) => fail(why),
+        };
+        match try_open(path) {
+            Ok(db) => Ok(Store { db: std::sync::RwLock::new(Some(db)), path: path.to_path_buf(), rebuilt: None }),
             Err(OpenFailure::Unusable(why)) => {
                 tracing::warn!("{}: {why}; rebuilding the cache from scratch", path.display());
-                std::fs::remove_file(path).map_err(|e| fail(format!("cannot remove the unusable file: {e}")))?;
-                let mut store = Store::try_open(path).map_err(|f| match f {
-                    OpenFailure::Locked => StoreError::Locked { path: path.display().to_string() },
-                    OpenFailure::Unusable(why) => fail(why),
-                })?;
-                store.rebuilt = Some(why);
-                Ok(store)
+                std::fs::remove_file(path).map_err(|e| fail(format!("{why}, and cannot remove it: {e}")))?;
+                let db = try_open(path).map_err(opened)?;
+                Ok(Store { db: std::sync::RwLock::new(Some(db)), path: path.to_path_buf(), rebuilt: Some(why) })
             }
+            Err(f) => Err(opened(f)),
         }
     }
 
-    fn try_open(path: &Path) -> Result<Store, OpenFailure> {
-        let db = Database::create(path).map_err(|e| match e {
-            DatabaseError::DatabaseAlreadyOpen | DatabaseError::LockProtocolMismatch => OpenFailure::Locked,
-            e => OpenFailure::Unusable(format!("not a readable cache ({e})")),
-        })?;
-        let unusable = |e: redb::Error| OpenFailure::Unusable(format!("not a readable cache ({e})"));
-        let txn = db.begin_write().map_err(|e| unusable(e.into()))?;
-        {
-            let mut meta = txn.open_table(META).map_err(|e| unusable(e.into()))?;
-            let found = meta.get("schema").map_err(|e| unusable(e.into()))?.map(|v| v.value().to_string());
-            match found {
-                Some(tag) if tag == schema_tag() => {}
-                Some(tag) => return Err(OpenFailure::Unusable(format!("written by {tag}, this is {}", schema_tag()))),
-                None => {
-                    meta.insert("schema", schema_tag().as_str()).map_err(|e| unusable(e.into()))?;
-                }
+    /// Runs `op` on the database; on failure, recovers for the next call (see [`Store`]).
+    fn guarded<T>(&self, op: impl FnOnce(&Database) -> Result<T, redb::Error>) -> Result<T, StoreError> {
+        let failed = |why: String| StoreError::Failed { path: self.path.display().to_string(), why };
+        let outcome = {
+            let db = self.db.read().unwrap_or_else(|p| p.into_inner());
+            let Some(db) = db.as_ref() else { return Err(failed("the cache is unavailable".into())) };
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| op(db)))
+        };
+        let (why, damaged) = match outcome {
+            Ok(Ok(value)) => return Ok(value),
+            Ok(Err(e)) => {
+                let damaged = matches!(&e, redb::Error::Corrupted(_));
+                (e.to_string(), damaged)
             }
-            for table in [HEADS, TAPES] {
-                txn.open_table(table).map_err(|e| unusable(e.into()))?;
+            Err(_) => ("the cache's database failed (redb panicked on damaged data)".to_string(), true),
+        };
+        Err(failed(self.recover(why, damaged)))
+    }
+
+    /// After a failed operation: reopens the file, or, if it is damaged, replaces it by an empty
+    /// store. Returns what happened, for the caller's warning.
+    fn recover(&self, why: String, damaged: bool) -> String {
+        let mut db = self.db.write().unwrap_or_else(|p| p.into_inner());
+        // Closed first: redb holds a lock on the file while open.
+        *db = None;
+        if damaged {
+            if let Err(e) = std::fs::remove_file(&self.path) {
+                return format!("{why}; cannot remove the damaged file ({e}): running without the cache");
             }
-            txn.open_table(TABLES).map_err(|e| unusable(e.into()))?;
         }
-        txn.commit().map_err(|e| unusable(e.into()))?;
-        Ok(Store { db, path: path.to_path_buf(), rebuilt: None })
+        match try_open(&self.path) {
+            Ok(fresh) => {
+                *db = Some(fresh);
+                format!("{why}; {}", if damaged { "rebuilt the cache from scratch" } else { "reopened the cache" })
+            }
+            Err(OpenFailure::Locked) => format!("{why}; another lpnnd took the cache: running without it"),
+            Err(OpenFailure::Unusable(more) | OpenFailure::Io(more)) => format!("{why}; cannot reopen the cache ({more}): running without it"),
+        }
     }
 
     pub fn path(&self) -> &Path {
@@ -173,72 +197,117 @@ impl Store {
     }
 
     /// Every stored head of `scene`, by cell (undecoded).
-    pub fn heads(&self, scene: SceneKey) -> Result<Vec<(IVec3, Vec<u8>)>, redb::Error> {
-        let txn = self.db.begin_read()?;
-        let table = txn.open_table(HEADS)?;
-        let mut out = Vec::new();
-        for entry in table.range(scene.key(IVec3::MIN)..=scene.key(IVec3::MAX))? {
-            let (key, value) = entry?;
-            out.push((SceneKey::cell(&key.value()), value.value().to_vec()));
-        }
-        Ok(out)
+    pub fn heads(&self, scene: SceneKey) -> Result<Vec<(IVec3, Vec<u8>)>, StoreError> {
+        self.guarded(|db| {
+            let txn = db.begin_read()?;
+            let table = txn.open_table(HEADS)?;
+            let mut out = Vec::new();
+            for entry in table.range(scene.key(IVec3::MIN)..=scene.key(IVec3::MAX))? {
+                let (key, value) = entry?;
+                out.push((SceneKey::cell(&key.value()), value.value().to_vec()));
+            }
+            Ok(out)
+        })
     }
 
     /// The tapes of `cells` of `scene` (undecoded), `None` where there is none.
-    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<u8>>>, redb::Error> {
-        let txn = self.db.begin_read()?;
-        let table = txn.open_table(TAPES)?;
-        cells.iter().map(|&c| Ok(table.get(scene.key(c))?.map(|v| v.value().to_vec()))).collect()
+    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<u8>>>, StoreError> {
+        self.guarded(|db| {
+            let txn = db.begin_read()?;
+            let table = txn.open_table(TAPES)?;
+            cells.iter().map(|&c| Ok(table.get(scene.key(c))?.map(|v| v.value().to_vec()))).collect()
+        })
     }
 
     /// Triangle table `id` of `scene`, if stored and whole.
-    pub fn table(&self, scene: SceneKey, id: [u8; 16]) -> Result<Option<Table>, redb::Error> {
-        let txn = self.db.begin_read()?;
-        let table = txn.open_table(TABLES)?;
-        let found = table.get(scene.table_key(id))?.and_then(|v| Table::decode(id, v.value()));
-        Ok(found)
+    pub fn table(&self, scene: SceneKey, id: [u8; 16]) -> Result<Option<Table>, StoreError> {
+        self.guarded(|db| {
+            let txn = db.begin_read()?;
+            let table = txn.open_table(TABLES)?;
+            let found = table.get(scene.table_key(id))?.and_then(|v| Table::decode(id, v.value()));
+            Ok(found)
+        })
     }
 
     /// In one durable transaction, for `scene`: stores `heads` and `tapes`, deletes the cells
     /// `removes`, stores `table` unless it is there, and keeps only the tables in `keep_tables`.
-    pub fn write(&self, scene: SceneKey, writes: &Writes, table: &Table, keep_tables: &[[u8; 16]]) -> Result<(), redb::Error> {
-        let txn = self.db.begin_write()?;
-        {
-            let mut heads = txn.open_table(HEADS)?;
-            for (cell, bytes) in &writes.heads {
-                heads.insert(scene.key(*cell), bytes.as_slice())?;
+    pub fn write(&self, scene: SceneKey, writes: &Writes, table: &Table, keep_tables: &[[u8; 16]]) -> Result<(), StoreError> {
+        self.guarded(|db| {
+            let txn = db.begin_write()?;
+            {
+                let mut heads = txn.open_table(HEADS)?;
+                for (cell, bytes) in &writes.heads {
+                    heads.insert(scene.key(*cell), bytes.as_slice())?;
+                }
+                let mut tapes = txn.open_table(TAPES)?;
+                for (cell, bytes) in &writes.tapes {
+                    tapes.insert(scene.key(*cell), bytes.as_slice())?;
+                }
+                for cell in &writes.removes {
+                    heads.remove(scene.key(*cell))?;
+                    tapes.remove(scene.key(*cell))?;
+                }
+                let mut tables = txn.open_table(TABLES)?;
+                if keep_tables.contains(&table.id) && tables.get(scene.table_key(table.id))?.is_none() {
+                    tables.insert(scene.table_key(table.id), table.encode().as_slice())?;
+                }
+                let stale: Vec<[u8; 32]> = tables
+                    .range(scene.table_key([0; 16])..=scene.table_key([0xff; 16]))?
+                    .map(|e| e.map(|(k, _)| k.value()))
+                    .collect::<Result<Vec<_>, _>>()?
+                    .into_iter()
+                    .filter(|k| !keep_tables.iter().any(|id| k[16..] == id[..]))
+                    .collect();
+                for k in stale {
+                    tables.remove(k)?;
+                }
             }
-            let mut tapes = txn.open_table(TAPES)?;
-            for (cell, bytes) in &writes.tapes {
-                tapes.insert(scene.key(*cell), bytes.as_slice())?;
-            }
-            for cell in &writes.removes {
-                heads.remove(scene.key(*cell))?;
-                tapes.remove(scene.key(*cell))?;
-            }
-            let mut tables = txn.open_table(TABLES)?;
-            if keep_tables.contains(&table.id) && tables.get(scene.table_key(table.id))?.is_none() {
-                tables.insert(scene.table_key(table.id), table.encode().as_slice())?;
-            }
-            let stale: Vec<[u8; 32]> = tables
-                .range(scene.table_key([0; 16])..=scene.table_key([0xff; 16]))?
-                .map(|e| e.map(|(k, _)| k.value()))
-                .collect::<Result<Vec<_>, _>>()?
-                .into_iter()
-                .filter(|k| !keep_tables.iter().any(|id| k[16..] == id[..]))
-                .collect();
-            for k in stale {
-                tables.remove(k)?;
-            }
-        }
-        txn.commit()?;
-        Ok(())
+            txn.commit()?;
+            Ok(())
+        })
     }
 
     /// Bytes of the store file on disk.
     pub fn file_bytes(&self) -> u64 {
         std::fs::metadata(&self.path).map_or(0, |m| m.len())
     }
+}
+
+/// Opens the store at `path`, creating it if absent; a panic inside redb counts as damage.
+fn try_open(path: &Path) -> Result<Database, OpenFailure> {
+    // A file this process may not read and write is not damaged, whatever redb would say.
+    if path.exists() {
+        if let Err(e) = std::fs::OpenOptions::new().read(true).write(true).open(path) {
+            return Err(OpenFailure::Io(format!("cannot open it for reading and writing: {e}")));
+        }
+    }
+    std::panic::catch_unwind(|| open_db(path)).unwrap_or_else(|_| Err(OpenFailure::Unusable("not a readable cache (redb panicked)".into())))
+}
+
+fn open_db(path: &Path) -> Result<Database, OpenFailure> {
+    let db = Database::create(path).map_err(|e| match e {
+        DatabaseError::DatabaseAlreadyOpen | DatabaseError::LockProtocolMismatch => OpenFailure::Locked,
+        e => OpenFailure::Unusable(format!("not a readable cache ({e})")),
+    })?;
+    let unusable = |e: redb::Error| OpenFailure::Unusable(format!("not a readable cache ({e})"));
+    let txn = db.begin_write().map_err(|e| unusable(e.into()))?;
+    {
+        let mut meta = txn.open_table(META).map_err(|e| unusable(e.into()))?;
+        let found = meta.get("schema").map_err(|e| unusable(e.into()))?.map(|v| v.value().to_string());
+        match found {
+            Some(tag) if tag == schema_tag() => {}
+            Some(tag) => return Err(OpenFailure::Unusable(format!("written by {tag}, this is {}", schema_tag()))),
+            None => {
+                meta.insert("schema", schema_tag().as_str()).map_err(|e| unusable(e.into()))?;
+            }
+        }
+        for table in [HEADS, TAPES] {
+            txn.open_table(table).map_err(|e| unusable(e.into()))?;
+        }
+        txn.open_table(TABLES).map_err(|e| unusable(e.into()))?;
+    }
+    txn.commit().map_err(|e| unusable(e.into()))?;
+    Ok(db)
 }
 
 /// What one bake writes to the store.
@@ -698,7 +767,7 @@ mod tests {
         std::fs::write(&path, b"not a redb file at all, just some bytes").unwrap();
         let store = Store::open(&path).unwrap();
         assert!(store.rebuilt.is_some(), "corrupt file rebuilt");
-        let txn = store.db.begin_write().unwrap();
+        let txn = store.db.read().unwrap().as_ref().unwrap().begin_write().unwrap();
         txn.open_table(META).unwrap().insert("schema", "lpnn-cache 0, lpnnd 0.0.0").unwrap();
         txn.commit().unwrap();
         drop(store);

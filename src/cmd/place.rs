@@ -102,13 +102,14 @@ pub fn run(args: PlaceArgs) -> Result<()> {
     if args.model.is_some() && !matches!(method, Method::Model { .. }) {
         bail!("--model belongs to --method model");
     }
-    // A cache a daemon holds is its own: this one-shot run places without it (same result, slower).
+    // A cache a daemon holds is its own, and one that cannot be opened only saves time: this
+    // one-shot run then places without it (same result, slower).
     let store = match args.cache.as_deref().map(lpnn::cache::Store::open).transpose() {
-        Err(e @ lpnn::cache::StoreError::Locked { .. }) => {
+        Err(e) => {
             tracing::warn!("{e}; placing without the cache");
             None
         }
-        other => other?,
+        Ok(store) => store,
     };
     let mut placement = lpnn::pipeline::place_cached(&args.scene.scene, &config, method, &super::TerminalProgress::default(), store.as_ref())?;
     let path = args.output.clone().unwrap_or_else(|| lpnn::output::default_path(&args.scene.scene));

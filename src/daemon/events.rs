@@ -10,7 +10,8 @@ use std::io::Write;
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
     /// The daemon is up: the folder, its cache, the scenes found.
-    Watching { dir: String, cache: String, scenes: usize, cache_rebuilt: Option<String> },
+    /// `cache_error`: the cache could not be opened, and the daemon runs without it.
+    Watching { dir: String, cache: String, scenes: usize, cache_rebuilt: Option<String>, cache_error: Option<String> },
     /// A scene will be placed: `reason` says why (missing, stale, changed, retry).
     Queued { scene: String, reason: String },
     /// A worker took the scene.
@@ -28,6 +29,8 @@ pub enum Event {
         rays: u64,
         rays_traced: u64,
         elps_reshaded: usize,
+        /// Stored records that failed their integrity check: traced again, never used.
+        records_damaged: usize,
         /// Per pipeline stage, and `total` from the worker taking the job to the file's rename.
         timings_ms: BTreeMap<String, f64>,
     },
@@ -45,8 +48,12 @@ impl Event {
     /// The same, for people.
     fn describe(&self) -> String {
         match self {
-            Event::Watching { dir, cache, scenes, cache_rebuilt } => {
+            Event::Watching { dir, cache, scenes, cache_rebuilt, cache_error } => {
                 let rebuilt = cache_rebuilt.as_ref().map(|why| format!(" (rebuilt: {why})")).unwrap_or_default();
+                let rebuilt = match cache_error {
+                    Some(why) => format!("{rebuilt} (not used: {why})"),
+                    None => rebuilt,
+                };
                 format!("watching {dir}: {scenes} scene(s), cache {cache}{rebuilt}")
             }
             Event::Queued { scene, reason } => format!("{scene}: queued ({reason})"),

@@ -87,7 +87,17 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     if !options.dir.is_dir() {
         return Err(DaemonError::Dir { dir: options.dir.display().to_string(), why: "not a folder".into() });
     }
-    let store = Arc::new(Store::open(&options.cache)?);
+    // A cache another lpnnd holds is an error (one daemon per cache); one that cannot be opened
+    // for another reason (permissions, a read-only or full disk) is run without, said in the
+    // `watching` event: the cache only saves time.
+    let (store, cache_error) = match Store::open(&options.cache) {
+        Ok(store) => (Some(Arc::new(store)), None),
+        Err(e @ crate::cache::StoreError::Locked { .. }) => return Err(e.into()),
+        Err(e) => {
+            tracing::warn!("{e}; running without the cache");
+            (None, Some(e.to_string()))
+        }
+    };
     let options = Arc::new(options);
     let (msg_tx, msg_rx) = crossbeam_channel::unbounded();
     // Started before the first scan, so a save during the scan is not missed.
@@ -99,7 +109,8 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         dir: options.dir.display().to_string(),
         cache: options.cache.display().to_string(),
         scenes: scheduler.scenes.len(),
-        cache_rebuilt: store.rebuilt.clone(),
+        cache_rebuilt: store.as_ref().and_then(|s| s.rebuilt.clone()),
+        cache_error,
     });
     for (scene, reason) in stale {
         scheduler.mark(&scene, reason);
@@ -111,7 +122,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
             let (jobs, done, options, store) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone());
             std::thread::spawn(move || {
                 for (scene, cancel) in jobs {
-                    let outcome = worker::place(&scene, &options, &store, &cancel);
+                    let outcome = worker::place(&scene, &options, store.as_deref(), &cancel);
                     let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p)).collect();
                     if done.send(Msg::Done { scene, resources, outcome }).is_err() {
                         break;

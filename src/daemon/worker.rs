@@ -34,7 +34,7 @@ impl Progress for Cancellable<'_> {
 }
 
 /// Places `scene` and writes `<stem>.probes.json` beside it, unless `cancel` is set first.
-pub fn place(scene: &Path, options: &Options, store: &Store, cancel: &AtomicBool) -> Outcome {
+pub fn place(scene: &Path, options: &Options, store: Option<&Store>, cancel: &AtomicBool) -> Outcome {
     let t = Instant::now();
     let config = match config::for_scene(scene, options.extra_config.as_deref(), None) {
         Ok((config, _)) => config,
@@ -44,7 +44,7 @@ pub fn place(scene: &Path, options: &Options, store: &Store, cancel: &AtomicBool
         Ok(method) => method,
         Err(e) => return Outcome::Failed(e),
     };
-    let placement = match pipeline::place_cached(scene, &config, method, &Cancellable(cancel), Some(store)) {
+    let placement = match pipeline::place_cached(scene, &config, method, &Cancellable(cancel), store) {
         Ok(placement) => placement,
         Err(PlaceError::Cancelled { .. }) => return Outcome::Cancelled,
         Err(PlaceError::Scene(e)) => return Outcome::Retry(e.to_string()),
@@ -68,6 +68,7 @@ pub fn place(scene: &Path, options: &Options, store: &Store, cancel: &AtomicBool
         rays: stats.rays,
         rays_traced: stats.rays_traced,
         elps_reshaded: stats.elps_reshaded,
+        records_damaged: stats.records_damaged,
         timings_ms,
     })
 }
