@@ -198,9 +198,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         _ => Path::new("."),
     };
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let temp = folder.join(format!(".{name}.tmp.{}", std::process::id()));
+    // Unique per write, so two writers of one file (threads, processes) never share a temp file:
+    // the last rename wins and every reader sees one whole file.
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let temp = folder.join(format!(".{name}.tmp.{}.{n}", std::process::id()));
     let result = (|| {
-        let mut file = std::fs::File::create(&temp)?;
+        let mut file = std::fs::OpenOptions::new().write(true).create_new(true).open(&temp)?;
         file.write_all(bytes)?;
         file.sync_all()?;
         std::fs::rename(&temp, path)?;
@@ -238,6 +242,33 @@ mod tests {
         assert!(write_atomic(&blocked, b"new").is_err());
         assert_eq!(std::fs::read(&path).unwrap(), b"good");
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2, "no temp file left behind");
+    }
+
+    #[test]
+    fn concurrent_writers_of_one_file_never_tear_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("level.probes.json");
+        write_atomic(&path, &[b'a'; 50_000]).unwrap();
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        let (mut reads, mut torn) = (0, 0);
+        std::thread::scope(|s| {
+            for byte in [b'b', b'c'] {
+                let (path, stop) = (&path, &stop);
+                s.spawn(move || {
+                    for _ in 0..200 {
+                        write_atomic(path, &[byte; 50_000]).unwrap();
+                    }
+                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                });
+            }
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let b = std::fs::read(&path).unwrap();
+                reads += 1;
+                torn += usize::from(b.len() != 50_000 || b.iter().any(|&x| x != b[0]));
+            }
+        });
+        assert_eq!(torn, 0, "{torn} of {reads} reads saw a torn file");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "no temp file left behind");
     }
 
     #[test]

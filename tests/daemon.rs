@@ -312,3 +312,54 @@ fn a_long_bake_does_not_hold_up_a_small_scene_and_a_newer_save_cancels_it() {
     daemon.placed(&big);
     assert_matches_fresh(&big);
 }
+
+/// What file systems do to a watched folder: a symlink loop (each scene is found once and saves
+/// are still noticed), two scenes that would write one probe file (reported, neither written), a
+/// probe file deleted or overwritten by someone else (put back), a scene deleted while it is
+/// placed (the run is cancelled, no probe file written for it).
+#[test]
+fn the_daemon_survives_links_conflicts_and_files_taken_away() {
+    let (dir, scene) = setup();
+    std::os::unix::fs::symlink(".", dir.path().join("loop")).unwrap();
+    std::os::unix::fs::symlink(".", dir.path().join("another loop")).unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    assert_eq!(watching["scenes"], 1, "{watching}");
+    assert!(Path::new(watching["cache"].as_str().unwrap()).is_absolute(), "{watching}");
+    daemon.placed(&scene);
+    save_atomic(&scene, &room(1.0).to_glb());
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+
+    // Deleted or overwritten by someone else: the daemon puts back what it wrote.
+    let probes = lpnn::output::default_path(&scene);
+    let written = std::fs::read(&probes).unwrap();
+    std::fs::remove_file(&probes).unwrap();
+    daemon.placed(&scene);
+    assert_eq!(without_run(&std::fs::read(&probes).unwrap()), without_run(&written));
+    std::fs::write(&probes, b"{}").unwrap();
+    daemon.placed(&scene);
+    assert_eq!(without_run(&std::fs::read(&probes).unwrap()), without_run(&written));
+
+    // `twin.glb` and `twin.gltf` would both write `twin.probes.json`.
+    let twin = dir.path().join("twin.glb");
+    std::fs::write(&twin, room(0.5).to_glb()).unwrap();
+    daemon.placed(&twin);
+    room(0.2).write_gltf_with_bin(&dir.path().join("twin.gltf")).unwrap();
+    let conflict = daemon.wait("the conflict", |e| e["event"] == "error" && e["error"].as_str().is_some_and(|m| m.contains("would both write")));
+    assert!(conflict["error"].as_str().unwrap().contains("twin.probes.json"), "{conflict}");
+    let twin_probes = std::fs::read(lpnn::output::default_path(&twin)).unwrap();
+    assert!(serde_json::from_slice::<Value>(&twin_probes).is_ok(), "the last probe file stays whole");
+
+    // A scene deleted while it is placed: cancelled, and no probe file appears for it.
+    let big = dir.path().join("big.glb");
+    std::fs::write(dir.path().join("big.lpnn.toml"), "[trace]\nrays = 512\n[grid]\nspacing = 0.25\n").unwrap();
+    std::fs::write(&big, room(0.0).to_glb()).unwrap();
+    daemon.wait("big started", |e| e["event"] == "started" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
+    // Loaded by then; its bake takes seconds.
+    std::thread::sleep(Duration::from_millis(300));
+    std::fs::remove_file(&big).unwrap();
+    daemon.wait("big cancelled", |e| e["event"] == "cancelled" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
+    assert!(!lpnn::output::default_path(&big).exists(), "a probe file for a deleted scene");
+    assert!(daemon.interrupt().success());
+}

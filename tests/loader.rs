@@ -227,6 +227,14 @@ fn unsupported_required_extensions_name_the_extension_and_the_fix() {
         assert!(err.message.contains(ext), "{err}");
         assert!(err.hint.as_deref().unwrap_or("").contains(fix), "{err}");
     }
+    // Several at once are named together, each with its fix, so one conversion fixes the file.
+    let mut doc = reference_json();
+    let both = ["EXT_texture_webp", "KHR_draco_mesh_compression"];
+    doc["extensionsUsed"] = json!(both);
+    doc["extensionsRequired"] = json!(both);
+    let err = load_json(&doc);
+    assert!(both.iter().all(|ext| err.message.contains(ext)), "{err}");
+    assert!(["PNG", "Compression"].iter().all(|fix| err.hint.as_deref().unwrap_or("").contains(fix)), "{err}");
 }
 
 #[test]

@@ -90,6 +90,8 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     // A cache another lpnnd holds is an error (one daemon per cache); one that cannot be opened
     // for another reason (permissions, a read-only or full disk) is run without, said in the
     // `watching` event: the cache only saves time.
+    // Said in events as the folder is: absolute.
+    options.cache = std::path::absolute(&options.cache).unwrap_or(options.cache);
     let (store, cache_error) = match Store::open(&options.cache) {
         Ok(store) => (Some(Arc::new(store)), None),
         Err(e @ crate::cache::StoreError::Locked { .. }) => return Err(e.into()),
@@ -189,11 +191,14 @@ struct Scheduler {
     users: HashMap<PathBuf, BTreeSet<PathBuf>>,
     /// Scenes being placed, with the flag that cancels each.
     running: BTreeMap<PathBuf, Arc<AtomicBool>>,
+    /// The blake3 of the probe file last written for each scene: the daemon owns those files,
+    /// and puts back one that is deleted or overwritten.
+    written: HashMap<PathBuf, [u8; 32]>,
 }
 
 impl Scheduler {
     fn new(options: Arc<Options>) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new() }
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new() }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.
@@ -218,26 +223,43 @@ impl Scheduler {
         match msg {
             Msg::Changed(paths) => {
                 let mut touched = BTreeSet::new();
+                let mut outputs = BTreeSet::new();
                 for path in paths {
-                    touched.extend(self.scenes_for(&normalise(&path)));
+                    let path = normalise(&path);
+                    outputs.extend(self.scene_of_output(&path));
+                    touched.extend(self.scenes_for(&path));
                 }
                 for scene in touched {
                     if scene.exists() {
                         self.mark(&scene, "changed");
                     } else if self.scenes.remove(&scene).is_some() {
+                        // A run of it would write a probe file for a scene that is gone.
+                        if let Some(cancel) = self.running.get(&scene) {
+                            cancel.store(true, Ordering::Relaxed);
+                        }
+                        self.written.remove(&scene);
                         tracing::info!("{}: removed; its probe file is left as it is", scene.display());
                     }
+                }
+                for scene in outputs {
+                    self.mark(&scene, "probe file deleted or overwritten");
                 }
             }
             Msg::WatchError(error) => self.options.events.emit(Event::Error { scene: None, error: format!("file watcher: {error}") }),
             Msg::Done { scene, resources, outcome } => {
                 self.running.remove(&scene);
-                self.set_resources(&scene, resources);
                 let debounce = self.options.debounce;
-                let Some(state) = self.scenes.get_mut(&scene) else { return };
+                if !self.scenes.contains_key(&scene) {
+                    // Removed while it was placed: the worker gave up before writing.
+                    self.options.events.emit(Event::Cancelled { scene: scene.display().to_string() });
+                    return;
+                }
+                self.set_resources(&scene, resources);
+                let state = self.scenes.get_mut(&scene).expect("known, checked above");
                 match outcome {
-                    Outcome::Placed(event) => {
+                    Outcome::Placed(event, written) => {
                         state.attempts = 0;
+                        self.written.insert(scene.clone(), written);
                         self.options.events.emit(event);
                     }
                     Outcome::Cancelled => self.options.events.emit(Event::Cancelled { scene: scene.display().to_string() }),
@@ -289,6 +311,12 @@ impl Scheduler {
             let Some(scene) = next else { return };
             let state = self.scenes.get_mut(&scene).expect("picked from the map");
             state.pending = false;
+            if let Some(other) = self.output_conflict(&scene) {
+                let output = crate::output::default_path(&scene);
+                let error = format!("{} and {} would both write {}; rename one of them (its last probe file is kept)", scene.display(), other.display(), output.display());
+                self.options.events.emit(Event::Error { scene: Some(scene.display().to_string()), error });
+                continue;
+            }
             let cancel = Arc::new(AtomicBool::new(false));
             self.running.insert(scene.clone(), cancel.clone());
             self.options.events.emit(Event::Started { scene: scene.display().to_string() });
@@ -296,6 +324,23 @@ impl Scheduler {
                 return;
             }
         }
+    }
+
+    /// Another known scene that writes the same probe file as `scene` (`level.glb` beside
+    /// `level.gltf`): neither is placed while both exist.
+    fn output_conflict(&self, scene: &Path) -> Option<PathBuf> {
+        let output = crate::output::default_path(scene);
+        self.scenes.keys().find(|other| other.as_path() != scene && crate::output::default_path(other) == output).cloned()
+    }
+
+    /// The scene whose probe file `path` is, if the file is no longer what the daemon wrote
+    /// (deleted or overwritten by someone else).
+    fn scene_of_output(&self, path: &Path) -> Option<PathBuf> {
+        let name = path.file_name()?.to_string_lossy().into_owned();
+        let stem = name.strip_suffix(".probes.json")?;
+        let scene = ["glb", "gltf"].iter().map(|ext| path.with_file_name(format!("{stem}.{ext}"))).find(|s| self.written.contains_key(s) && !self.running.contains_key(s))?;
+        let now = std::fs::read(path).ok().map(|b| *blake3::hash(&b).as_bytes());
+        (now.as_ref() != self.written.get(&scene)).then_some(scene)
     }
 
     /// When the next waiting scene becomes ready.

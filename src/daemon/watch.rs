@@ -48,15 +48,27 @@ pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher,
     Ok(debouncer)
 }
 
-/// Every file under `dir`, recursively (skipping hidden folders such as `.lpnn`).
+/// Every file under `dir`, recursively (skipping hidden folders such as `.lpnn`), each folder
+/// once whatever links lead to it: a link back up the tree (`ln -s . loop`) is not followed
+/// again, so the walk ends and each scene is found once.
 pub fn files_under(dir: &Path, out: &mut Vec<PathBuf>) {
+    let mut seen = std::collections::HashSet::new();
+    walk(dir, out, &mut seen);
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>, seen: &mut std::collections::HashSet<PathBuf>) {
+    let Ok(real) = dir.canonicalize() else { return };
+    if !seen.insert(real) {
+        tracing::info!("{}: a folder already walked (a link loop?); skipped", dir.display());
+        return;
+    }
     let Ok(entries) = std::fs::read_dir(dir) else { return };
     let mut entries: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
     entries.sort();
     for path in entries {
         let hidden = path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
         match path.is_dir() {
-            true if !hidden => files_under(&path, out),
+            true if !hidden => walk(&path, out, seen),
             true => {}
             false => out.push(path),
         }

@@ -12,7 +12,9 @@ use std::time::Instant;
 
 /// How a job ended.
 pub enum Outcome {
-    Placed(Event),
+    /// Written, with the blake3 of the bytes (the daemon puts them back if the file is deleted or
+    /// overwritten).
+    Placed(Event, [u8; 32]),
     /// Given up for a newer save or a stop; the cells traced by then are in the cache.
     Cancelled,
     /// Possibly a save in progress (the scene or a side-car does not load): try again later.
@@ -51,12 +53,18 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, cancel: &At
         Err(e) => return Outcome::Failed(e.to_string()),
     };
     let path: PathBuf = output::default_path(scene);
-    if let Err(e) = output::write_atomic(&path, &placement.file.to_json()) {
+    // Deleted while it was placed: its probe file is left as it is.
+    if cancel.load(std::sync::atomic::Ordering::Relaxed) || !scene.exists() {
+        return Outcome::Cancelled;
+    }
+    let bytes = placement.file.to_json();
+    if let Err(e) = output::write_atomic(&path, &bytes) {
         return Outcome::Failed(format!("cannot write {}: {e}", path.display()));
     }
     let stats = placement.cache.clone().unwrap_or_default();
     let mut timings_ms: std::collections::BTreeMap<String, f64> = placement.file.run.timings_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     timings_ms.insert("total".into(), t.elapsed().as_secs_f64() * 1e3);
+    let written = *blake3::hash(&bytes).as_bytes();
     Outcome::Placed(Event::Placed {
         scene: scene.display().to_string(),
         output: path.display().to_string(),
@@ -70,5 +78,5 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, cancel: &At
         elps_reshaded: stats.elps_reshaded,
         records_damaged: stats.records_damaged,
         timings_ms,
-    })
+    }, written)
 }

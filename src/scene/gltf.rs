@@ -80,7 +80,7 @@ pub fn load(path: &Path, unit_scale: f64) -> Result<Scene, SceneError> {
     check_required_extensions(&unvalidated).map_err(|(ext, hint)| SceneError {
         path: path.to_path_buf(),
         kind: SceneErrorKind::UnsupportedExtension,
-        message: format!("requires the glTF extension {ext}, which lpnnd does not support"),
+        message: format!("requires the glTF extension(s) {ext}, which lpnnd does not support"),
         hint: Some(hint),
     })?;
     check_position_references(&unvalidated).map_err(|m| err(SceneErrorKind::Invalid, m))?;
@@ -106,12 +106,18 @@ fn invalid(message: impl Into<String>) -> Problem {
 /// Extensions whose data the `gltf` crate parses for us (enabled as crate features).
 const SUPPORTED_REQUIRED: &[&str] = gltf::json::extensions::ENABLED_EXTENSIONS;
 
+/// Every required extension lpnnd does not support, named at once with a hint for each, so one
+/// conversion fixes the file.
 fn check_required_extensions(gltf: &gltf::Gltf) -> Result<(), (String, String)> {
-    for ext in gltf.extensions_required() {
-        if SUPPORTED_REQUIRED.contains(&ext) {
-            continue;
-        }
-        let hint = match ext {
+    let mut missing: Vec<&str> = gltf.extensions_required().filter(|ext| !SUPPORTED_REQUIRED.contains(ext)).collect();
+    missing.sort_unstable();
+    missing.dedup();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    let mut hints: Vec<&str> = missing
+        .iter()
+        .map(|&ext| match ext {
             "KHR_draco_mesh_compression" | "EXT_meshopt_compression" | "KHR_mesh_quantization" => {
                 "re-export without geometry compression or quantization (Blender's glTF exporter: \
                  untick 'Compression'; gltf-transform: `gltf-transform copy IN OUT` after removing \
@@ -123,10 +129,10 @@ fn check_required_extensions(gltf: &gltf::Gltf) -> Result<(), (String, String)> 
             }
             _ => "re-export the scene without this extension (lpnnd reads core glTF 2.0, \
                   KHR_lights_punctual, KHR_materials_emissive_strength and KHR_texture_transform)",
-        };
-        return Err((ext.to_string(), hint.to_string()));
-    }
-    Ok(())
+        })
+        .collect();
+    hints.dedup();
+    Err((missing.join(", "), hints.join("; ")))
 }
 
 /// The `gltf` crate's validator reads POSITION accessors by index before checking the index.
