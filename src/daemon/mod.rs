@@ -13,9 +13,12 @@
 //! while a scene waits or runs coalesce into one more run, started once the scene has been quiet for
 //! the debounce, so the last run always sees the last save. Among ready scenes it starts the
 //! smallest file first, then the most recently changed. A save to a scene being placed cancels
-//! that run at its next cell (the cells traced so far stay in the cache). With several workers
-//! a long bake never holds up a small edit elsewhere. A scene that does not load is retried after the debounce (a
-//! half-written save), and reported after [`MAX_ATTEMPTS`]; its last good probe file stays.
+//! that run at its next cell (the cells done so far stay in the cache). With several workers,
+//! each with a thread pool of its own, a long bake shares the cores with a small edit elsewhere
+//! instead of holding it up. A scene that does not load is retried after the debounce (a
+//! half-written save), and reported after [`MAX_ATTEMPTS`] failures with no newer save between
+//! them; its last good probe file stays. The daemon owns the probe files: one deleted or
+//! overwritten by someone else is put back, and two scenes that would write one are reported.
 //!
 //! The daemon is the only module that knows about time, threads and the file system's events.
 
@@ -123,8 +126,15 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         .map(|_| {
             let (jobs, done, options, store) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone());
             std::thread::spawn(move || {
+                // A pool of its own (as many threads as the global one), so a small scene's run
+                // shares the cores with a long bake instead of queueing behind its tasks.
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads()).build();
                 for (scene, cancel) in jobs {
-                    let outcome = worker::place(&scene, &options, store.as_deref(), &cancel);
+                    let place = || worker::place(&scene, &options, store.as_deref(), &cancel);
+                    let outcome = match &pool {
+                        Ok(pool) => pool.install(place),
+                        Err(_) => place(),
+                    };
                     let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p)).collect();
                     if done.send(Msg::Done { scene, resources, outcome }).is_err() {
                         break;
@@ -289,6 +299,10 @@ impl Scheduler {
         }
         let now = Instant::now();
         let state = self.scenes.entry(scene.to_path_buf()).or_default();
+        // A newer save: earlier failed loads were of a file that is no longer there.
+        if reason == "changed" {
+            state.attempts = 0;
+        }
         state.size = std::fs::metadata(scene).map_or(0, |m| m.len());
         state.last_change = Some(now);
         state.ready_at = Some(now + self.options.debounce);
