@@ -351,6 +351,18 @@ fn the_daemon_survives_links_conflicts_and_files_taken_away() {
     let twin_probes = std::fs::read(lpnn::output::default_path(&twin)).unwrap();
     assert!(serde_json::from_slice::<Value>(&twin_probes).is_ok(), "the last probe file stays whole");
 
+    // A probe file that cannot be written (here a folder in its place; a full disk alike) is
+    // reported and tried again until it can be.
+    std::fs::remove_file(&probes).unwrap();
+    std::fs::create_dir(&probes).unwrap();
+    std::fs::write(probes.join("in the way"), b"").unwrap();
+    save_atomic(&scene, &room(0.8).to_glb());
+    let failed = daemon.wait("the failed write", |e| e["event"] == "error" && e["error"].as_str().is_some_and(|m| m.contains("trying again")));
+    assert!(failed["scene"].as_str().unwrap().ends_with("room.glb"), "{failed}");
+    std::fs::remove_dir_all(&probes).unwrap();
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+
     // A scene deleted while it is placed: cancelled, and no probe file appears for it.
     let big = dir.path().join("big.glb");
     std::fs::write(dir.path().join("big.lpnn.toml"), "[trace]\nrays = 512\n[grid]\nspacing = 0.25\n").unwrap();

@@ -42,6 +42,9 @@ use worker::Outcome;
 /// Loads of a scene that fail in a row before the failure is reported rather than retried.
 pub const MAX_ATTEMPTS: u32 = 3;
 
+/// The longest wait between two tries of a probe file that could not be written.
+const MAX_WRITE_BACKOFF: Duration = Duration::from_secs(60);
+
 /// How long a stop waits for running jobs before abandoning them (the store stays consistent).
 pub const STOP_GRACE: Duration = Duration::from_secs(5);
 
@@ -190,6 +193,8 @@ struct SceneState {
     last_change: Option<Instant>,
     /// Failed loads in a row.
     attempts: u32,
+    /// Failed probe-file writes in a row (each waits twice as long before the next try).
+    write_failures: u32,
     /// Bytes of the scene file, for the smallest-first order.
     size: u64,
 }
@@ -268,7 +273,7 @@ impl Scheduler {
                 let state = self.scenes.get_mut(&scene).expect("known, checked above");
                 match outcome {
                     Outcome::Placed(event, written) => {
-                        state.attempts = 0;
+                        (state.attempts, state.write_failures) = (0, 0);
                         self.written.insert(scene.clone(), written);
                         self.options.events.emit(event);
                     }
@@ -280,6 +285,16 @@ impl Scheduler {
                         if !state.pending {
                             state.pending = true;
                             state.ready_at = Some(Instant::now() + debounce);
+                        }
+                    }
+                    Outcome::WriteFailed(error) => {
+                        // 1, 2, 4 … 60 s: space may come back, a folder may become writable.
+                        state.write_failures += 1;
+                        let wait = Duration::from_secs(1 << (state.write_failures - 1).min(6)).min(MAX_WRITE_BACKOFF);
+                        self.options.events.emit(Event::Error { scene: Some(scene.display().to_string()), error: format!("{error}; trying again in {} s", wait.as_secs()) });
+                        if !state.pending {
+                            state.pending = true;
+                            state.ready_at = Some(Instant::now() + wait);
                         }
                     }
                     Outcome::Retry(error) | Outcome::Failed(error) => {

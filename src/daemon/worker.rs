@@ -19,6 +19,9 @@ pub enum Outcome {
     Cancelled,
     /// Possibly a save in progress (the scene or a side-car does not load): try again later.
     Retry(String),
+    /// Placed, but the probe file could not be written (a full disk, a read-only folder): tried
+    /// again with backoff, the last good file kept meanwhile.
+    WriteFailed(String),
     /// The scene is readable but cannot be placed; retrying will not help until it changes.
     Failed(String),
 }
@@ -59,7 +62,7 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, cancel: &At
     }
     let bytes = placement.file.to_json();
     if let Err(e) = output::write_atomic(&path, &bytes) {
-        return Outcome::Failed(format!("cannot write {}: {e}", path.display()));
+        return Outcome::WriteFailed(format!("cannot write {}: {e}", path.display()));
     }
     let stats = placement.cache.clone().unwrap_or_default();
     let mut timings_ms: std::collections::BTreeMap<String, f64> = placement.file.run.timings_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect();
