@@ -241,8 +241,9 @@ pub fn bake(
     let writing = std::time::Instant::now();
     if !writes.is_empty() {
         stats.bytes_written = writes.bytes() as u64;
-        if let Err(e) = store.write(key, &writes, &table, &keep) {
-            tracing::warn!("cannot write the cache ({e}); the placement is unaffected");
+        match store.write(key, &writes, &table, &keep) {
+            Ok(()) => store.compact_if_grown(),
+            Err(e) => tracing::warn!("cannot write the cache ({e}); the placement is unaffected"),
         }
     }
     stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;

@@ -82,6 +82,8 @@ pub enum StoreError {
 pub struct Store {
     db: std::sync::RwLock<Option<Database>>,
     path: PathBuf,
+    /// The file's size after the last compaction (or at open).
+    compacted_bytes: std::sync::atomic::AtomicU64,
     /// Why the file found there was replaced by an empty one, if it was.
     pub rebuilt: Option<String>,
 }
@@ -141,15 +143,20 @@ impl Store {
             OpenFailure::Unusable(why) | OpenFailure::Io(why) => fail(why),
         };
         match try_open(path) {
-            Ok(db) => Ok(Store { db: std::sync::RwLock::new(Some(db)), path: path.to_path_buf(), rebuilt: None }),
+            Ok(db) => Ok(Store::new(db, path, None)),
             Err(OpenFailure::Unusable(why)) => {
                 tracing::warn!("{}: {why}; rebuilding the cache from scratch", path.display());
                 std::fs::remove_file(path).map_err(|e| fail(format!("{why}, and cannot remove it: {e}")))?;
                 let db = try_open(path).map_err(opened)?;
-                Ok(Store { db: std::sync::RwLock::new(Some(db)), path: path.to_path_buf(), rebuilt: Some(why) })
+                Ok(Store::new(db, path, Some(why)))
             }
             Err(f) => Err(opened(f)),
         }
+    }
+
+    fn new(db: Database, path: &Path, rebuilt: Option<String>) -> Store {
+        let size = std::fs::metadata(path).map_or(0, |m| m.len());
+        Store { db: std::sync::RwLock::new(Some(db)), path: path.to_path_buf(), compacted_bytes: size.into(), rebuilt }
     }
 
     /// Runs `op` on the database; on failure, recovers for the next call (see [`Store`]).
@@ -265,6 +272,26 @@ impl Store {
             txn.commit()?;
             Ok(())
         })
+    }
+
+    /// Gives the file back the pages transactions freed once it has doubled since it was last
+    /// compacted (redb keeps them for reuse; a file rewritten edit after edit would settle at
+    /// about three times its data), so the cost comes once per doubling, not with every edit.
+    /// Best effort: a failure is only a larger file.
+    pub fn compact_if_grown(&self) {
+        let size = self.file_bytes();
+        let last = self.compacted_bytes.load(std::sync::atomic::Ordering::Relaxed);
+        if size < (2 * last).max(1 << 20) {
+            return;
+        }
+        let mut db = self.db.write().unwrap_or_else(|p| p.into_inner());
+        if let Some(db) = db.as_mut() {
+            let compacted = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| db.compact(redb::CompactionMode::Balanced)));
+            if !matches!(compacted, Ok(Ok(_))) {
+                tracing::debug!("{}: compaction failed; the file stays as large", self.path.display());
+            }
+        }
+        self.compacted_bytes.store(self.file_bytes(), std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Bytes of the store file on disk.
