@@ -200,7 +200,7 @@ fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
         assert_ne!(event["event"], "queued", "work without a save: {event}");
     }
 
-    // One daemon per cache.
+    // One daemon per cache: a second one waits a few seconds for it, then gives up.
     let second = Command::new(LPNND).args(["--watch", dir.path().to_str().unwrap()]).output().unwrap();
     assert_eq!(second.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&second.stderr).contains("in use by another lpnnd"), "{}", String::from_utf8_lossy(&second.stderr));
@@ -311,6 +311,21 @@ fn a_long_bake_does_not_hold_up_a_small_scene_and_a_newer_save_cancels_it() {
     assert_eq!(next["event"], "cancelled", "the out-of-date run went on to the end: {next}");
     daemon.placed(&big);
     assert_matches_fresh(&big);
+}
+
+/// A daemon started while a one-shot placement holds the cache waits for it, then uses it.
+#[test]
+fn a_daemon_waits_for_a_cache_a_placement_holds() {
+    let (dir, scene) = setup();
+    let cache = dir.path().join(".lpnn").join("cache.redb");
+    let held = lpnn::cache::Store::open(&cache).unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    std::thread::sleep(Duration::from_millis(1000));
+    drop(held);
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    assert_eq!(watching["cache_error"], Value::Null, "{watching}");
+    daemon.placed(&scene);
+    assert!(daemon.interrupt().success());
 }
 
 /// What file systems do to a watched folder: a symlink loop (each scene is found once and saves

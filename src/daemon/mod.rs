@@ -98,7 +98,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     // `watching` event: the cache only saves time.
     // Said in events as the folder is: absolute.
     options.cache = std::path::absolute(&options.cache).unwrap_or(options.cache);
-    let (store, cache_error) = match Store::open(&options.cache) {
+    let (store, cache_error) = match open_waiting(&options.cache) {
         Ok(store) => (Some(Arc::new(store)), None),
         Err(e @ crate::cache::StoreError::Locked { .. }) => return Err(e.into()),
         Err(e) => {
@@ -182,6 +182,27 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     }
     options.events.emit(Event::Stopped);
     Ok(())
+}
+
+/// How long a daemon waits for a cache another lpnnd holds: a one-shot `lpnnd place --cache`
+/// lets go when it is done; a daemon does not, and this one then exits.
+const LOCK_WAIT: Duration = Duration::from_secs(5);
+
+/// [`Store::open`], waiting up to [`LOCK_WAIT`] while another lpnnd holds the cache.
+fn open_waiting(path: &Path) -> Result<Store, crate::cache::StoreError> {
+    let deadline = Instant::now() + LOCK_WAIT;
+    let mut told = false;
+    loop {
+        match Store::open(path) {
+            Err(crate::cache::StoreError::Locked { .. }) if Instant::now() < deadline => {
+                if !std::mem::replace(&mut told, true) {
+                    tracing::info!("{}: in use by another lpnnd; waiting up to {} s for it", path.display(), LOCK_WAIT.as_secs());
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            other => return other,
+        }
+    }
 }
 
 /// One scene's place in the queue.
