@@ -11,7 +11,7 @@ use crate::scene::{self, gltf::SceneError, Scene};
 use crate::eval::EvalSet;
 use crate::model::{Model, ModelError};
 use crate::select::{self, Method, SelectError, Selection};
-use crate::trace::{LazyTracer, Tracer};
+use crate::trace::{LazyTracer, Tracer, Tracers};
 use crate::transport::{self, plan::EffectsPlan, Bake};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -81,6 +81,12 @@ pub fn place_with_progress(scene_path: &Path, config: &Config, method: Method, p
 
 /// [`place_with_progress`], taking what it can of the bake from `cache` (same result, faster).
 pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>) -> Result<Placement, PlaceError> {
+    place_reusing(scene_path, config, method, progress, cache, None)
+}
+
+/// [`place_cached`], also reusing the BVH `tracers` kept of the scene's last placement (if its
+/// triangles are the same) and keeping this one's.
+pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>, tracers: Option<&Tracers>) -> Result<Placement, PlaceError> {
     let mut timings = BTreeMap::new();
     let mut stage = |name: &'static str, ms: f64| {
         tracing::debug!("{name}: {ms:.1} ms");
@@ -95,7 +101,10 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
     stage("load", ms_since(t));
 
     // Built when first needed: a cached bake that reuses every cell, and the features, never trace.
-    let tracer = LazyTracer::new(&scene.triangles);
+    let tracer = match tracers {
+        Some(tracers) => tracers.lazy(scene_path, &scene.triangles),
+        None => LazyTracer::new(&scene.triangles),
+    };
 
     let grid = Grid::for_scene(&scene, config).map_err(|source| PlaceError::Grid { scene: scene_path.display().to_string(), source })?;
     let plan = EffectsPlan::new(&scene, config, transport::reach(&scene, &grid));
@@ -221,6 +230,10 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
             versions: BTreeMap::from([("lpnnd", env!("CARGO_PKG_VERSION")), ("features", features::FEATURE_LAYOUT)]),
         },
     };
+    if let Some(tracers) = tracers {
+        tracers.keep(scene_path, &tracer);
+    }
+    drop(tracer);
     Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
 }
 

@@ -165,34 +165,80 @@ pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
 }
 
 /// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
-/// nothing, and the BVH build is half of such a run.
+/// nothing, and the BVH build is half of such a run. It may start with a tracer kept from an
+/// earlier placement of the same triangles ([`Tracers`]).
 pub struct LazyTracer<'a> {
     triangles: &'a [Triangle],
+    kept: Option<std::sync::Arc<Tracer>>,
     /// The tracer and how long its build took, milliseconds.
-    built: std::sync::OnceLock<(Tracer, f64)>,
+    built: std::sync::OnceLock<(std::sync::Arc<Tracer>, f64)>,
 }
 
 impl<'a> LazyTracer<'a> {
     pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
-        LazyTracer { triangles, built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept: None, built: std::sync::OnceLock::new() }
     }
 
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
     pub fn get(&self) -> &Tracer {
-        &self
-            .built
-            .get_or_init(|| {
-                let start = std::time::Instant::now();
-                let tracer = Tracer::build(self.triangles);
-                (tracer, start.elapsed().as_secs_f64() * 1e3)
-            })
-            .0
+        match &self.kept {
+            Some(kept) => kept,
+            None => &self.built().0,
+        }
+    }
+
+    fn built(&self) -> &(std::sync::Arc<Tracer>, f64) {
+        self.built.get_or_init(|| {
+            let start = std::time::Instant::now();
+            let tracer = Tracer::build(self.triangles);
+            (std::sync::Arc::new(tracer), start.elapsed().as_secs_f64() * 1e3)
+        })
     }
 
     /// How long the build took, milliseconds, if it happened.
     pub fn build_ms(&self) -> Option<f64> {
         self.built.get().map(|b| b.1)
     }
+}
+
+/// BVHs kept between placements (the daemon's): a level whose triangles are those of its last
+/// placement reuses that BVH instead of building it again (a light or material edit that traces
+/// shadow rays). Exact whichever is used: answers depend on the triangles only, never on the BVH.
+#[derive(Default)]
+pub struct Tracers {
+    kept: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, ([u8; 32], std::sync::Arc<Tracer>)>>,
+}
+
+impl Tracers {
+    /// A lazy tracer for `scene`'s `triangles`, starting with the kept one if they are the same.
+    pub fn lazy<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
+        let key = triangles_key(triangles);
+        let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).filter(|(k, _)| *k == key).map(|(_, t)| t.clone());
+        LazyTracer { triangles, kept, built: std::sync::OnceLock::new() }
+    }
+
+    /// Keeps the tracer `lazy` built for `scene`, if it built one.
+    pub fn keep(&self, scene: &std::path::Path, lazy: &LazyTracer) {
+        if let Some((tracer, _)) = lazy.built.get() {
+            self.kept.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (triangles_key(lazy.triangles), tracer.clone()));
+        }
+    }
+
+    /// Forgets `scene`'s tracer (the scene is gone).
+    pub fn forget(&self, scene: &std::path::Path) {
+        self.kept.lock().unwrap_or_else(|p| p.into_inner()).remove(scene);
+    }
+}
+
+/// What a BVH is built from: every vertex's bits, in order.
+fn triangles_key(triangles: &[Triangle]) -> [u8; 32] {
+    let mut h = blake3::Hasher::new();
+    for t in triangles {
+        for c in t.v.iter().flat_map(|p| p.to_array()) {
+            h.update(&c.to_le_bytes());
+        }
+    }
+    *h.finalize().as_bytes()
 }
 
 /// Rays per rayon task: a ray costs 0.1–0.3 µs, so smaller tasks are mostly overhead.
@@ -313,6 +359,26 @@ mod tests {
         }
         assert!(checked > 300, "{checked}");
         assert!(hit_on(&tris, 99, &down(0.5, 0.5)).is_none());
+    }
+
+    #[test]
+    fn a_kept_bvh_serves_the_same_triangles_only() {
+        let tracers = Tracers::default();
+        let scene = std::path::Path::new("level.glb");
+        let tris = square(1.0);
+        let first = tracers.lazy(scene, &tris);
+        let built: *const Tracer = first.get();
+        assert!(first.build_ms().is_some());
+        tracers.keep(scene, &first);
+        let again = tracers.lazy(scene, &tris);
+        assert!(std::ptr::eq(again.get(), built) && again.build_ms().is_none(), "the same triangles reuse the BVH");
+        let moved = square(2.0);
+        let other = tracers.lazy(scene, &moved);
+        assert!(!std::ptr::eq(other.get(), built), "other triangles get their own");
+        assert_eq!(other.get().closest_hit(&down(0.5, 0.5)).unwrap().t, 3.0, "and trace them");
+        tracers.forget(scene);
+        let fresh = tracers.lazy(scene, &tris);
+        assert!(!std::ptr::eq(fresh.get(), built) && fresh.build_ms().is_some(), "a forgotten scene builds again");
     }
 
     fn tracer_hit(tris: &[Triangle], ray: Ray) -> u32 {
