@@ -304,7 +304,13 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     placed(Duration::from_secs(600)).expect("the first placement");
     let mut lamp_moved = rig.lamps;
     lamp_moved[0][0] += 1.0;
-    for (what, edited) in [("light move", Rig { lamps: lamp_moved, ..rig.clone() }), ("crate move", Rig { crate_x: 4.0, lamps: lamp_moved, ..rig.clone() })] {
+    // The second light move finds the BVH the first one built (the triangles are the same).
+    let saves = [
+        ("light move", Rig { lamps: lamp_moved, ..rig.clone() }),
+        ("light moved back", rig.clone()),
+        ("crate move", Rig { crate_x: 4.0, ..rig.clone() }),
+    ];
+    for (what, edited) in saves {
         let t = Instant::now();
         edited.write(level, dir);
         let event = placed(Duration::from_secs(600)).expect("a placement after the save");
