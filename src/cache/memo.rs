@@ -180,7 +180,7 @@ impl<'a> Memo<'a> {
         match stored {
             None => Some((None, ray.tmax)),
             Some(GONE) => None,
-            Some(t) => trace::hit_on(&self.cx.scene.triangles, t, ray).map(|h| (Some(surface(&h, self.cx.near)), h.t)),
+            Some(t) => trace::hit_on(&self.cx.scene.triangles, t, ray).map(|h| (Some(SurfaceHit::new(&h, self.cx.near)), h.t)),
         }
     }
 
@@ -192,14 +192,10 @@ impl<'a> Memo<'a> {
 
     fn trace(&self, ray: &Ray) -> (Option<SurfaceHit>, f32) {
         match self.cx.tracer.get().closest_hit(ray) {
-            Some(h) => (Some(surface(&h, self.cx.near)), h.t),
+            Some(h) => (Some(SurfaceHit::new(&h, self.cx.near)), h.t),
             None => (None, ray.tmax),
         }
     }
-}
-
-fn surface(h: &trace::Hit, near: f32) -> SurfaceHit {
-    SurfaceHit { triangle: h.triangle, u: h.u, v: h.v, front: h.front, near: h.t < near }
 }
 
 impl Oracle for Memo<'_> {
@@ -214,7 +210,7 @@ impl Oracle for Memo<'_> {
                     self.new.paths.push(self.new.vertices.len() as u32);
                     self.following = old.filter(|t| (i as usize) < t.paths.len()).map(|t| t.path(i as usize));
                 }
-                self.old_vertex = self.following.as_ref().map(|r| r.start + depth as usize).filter(|&k| self.following.as_ref().is_some_and(|r| r.contains(&k)));
+                self.old_vertex = self.following.clone().map(|r| (r.start + depth as usize, r)).and_then(|(k, r)| r.contains(&k).then_some(k));
                 self.old_vertex.map(|k| old.expect("following a stored path").vertices[k].hit)
             }
         };
@@ -254,8 +250,7 @@ impl Oracle for Memo<'_> {
                 match &answer {
                     None => self.escaped = true,
                     Some(h) => {
-                        let [a, b, c] = self.cx.scene.triangles[h.triangle as usize].v;
-                        let p = a + (b - a) * h.u + (c - a) * h.v;
+                        let p = self.cx.scene.triangles[h.triangle as usize].point(h.u, h.v);
                         self.shading_box = (self.shading_box.0.min(p), self.shading_box.1.max(p));
                     }
                 }
@@ -309,15 +304,14 @@ pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
 
 impl Tape {
     /// Whether this tape, written by a replay of `old` with lights numbered as the scene's,
-    /// holds exactly what `old` held (so the stored one can stay). Cheap: compares the
-    /// counts and, for the shadows, the lights' keys.
+    /// holds exactly what `old` held (so the stored one can stay): shadows are compared by
+    /// the keys of the lights they aimed at.
     pub fn same_as(&self, old: &Tape, light_of_new: &[LightKey], old_keys: &[LightKey]) -> bool {
         let shadows_same = |a: &[Shadow], b: &[Shadow]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.blocked == y.blocked && light_of_new[x.light as usize].same(&old_keys[y.light as usize]));
         self.validity == old.validity
             && self.normals == old.normals
             && self.paths == old.paths
-            && self.vertices.len() == old.vertices.len()
-            && self.vertices.iter().zip(&old.vertices).all(|(a, b)| a.hit == b.hit && a.shadows_start == b.shadows_start)
+            && self.vertices == old.vertices
             && shadows_same(&self.shadows, &old.shadows)
             && shadows_same(&self.direct, &old.direct)
     }

@@ -41,7 +41,7 @@ use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::LazyTracer;
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Transport, Work};
-use geometry::{Change, Dirty, Table, GONE};
+use geometry::{Change, Dirty, Table};
 use glam::{DVec3, IVec3, Vec3};
 use memo::{Context, Counts, LightKey, Memo, Tape};
 use rayon::prelude::*;
@@ -164,7 +164,7 @@ pub fn bake(
                 Decision::Reuse => {
                     let head = head.expect("reused cells have a head");
                     head.elps.iter().for_each(|_| elp_done());
-                    Some(Outcome { replayed: false, ..Outcome::from_head(head, Counts::default(), 0) })
+                    Some(Outcome::from_head(head, Counts::default(), 0))
                 }
                 _ if cancelled() => None,
                 Decision::Replay { triangles, dirty } => {
@@ -190,6 +190,8 @@ pub fn bake(
     }
     let mut counts = Counts::default();
     let mut writes = Writes::default();
+    // Tables still named: the current one, and those of the heads a bake keeps.
+    let mut keep = vec![table.id];
     for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
         for (id, light) in store::lattice_ids(lo, hi).zip(outcome.elps) {
             elps[grid.index(id).expect("cell ranges lie in the grid")] = light;
@@ -204,8 +206,9 @@ pub fn bake(
             stats.cells_reused += 1;
         }
         counts.add(&outcome.counts);
-        if let Some(head) = outcome.head {
+        if let Some((head, tape_table)) = outcome.head {
             writes.heads.push((cell, head));
+            keep.push(tape_table);
         }
         if let Some(tape) = outcome.tape {
             writes.tapes.push((cell, tape));
@@ -218,21 +221,14 @@ pub fn bake(
     stats.suffixes = counts.suffixes;
     stats.shadow_rays_traced = counts.shadow_rays;
 
+    let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
     if complete {
-        let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
         writes.removes = heads.keys().filter(|c| !current.contains(c)).copied().collect();
     }
-    // Tables still named: the current one, and those of heads this bake did not rewrite.
     let rewritten: std::collections::HashSet<IVec3> = writes.heads.iter().map(|(c, _)| *c).collect();
-    let mut keep = vec![table.id];
     for (cell, head) in &heads {
-        if !rewritten.contains(cell) && (!complete || current_cell(&cells, cell)) {
+        if !rewritten.contains(cell) && (!complete || current.contains(cell)) {
             keep.extend([head.tape_table, head.valid_table]);
-        }
-    }
-    for (_, bytes) in &writes.heads {
-        if let Some(h) = Head::decode(bytes) {
-            keep.push(h.tape_table);
         }
     }
     keep.sort_unstable();
@@ -249,15 +245,6 @@ pub fn bake(
     stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;
     stats.store_bytes = store.file_bytes();
     complete.then_some((Bake { elps, work }, Some(stats)))
-}
-
-fn current_cell(cells: &[(IVec3, IVec3, IVec3)], cell: &IVec3) -> bool {
-    cells.binary_search_by(|c| cmp_cell(c.0, *cell)).is_ok()
-}
-
-/// The order of [`elp_cells`]: z, then y, then x.
-fn cmp_cell(a: IVec3, b: IVec3) -> std::cmp::Ordering {
-    (a.z, a.y, a.x).cmp(&(b.z, b.y, b.x))
 }
 
 /// What to do with one cell.
@@ -277,7 +264,8 @@ struct Outcome {
     work: Work,
     queries: u64,
     counts: Counts,
-    head: Option<Vec<u8>>,
+    /// The new head's bytes and the table its tape refers to.
+    head: Option<(Vec<u8>, [u8; 16])>,
     tape: Option<Vec<u8>>,
     /// ELPs re-run through transport (0 for a cell reused as stored).
     reshaded: usize,
@@ -333,13 +321,7 @@ impl Digests<'_> {
     /// What shading read, as it is now: `triangles` the current indices of the hit triangles.
     fn shade_digest(&self, triangles: &[u32], shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 32] {
         let mut materials = MaterialSet::default();
-        for &t in triangles {
-            if t == GONE {
-                materials.gone = true;
-            } else {
-                materials.insert(self.scene.triangles[t as usize].material, self.scene.closed[t as usize]);
-            }
-        }
+        triangles.iter().for_each(|&t| materials.insert_hit(self.scene, t, true));
         let mut h = blake3::Hasher::new();
         self.hash_inputs(&mut h, &materials, shading_box, escaped);
         *h.finalize().as_bytes()
@@ -388,12 +370,8 @@ impl Digests<'_> {
     /// its shading points, the sky if a path escaped.
     fn elp_digest(&self, tape: &Tape, shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 16] {
         let mut materials = MaterialSet::default();
-        for &t in tape.validity.iter().flatten() {
-            materials.insert(self.scene.triangles[t as usize].material, self.scene.closed[t as usize]);
-        }
-        for &t in tape.vertices.iter().filter_map(|v| v.hit.as_ref()) {
-            materials.insert(self.scene.triangles[t as usize].material, false);
-        }
+        tape.validity.iter().flatten().for_each(|&t| materials.insert_hit(self.scene, t, true));
+        tape.vertices.iter().filter_map(|v| v.hit).for_each(|t| materials.insert_hit(self.scene, t, false));
         let mut h = blake3::Hasher::new();
         self.hash_inputs(&mut h, &materials, shading_box, escaped);
         h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
@@ -425,10 +403,10 @@ impl Digests<'_> {
         let mut unchanged = stored.is_some();
         let mut reshaded = 0;
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
+        // Where triangles changed, only an ELP whose segments all lie away from them.
+        let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
         for (k, elp) in points.iter().enumerate() {
             let old = stored.as_ref().map(|(head, tapes, _)| (&head.elps[k], &tapes[k]));
-            // Where triangles changed, only an ELP whose segments all lie away from them.
-            let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
             let reused = old.filter(|(result, tape)| untouched(result) && self.elp_digest(tape, result.shading_box, result.escaped) == result.digest);
             let result = match reused {
                 Some((result, tape)) => {
@@ -470,7 +448,7 @@ impl Digests<'_> {
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        Outcome { head: Some(head.encode()), tape, replayed: true, ..outcome }
+        Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, ..outcome }
     }
 }
 
@@ -484,9 +462,16 @@ struct MaterialSet {
 }
 
 impl MaterialSet {
-    fn insert(&mut self, material: u32, closed: bool) {
-        if let Err(at) = self.read.binary_search(&(material, closed)) {
-            self.read.insert(at, (material, closed));
+    /// Adds the material of hit triangle `t` (a current index, or [`GONE`](geometry::GONE)),
+    /// with its closedness where the hit's reader (validity) reads that too.
+    fn insert_hit(&mut self, scene: &Scene, t: u32, with_closed: bool) {
+        let Some(triangle) = scene.triangles.get(t as usize) else {
+            self.gone = true;
+            return;
+        };
+        let key = (triangle.material, with_closed && scene.closed[t as usize]);
+        if let Err(at) = self.read.binary_search(&key) {
+            self.read.insert(at, key);
         }
     }
 }

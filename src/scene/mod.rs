@@ -32,6 +32,13 @@ impl Triangle {
         (self.v[1] - self.v[0]).cross(self.v[2] - self.v[0])
     }
 
+    /// The point with barycentric weights `u` for `v[1]` and `w` for `v[2]`, as the tracer's
+    /// hits give them: one expression wherever a hit point is rebuilt, so it is the same bits.
+    pub fn point(&self, u: f32, w: f32) -> Vec3 {
+        let [a, b, c] = self.v;
+        a + (b - a) * u + (c - a) * w
+    }
+
     pub fn area(&self) -> f32 {
         0.5 * self.normal_raw().length()
     }

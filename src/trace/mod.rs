@@ -170,13 +170,15 @@ pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
 pub struct LazyTracer<'a> {
     triangles: &'a [Triangle],
     kept: Option<std::sync::Arc<Tracer>>,
+    /// [`triangles_key`] of `triangles`, when a [`Tracers`] made this one.
+    key: Option<[u8; 32]>,
     /// The tracer and how long its build took, milliseconds.
     built: std::sync::OnceLock<(std::sync::Arc<Tracer>, f64)>,
 }
 
 impl<'a> LazyTracer<'a> {
     pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
-        LazyTracer { triangles, kept: None, built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept: None, key: None, built: std::sync::OnceLock::new() }
     }
 
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
@@ -214,13 +216,14 @@ impl Tracers {
     pub fn lazy<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
         let key = triangles_key(triangles);
         let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).filter(|(k, _)| *k == key).map(|(_, t)| t.clone());
-        LazyTracer { triangles, kept, built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept, key: Some(key), built: std::sync::OnceLock::new() }
     }
 
     /// Keeps the tracer `lazy` built for `scene`, if it built one.
     pub fn keep(&self, scene: &std::path::Path, lazy: &LazyTracer) {
         if let Some((tracer, _)) = lazy.built.get() {
-            self.kept.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (triangles_key(lazy.triangles), tracer.clone()));
+            let key = lazy.key.unwrap_or_else(|| triangles_key(lazy.triangles));
+            self.kept.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (key, tracer.clone()));
         }
     }
 

@@ -196,15 +196,18 @@ impl<'a> Traced<'a> {
         Traced { tracer, near }
     }
 
-    /// The tracer's answer as transport reads it.
-    pub fn closest_hit(tracer: &Tracer, ray: &Ray, near: f32) -> Option<SurfaceHit> {
-        tracer.closest_hit(ray).map(|h| SurfaceHit { triangle: h.triangle, u: h.u, v: h.v, front: h.front, near: h.t < near })
+}
+
+impl SurfaceHit {
+    /// The tracer's `hit` as transport reads it; hits closer than `near` metres are near.
+    pub fn new(hit: &crate::trace::Hit, near: f32) -> SurfaceHit {
+        SurfaceHit { triangle: hit.triangle, u: hit.u, v: hit.v, front: hit.front, near: hit.t < near }
     }
 }
 
 impl Oracle for Traced<'_> {
     fn closest(&mut self, ray: &Ray, _: Query) -> Option<SurfaceHit> {
-        Traced::closest_hit(self.tracer, ray, self.near)
+        self.tracer.closest_hit(ray).map(|h| SurfaceHit::new(&h, self.near))
     }
 
     fn occluded(&mut self, ray: &Ray, _: ShadowFrom, _: usize) -> bool {
@@ -348,8 +351,7 @@ impl<'a> Transport<'a> {
             }
             let geometric = triangle.normal_raw().normalize_or_zero();
             let normal = if hit.front { geometric } else { -geometric };
-            let [a, b, c] = triangle.v;
-            let point = a + (b - a) * hit.u + (c - a) * hit.v;
+            let point = triangle.point(hit.u, hit.v);
             let origin = point + normal * SURFACE_OFFSET;
             throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
             radiance += throughput * self.direct_irradiance::<L, O>(origin, normal, work, oracle) * std::f64::consts::FRAC_1_PI;
