@@ -102,8 +102,11 @@ pub struct CacheConfig {
 pub struct SelectConfig {
     /// The importance model's file; empty = the built-in one.
     pub model: String,
-    /// Keep the top `(1 − threshold)` fraction by score.
+    /// Keep the top `(1 − threshold)` fraction (by score, or by greedy's order).
     pub threshold: f64,
+    /// `--method rounds`: the fraction of the removable probes each round removes.
+    #[serde(default = "built_in_round_fraction")]
+    pub round_fraction: f64,
     /// See [`crate::select::Spread`].
     pub min_distance: f64,
     pub exempt_score: f64,
@@ -298,6 +301,10 @@ fn built_in_select() -> SelectConfig {
     built_in().select
 }
 
+fn built_in_round_fraction() -> f64 {
+    built_in().select.round_fraction
+}
+
 pub fn merge(layers: impl IntoIterator<Item = Layer>) -> Result<Config, ConfigError> {
     let defaults = Layer { origin: "config/default.toml (built in)".into(), table: DEFAULT_TOML.parse().expect("built-in defaults are valid TOML") };
     let mut merged = toml::Table::new();
@@ -366,6 +373,9 @@ impl Config {
         positive("features.occlusion_distance", self.features.occlusion_distance)?;
         let fraction = |key: &str, v: f64| if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("`{key}` must be within 0..=1, found {v}")) };
         fraction("select.threshold", self.select.threshold)?;
+        if !(self.select.round_fraction > 0.0 && self.select.round_fraction <= 1.0) {
+            return Err(format!("`select.round_fraction` must be within (0, 1], found {}", self.select.round_fraction));
+        }
         fraction("select.exempt_score", self.select.exempt_score)?;
         if !(self.select.min_distance.is_finite() && self.select.min_distance >= 0.0) {
             return Err(format!("`select.min_distance` must be a non-negative number, found {}", self.select.min_distance));

@@ -109,6 +109,7 @@ fn lpnnd_place_then_eval_prints_every_documented_key() {
         assert!(report[key].as_f64().is_some_and(f64::is_finite), "{key} missing or not finite in {report}");
     }
     assert_eq!(report["probes"], 40);
+    assert_eq!(report["points"], "held-out");
     assert!(report["dense_lum_smape"].as_f64() < report["lum_smape"].as_f64());
 
     // A probe file from another scene version is refused, naming both files.
@@ -117,6 +118,27 @@ fn lpnnd_place_then_eval_prints_every_documented_key() {
     assert_eq!(out.status.code(), Some(2));
     let message = String::from_utf8_lossy(&out.stderr);
     assert!(message.contains("two_rooms.glb"), "{message}");
+}
+
+#[test]
+fn eval_measures_on_points_greedy_never_saw_unless_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("two_rooms.glb");
+    std::fs::copy(demo(), &scene).unwrap();
+    std::fs::write(dir.path().join("fast.toml"), "[trace]\nrays = 32\nbounces = 1\n[eval]\npoints = 150\nreference_rays = 32\n").unwrap();
+    let lpnnd = env!("CARGO_BIN_EXE_lpnnd");
+    let status = Command::new(lpnnd).args(["place", "--method", "greedy", "--budget", "30", "--config"]).arg(dir.path().join("fast.toml")).arg(&scene).status().unwrap();
+    assert!(status.success());
+    let probes = dir.path().join("two_rooms.probes.json");
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let out = Command::new(lpnnd).args(["eval", "--json", "--probes"]).arg(&probes).args(extra).arg("--config").arg(dir.path().join("fast.toml")).arg(&scene).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let (held_out, objective) = (eval(&[]), eval(&["--objective-points"]));
+    assert_eq!((held_out["points"].as_str(), objective["points"].as_str()), (Some("held-out"), Some("objective")));
+    // Greedy fitted the objective's points and their reference's noise: it looks better there.
+    assert!(objective["lum_smape"].as_f64() < held_out["lum_smape"].as_f64(), "objective {objective} vs held-out {held_out}");
 }
 
 #[test]

@@ -46,18 +46,22 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
 
 #[test]
 fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points() {
-    use lpnn::report::models::{compare, to_markdown, Contender, TEACHER_RANKS};
+    use lpnn::report::models::{compare, rounds_name, to_markdown, Contender, TEACHER_RANKS};
     let (scene, config) = small_example();
-    let row = compare(&scene, &config, 0.1, &[Contender { name: "built-in".into(), path: None }]).unwrap();
-    let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
-    assert_eq!(names, ["uniform", "greedy", TEACHER_RANKS, "built-in"]);
-    assert_eq!(row.probes, lpnn::dataset::budget(0.1, row.valid));
-    for e in &row.entries {
-        assert!(e.errors.lum_smape.is_finite() && e.milliseconds > 0.0, "{e:?}");
-        // A tenth of the ELPs cannot beat all of them by more than the held-out points' noise.
-        assert!(e.errors.lum_smape >= row.dense.lum_smape * 0.9, "{} beats dense: {e:?}", e.method);
+    let rows = compare(&scene, &config, &[0.1, 0.2], &[0.2], &[Contender { name: "built-in".into(), path: None }]).unwrap();
+    assert_eq!(rows.len(), 2, "a row per fraction");
+    for (row, fraction) in rows.iter().zip([0.1, 0.2]) {
+        let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
+        assert_eq!(names, ["uniform", "greedy", &rounds_name(0.2), TEACHER_RANKS, "built-in"]);
+        assert_eq!(row.probes, lpnn::dataset::budget(fraction, row.valid));
+        assert!(row.reference_noise.lum_smape > 0.0, "the held-out reference has noise of its own");
+        for e in &row.entries {
+            assert!(e.errors.lum_smape.is_finite() && e.milliseconds > 0.0, "{e:?}");
+            // A fraction of the ELPs cannot beat all of them by more than the held-out points' noise.
+            assert!(e.errors.lum_smape >= row.dense.lum_smape * 0.9, "{} beats dense: {e:?}", e.method);
+        }
     }
-    let table = to_markdown(&[row]);
-    assert!(table.contains("built-in / greedy") && table.contains(&format!("{TEACHER_RANKS} / uniform")));
-    assert_eq!(table.lines().count(), 3, "header, rule, one scene");
+    let table = to_markdown(&rows);
+    assert!(table.contains("built-in") && table.contains("× g, ") && table.contains("rel. RMSE / greedy"));
+    assert_eq!(table.lines().filter(|l| l.starts_with("| two_rooms.glb")).count(), 6, "two rows in each of the three per-scene tables");
 }

@@ -24,12 +24,18 @@ pub struct EvalArgs {
     /// One JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Measure on the points greedy decimates against (from `trace.seed`) instead of held-out
+    /// ones: how well a placement fits its own objective, not how well it generalises.
+    #[arg(long)]
+    pub objective_points: bool,
 }
 
 #[derive(Serialize)]
 struct Report {
     probes: usize,
     eval_points: usize,
+    /// "held-out" or "objective".
+    points: &'static str,
     lum_smape: f64,
     lum_rel_rmse: f64,
     chroma_smape: f64,
@@ -54,7 +60,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let tracer = Tracer::build(&scene.triangles);
     let grid = Grid::for_scene(&scene, &config)?;
     let plan = EffectsPlan::new(&scene, &config, transport::reach(&scene, &grid));
-    let eval = lpnn::pipeline::eval_set(&scene, &tracer, &config, &plan).ok_or_else(|| anyhow!("{}: the scene is empty and no [volume] is set", args.scene.scene.display()))?;
+    let (points, measure_config) = if args.objective_points { ("objective", config.clone()) } else { ("held-out", lpnn::eval::held_out(&config)) };
+    let eval = lpnn::pipeline::eval_set(&scene, &tracer, &measure_config, &plan).ok_or_else(|| anyhow!("{}: the scene is empty and no [volume] is set", args.scene.scene.display()))?;
     let positions: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(DVec3::from(p.position))).collect();
     let sh: Vec<Sh9Rgb> = file.probes.iter().map(|p| Sh9Rgb::from_array(p.sh)).collect();
     let errors = eval.error_of(&positions, &sh).map_err(|e| anyhow!("{}: {e}", args.probes.display()))?;
@@ -68,6 +75,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let report = Report {
         probes: file.probes.len(),
         eval_points: eval.points.len(),
+        points,
         lum_smape: errors.lum_smape,
         lum_rel_rmse: errors.lum_rel_rmse,
         chroma_smape: errors.chroma_smape,
@@ -82,7 +90,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {
-        println!("{} probes, {} evaluation points (reference: {} rays each)", report.probes, report.eval_points, config.eval.reference_rays);
+        println!("{} probes, {} {} evaluation points (reference: {} rays each)", report.probes, report.eval_points, report.points, config.eval.reference_rays);
         println!("{:<26} {:>10} {:>12}", "", "SMAPE", "rel. RMSE");
         println!("{:<26} {:>10.4} {:>12.4}", "luminance", report.lum_smape, report.lum_rel_rmse);
         println!("{:<26} {:>10.4} {:>12.4}", "chroma (rel. to luminance)", report.chroma_smape, report.chroma_rel_rmse);

@@ -33,9 +33,12 @@ pub struct MethodArgs {
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]
     pub budget: Option<usize>,
-    /// Greedy: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
+    /// Greedy, rounds: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
+    /// Rounds: the fraction of the removable probes each round removes (default `select.round_fraction`).
+    #[arg(long, value_name = "F")]
+    pub round_fraction: Option<f64>,
     /// Model: keep the top (1 − T) fraction of the valid ELPs by score (default `select.threshold`).
     #[arg(long, value_name = "T")]
     pub threshold: Option<f64>,
@@ -50,8 +53,11 @@ pub enum MethodArg {
     All,
     /// An evenly spread subset of `--budget` probes.
     Uniform,
-    /// Error-driven decimation down to `--budget` probes or `--max-error` luminance SMAPE.
+    /// Error-driven decimation down to `--budget` probes or `--max-error` luminance SMAPE
+    /// (default: 1 − `select.threshold` of the valid ELPs).
     Greedy,
+    /// Greedy's decimation in parallel rounds (`--round-fraction`): faster, nearly as good.
+    Rounds,
     /// The published LumiProbes decimation down to `--budget` probes (slow: for comparisons).
     Lumiprobes,
     /// The learned importance model's best-scored ELPs, by `--threshold`, `--budget` or `--target-error`.
@@ -62,9 +68,22 @@ impl MethodArgs {
     /// The method these flags ask for, with `config` supplying what they leave open (the model's
     /// threshold and spread rule).
     pub fn method(&self, config: &Config) -> Result<Method> {
-        if self.max_error.is_some() && !matches!(self.method, MethodArg::Greedy) {
-            bail!("--max-error is a stopping rule of --method greedy only (the model's is --target-error)");
+        let decimates = matches!(self.method, MethodArg::Greedy | MethodArg::Rounds);
+        if self.max_error.is_some() && !decimates {
+            bail!("--max-error is a stopping rule of --method greedy and rounds only (the model's is --target-error)");
         }
+        if self.round_fraction.is_some() && !matches!(self.method, MethodArg::Rounds) {
+            bail!("--round-fraction belongs to --method rounds");
+        }
+        let round_fraction = self.round_fraction.unwrap_or(config.select.round_fraction);
+        if !(round_fraction > 0.0 && round_fraction <= 1.0) {
+            bail!("--round-fraction must be within (0, 1] (0.1 removes a tenth of the removable probes per round), found {round_fraction}");
+        }
+        // Without a budget or an error limit, greedy keeps what the model's threshold would.
+        let stop = match (self.budget, self.max_error) {
+            (None, None) => Stop::at_fraction(1.0 - config.select.threshold),
+            (budget, max_error) => Stop { budget, max_error, fraction: None },
+        };
         if !matches!(self.method, MethodArg::Model) && (self.threshold.is_some() || self.target_error.is_some()) {
             bail!("--threshold and --target-error belong to --method model");
         }
@@ -85,8 +104,8 @@ impl MethodArgs {
             (MethodArg::All, Some(_)) => bail!("--budget has no effect with --method all; use --method uniform --budget N"),
             (MethodArg::Uniform, Some(budget)) => Method::Uniform { budget },
             (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
-            (MethodArg::Greedy, budget) if budget.is_some() || self.max_error.is_some() => Method::Greedy { stop: Stop { budget, max_error: self.max_error } },
-            (MethodArg::Greedy, _) => bail!("--method greedy needs --budget N (probes to keep) or --max-error E (luminance SMAPE to stay within), or both"),
+            (MethodArg::Greedy, _) => Method::Greedy { stop },
+            (MethodArg::Rounds, _) => Method::Rounds { stop, round_fraction },
             (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
             (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
         })

@@ -47,9 +47,12 @@ pub struct ModelsArgs {
     /// scene's side-cars.
     #[arg(long, value_name = "DIR")]
     pub rigs: Option<PathBuf>,
-    /// Probe count as a fraction of each scene's valid ELPs.
-    #[arg(long, value_name = "F", default_value_t = 0.1)]
-    pub fraction: f64,
+    /// Probe counts as fractions of each scene's valid ELPs (comma-separated): one row each.
+    #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.1")]
+    pub fraction: Vec<f64>,
+    /// `--method rounds` at these round fractions (comma-separated; none: no rounds columns).
+    #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.05,0.1,0.2,0.3")]
+    pub rounds: Vec<f64>,
     /// More models to compare, as NAME=FILE (the built-in model is always the first, "model").
     #[arg(long = "compare", value_name = "NAME=FILE")]
     pub compare: Vec<String>,
@@ -101,8 +104,10 @@ pub fn run(args: ReportArgs) -> Result<()> {
 }
 
 fn run_models(args: ModelsArgs) -> Result<()> {
-    if !(args.fraction > 0.0 && args.fraction <= 1.0) {
-        anyhow::bail!("--fraction must be within (0, 1], found {}", args.fraction);
+    for (flag, values) in [("--fraction", &args.fraction), ("--rounds", &args.rounds)] {
+        if let Some(bad) = values.iter().find(|f| !(**f > 0.0 && **f <= 1.0)) {
+            anyhow::bail!("{flag} takes fractions within (0, 1], found {bad}");
+        }
     }
     let mut contenders = vec![Contender { name: "model".into(), path: None }];
     for spec in &args.compare {
@@ -114,9 +119,10 @@ fn run_models(args: ModelsArgs) -> Result<()> {
         let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         let rig = args.rigs.as_ref().map(|dir| dir.join(format!("{stem}.toml"))).filter(|rig| rig.is_file());
         let (config, _) = lpnn::config::for_scene(scene, rig.as_deref(), None)?;
-        let row = models::compare(scene, &config, args.fraction, &contenders)?;
-        eprintln!("lpnnd: {}: {} probes of {} valid ELPs measured", scene.display(), row.probes, row.valid);
-        rows.push(row);
+        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders)? {
+            eprintln!("lpnnd: {}: {} probes of {} valid ELPs measured", scene.display(), row.probes, row.valid);
+            rows.push(row);
+        }
     }
     let table = models::to_markdown(&rows);
     print!("{table}");

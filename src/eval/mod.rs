@@ -6,6 +6,10 @@
 //! and the dense set's error is the floor any subset can reach. A second reference with another
 //! seed measures the reference's own noise, the floor of the floor.
 //!
+//! Two sets come from one scene: the *objective's* points, from `trace.seed`, which greedy and
+//! LumiProbes decimate against, and the *held-out* points ([`held_out`]), on which every
+//! measurement is taken unless asked otherwise.
+//!
 //! A probe set is evaluated by tetrahedralizing it ([`crate::tetra`]), interpolating at every EP
 //! exactly as an engine would, and comparing irradiance ([`metric`]).
 
@@ -26,6 +30,17 @@ use rayon::prelude::*;
 /// Mixed into `trace.seed` for the references, so they never reuse an ELP's random numbers.
 const REFERENCE_SEED_SALT: u64 = 0x5245_4645_5245_4E43;
 const NOISE_SEED_SALT: u64 = 0x4E4F_4953_4520_5345;
+/// Mixed into `trace.seed` for held-out evaluation points.
+const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
+
+/// `config` with the seed of the held-out evaluation points: other points and other reference
+/// rays than the ones the error-driven methods decimate against (those come from `trace.seed`),
+/// so a placement is never measured on the points it was fitted to.
+pub fn held_out(config: &Config) -> Config {
+    let mut held_out = config.clone();
+    held_out.trace.seed ^= HELD_OUT_SEED_SALT;
+    held_out
+}
 
 /// Queries per chunk of parallel point location: fixed, so results never depend on thread count.
 const LOCATE_CHUNK: usize = 256;

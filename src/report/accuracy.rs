@@ -8,7 +8,6 @@
 //! comparable. A point's error is that of its probes, as written (its own bake's SH at its own
 //! positions), interpolated at those points.
 
-use super::HELD_OUT_SEED_SALT;
 use crate::config::{Bounces, Config};
 use crate::eval::{metric::Errors, EvalSet};
 use crate::pipeline::{self, PlaceError, Placement};
@@ -88,8 +87,7 @@ fn default_method(config: &Config) -> Method {
 pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accuracy, Placement), PlaceError> {
     let dense = pipeline::place(scene_path, config, Method::All)?;
     let tracer = Tracer::build(&dense.scene.triangles);
-    let mut reference_config = config.clone();
-    reference_config.trace.seed ^= HELD_OUT_SEED_SALT;
+    let mut reference_config = crate::eval::held_out(config);
     reference_config.trace.bounces = Bounces::Auto;
     let reference_plan = EffectsPlan::new(&dense.scene, &reference_config, crate::transport::reach(&dense.scene, &dense.grid));
     let volume = crate::grid::volume_local(&dense.scene, config).ok_or_else(|| PlaceError::NoVolume { scene: scene_path.display().to_string() })?;

@@ -12,9 +12,6 @@ use crate::select::Method;
 use crate::trace::Tracer;
 use std::path::Path;
 
-/// Mixed into `trace.seed` for the held-out evaluation points.
-pub(crate) const HELD_OUT_SEED_SALT: u64 = 0x484F_4C44_4F55_5421;
-
 /// The fastest of `runs` calls of `once` (which returns a result and its milliseconds or seconds),
 /// the first on ties: a shared machine adds time, never removes it.
 pub(crate) fn fastest<T, E>(runs: usize, mut once: impl FnMut() -> Result<(T, f64), E>) -> Result<(T, f64), E> {
@@ -44,9 +41,7 @@ impl Bench {
         let tracer = Tracer::build(&dense.scene.triangles);
         let no_volume = || PlaceError::NoVolume { scene: scene_path.display().to_string() };
         let eval = pipeline::eval_set(&dense.scene, &tracer, config, &dense.plan).ok_or_else(no_volume)?;
-        let mut held_out_config = config.clone();
-        held_out_config.trace.seed ^= HELD_OUT_SEED_SALT;
-        let held_out = pipeline::eval_set(&dense.scene, &tracer, &held_out_config, &dense.plan).ok_or_else(no_volume)?;
+        let held_out = pipeline::eval_set(&dense.scene, &tracer, &crate::eval::held_out(config), &dense.plan).ok_or_else(no_volume)?;
         Ok(Bench { dense, eval, held_out })
     }
 

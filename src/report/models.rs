@@ -2,8 +2,9 @@
 //! in `models/README.md` (`lpnnd report models`).
 //!
 //! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
-//! the bench's decimation set), the model's selection rule fed greedy's own ranks, and each model
-//! choose that many; every selection is measured on the held-out set. Times are the placement stage alone (for a model: inference and selection, not
+//! the bench's decimation set), greedy in rounds (the same set), the model's selection rule fed
+//! greedy's own ranks, and each model choose that many; every selection is measured on the
+//! held-out set. Times are the placement stage alone (for a model: inference and selection, not
 //! loading it), on the same bake, the fastest of three runs.
 
 use super::Bench;
@@ -39,7 +40,10 @@ pub struct Row {
     pub probes: usize,
     /// Every valid ELP kept: the floor.
     pub dense: Errors,
-    /// Uniform, greedy, then the contenders in order.
+    /// The held-out reference against a second one with other rays: the floor of the floor.
+    pub reference_noise: Errors,
+    /// Uniform, greedy, rounds at each fraction, greedy's ranks through the model's rule, then
+    /// the contenders in order.
     pub entries: Vec<Entry>,
 }
 
@@ -56,15 +60,20 @@ pub enum CompareError {
 /// The column of the teacher's ranks through the model's selection rule.
 pub const TEACHER_RANKS: &str = "greedy ranks as scores";
 
+/// The column of `--method rounds` at `fraction`.
+pub fn rounds_name(fraction: f64) -> String {
+    format!("rounds {fraction}")
+}
+
 /// Timed runs per method; the fastest counts.
 const TIMED_RUNS: usize = 3;
 
-/// Measures every method at `fraction` of the valid ELPs of `scene_path`.
-pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[Contender]) -> Result<Row, CompareError> {
+/// Measures every method at each of `fractions` of the valid ELPs of `scene_path` (one bake), with
+/// `--method rounds` at each of `round_fractions`: one row per fraction.
+pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender]) -> Result<Vec<Row>, CompareError> {
     let bench = Bench::new(scene_path, config)?;
     let p = &bench.dense;
     let candidates = &p.selection.candidates;
-    let probes = crate::dataset::budget(fraction, candidates.len());
     let select_error = |source| CompareError::Select { scene: scene_path.display().to_string(), source };
     let select_timed = |method: Method, scores: Option<&[f32]>| -> Result<(Selection, f64), CompareError> {
         let t = Instant::now();
@@ -73,53 +82,90 @@ pub fn compare(scene_path: &Path, config: &Config, fraction: f64, contenders: &[
     };
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
     let baseline = |method: Method| super::fastest(TIMED_RUNS, || select_timed(method, None));
-    let greedy = baseline(Method::Greedy { stop: Stop::at_budget(probes) })?;
-    let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
-    // What the model's selection rule makes of a perfect scorer's order: the teacher's own
-    // ranks as the scores. Its gap to greedy is the rule's; the model's gap to it, the scores'.
-    let teacher = select_timed(method, Some(&greedy.0.decimation.as_ref().expect("greedy records its decimation").rank))?;
-    let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", greedy), entry(TEACHER_RANKS, teacher)];
     let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
-    for contender in contenders {
-        // Opened afresh each run, so each pays a one-shot placement's first inference.
-        let timed = super::fastest(TIMED_RUNS, || {
-            let mut model = Model::open(contender.path.as_deref())?;
-            let t = Instant::now();
-            let scores = model.score(&features)?;
-            let inference_ms = t.elapsed().as_secs_f64() * 1e3;
-            let (selection, selection_ms) = select_timed(method, Some(&scores))?;
-            Ok::<_, CompareError>((selection, inference_ms + selection_ms))
-        })?;
-        entries.push(entry(&contender.name, timed));
+    let mut rows = Vec::new();
+    for &fraction in fractions {
+        let probes = crate::dataset::budget(fraction, candidates.len());
+        let greedy = baseline(Method::Greedy { stop: Stop::at_budget(probes) })?;
+        let method = Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() };
+        // What the model's selection rule makes of a perfect scorer's order: the teacher's own
+        // ranks as the scores. Its gap to greedy is the rule's; the model's gap to it, the scores'.
+        let teacher = select_timed(method, Some(&greedy.0.decimation.as_ref().expect("greedy records its decimation").rank))?;
+        let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", greedy)];
+        for &round_fraction in round_fractions {
+            entries.push(entry(&rounds_name(round_fraction), baseline(Method::Rounds { stop: Stop::at_budget(probes), round_fraction })?));
+        }
+        entries.push(entry(TEACHER_RANKS, teacher));
+        for contender in contenders {
+            // Opened afresh each run, so each pays a one-shot placement's first inference.
+            let timed = super::fastest(TIMED_RUNS, || {
+                let mut model = Model::open(contender.path.as_deref())?;
+                let t = Instant::now();
+                let scores = model.score(&features)?;
+                let inference_ms = t.elapsed().as_secs_f64() * 1e3;
+                let (selection, selection_ms) = select_timed(method, Some(&scores))?;
+                Ok::<_, CompareError>((selection, inference_ms + selection_ms))
+            })?;
+            entries.push(entry(&contender.name, timed));
+        }
+        let reference_noise = bench.held_out.reference_noise;
+        rows.push(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), reference_noise, entries });
     }
-    Ok(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), entries })
+    Ok(rows)
 }
 
-/// A Markdown table of `rows`: luminance SMAPE per method, each contender's ratio to uniform and
-/// greedy, and times.
+/// Markdown tables of `rows`: luminance SMAPE, then luminance relative RMSE, each method's value
+/// with its ratio to greedy (and, past greedy, to uniform); then the times; then, per method, its
+/// ratios to greedy and uniform over the rows (mean and worst).
 pub fn to_markdown(rows: &[Row]) -> String {
     let Some(first) = rows.first() else { return String::new() };
     let methods: Vec<&str> = first.entries.iter().map(|e| e.method.as_str()).collect();
-    let contenders = &methods[2..];
-    let mut header = vec!["scene".to_string(), "ELPs (valid)".into(), "probes".into(), "dense".into()];
-    header.extend(methods.iter().map(|m| m.to_string()));
-    for c in contenders {
-        header.push(format!("{c} / uniform"));
-        header.push(format!("{c} / greedy"));
-    }
-    header.extend(methods.iter().map(|m| format!("{m} ms")));
-    let mut out = format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
-    for row in rows {
-        let name = Path::new(&row.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let mut cells = vec![name, format!("{} ({})", row.elps, row.valid), row.probes.to_string(), format!("{:.4}", row.dense.lum_smape)];
-        cells.extend(row.entries.iter().map(|e| format!("{:.4}", e.errors.lum_smape)));
-        let (uniform, greedy) = (row.entries[0].errors.lum_smape, row.entries[1].errors.lum_smape);
-        for e in &row.entries[2..] {
-            cells.push(format!("{:.2}×", e.errors.lum_smape / uniform));
-            cells.push(format!("{:.2}×", e.errors.lum_smape / greedy));
-        }
-        cells.extend(row.entries.iter().map(|e| format!("{:.1}", e.milliseconds)));
-        out += &format!("| {} |\n", cells.join(" | "));
-    }
-    out
+    let name = |row: &Row| Path::new(&row.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let table = |header: Vec<String>, lines: Vec<Vec<String>>| {
+        let mut out = format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
+        lines.iter().for_each(|cells| out += &format!("| {} |\n", cells.join(" | ")));
+        out
+    };
+    let errors = |metric: &str, of: fn(&Errors) -> f64| {
+        let mut header = vec!["scene".to_string(), "ELPs (valid)".into(), "probes".into(), format!("dense {metric}"), "reference noise".into()];
+        header.extend(methods.iter().map(|m| m.to_string()));
+        let lines = rows
+            .iter()
+            .map(|row| {
+                let (uniform, greedy) = (of(&row.entries[0].errors), of(&row.entries[1].errors));
+                let mut cells = vec![name(row), format!("{} ({})", row.elps, row.valid), row.probes.to_string(), format!("{:.4}", of(&row.dense)), format!("{:.4}", of(&row.reference_noise))];
+                cells.extend(row.entries.iter().enumerate().map(|(k, e)| match k {
+                    0 => format!("{:.4} ({:.2}× g)", of(&e.errors), of(&e.errors) / greedy),
+                    1 => format!("{:.4}", of(&e.errors)),
+                    _ => format!("{:.4} ({:.2}× g, {:.2}× u)", of(&e.errors), of(&e.errors) / greedy, of(&e.errors) / uniform),
+                }));
+                cells
+            })
+            .collect();
+        table(header, lines)
+    };
+    let mut times_header = vec!["scene".to_string(), "probes".into()];
+    times_header.extend(methods.iter().map(|m| format!("{m} ms")));
+    let times = rows.iter().map(|row| [name(row), row.probes.to_string()].into_iter().chain(row.entries.iter().map(|e| format!("{:.1}", e.milliseconds))).collect()).collect();
+    let summary_lines = (2..methods.len())
+        .map(|k| {
+            let ratios = |of: fn(&Errors) -> f64, base: usize| -> Vec<f64> { rows.iter().map(|r| of(&r.entries[k].errors) / of(&r.entries[base].errors)).collect() };
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+            let worst = |v: &[f64]| v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let mut cells = vec![methods[k].to_string()];
+            for of in [(|e: &Errors| e.lum_smape) as fn(&Errors) -> f64, |e: &Errors| e.lum_rel_rmse] {
+                let (g, u) = (ratios(of, 1), ratios(of, 0));
+                cells.extend([format!("{:.3}×", mean(&g)), format!("{:.3}×", worst(&g)), format!("{:.3}×", worst(&u))]);
+            }
+            cells
+        })
+        .collect();
+    let summary_header = ["method", "SMAPE / greedy, mean", "worst", "SMAPE / uniform, worst", "rel. RMSE / greedy, mean", "worst", "rel. RMSE / uniform, worst"].map(String::from).to_vec();
+    format!(
+        "Luminance SMAPE (× g: to greedy, × u: to uniform):\n\n{}\nLuminance relative RMSE:\n\n{}\nPlacement time (inference and selection), ms:\n\n{}\nOver these rows:\n\n{}",
+        errors("SMAPE", |e| e.lum_smape),
+        errors("rel. RMSE", |e| e.lum_rel_rmse),
+        table(times_header, times),
+        table(summary_header, summary_lines)
+    )
 }

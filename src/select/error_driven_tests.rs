@@ -1,7 +1,7 @@
 //! Tests of the error-driven methods on synthetic light fields: a point light near one corner of a
 //! lattice, so the error is concentrated where a good method keeps its probes.
 
-use super::greedy::{self, Evaluation};
+use super::greedy::{self, Evaluation, Schedule};
 use super::objective::{Metric, Objective};
 use super::*;
 use crate::eval::metric::Errors;
@@ -81,16 +81,16 @@ fn local_and_global_evaluation_remove_in_the_same_order() {
     let eval = eval_points(4.0, 0.3, 150, 2);
     let (positions, objective, anchors) = inputs(&grid, &light, &eval, Metric::LumSmape);
     let stop = Stop::at_budget(30);
-    let local = greedy::decimate(&positions, &objective, &anchors, stop, Evaluation::Local, &Silent).unwrap();
-    let global = greedy::decimate(&positions, &objective, &anchors, stop, Evaluation::Global, &Silent).unwrap();
+    let local = greedy::decimate(&positions, &objective, &anchors, stop, Schedule::Sequential, Evaluation::Local, &Silent).unwrap();
+    let global = greedy::decimate(&positions, &objective, &anchors, stop, Schedule::Sequential, Evaluation::Global, &Silent).unwrap();
     assert_eq!(local.kept.len(), 30);
     assert_same_decimation(&local, &global);
 
     let (positions, sh, anchors) = scattered(60, 3);
     let eval = eval_points(1.0, 0.1, 200, 4);
     let objective = Objective::new(Metric::LumSmape, &sh, &eval.points, &eval.reference);
-    let local = greedy::decimate(&positions, &objective, &anchors, Stop::default(), Evaluation::Local, &Silent).unwrap();
-    let global = greedy::decimate(&positions, &objective, &anchors, Stop::default(), Evaluation::Global, &Silent).unwrap();
+    let local = greedy::decimate(&positions, &objective, &anchors, Stop::default(), Schedule::Sequential, Evaluation::Local, &Silent).unwrap();
+    let global = greedy::decimate(&positions, &objective, &anchors, Stop::default(), Schedule::Sequential, Evaluation::Global, &Silent).unwrap();
     assert!(local.kept.iter().all(|&k| anchors[k]) && local.kept.len() == anchors.iter().filter(|&&a| a).count(), "without a stop, only anchors stay");
     assert_same_decimation(&local, &global);
 }
@@ -101,7 +101,7 @@ fn greedy_with_the_lumiprobes_metric_removes_what_lumiprobes_removes() {
     let eval = eval_points(4.0, 0.2, 120, 6);
     let (positions, objective, anchors) = inputs(&grid, &light, &eval, Metric::LumiProbes);
     let stop = Stop::at_budget(25);
-    let greedy = greedy::decimate(&positions, &objective, &anchors, stop, Evaluation::Local, &Silent).unwrap();
+    let greedy = greedy::decimate(&positions, &objective, &anchors, stop, Schedule::Sequential, Evaluation::Local, &Silent).unwrap();
     let published = lumiprobes::decimate(&positions, &objective, &anchors, stop, &Silent).unwrap();
     assert_eq!(order(&greedy), order(&published));
     for (g, l) in greedy.removals.iter().zip(&published.removals) {
@@ -158,13 +158,13 @@ fn max_error_stops_before_the_first_removal_too_many() {
     let eval = eval_points(5.0, 0.2, 400, 12);
     let full = place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(0) }).decimation.unwrap();
     let limit = full.removals[full.removals.len() / 2].error * 1.0001;
-    let stopped = place(&grid, &light, &eval, Method::Greedy { stop: Stop { budget: None, max_error: Some(limit) } }).decimation.unwrap();
+    let stopped = place(&grid, &light, &eval, Method::Greedy { stop: Stop { max_error: Some(limit), ..Stop::default() } }).decimation.unwrap();
     let n = stopped.removals.len();
     assert!(stopped.final_error <= limit);
     assert_eq!(order(&stopped), order(&full)[..n], "the same greedy order, cut short");
     assert!(full.removals[n].error > limit, "the next removal ({}) would have stayed within {limit}", full.removals[n].error);
     let valid = light.iter().filter(|l| l.valid).count();
-    let both = place(&grid, &light, &eval, Method::Greedy { stop: Stop { budget: Some(valid - 5), max_error: Some(limit) } }).decimation.unwrap();
+    let both = place(&grid, &light, &eval, Method::Greedy { stop: Stop { budget: Some(valid - 5), max_error: Some(limit), fraction: None } }).decimation.unwrap();
     assert_eq!(both.removals.len(), 5.min(n), "the first stop wins");
 }
 
@@ -184,4 +184,64 @@ fn error_driven_methods_need_evaluation_points() {
     let (grid, light) = lattice(3, 0.0, 15);
     let err = select(&grid, &light, Method::LumiProbes { budget: 10 }, None, None, &Silent).unwrap_err();
     assert!(matches!(err, SelectError::NoEvalSet(_)), "{err}");
+}
+
+fn rounds(budget: usize, round_fraction: f64) -> Method {
+    Method::Rounds { stop: Stop::at_budget(budget), round_fraction }
+}
+
+#[test]
+fn rounds_of_one_removal_are_greedy() {
+    let (grid, light) = lattice(6, 0.2, 17);
+    let eval = eval_points(5.0, 0.2, 300, 18);
+    let greedy = place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(15) }).decimation.unwrap();
+    // A fraction this small rounds up to one removal per round.
+    let one_by_one = place(&grid, &light, &eval, rounds(15, 1e-9)).decimation.unwrap();
+    assert_eq!(one_by_one, greedy);
+}
+
+#[test]
+fn rounds_report_their_true_error_by_either_evaluation() {
+    // Removing two probes that share a tetrahedron in one round would make a drawn cost differ
+    // from what its removal does (a debug assertion in the loop); the reported error must also be
+    // the fresh error of what is kept.
+    let (grid, light) = lattice(6, 0.25, 19);
+    let eval = eval_points(5.0, 0.2, 300, 20);
+    let (positions, objective, anchors) = inputs(&grid, &light, &eval, Metric::LumSmape);
+    for fraction in [0.05, 0.2, 0.5] {
+        let schedule = Schedule::Rounds { fraction };
+        let local = greedy::decimate(&positions, &objective, &anchors, Stop::at_budget(20), schedule, Evaluation::Local, &Silent).unwrap();
+        let global = greedy::decimate(&positions, &objective, &anchors, Stop::at_budget(20), schedule, Evaluation::Global, &Silent).unwrap();
+        assert_same_decimation(&local, &global);
+        assert_eq!(local.kept.len(), 20);
+        let kept: Vec<usize> = local.kept.iter().map(|&k| (0..light.len()).filter(|&i| light[i].valid).nth(k).unwrap()).collect();
+        let fresh = error_of(&grid, &light, &eval, &kept);
+        assert!((local.final_error - fresh).abs() <= 1e-5 * fresh, "fraction {fraction}: reported {} vs fresh {fresh}", local.final_error);
+    }
+}
+
+#[test]
+fn rounds_stay_close_to_greedy_and_beat_uniform() {
+    let (grid, light) = lattice(8, 0.0, 9);
+    let eval = eval_points(7.0, 0.0, 800, 10);
+    for budget in [30, 60] {
+        let greedy = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) }).kept);
+        let uniform = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Uniform { budget }).kept);
+        let rounds = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, rounds(budget, 0.1)).kept);
+        assert!(rounds < 1.1 * greedy && rounds < 0.8 * uniform, "{budget} probes: rounds {rounds}, greedy {greedy}, uniform {uniform}");
+    }
+}
+
+#[test]
+fn rounds_are_the_same_on_1_and_2_threads_and_stop_at_a_fraction() {
+    let (grid, light) = lattice(6, 0.2, 21);
+    let eval = eval_points(5.0, 0.2, 300, 22);
+    let method = Method::Rounds { stop: Stop::at_fraction(0.1), round_fraction: 0.2 };
+    let run = |threads| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| place(&grid, &light, &eval, method))
+    };
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.decimation, two.decimation);
+    assert_eq!(one.kept.len(), one.candidates.len().div_ceil(10), "a tenth of the valid ELPs, rounded up");
 }

@@ -22,6 +22,14 @@
 //! new version; entries of an older version are skipped when popped. The result is exactly the
 //! greedy order (ties to the lower index), as [`Evaluation::Global`], which re-tetrahedralizes
 //! everything for every candidate, confirms on small cases.
+//!
+//! # Rounds
+//! [`Schedule::Rounds`] removes many probes between rescorings: the cheapest fraction of the
+//! removable ones, skipping any that shares a tetrahedron with one already taken. Two such probes
+//! have disjoint stars and disjoint EPs, and removing one leaves the other's star and EPs as they
+//! were (the filling uses only the removed probe's neighbours), so every cost in a round is exact
+//! when its removal happens and the recorded errors are true. The rescoring of a round is one
+//! parallel pass over the union of the changed stars instead of one small pass per removal.
 
 use super::decimation::{Decimation, Removal, Stop};
 use super::objective::Objective;
@@ -42,46 +50,123 @@ pub enum Evaluation {
     Global,
 }
 
+/// Which removals happen before the costs they change are recomputed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Schedule {
+    /// One removal at a time, always the cheapest: greedy's definition.
+    Sequential,
+    /// Rounds: each removes the cheapest of the removable probes, up to this fraction of them,
+    /// never two Delaunay neighbours, then rescores every probe whose star changed, in parallel.
+    /// Probes that share no tetrahedron share no EP and neither changes the other's star, so a
+    /// round's costs stay exact as it goes; what rounds give up is only greedy's re-ranking.
+    Rounds { fraction: f64 },
+}
+
 /// Decimates `positions` (probes carrying the SH `objective` was built with), never removing those
 /// flagged in `anchors`. Fails only if the positions cannot be tetrahedralized at all.
-pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], stop: Stop, evaluation: Evaluation, progress: &dyn Progress) -> Result<Decimation, TetraError> {
+pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], stop: Stop, schedule: Schedule, evaluation: Evaluation, progress: &dyn Progress) -> Result<Decimation, TetraError> {
     let mut state = State::new(positions, objective)?;
     let initial_error = objective.error(state.total);
     let removable = |p: usize, state: &State| !anchors[p] && state.alive[p];
-    let mut costs: Vec<Option<f64>> = vec![None; positions.len()];
-    let mut versions = vec![0u32; positions.len()];
-    let mut heap = BinaryHeap::new();
+    let mut queue = Queue::new(positions.len(), schedule);
     let everyone: Vec<usize> = (0..positions.len()).collect();
-    rescore(&state, &everyone, evaluation, &|p| removable(p, &state), &mut costs, &mut versions, &mut heap);
+    rescore(&state, &everyone, evaluation, &|p| removable(p, &state), &mut queue);
 
     progress.start("greedy", (positions.len() - anchors.iter().filter(|&&a| a).count()) as u64);
     let mut removals = Vec::new();
     let mut count = positions.len();
-    while !stop.reached(count) {
-        let Some(Reverse(Entry { cost, probe, version })) = heap.pop() else { break };
-        let p = probe as usize;
-        if version != versions[p] || !state.alive[p] {
-            continue;
-        }
-        if stop.exceeded_by(objective.error(state.total + cost.0)) {
+    let mut stopped = stop.reached(count);
+    while !stopped {
+        let round = queue.next_round(&state, stop.budget.map_or(usize::MAX, |b| count - b));
+        if round.is_empty() {
             break;
         }
-        let touched = match evaluation {
-            Evaluation::Local => state.remove_locally(p),
-            Evaluation::Global => state.remove_globally(p),
-        };
-        costs[p] = None;
-        count -= 1;
-        removals.push(Removal { index: p, error: objective.error(state.total) });
-        progress.advance(1);
-        rescore(&state, &touched, evaluation, &|q| removable(q, &state), &mut costs, &mut versions, &mut heap);
+        let mut touched = Vec::new();
+        for (p, cost) in round {
+            if stop.exceeded_by(objective.error(state.total + cost)) {
+                stopped = true;
+                break;
+            }
+            let before = state.total;
+            touched.extend(match evaluation {
+                Evaluation::Local => state.remove_locally(p),
+                Evaluation::Global => state.remove_globally(p),
+            });
+            // The cost it was drawn by is what the removal did (in a round, by independence).
+            debug_assert!((state.total - before - cost).abs() <= 1e-9 * state.total.abs().max(1e-12), "removing {p}: cost {cost}, change {}", state.total - before);
+            queue.costs[p] = None;
+            count -= 1;
+            removals.push(Removal { index: p, error: objective.error(state.total) });
+            progress.advance(1);
+        }
+        touched.sort_unstable();
+        touched.dedup();
+        rescore(&state, &touched, evaluation, &|q| removable(q, &state), &mut queue);
+        stopped |= stop.reached(count);
     }
     progress.finish();
-    Ok(Decimation::new(initial_error, removals, &costs, &state.alive))
+    Ok(Decimation::new(initial_error, removals, &queue.costs, &state.alive))
+}
+
+/// Every removable probe's current cost, and how the next removals are drawn from them.
+struct Queue {
+    costs: Vec<Option<f64>>,
+    schedule: Schedule,
+    /// Sequential only: (cost, probe, version), with lazy deletion by version.
+    heap: BinaryHeap<Reverse<Entry>>,
+    versions: Vec<u32>,
+}
+
+impl Queue {
+    fn new(probes: usize, schedule: Schedule) -> Queue {
+        Queue { costs: vec![None; probes], schedule, heap: BinaryHeap::new(), versions: vec![0; probes] }
+    }
+
+    fn set(&mut self, p: usize, cost: Option<f64>) {
+        self.costs[p] = cost;
+        if self.schedule == Schedule::Sequential {
+            self.versions[p] += 1;
+            if let Some(cost) = cost {
+                self.heap.push(Reverse(Entry { cost: Cost(cost), probe: p as u32, version: self.versions[p] }));
+            }
+        }
+    }
+
+    /// The next removals with their costs, cheapest first, at most `limit` (≥ 1); ties to the lower index.
+    fn next_round(&mut self, state: &State, limit: usize) -> Vec<(usize, f64)> {
+        match self.schedule {
+            Schedule::Sequential => {
+                while let Some(Reverse(Entry { cost, probe, version })) = self.heap.pop() {
+                    let p = probe as usize;
+                    if version == self.versions[p] && state.alive[p] {
+                        return vec![(p, cost.0)];
+                    }
+                }
+                Vec::new()
+            }
+            Schedule::Rounds { fraction } => {
+                let mut order: Vec<(Cost, usize)> = self.costs.iter().enumerate().filter_map(|(p, c)| Some((Cost((*c)?), p))).collect();
+                order.sort_unstable();
+                let wanted = ((fraction * order.len() as f64).ceil() as usize).clamp(1, limit);
+                let mut blocked = vec![false; self.costs.len()];
+                let mut round = Vec::with_capacity(wanted);
+                for (cost, p) in order {
+                    if round.len() == wanted {
+                        break;
+                    }
+                    if !blocked[p] {
+                        round.push((p, cost.0));
+                        state.neighbours(p).into_iter().for_each(|q| blocked[q as usize] = true);
+                    }
+                }
+                round
+            }
+        }
+    }
 }
 
 /// Recomputes the costs of the removable ones among `probes`, in parallel, and queues them.
-fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &(dyn Fn(usize) -> bool + Sync), costs: &mut [Option<f64>], versions: &mut [u32], heap: &mut BinaryHeap<Reverse<Entry>>) {
+fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &(dyn Fn(usize) -> bool + Sync), queue: &mut Queue) {
     let fresh: Vec<(usize, Option<f64>)> = probes
         .par_iter()
         .filter(|&&p| removable(p))
@@ -94,11 +179,7 @@ fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &
         })
         .collect();
     for (p, cost) in fresh {
-        costs[p] = cost;
-        versions[p] += 1;
-        if let Some(cost) = cost {
-            heap.push(Reverse(Entry { cost: Cost(cost), probe: p as u32, version: versions[p] }));
-        }
+        queue.set(p, cost);
     }
 }
 
@@ -216,11 +297,17 @@ impl<'a> State<'a> {
         relocated.iter().map(|&(e, _, loss)| loss - self.loss[e as usize]).sum::<f64>() + 0.0
     }
 
-    /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.
-    fn local_removal(&self, p: usize) -> Option<Plan> {
+    /// The probes that share a tetrahedron with `p`, ascending.
+    fn neighbours(&self, p: usize) -> Vec<u32> {
         let mut neighbours: Vec<u32> = self.star[p].iter().flat_map(|&t| self.tets[t as usize]).filter(|&v| v as usize != p).collect();
         neighbours.sort_unstable();
         neighbours.dedup();
+        neighbours
+    }
+
+    /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.
+    fn local_removal(&self, p: usize) -> Option<Plan> {
+        let neighbours = self.neighbours(p);
         let points: Vec<Vec3> = neighbours.iter().map(|&v| self.positions[v as usize]).collect();
         let mesh = Tetrahedralization::new(&points).ok()?;
         let mut hint = LocateHint::default();

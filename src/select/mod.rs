@@ -6,8 +6,9 @@
 //! by grid order, so selection is deterministic.
 //!
 //! The error-driven methods decimate the valid ELPs against an [`EvalSet`]: [`greedy`] (local,
-//! scalable; its removal order is the importance ground truth for the learned model) and
-//! [`lumiprobes`] (the published algorithm, slow, for comparison). Both record a [`Decimation`].
+//! scalable; its removal order is the importance ground truth for the learned model; `rounds`
+//! is the same decimation in parallel rounds) and [`lumiprobes`] (the published algorithm, slow,
+//! for comparison). All record a [`Decimation`].
 //!
 //! The learned method ([`learned`]) keeps the ELPs the importance model scores highest (scores
 //! come from [`crate::model`]; this module only chooses), spread out so they do not clump.
@@ -45,6 +46,12 @@ pub enum Method {
         #[serde(flatten)]
         stop: Stop,
     },
+    /// The same decimation in parallel rounds ([`greedy::Schedule::Rounds`]).
+    Rounds {
+        #[serde(flatten)]
+        stop: Stop,
+        round_fraction: f64,
+    },
     /// The published LumiProbes algorithm ([`lumiprobes`]).
     LumiProbes { budget: usize },
     /// The learned model's scores, cut by `rule` and spread ([`learned`]).
@@ -80,7 +87,7 @@ pub struct Spread {
 impl Method {
     /// Whether the method measures candidates against evaluation points.
     pub fn needs_eval(&self) -> bool {
-        matches!(self, Method::Greedy { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })
+        matches!(self, Method::Greedy { .. } | Method::Rounds { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })
     }
 }
 
@@ -122,7 +129,7 @@ pub fn candidates(light: &[ElpLight]) -> Vec<usize> {
 pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&EvalSet>, scores: Option<&[f32]>, progress: &dyn Progress) -> Result<Selection, SelectError> {
     let candidates = candidates(light);
     let geometric = |kept: Vec<usize>| Ok(Selection { kept, scores: None, candidates: candidates.clone(), decimation: None });
-    let (metric, stop) = match method {
+    let (metric, stop, schedule) = match method {
         Method::All => return geometric(candidates.clone()),
         Method::Uniform { budget } => return geometric(farthest_points(grid, &candidates, &hull_anchors(grid, &candidates), budget)),
         Method::Model { rule, spread } => {
@@ -151,9 +158,11 @@ pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&Eva
             let kept_scores = kept.iter().map(|i| normalised[candidates.binary_search(i).expect("kept ELPs are candidates")]).collect();
             return Ok(Selection { kept, scores: Some(kept_scores), candidates, decimation: None });
         }
-        Method::Greedy { stop } => (Metric::LumSmape, stop),
-        Method::LumiProbes { budget } => (Metric::LumiProbes, Stop::at_budget(budget)),
+        Method::Greedy { stop } => (Metric::LumSmape, stop, greedy::Schedule::Sequential),
+        Method::Rounds { stop, round_fraction } => (Metric::LumSmape, stop, greedy::Schedule::Rounds { fraction: round_fraction }),
+        Method::LumiProbes { budget } => (Metric::LumiProbes, Stop::at_budget(budget), greedy::Schedule::Sequential),
     };
+    let stop = stop.for_candidates(candidates.len());
     let eval = eval.ok_or(SelectError::NoEvalSet(method))?;
     let positions: Vec<Vec3> = candidates.iter().map(|&i| grid.elps[i].position).collect();
     let sh: Vec<Sh9Rgb> = candidates.iter().map(|&i| light[i].sh).collect();
@@ -162,7 +171,7 @@ pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&Eva
     let decimation = match metric {
         Metric::LumSmape => {
             let objective = Objective::new(metric, &sh, &eval.points, &eval.reference);
-            greedy::decimate(&positions, &objective, &is_anchor, stop, greedy::Evaluation::Local, progress)?
+            greedy::decimate(&positions, &objective, &is_anchor, stop, schedule, greedy::Evaluation::Local, progress)?
         }
         Metric::LumiProbes => {
             // As published, the reference is the dense set interpolated at the EPs.
