@@ -5,60 +5,18 @@
 //! Target (issue "measuring stick"): 10k ELPs with 20k EPs decimated to 500 probes in ≤ 60 s on
 //! 2 cores; greedy ≥ 100× faster than LumiProbes at 240 ELPs, the gap growing with size.
 //!
-//! The inputs are synthetic (no bake): a lattice of unit spacing lit by three coloured point
-//! lights with inverse-square falloff, EPs uniform in its box; every method sees the same ones.
+//! The inputs are synthetic (no bake, `util/lit_lattice.rs`); every method sees the same ones.
 
-use glam::{DVec3, IVec3, Vec3};
-use lpnn::eval::{metric::Errors, EvalSet};
-use lpnn::grid::Grid;
-use lpnn::pipeline::Silent;
-use lpnn::sampling::HashRng;
-use lpnn::select::{select, Method, Stop};
-use lpnn::sh::Sh9Rgb;
-use lpnn::transport::ElpLight;
-use std::time::Instant;
+#[path = "util/lit_lattice.rs"]
+mod lit_lattice;
 
-const LIGHTS: [(Vec3, Vec3); 3] = [
-    (Vec3::new(-0.5, 1.0, -0.5), Vec3::new(6.0, 4.0, 2.0)),
-    (Vec3::new(20.0, 3.0, 12.0), Vec3::new(1.0, 3.0, 6.0)),
-    (Vec3::new(8.0, 8.0, 4.0), Vec3::new(3.0, 3.0, 3.0)),
-];
+use glam::IVec3;
+use lit_lattice::case;
+use lpnn::select::{Method, Stop};
 
-fn light_at(x: Vec3) -> Sh9Rgb {
-    let mut sh = Sh9Rgb::ZERO;
-    sh.coeffs[0] = Vec3::new(0.05, 0.06, 0.08);
-    for (position, colour) in LIGHTS {
-        let to = position - x;
-        let delta = Sh9Rgb::from_delta(to.normalize(), colour / (1.0 + to.length_squared()));
-        sh.coeffs.iter_mut().zip(delta.coeffs).for_each(|(a, b)| *a += b);
-    }
-    sh
-}
-
-struct Case {
-    grid: Grid,
-    light: Vec<ElpLight>,
-    eval: EvalSet,
-}
-
-fn case(dims: IVec3, eval_points: usize) -> Case {
-    let grid = Grid::new(1.0, DVec3::ZERO, (dims - 1).as_dvec3(), |id| id.as_vec3()).unwrap();
-    let light = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: true, occlusion: 0.0, normal_variance: 0.0 }).collect();
-    let mut rng = HashRng::new(IVec3::ZERO, 1, 0);
-    let extent = (dims - 1).as_vec3();
-    let points: Vec<Vec3> = (0..eval_points).map(|_| Vec3::new(rng.next_f32(), rng.next_f32(), rng.next_f32()) * extent).collect();
-    let reference = points.iter().map(|&p| light_at(p)).collect();
-    Case { grid, light, eval: EvalSet { points, reference, reference_noise: Errors::default() } }
-}
-
-/// Seconds taken and the luminance SMAPE (against the reference) of the probes `method` keeps.
-fn run(case: &Case, method: Method) -> (f64, f64) {
-    let t = Instant::now();
-    let selection = select(&case.grid, &case.light, method, Some(&case.eval), None, &Silent).unwrap();
-    let seconds = t.elapsed().as_secs_f64();
-    let positions: Vec<Vec3> = selection.kept.iter().map(|&i| case.grid.elps[i].position).collect();
-    let sh: Vec<Sh9Rgb> = selection.kept.iter().map(|&i| case.light[i].sh).collect();
-    (seconds, case.eval.error_of(&positions, &sh).unwrap().lum_smape)
+fn run(case: &lit_lattice::Case, method: Method) -> (f64, f64) {
+    let (seconds, error, _) = lit_lattice::run(case, method, None);
+    (seconds, error)
 }
 
 fn main() {

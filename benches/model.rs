@@ -5,19 +5,29 @@
 //!
 //! The features are real (a bake of `examples/two_rooms.glb`), repeated to reach each count: the
 //! network's cost does not depend on the values. Selection runs on a lattice of the same count.
+//!
+//! The second table is the placement stage against ELP count at 10 %: greedy, rounds and the
+//! model (inference and selection) on one synthetic lit lattice per count (`util/lit_lattice.rs`)
+//! with `eval.points` EPs, greedy's and rounds' error beside their time (`-- --quick`: 10k only;
+//! the model's scores come from the repeated features, so its error there would mean nothing).
+
+#[path = "util/lit_lattice.rs"]
+mod lit_lattice;
 
 use glam::DVec3;
 use lpnn::config::{self, Layer};
 use lpnn::grid::Grid;
 use lpnn::model::Model;
 use lpnn::pipeline::{place, Silent};
-use lpnn::select::{self, Method, ModelRule};
+use lpnn::select::{self, Method, ModelRule, Stop};
 use lpnn::sh::Sh9Rgb;
 use lpnn::transport::ElpLight;
 use std::path::PathBuf;
 use std::time::Instant;
 
 const COUNTS: [usize; 4] = [1_000, 10_000, 100_000, 200_000];
+/// Lattices of about 10k, 35k and 100k ELPs.
+const PLACEMENT_DIMS: [[i32; 3]; 3] = [[25, 20, 20], [40, 30, 29], [50, 45, 45]];
 const REPEATS: usize = 5;
 
 fn best_of<T>(repeats: usize, mut f: impl FnMut() -> T) -> (f64, T) {
@@ -52,5 +62,29 @@ fn main() {
         let candidates = select::candidates(&light);
         let (anchors_ms, _) = best_of(3, || select::hull_anchors(&grid, &candidates));
         println!("| {n} | {infer_ms:.1} | {:.2} | {select_ms:.1} ({} kept) | {anchors_ms:.1} |", infer_ms * 1e3 / n as f64, selection.kept.len());
+    }
+
+    println!("\n| ELPs | EPs | probes | greedy s | rounds {f} s | model ms | greedy / rounds | greedy / model | greedy err | rounds err |", f = config.select.round_fraction);
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let quick = std::env::args().any(|a| a == "--quick");
+    for dims in PLACEMENT_DIMS.iter().take(if quick { 1 } else { 3 }) {
+        let case = lit_lattice::case(glam::IVec3::from_array(*dims), config.eval.points as usize);
+        let n = case.grid.elps.len();
+        let probes = select::learned::count_for_threshold(config.select.threshold, n);
+        let (greedy_s, greedy_err, _) = lit_lattice::run(&case, Method::Greedy { stop: Stop::at_budget(probes) }, None);
+        let (rounds_s, rounds_err, _) = lit_lattice::run(&case, Method::Rounds { stop: Stop::at_budget(probes), round_fraction: config.select.round_fraction }, None);
+        let input: Vec<_> = features.iter().cycle().take(n).copied().collect();
+        let t = Instant::now();
+        let scores = model.score(&input).expect("inference runs");
+        let infer_s = t.elapsed().as_secs_f64();
+        let (select_s, _, _) = lit_lattice::run(&case, Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() }, Some(&scores));
+        let model_s = infer_s + select_s;
+        println!(
+            "| {n} | {} | {probes} | {greedy_s:.2} | {rounds_s:.2} | {:.1} | {:.1}× | {:.0}× | {greedy_err:.4} | {rounds_err:.4} |",
+            case.eval.points.len(),
+            model_s * 1e3,
+            greedy_s / rounds_s,
+            greedy_s / model_s
+        );
     }
 }

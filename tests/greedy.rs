@@ -43,9 +43,32 @@ fn place_greedy_writes_its_budget_with_ranks_and_times_the_method_alone() {
 }
 
 #[test]
+fn the_default_placement_is_rounds_at_the_thresholds_fraction() {
+    let (dir, scene) = demo_copy();
+    let out = lpnnd(dir.path(), &["place"], &scene);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
+    assert_eq!(file["method"]["name"], "rounds");
+    assert_eq!(file["method"]["round_fraction"], 0.05);
+    let valid = file["elps"]["valid"].as_u64().unwrap() as usize;
+    assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10), "a tenth of the {valid} valid ELPs, rounded up");
+    // Greedy without a stopping rule stops at the same count.
+    let out = lpnnd(dir.path(), &["place", "--method", "greedy"], &scene);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
+    assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10));
+}
+
+#[test]
 fn place_explains_missing_stopping_rules() {
     let (dir, scene) = demo_copy();
-    for (args, expected) in [(&["place", "--method", "greedy"][..], "--max-error"), (&["place", "--method", "lumiprobes"], "--budget"), (&["place", "--method", "uniform", "--budget", "9", "--max-error", "0.1"], "greedy only")] {
+    let cases = [
+        (&["place", "--method", "lumiprobes"][..], "--budget"),
+        (&["place", "--method", "uniform", "--budget", "9", "--max-error", "0.1"], "greedy and rounds only"),
+        (&["place", "--method", "greedy", "--round-fraction", "0.1"], "belongs to --method rounds"),
+        (&["place", "--round-fraction", "0"], "within (0, 1]"),
+    ];
+    for (args, expected) in cases {
         let out = lpnnd(dir.path(), args, &scene);
         assert_eq!(out.status.code(), Some(2));
         assert!(String::from_utf8_lossy(&out.stderr).contains(expected), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));

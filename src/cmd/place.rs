@@ -27,8 +27,9 @@ pub struct PlaceArgs {
 /// How probes are chosen: shared by `place` and the daemon.
 #[derive(Args, Debug)]
 pub struct MethodArgs {
-    /// How probes are chosen among the valid ELPs.
-    #[arg(long, value_enum, default_value_t = MethodArg::Model)]
+    /// How probes are chosen among the valid ELPs (the default, rounds, is the best of
+    /// models/README.md's table that meets its bar).
+    #[arg(long, value_enum, default_value_t = MethodArg::Rounds)]
     pub method: MethodArg,
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]
@@ -81,8 +82,8 @@ impl MethodArgs {
         }
         // Without a budget or an error limit, greedy keeps what the model's threshold would.
         let stop = match (self.budget, self.max_error) {
-            (None, None) => Stop::at_fraction(1.0 - config.select.threshold),
-            (budget, max_error) => Stop { budget, max_error, fraction: None },
+            (None, None) => Stop::at_threshold(config.select.threshold),
+            (budget, max_error) => Stop { budget, max_error, threshold: None },
         };
         if !matches!(self.method, MethodArg::Model) && (self.threshold.is_some() || self.target_error.is_some()) {
             bail!("--threshold and --target-error belong to --method model");

@@ -78,11 +78,6 @@ pub enum Extent {
     Quick,
 }
 
-/// The scene's default placement method: the model at the configured threshold.
-fn default_method(config: &Config) -> Method {
-    Method::Model { rule: ModelRule::Threshold(config.select.threshold), spread: config.select.spread() }
-}
-
 /// Sweeps `scene_path` around `config`; also returns the default placement (for its picture).
 pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accuracy, Placement), PlaceError> {
     let dense = pipeline::place(scene_path, config, Method::All)?;
@@ -108,27 +103,29 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     let base = config.clone();
     // The count the default placement keeps, so the other methods are compared at equal count.
     let count = crate::select::learned::count_for_threshold(config.select.threshold, dense.selection.candidates.len());
-    let mut runs: Vec<(&'static str, String, Config, Method)> = vec![("default", "scene settings".into(), base.clone(), default_method(&base))];
+    let mut runs: Vec<(&'static str, String, Config, Method)> = vec![("default", "scene settings".into(), base.clone(), Method::default_for(&base))];
     for rays in pick(&[16.0, 32.0, 64.0, 128.0, 256.0, 512.0, 1024.0], &[16.0, 64.0, 256.0]) {
         let mut c = base.clone();
         c.trace.rays = rays as u32;
-        runs.push(("rays", format!("{rays}"), c, default_method(&base)));
+        runs.push(("rays", format!("{rays}"), c, Method::default_for(&base)));
     }
     for bounces in [Some(0), Some(1), Some(2), Some(3), None].into_iter().filter(|b| !quick || matches!(b, Some(0) | None)) {
         let mut c = base.clone();
         c.trace.bounces = bounces.map_or(Bounces::Auto, Bounces::Fixed);
-        runs.push(("bounces", bounces.map_or("auto".into(), |b| b.to_string()), c, default_method(&base)));
+        runs.push(("bounces", bounces.map_or("auto".into(), |b| b.to_string()), c, Method::default_for(&base)));
     }
     for factor in pick(&[2.0, 1.5, 0.75], &[2.0]) {
         let mut c = base.clone();
         c.grid.spacing *= factor;
-        runs.push(("spacing", format!("{:.3} m", c.grid.spacing), c, default_method(&base)));
+        runs.push(("spacing", format!("{:.3} m", c.grid.spacing), c, Method::default_for(&base)));
     }
     for threshold in pick(&[0.5, 0.8, 0.95, 0.98], &[0.8, 0.95]) {
-        let method = Method::Model { rule: ModelRule::Threshold(threshold), spread: base.select.spread() };
-        runs.push(("threshold", format!("{threshold}"), base.clone(), method));
+        let mut c = base.clone();
+        c.select.threshold = threshold;
+        runs.push(("threshold", format!("{threshold}"), c.clone(), Method::default_for(&c)));
     }
     runs.push(("method", "uniform".into(), base.clone(), Method::Uniform { budget: count }));
+    runs.push(("method", "model".into(), base.clone(), Method::Model { rule: ModelRule::Budget(count), spread: base.select.spread() }));
     runs.push(("method", "all".into(), base.clone(), Method::All));
     for points in pick(&[250.0, 500.0, 1000.0, 2000.0], &[250.0]) {
         // The evaluation points greedy decimates against (the measuring set stays fixed).
@@ -143,19 +140,19 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
     }
     let mut forced = base.clone();
     forced.trace.force_effects = true;
-    runs.push(("effects", "all forced on".into(), forced, default_method(&base)));
+    runs.push(("effects", "all forced on".into(), forced, Method::default_for(&base)));
     for (rays, factor) in if quick { vec![(32.0, 2.0)] } else { vec![(32.0, 2.0), (64.0, 1.5), (256.0, 0.75)] } {
         let mut c = base.clone();
         c.trace.rays = rays as u32;
         c.grid.spacing *= factor;
-        runs.push(("joint", format!("{rays} rays, {:.3} m", c.grid.spacing), c, default_method(&base)));
+        runs.push(("joint", format!("{rays} rays, {:.3} m", c.grid.spacing), c, Method::default_for(&base)));
     }
 
     // A knob value equal to the scene's own is the default point again: measured once.
-    let default_run = (base.clone(), default_method(&base));
+    let default_run = (base.clone(), Method::default_for(&base));
     let runs: Vec<_> = runs.into_iter().enumerate().filter(|(i, (_, _, c, m))| *i == 0 || (c, m) != (&default_run.0, &default_run.1)).map(|(_, r)| r).collect();
     // Warm up what a first placement pays once (the model runtime, the file cache), untimed.
-    let default_placement = pipeline::place(scene_path, &base, default_method(&base))?;
+    let default_placement = pipeline::place(scene_path, &base, Method::default_for(&base))?;
     let mut points = Vec::with_capacity(runs.len());
     for (knob, value, c, method) in runs {
         tracing::info!("accuracy: {knob} = {value}");

@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
-/// When a decimation stops: at `budget` probes (or, without one, at the `fraction` of the
-/// candidates), before a removal that would make the error exceed `max_error`, or when no probe can
+/// When a decimation stops: at `budget` probes (or, without one, at the top `1 − threshold` of the
+/// candidates, as the model's threshold counts them), before a removal that would make the error exceed `max_error`, or when no probe can
 /// be removed (only hull anchors are left), whichever comes first.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Stop {
@@ -13,7 +13,7 @@ pub struct Stop {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_error: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub fraction: Option<f64>,
+    pub threshold: Option<f64>,
 }
 
 impl Stop {
@@ -21,15 +21,15 @@ impl Stop {
         Stop { budget: Some(budget), ..Stop::default() }
     }
 
-    /// The top `fraction` of the candidates, as the model's threshold keeps them.
-    pub fn at_fraction(fraction: f64) -> Stop {
-        Stop { fraction: Some(fraction), ..Stop::default() }
+    /// The top `1 − threshold` of the candidates, as the model's threshold keeps them.
+    pub fn at_threshold(threshold: f64) -> Stop {
+        Stop { threshold: Some(threshold), ..Stop::default() }
     }
 
-    /// This stop for `candidates` probes, with a fraction turned into a budget.
+    /// This stop for `candidates` probes, with a threshold turned into a budget.
     pub(crate) fn for_candidates(self, candidates: usize) -> Stop {
-        let from_fraction = self.fraction.map(|f| super::learned::count_for_fraction(f, candidates));
-        Stop { budget: self.budget.or(from_fraction), ..self }
+        let from_threshold = self.threshold.map(|t| super::learned::count_for_threshold(t, candidates));
+        Stop { budget: self.budget.or(from_threshold), ..self }
     }
 
     /// Whether `count` probes are few enough.

@@ -164,7 +164,7 @@ fn max_error_stops_before_the_first_removal_too_many() {
     assert_eq!(order(&stopped), order(&full)[..n], "the same greedy order, cut short");
     assert!(full.removals[n].error > limit, "the next removal ({}) would have stayed within {limit}", full.removals[n].error);
     let valid = light.iter().filter(|l| l.valid).count();
-    let both = place(&grid, &light, &eval, Method::Greedy { stop: Stop { budget: Some(valid - 5), max_error: Some(limit), fraction: None } }).decimation.unwrap();
+    let both = place(&grid, &light, &eval, Method::Greedy { stop: Stop { budget: Some(valid - 5), max_error: Some(limit), threshold: None } }).decimation.unwrap();
     assert_eq!(both.removals.len(), 5.min(n), "the first stop wins");
 }
 
@@ -233,10 +233,10 @@ fn rounds_stay_close_to_greedy_and_beat_uniform() {
 }
 
 #[test]
-fn rounds_are_the_same_on_1_and_2_threads_and_stop_at_a_fraction() {
+fn rounds_are_the_same_on_1_and_2_threads_and_stop_at_the_threshold() {
     let (grid, light) = lattice(6, 0.2, 21);
     let eval = eval_points(5.0, 0.2, 300, 22);
-    let method = Method::Rounds { stop: Stop::at_fraction(0.1), round_fraction: 0.2 };
+    let method = Method::Rounds { stop: Stop::at_threshold(0.9), round_fraction: 0.2 };
     let run = |threads| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| place(&grid, &light, &eval, method))

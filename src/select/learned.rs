@@ -43,12 +43,7 @@ pub fn normalise(scores: &[f32]) -> Vec<f32> {
 
 /// The probe count the paper's threshold keeps: the top `(1 − threshold)` fraction, rounded up.
 pub fn count_for_threshold(threshold: f64, n: usize) -> usize {
-    count_for_fraction(1.0 - threshold, n)
-}
-
-/// `fraction` of `n`, rounded up.
-pub fn count_for_fraction(fraction: f64, n: usize) -> usize {
-    ((fraction * n as f64).ceil().max(0.0) as usize).min(n)
+    (((1.0 - threshold) * n as f64).ceil().max(0.0) as usize).min(n)
 }
 
 /// `count` of the `candidates` (indices into the grid's ELPs, grid order; `scores` normalised, one

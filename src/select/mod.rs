@@ -85,6 +85,13 @@ pub struct Spread {
 }
 
 impl Method {
+    /// What `lpnnd place` does without `--method`: greedy's decimation in rounds, down to the
+    /// threshold's fraction of the valid ELPs. It is the best method of `models/README.md`'s table
+    /// that meets the selection bar (the learned model does not, yet).
+    pub fn default_for(config: &crate::config::Config) -> Method {
+        Method::Rounds { stop: Stop::at_threshold(config.select.threshold), round_fraction: config.select.round_fraction }
+    }
+
     /// Whether the method measures candidates against evaluation points.
     pub fn needs_eval(&self) -> bool {
         matches!(self, Method::Greedy { .. } | Method::Rounds { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })

@@ -4,7 +4,7 @@ use super::*;
 use lpnn::pipeline::{place, PlaceError, Placement};
 use lpnn::select::{Method, Stop};
 
-const GREEDY: Method = Method::Greedy { stop: Stop { budget: Some(5), max_error: None, fraction: None } };
+const GREEDY: Method = Method::Greedy { stop: Stop { budget: Some(5), max_error: None, threshold: None } };
 const METHODS: [Method; 4] = [Method::All, Method::Uniform { budget: 5 }, GREEDY, Method::LumiProbes { budget: 5 }];
 
 /// A constant white sky of radiance 1 and a volume `min..max` (metres), few rays.
