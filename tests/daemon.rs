@@ -1,10 +1,11 @@
 //! The daemon as an editor sees it: the real `lpnnd --watch` binary as a child process, scenes
 //! saved in the ways editors save them, and its probe files checked against a fresh one-shot
-//! `lpnnd place` of the same files (byte-identical outside `run`). Also: one daemon per cache,
+//! `lpnnd place` of the same files (byte-identical outside `run`). Also: one daemon per folder,
 //! clean stops, and `kill -9` at arbitrary moments leaving files the next run uses correctly.
 
 use lpnn::scene::export::{GltfBuilder, MaterialDesc};
 use serde_json::Value;
+use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -200,10 +201,6 @@ fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
         assert_ne!(event["event"], "queued", "work without a save: {event}");
     }
 
-    // One daemon per cache: a second one waits a few seconds for it, then gives up.
-    let second = Command::new(LPNND).args(["--watch", dir.path().to_str().unwrap()]).output().unwrap();
-    assert_eq!(second.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&second.stderr).contains("in use by another lpnnd"), "{}", String::from_utf8_lossy(&second.stderr));
     // A one-shot placement pointed at the held cache goes on without it, and says so (and then
     // meets the broken scene saved above, which it names).
     let cache = dir.path().join(".lpnn").join("cache.redb");
@@ -328,6 +325,40 @@ fn a_daemon_waits_for_a_cache_a_placement_holds() {
     assert!(daemon.interrupt().success());
 }
 
+/// One daemon per folder: a second one on the same folder, even with a cache of its own, or on
+/// a folder inside it, is refused at once, naming the first; the first goes on.
+#[test]
+fn a_second_daemon_on_a_watched_folder_is_refused_whatever_its_cache() {
+    let (dir, scene) = setup();
+    let inner = dir.path().join("inner");
+    std::fs::create_dir(&inner).unwrap();
+    let mut first = Daemon::start(dir.path());
+    first.wait("watching", |e| e["event"] == "watching");
+    let own_cache = dir.path().join("own.redb");
+    for (folder, extra) in [(dir.path(), vec!["--cache", own_cache.to_str().unwrap()]), (inner.as_path(), vec![])] {
+        let mut second = Command::new(LPNND).arg("--watch").arg(folder).args(&extra).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        let status = loop {
+            if let Some(status) = second.try_wait().unwrap() {
+                break status;
+            }
+            if Instant::now() > deadline {
+                second.kill().unwrap();
+                panic!("a second daemon on {} was not refused", folder.display());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut second.stderr.take().unwrap(), &mut stderr).unwrap();
+        assert_eq!(status.code(), Some(2), "{stderr}");
+        assert!(stderr.contains(&format!("another lpnnd daemon (pid {}) watches", first.child.id())), "{stderr}");
+    }
+    assert!(!own_cache.exists(), "the refused daemon made no cache");
+    save_atomic(&scene, &room(0.5).to_glb());
+    first.placed(&scene);
+    assert!(first.interrupt().success());
+}
+
 /// What file systems do to a watched folder: a symlink loop (each scene is found once and saves
 /// are still noticed), two scenes that would write one probe file (reported, neither written), a
 /// probe file deleted or overwritten by someone else (put back), a scene deleted while it is
@@ -337,14 +368,28 @@ fn the_daemon_survives_links_conflicts_and_files_taken_away() {
     let (dir, scene) = setup();
     std::os::unix::fs::symlink(".", dir.path().join("loop")).unwrap();
     std::os::unix::fs::symlink(".", dir.path().join("another loop")).unwrap();
+    // A scene that is a link to a file outside the folder: the target's edits count.
+    let outside = tempfile::tempdir().unwrap();
+    let target = outside.path().join("real.glb");
+    std::fs::write(&target, room(0.3).to_glb()).unwrap();
+    let linked = dir.path().join("linked.glb");
+    std::os::unix::fs::symlink(&target, &linked).unwrap();
     let mut daemon = Daemon::start(dir.path());
     let watching = daemon.wait("watching", |e| e["event"] == "watching");
-    assert_eq!(watching["scenes"], 1, "{watching}");
+    assert_eq!(watching["scenes"], 2, "{watching}");
     assert!(Path::new(watching["cache"].as_str().unwrap()).is_absolute(), "{watching}");
-    daemon.placed(&scene);
+    let mut first_placements = BTreeSet::from(["room.glb".to_string(), "linked.glb".to_string()]);
+    while !first_placements.is_empty() {
+        let placed = daemon.wait("the first placements", |e| e["event"] == "placed");
+        first_placements.remove(Path::new(placed["scene"].as_str().unwrap()).file_name().unwrap().to_str().unwrap());
+    }
     save_atomic(&scene, &room(1.0).to_glb());
     daemon.placed(&scene);
     assert_matches_fresh(&scene);
+    save_atomic(&target, &room(0.6).to_glb());
+    daemon.placed(&linked);
+    assert_matches_fresh(&linked);
+    assert!(!outside.path().join("real.probes.json").exists(), "the probe file goes next to the link");
 
     // Deleted or overwritten by someone else: the daemon puts back what it wrote.
     let probes = lpnn::output::default_path(&scene);

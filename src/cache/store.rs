@@ -53,7 +53,7 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 4;
+pub const SCHEMA: u32 = 5;
 
 const HEADS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("heads");
 const TAPES: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("tapes");

@@ -75,6 +75,8 @@ pub enum DaemonError {
     Watch(String),
     #[error("{dir}: {why}")]
     Dir { dir: String, why: String },
+    #[error("{dir}: another lpnnd daemon{pid} watches {watched}; one daemon per folder, since both would write the same probe files")]
+    Watched { dir: String, watched: String, pid: String },
 }
 
 /// A scene to place, and the flag that tells its worker to give up.
@@ -93,6 +95,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     if !options.dir.is_dir() {
         return Err(DaemonError::Dir { dir: options.dir.display().to_string(), why: "not a folder".into() });
     }
+    let _folder_lock = lock_folder(&options.dir)?;
     // A cache another lpnnd holds is an error (one daemon per cache); one that cannot be opened
     // for another reason (permissions, a read-only or full disk) is run without, said in the
     // `watching` event: the cache only saves time.
@@ -111,7 +114,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     // Started before the first scan, so a save during the scan is not missed.
     let watcher = watch::start(&options.dir, options.debounce, msg_tx.clone()).map_err(DaemonError::Watch)?;
 
-    let mut scheduler = Scheduler::new(options.clone());
+    let mut scheduler = Scheduler::new(options.clone(), watcher);
     let stale = scheduler.scan();
     options.events.emit(Event::Watching {
         dir: options.dir.display().to_string(),
@@ -164,7 +167,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
 
     // Stop: no new jobs; the running ones give up at their next cell (or are abandoned after
     // the grace period).
-    drop(watcher);
+    scheduler.watcher.stop();
     drop(job_tx);
     scheduler.running.values().for_each(|cancel| cancel.store(true, Ordering::Relaxed));
     let deadline = Instant::now() + STOP_GRACE;
@@ -184,6 +187,56 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     options.events.emit(Event::Stopped);
     Ok(())
 }
+
+/// The lock a daemon holds on its folder, `DIR/.lpnn/daemon.lock`, for as long as it runs: the
+/// cache's own lock cannot tell a second daemon that has a cache of its own (`--cache`), and
+/// both would write the same probe files. A daemon watching `dir` or a folder above it is
+/// refused; where the lock file cannot be made (a read-only folder) the daemon runs without one.
+fn lock_folder(dir: &Path) -> Result<Option<std::fs::File>, DaemonError> {
+    use std::io::{Read, Seek, Write};
+    let held_by = |folder: &Path| -> Option<String> {
+        let mut file = std::fs::File::open(folder.join(".lpnn").join(DAEMON_LOCK)).ok()?;
+        match file.try_lock() {
+            Ok(()) => None,
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                Some(pid.trim().parse::<u32>().map_or(String::new(), |pid| format!(" (pid {pid})")))
+            }
+            Err(std::fs::TryLockError::Error(_)) => None,
+        }
+    };
+    for folder in dir.ancestors().skip(1) {
+        if let Some(pid) = held_by(folder) {
+            return Err(DaemonError::Watched { dir: dir.display().to_string(), watched: folder.display().to_string(), pid });
+        }
+    }
+    let path = dir.join(".lpnn").join(DAEMON_LOCK);
+    let opened = std::fs::create_dir_all(dir.join(".lpnn")).and_then(|()| std::fs::OpenOptions::new().create(true).truncate(false).read(true).write(true).open(&path));
+    let mut file = match opened {
+        Ok(file) => file,
+        Err(e) => {
+            tracing::warn!("{}: {e}; another daemon on this folder would go unnoticed", path.display());
+            return Ok(None);
+        }
+    };
+    match file.try_lock() {
+        Ok(()) => {
+            let _ = file.set_len(0).and_then(|()| file.rewind()).and_then(|()| write!(file, "{}", std::process::id()));
+            Ok(Some(file))
+        }
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let pid = held_by(dir).unwrap_or_default();
+            Err(DaemonError::Watched { dir: dir.display().to_string(), watched: dir.display().to_string(), pid })
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            tracing::warn!("{}: cannot be locked ({e}); another daemon on this folder would go unnoticed", path.display());
+            Ok(None)
+        }
+    }
+}
+
+const DAEMON_LOCK: &str = "daemon.lock";
 
 /// How long a daemon waits for a cache another lpnnd holds: a one-shot `lpnnd place --cache`
 /// lets go when it is done; a daemon does not, and this one then exits.
@@ -233,11 +286,13 @@ struct Scheduler {
     written: HashMap<PathBuf, [u8; 32]>,
     /// Each scene's last BVH: an edit that leaves its triangles as they were reuses it.
     tracers: Arc<crate::trace::Tracers>,
+    /// The file watcher, told of every folder outside ours that a scene's files live in.
+    watcher: watch::Watcher,
 }
 
 impl Scheduler {
-    fn new(options: Arc<Options>) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new(), tracers: Arc::default() }
+    fn new(options: Arc<Options>, watcher: watch::Watcher) -> Scheduler {
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new(), tracers: Arc::default(), watcher }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.
@@ -402,12 +457,18 @@ impl Scheduler {
         self.scenes.iter().filter(|(path, s)| s.pending && !self.running.contains_key(*path)).filter_map(|(_, s)| s.ready_at).min()
     }
 
+    /// Records what `scene` reads. A scene or a file of it that is a link to a file outside the
+    /// folder is followed: its target counts as a resource, and the target's folder is watched.
     fn set_resources(&mut self, scene: &Path, resources: Vec<PathBuf>) {
         for users in self.users.values_mut() {
             users.remove(scene);
         }
         self.users.retain(|_, users| !users.is_empty());
-        for resource in resources {
+        let linked_out: Vec<PathBuf> = resources.iter().map(PathBuf::as_path).chain([scene]).filter_map(|p| p.canonicalize().ok()).filter(|real| !real.starts_with(&self.options.dir)).collect();
+        for target in &linked_out {
+            self.watcher.follow(target);
+        }
+        for resource in resources.into_iter().chain(linked_out) {
             self.users.entry(resource).or_default().insert(scene.to_path_buf());
         }
     }
@@ -418,6 +479,10 @@ impl Scheduler {
         let ours = path.starts_with(self.options.dir.join(".lpnn")) || name.starts_with('.') || name.ends_with(".probes.json") || name.ends_with('~');
         if ours {
             return Vec::new();
+        }
+        if !path.starts_with(&self.options.dir) {
+            // A followed link's target: only the scenes that link to it.
+            return self.users.get(path).map(|users| users.iter().cloned().collect()).unwrap_or_default();
         }
         if is_scene(path) {
             return vec![path.to_path_buf()];

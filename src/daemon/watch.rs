@@ -11,7 +11,33 @@ use notify_debouncer_full::{new_debouncer, DebounceEventResult, Debouncer, Recom
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-pub type Watcher = Debouncer<notify_debouncer_full::notify::RecommendedWatcher, RecommendedCache>;
+/// The watch on the folder, and on each folder outside it that a followed link points into.
+pub struct Watcher {
+    /// `None` once stopped.
+    debouncer: Option<Debouncer<notify_debouncer_full::notify::RecommendedWatcher, RecommendedCache>>,
+    root: PathBuf,
+    outside: std::collections::HashSet<PathBuf>,
+}
+
+impl Watcher {
+    /// Watches the folder of `target`, a file outside the watched folder that a link in it points
+    /// to, so the target's edits are noticed (its folder alone, not what is below it).
+    pub fn follow(&mut self, target: &Path) {
+        let (Some(debouncer), Some(folder)) = (self.debouncer.as_mut(), target.parent()) else { return };
+        if folder.starts_with(&self.root) || !self.outside.insert(folder.to_path_buf()) {
+            return;
+        }
+        match debouncer.watch(folder, RecursiveMode::NonRecursive) {
+            Ok(()) => tracing::info!("{}: a link's target; its folder {} is watched too", target.display(), folder.display()),
+            Err(e) => tracing::warn!("{}: a link's target, whose folder cannot be watched ({e}); its edits will go unnoticed", target.display()),
+        }
+    }
+
+    /// Stops every watch; no event is delivered after this.
+    pub fn stop(&mut self) {
+        self.debouncer = None;
+    }
+}
 
 /// Starts watching `dir`; events arrive on `tx` until the returned watcher is dropped.
 ///
@@ -45,7 +71,7 @@ pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher,
     })
     .map_err(|e| format!("cannot start the file watcher: {e}"))?;
     debouncer.watch(dir, RecursiveMode::Recursive).map_err(|e| format!("cannot watch {}: {e}", dir.display()))?;
-    Ok(debouncer)
+    Ok(Watcher { debouncer: Some(debouncer), root: dir.to_path_buf(), outside: Default::default() })
 }
 
 /// Every file under `dir`, recursively (skipping hidden folders such as `.lpnn`), each folder

@@ -245,3 +245,15 @@ fn rounds_are_the_same_on_1_and_2_threads_and_stop_at_the_threshold() {
     assert_eq!(one.decimation, two.decimation);
     assert_eq!(one.kept.len(), one.candidates.len().div_ceil(10), "a tenth of the valid ELPs, rounded up");
 }
+
+#[test]
+fn a_flat_set_is_spread_evenly_instead_of_decimated() {
+    let grid = Grid::new(1.0, DVec3::ZERO, DVec3::new(5.0, 5.0, 0.0), |id| id.as_vec3()).unwrap();
+    let light: Vec<ElpLight> = grid.elps.iter().map(|e| ElpLight { sh: light_at(e.position), valid: true, occlusion: 0.0, normal_variance: 0.0 }).collect();
+    let eval = eval_points(5.0, 0.0, 100, 23);
+    for method in [Method::Greedy { stop: Stop::at_budget(10) }, rounds(10, 0.05)] {
+        let s = place(&grid, &light, &eval, method);
+        assert_eq!(s.kept, place(&grid, &light, &eval, Method::Uniform { budget: 10 }).kept, "{method:?}");
+        assert!(s.decimation.is_none());
+    }
+}

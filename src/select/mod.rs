@@ -178,7 +178,16 @@ pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&Eva
     let decimation = match metric {
         Metric::LumSmape => {
             let objective = Objective::new(metric, &sh, &eval.points, &eval.reference);
-            greedy::decimate(&positions, &objective, &is_anchor, stop, schedule, greedy::Evaluation::Local, progress)?
+            match greedy::decimate(&positions, &objective, &is_anchor, stop, schedule, greedy::Evaluation::Local, progress) {
+                Ok(decimation) => decimation,
+                // A flat or tiny set has no tetrahedra to interpolate over, so no error to
+                // decimate by (an engine could not blend it either): spread the count evenly.
+                Err(e @ (TetraError::TooFewPoints { .. } | TetraError::Colinear | TetraError::Coplanar)) => {
+                    tracing::warn!("the valid ELPs cannot be tetrahedralized ({e}); keeping an evenly spread set instead of decimating by error");
+                    return geometric(farthest_points(grid, &candidates, &anchors, stop.budget.unwrap_or(candidates.len())));
+                }
+                Err(e) => return Err(e.into()),
+            }
         }
         Metric::LumiProbes => {
             // As published, the reference is the dense set interpolated at the EPs.

@@ -20,7 +20,7 @@
 //! measurable.
 //! The build is deterministic (`build_is_deterministic`).
 
-use super::{Hit, Ray, MIN_T};
+use super::{Hit, Ray};
 use crate::scene::Triangle;
 use glam::{UVec2, Vec3A};
 use obvhs::{
@@ -310,8 +310,8 @@ fn slab_slack(node: &CwBvhNode, ray: &obvhs::ray::Ray) -> Vec3A {
 }
 
 /// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
-/// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin`
-/// (≥ [`MIN_T`]) where obvhs enters at its own epsilon, which equals [`MIN_T`].
+/// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin` (≥ 0)
+/// where obvhs enters at its own epsilon, so a box closer than that is not skipped.
 fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
     let scaled_inv = node.compute_extent() * ray.inv_direction;
     let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
@@ -397,7 +397,7 @@ fn to_obvhs(ray: &Ray) -> obvhs::ray::Ray {
         origin: ray.origin.into(),
         direction: dir,
         inv_direction: Vec3A::new(inv(dir.x), inv(dir.y), inv(dir.z)),
-        tmin: ray.tmin.max(MIN_T),
+        tmin: ray.tmin.max(0.0),
         // Finite, so that a t of ∞ (ray parallel to a triangle) is never within range.
         tmax: ray.tmax.min(f32::MAX),
     }

@@ -26,9 +26,11 @@ use crate::scene::Triangle;
 use glam::Vec3;
 use rayon::prelude::*;
 
-/// Hits closer than this (metres) to the ray origin are never reported; [`Ray::tmin`] is raised to
-/// it. obvhs' box test clamps its entry distance to this value, so a smaller `tmin` would give
-/// answers that depend on the BVH's shape (a flat box closer than this is skipped).
+/// The `tmin` (metres) of a ray that starts in free space ([`Ray::new`]). A ray that leaves a
+/// surface starts from a point lifted off it and at `t = 0` ([`Ray::from_surface`]): a `tmin`
+/// there would step over whatever is that close to the origin, such as the wall at a concave
+/// corner, and let light through it. Both box-test kernels enter at the ray's own `tmin`, so any
+/// `tmin ≥ 0` gives the same answers whatever the BVH's shape.
 pub const MIN_T: f32 = 1e-4;
 
 /// What decides an exact tie between two triangles hit at the same `t`, before their index: a
@@ -60,6 +62,12 @@ impl Ray {
     /// An unbounded ray starting at [`MIN_T`].
     pub fn new(origin: Vec3, dir: Vec3) -> Ray {
         Ray { origin, dir, tmin: MIN_T, tmax: f32::INFINITY }
+    }
+
+    /// An unbounded ray from `origin`, a point already lifted off the surface it leaves (on the
+    /// side `dir` goes to), reporting hits from `t = 0`.
+    pub fn from_surface(origin: Vec3, dir: Vec3) -> Ray {
+        Ray { tmin: 0.0, ..Ray::new(origin, dir) }
     }
 
     /// The ray from `from` towards `to`, stopping `rel_eps · distance` short of it at both
@@ -309,7 +317,7 @@ mod tests {
     }
 
     #[test]
-    fn tmin_and_tmax_are_inclusive_and_tmin_is_raised_to_min_t() {
+    fn tmin_and_tmax_are_inclusive_down_to_zero() {
         let tracer = Tracer::build(&square(1.0));
         let ray = |tmin, tmax| Ray { tmin, tmax, ..down(0.3, 0.6) };
         for (tmin, tmax, expect) in [
@@ -323,10 +331,13 @@ mod tests {
             assert_eq!(tracer.closest_hit(&r).is_some(), expect, "[{tmin}, {tmax}]");
             assert_eq!(tracer.occluded(&r), expect, "[{tmin}, {tmax}]");
         }
-        // A surface closer than MIN_T is ignored even when tmin = 0.
-        let touching = Ray { origin: vec3(0.3, 0.6, 1.0 + MIN_T / 2.0), tmin: 0.0, ..down(0., 0.) };
-        assert_eq!(tracer.closest_hit(&touching), None);
-        assert!(!tracer.occluded(&touching));
+        // A surface closer than MIN_T is hit from t = 0, and stepped over by a free-space ray.
+        let touching = Ray::from_surface(vec3(0.3, 0.6, 1.0 + MIN_T / 2.0), -Vec3::Z);
+        assert!(tracer.closest_hit(&touching).is_some_and(|h| h.t > 0.0 && h.t < MIN_T));
+        assert!(tracer.occluded(&touching));
+        let free = Ray::new(touching.origin, touching.dir);
+        assert_eq!(tracer.closest_hit(&free), None);
+        assert!(!tracer.occluded(&free));
     }
 
     #[test]

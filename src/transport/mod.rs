@@ -32,8 +32,9 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::ops::{Add, AddAssign, Mul};
 
-/// Secondary rays start this far (metres) off the surface, along its normal, so they do not hit
-/// the surface they leave.
+/// Secondary rays start this far (metres) off the surface, along its normal, and at `t = 0`
+/// ([`Ray::from_surface`]), so they do not hit the surface they leave but do hit one that meets
+/// it.
 pub const SURFACE_OFFSET: f32 = 2.0 * MIN_T;
 
 /// What the transport found at one ELP.
@@ -359,7 +360,7 @@ impl<'a> Transport<'a> {
                 break;
             }
             let dir = cosine_hemisphere_direction(normal, rng.next_f32(), rng.next_f32());
-            ray = Ray::new(origin, dir);
+            ray = Ray::from_surface(origin, dir);
         }
         (radiance, near)
     }
@@ -416,12 +417,14 @@ fn normal_variance<O: Oracle>(scene: &Scene, centre: Vec3, sphere: &[Vec3], radi
 }
 
 /// The shadow ray from `origin` toward a light: a function of the origin and the light's
-/// position (or, for a directional light, its direction) alone.
+/// position (or, for a directional light, its direction) alone. It counts hits from `t = 0`: the
+/// origin is an ELP in free space or a shading point lifted off its surface, and a wall that close
+/// to it (at a concave corner) must block the light.
 pub fn shadow_ray(origin: Vec3, kind: LightKind, light_position: Vec3, to_light: Vec3) -> Ray {
     match kind {
-        LightKind::Directional => Ray::new(origin, to_light),
+        LightKind::Directional => Ray::from_surface(origin, to_light),
         // Stop just short of the light: a light inside a lamp shade is not hidden by its bulb.
-        _ => Ray { tmax: (light_position - origin).length() * (1.0 - 1e-5), ..Ray::new(origin, to_light) },
+        _ => Ray { tmax: (light_position - origin).length() * (1.0 - 1e-5), ..Ray::from_surface(origin, to_light) },
     }
 }
 

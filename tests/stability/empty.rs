@@ -44,7 +44,8 @@ fn a_single_valid_elp_is_kept_or_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let empty = write_glb(dir.path(), "empty.glb", &GltfBuilder::new());
     let config = sky_settings(0.0, 0.5);
-    for method in [Method::All, Method::Uniform { budget: 5 }] {
+    // Greedy has no tetrahedra to decimate by, so it spreads its count like uniform.
+    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY] {
         let p = place(&empty, &config, method).unwrap();
         assert_eq!(p.file.probes.len(), 1, "{method:?}");
         assert_finite(&p);
@@ -52,10 +53,8 @@ fn a_single_valid_elp_is_kept_or_refused_with_the_reason() {
         assert!(p.file.tetrahedra.is_none());
         assert_eq!(p.file.tetrahedra_error.as_deref(), Some("tetrahedralization needs at least 4 distinct probes, got 1"));
     }
-    for method in [GREEDY, Method::LumiProbes { budget: 5 }] {
-        let message = error_of(place(&empty, &config, method));
-        assert!(message.contains("cannot be tetrahedralized") && message.contains("got 1"), "{method:?}: {message}");
-    }
+    let message = error_of(place(&empty, &config, Method::LumiProbes { budget: 5 }));
+    assert!(message.contains("cannot be tetrahedralized") && message.contains("got 1"), "{message}");
 }
 
 #[test]
@@ -66,16 +65,14 @@ fn zero_valid_elps_give_no_probes_and_say_why() {
     let solid = write_glb(dir.path(), "solid.glb", &b);
     // Every ELP is inside the solid box.
     let config = sky_settings(-1.0, 1.0);
-    for method in [Method::All, Method::Uniform { budget: 5 }] {
+    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY] {
         let p = place(&solid, &config, method).unwrap();
         assert_eq!((p.file.probes.len(), p.file.elps.valid, p.file.elps.inside_geometry), (0, 0, 27), "{method:?}");
         assert!(p.features.iter().all(|f| f.iter().all(|&v| v == 0.0)), "ELPs inside geometry have zero features");
         assert_eq!(p.file.tetrahedra_error.as_deref(), Some("tetrahedralization needs at least 4 distinct probes, got 0"));
     }
-    for method in [GREEDY, Method::LumiProbes { budget: 5 }] {
-        let message = error_of(place(&solid, &config, method));
-        assert!(message.contains("cannot be tetrahedralized") && message.contains("got 0"), "{method:?}: {message}");
-    }
+    let message = error_of(place(&solid, &config, Method::LumiProbes { budget: 5 }));
+    assert!(message.contains("cannot be tetrahedralized") && message.contains("got 0"), "{message}");
 }
 
 /// A closed grey room with no light, no emission and no sky.

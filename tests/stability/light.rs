@@ -160,3 +160,27 @@ fn greedy_keeps_probes_in_a_room_1e15_times_dimmer_than_the_other() {
     // dim room its 4 hull corners only.
     assert!(in_dim_room >= 10, "{in_dim_room} probes in the dim room");
 }
+
+#[test]
+fn a_closed_box_lets_no_sun_in_at_its_concave_corners() {
+    // Secondary rays used to skip every surface within MIN_T (0.1 mm) of their origin, so a
+    // shading point that close to a wall saw the sun through it. In a 5 cm closed box (walls of
+    // zero thickness, the sun outside, forced on past the effects plan, no sky) a few hundred of
+    // the 64k paths' vertices lie that close to a wall the sun shines through; none may be lit.
+    let dir = tempfile::tempdir().unwrap();
+    let mut b = GltfBuilder::new();
+    let grey = b.material(&MaterialDesc::diffuse("grey", [0.8, 0.8, 0.8]));
+    let (corners, indices) = inward_box([0.0; 3], [0.05; 3]);
+    add_mesh(&mut b, "box", Placing::PLAIN, &corners, &indices, grey);
+    let scene = write_glb(dir.path(), "box.glb", &b);
+    let config = settings(concat!(
+        "[volume]\nmin = [0.005, 0.005, 0.005]\nmax = [0.045, 0.045, 0.045]\n[grid]\nspacing = 0.01\n",
+        "[trace]\nrays = 1024\nbounces = 1\nforce_effects = true\n",
+        "[[lights]]\ntype = \"directional\"\nname = \"sun\"\ndirection = [-0.5, -0.7, -0.4]\nintensity = 1000.0\n",
+    ));
+    let p = place(&scene, &config, Method::All).unwrap();
+    let valid: Vec<_> = p.bake.elps.iter().filter(|e| e.valid).collect();
+    assert!(valid.len() == p.bake.elps.len() && valid.len() >= 27, "every ELP of the box is in free space: {} of {}", valid.len(), p.bake.elps.len());
+    let lit = valid.iter().filter(|e| e.sh.to_array().iter().any(|&c| c != 0.0)).count();
+    assert_eq!(lit, 0, "{lit} of {} ELPs inside a closed box see the sun", valid.len());
+}
