@@ -255,7 +255,9 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
     // Enough ELPs that a placement takes a while, so kills land in tracing, the store's commit
     // and the probe file's write as well as in idle time.
     std::fs::write(dir.path().join("room.lpnn.toml"), "[grid]\nspacing = 0.25\n[trace]\nrays = 32\n").unwrap();
-    for (round, delay_ms) in [30u64, 150, 300, 450, 600, 800, 1100, 1500].into_iter().enumerate() {
+    const DELAYS_MS: [u64; 8] = [30, 150, 300, 450, 600, 800, 1100, 1500];
+    let mut probe_files_read = 0;
+    for (round, delay_ms) in DELAYS_MS.into_iter().enumerate() {
         let mut daemon = Daemon::start(dir.path());
         // The store exists once the daemon says it is watching; from then on no kill may spoil it.
         let watching = daemon.wait("watching", |e| e["event"] == "watching");
@@ -267,6 +269,7 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
         let probe = lpnn::output::default_path(&scene);
         if let Ok(bytes) = std::fs::read(&probe) {
             serde_json::from_slice::<Value>(&bytes).unwrap_or_else(|e| panic!("round {round}: a torn probe file: {e}"));
+            probe_files_read += 1;
         }
     }
     // The store after the last kill opens as it is, and what it holds gives the fresh result.
@@ -282,6 +285,7 @@ fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
         .unwrap();
     assert!(status.success());
     assert!(without_run(&std::fs::read(&cached).unwrap()) == fresh(&scene), "the store after the kills gives another result");
+    println!("kill -9: {} kills, {probe_files_read} probe files read after them, 0 torn, 0 stores rebuilt, the last store gives the fresh result", DELAYS_MS.len());
 }
 
 #[test]
@@ -433,5 +437,189 @@ fn the_daemon_survives_links_conflicts_and_files_taken_away() {
     std::fs::remove_file(&big).unwrap();
     daemon.wait("big cancelled", |e| e["event"] == "cancelled" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
     assert!(!lpnn::output::default_path(&big).exists(), "a probe file for a deleted scene");
+    assert!(daemon.interrupt().success());
+}
+
+/// A small tmpfs mounted on a fresh folder, for the faults a real file system gives (a full
+/// disk, a read-only one); unmounted when dropped. `None`, with a visible message, where this
+/// machine does not let the tests mount one (not root, or no mount capability).
+struct Tmpfs {
+    dir: tempfile::TempDir,
+}
+
+impl Tmpfs {
+    fn mount(test: &str, size: &str) -> Option<Tmpfs> {
+        let dir = tempfile::tempdir().unwrap();
+        let out = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(dir.path()).output();
+        match out {
+            Ok(out) if out.status.success() => Some(Tmpfs { dir }),
+            Ok(out) => {
+                use std::io::Write;
+                let _ = writeln!(std::io::stderr(), "SKIP {test}: cannot mount a tmpfs here ({})", String::from_utf8_lossy(&out.stderr).trim());
+                None
+            }
+            Err(e) => {
+                use std::io::Write;
+                let _ = writeln!(std::io::stderr(), "SKIP {test}: cannot run mount ({e})");
+                None
+            }
+        }
+    }
+
+    fn path(&self) -> &Path {
+        self.dir.path()
+    }
+
+    fn remount(&self, mode: &str) {
+        let status = Command::new("mount").args(["-o", &format!("remount,{mode}")]).arg(self.path()).status().unwrap();
+        assert!(status.success(), "remount {mode}");
+    }
+
+    /// Fills the file system to the last byte with `filler`.
+    fn fill(&self) -> PathBuf {
+        let filler = self.path().join("filler");
+        let mut file = std::fs::File::create(&filler).unwrap();
+        let chunk = vec![0u8; 4096];
+        while std::io::Write::write_all(&mut file, &chunk).is_ok() {}
+        let _ = std::io::Write::write_all(&mut file, &[0]);
+        filler
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(self.dir.path()).status();
+    }
+}
+
+/// The level and its settings in `dir`.
+fn level_in(dir: &Path) -> PathBuf {
+    std::fs::write(dir.join("lpnn.toml"), SETTINGS).unwrap();
+    let scene = dir.join("room.glb");
+    std::fs::write(&scene, room(0.0).to_glb()).unwrap();
+    scene
+}
+
+/// Files lpnnd left in `dir` that it should not have: temporary probe files.
+fn temp_files(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.contains(".tmp.")).collect()
+}
+
+/// A full disk: a placement that cannot write its probe file says so, naming it, and leaves the
+/// last good one as it was and no temp file; a store that cannot be made is done without. A
+/// daemon started on a full disk runs without its cache and writes the probe file as soon as
+/// there is room again, with no further save.
+#[test]
+fn a_full_disk_loses_no_probe_file_and_the_daemon_writes_once_there_is_room() {
+    let Some(fs) = Tmpfs::mount("a_full_disk_loses_no_probe_file_and_the_daemon_writes_once_there_is_room", "2m") else { return };
+    let scene = level_in(fs.path());
+    let probes = lpnn::output::default_path(&scene);
+    let place = |extra: &[&str]| Command::new(LPNND).arg("place").arg(&scene).args(extra).stderr(Stdio::piped()).output().unwrap();
+    assert!(place(&[]).status.success());
+    let good = std::fs::read(&probes).unwrap();
+
+    let filler = fs.fill();
+    std::fs::write(&scene, room(0.4).to_glb()).unwrap_or_else(|_| panic!("the scene is rewritten in place, in the blocks it had"));
+    let cache = fs.path().join(".lpnn").join("cache.redb");
+    let mut tries = 0;
+    for extra in [&[][..], &["--cache", cache.to_str().unwrap()]] {
+        tries += 1;
+        let out = place(extra);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{stderr}");
+        assert!(stderr.contains("room.probes.json"), "the error names the probe file: {stderr}");
+        assert_eq!(std::fs::read(&probes).unwrap(), good, "the last good probe file is kept");
+        assert!(temp_files(fs.path()).is_empty(), "{:?}", temp_files(fs.path()));
+    }
+
+    // A running daemon whose cache meets the full disk: said in a `cache_error` event, the
+    // placement unaffected, its probe file written once there is room.
+    std::fs::remove_file(&filler).unwrap();
+    let mut daemon = Daemon::start(fs.path());
+    daemon.placed(&scene);
+    let filler = fs.fill();
+    // A finer lattice: megabytes of new records, where not a byte is left.
+    std::fs::write(fs.path().join("lpnn.toml"), format!("{SETTINGS}[grid]\nspacing = 0.2\n")).unwrap();
+    let cache_error = daemon.wait("cache_error", |e| e["event"] == "cache_error");
+    assert!(cache_error["error"].as_str().unwrap().contains("cannot write the cache"), "{cache_error}");
+    daemon.wait("the failed write", |e| e["event"] == "error" && e["error"].as_str().is_some_and(|m| m.contains("trying again")));
+    std::fs::remove_file(&filler).unwrap();
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+    drop(daemon);
+    tries += 1;
+
+    // A daemon started on the full disk.
+    std::fs::write(fs.path().join("lpnn.toml"), SETTINGS).unwrap();
+    std::fs::remove_file(&probes).unwrap();
+    std::fs::remove_dir_all(fs.path().join(".lpnn")).unwrap();
+    let filler = fs.fill();
+    let mut daemon = Daemon::start(fs.path());
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    assert!(watching["cache_error"].is_string(), "a cache on a full disk is done without: {watching}");
+    daemon.wait("the failed write", |e| e["event"] == "error" && e["error"].as_str().is_some_and(|m| m.contains("trying again")));
+    std::fs::remove_file(&filler).unwrap();
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+    // The cache is opened once there is room, without a restart: a second edit reuses cells.
+    for shift in [0.5, 0.6] {
+        save_atomic(&scene, &room(shift).to_glb());
+        let placed = daemon.placed(&scene);
+        if shift == 0.6 {
+            assert!(placed["cells_reused"].as_u64() > Some(0), "the cache is still unused: {placed}");
+        }
+    }
+    tries += 1;
+    println!("full disk: {tries} tries, 0 probe files lost, 0 temp files left");
+}
+
+/// A read-only folder: the store in it is used as far as it can be read or done without,
+/// never replaced; the probe file that cannot be written is reported and the old one kept.
+#[test]
+fn a_read_only_folder_keeps_its_store_and_probe_file() {
+    let Some(fs) = Tmpfs::mount("a_read_only_folder_keeps_its_store_and_probe_file", "16m") else { return };
+    let scene = level_in(fs.path());
+    let probes = lpnn::output::default_path(&scene);
+    let cache = fs.path().join(".lpnn").join("cache.redb");
+    std::fs::create_dir_all(cache.parent().unwrap()).unwrap();
+    let place = || Command::new(LPNND).arg("place").arg(&scene).arg("--cache").arg(&cache).stderr(Stdio::piped()).output().unwrap();
+    assert!(place().status.success());
+    let (good, store) = (std::fs::read(&probes).unwrap(), std::fs::read(&cache).unwrap());
+    std::fs::write(&scene, room(0.4).to_glb()).unwrap();
+    fs.remount("ro");
+    let out = place();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("room.probes.json"), "{stderr}");
+    assert_eq!(std::fs::read(&probes).unwrap(), good);
+
+    let mut daemon = Daemon::start(fs.path());
+    let watching = daemon.wait("watching", |e| e["event"] == "watching");
+    daemon.wait("the failed write", |e| e["event"] == "error" && e["scene"].as_str().is_some_and(|s| s.ends_with("room.glb")));
+    drop(daemon);
+    assert_eq!(std::fs::read(&probes).unwrap(), good);
+    fs.remount("rw");
+    assert_eq!(std::fs::read(&cache).unwrap(), store, "the store was not replaced ({watching})");
+    println!("read-only folder: 2 tries (place --cache, daemon), 0 stores replaced, 0 probe files lost");
+}
+
+/// A scene renamed while it is placed: that run is given up, and the scene is placed under its
+/// new name; no probe file appears for the old one.
+#[test]
+fn a_scene_renamed_mid_placement_is_placed_under_its_new_name() {
+    let (dir, _scene) = setup();
+    let big = dir.path().join("big.glb");
+    std::fs::write(dir.path().join("big.lpnn.toml"), "[trace]\nrays = 512\n[grid]\nspacing = 0.25\n").unwrap();
+    std::fs::write(dir.path().join("moved.lpnn.toml"), "[trace]\nrays = 512\n[grid]\nspacing = 0.25\n").unwrap();
+    std::fs::write(&big, room(0.0).to_glb()).unwrap();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.wait("big started", |e| e["event"] == "started" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
+    std::thread::sleep(Duration::from_millis(300));
+    let moved = dir.path().join("moved.glb");
+    std::fs::rename(&big, &moved).unwrap();
+    daemon.wait("big cancelled", |e| e["event"] == "cancelled" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
+    daemon.placed(&moved);
+    assert!(!lpnn::output::default_path(&big).exists(), "a probe file for the old name");
+    assert_matches_fresh(&moved);
     assert!(daemon.interrupt().success());
 }

@@ -43,17 +43,17 @@ fn place_greedy_writes_its_budget_with_ranks_and_times_the_method_alone() {
 }
 
 #[test]
-fn the_default_placement_is_rounds_at_the_thresholds_fraction() {
+fn the_default_placement_is_greedy_at_the_thresholds_fraction() {
     let (dir, scene) = demo_copy();
     let out = lpnnd(dir.path(), &["place"], &scene);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
-    assert_eq!(file["method"]["name"], "rounds");
-    assert_eq!(file["method"]["round_fraction"], 0.05);
+    assert_eq!(file["method"]["name"], "greedy");
+    assert_eq!(file["method"]["threshold"], 0.9);
     let valid = file["elps"]["valid"].as_u64().unwrap() as usize;
     assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10), "a tenth of the {valid} valid ELPs, rounded up");
-    // Greedy without a stopping rule stops at the same count.
-    let out = lpnnd(dir.path(), &["place", "--method", "greedy"], &scene);
+    // Rounds without a stopping rule stop at the same count.
+    let out = lpnnd(dir.path(), &["place", "--method", "rounds"], &scene);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
     assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10));

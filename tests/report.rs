@@ -52,7 +52,8 @@ fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points()
     assert_eq!(rows.len(), 2, "a row per fraction");
     for (row, fraction) in rows.iter().zip([0.1, 0.2]) {
         let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
-        assert_eq!(names, ["uniform", "greedy", &rounds_name(0.2), TEACHER_RANKS, "built-in"]);
+        let dense_objective = format!("{}, dense objective", rounds_name(0.2));
+        assert_eq!(names, ["uniform", "greedy", &rounds_name(0.2), &dense_objective, TEACHER_RANKS, "built-in"]);
         assert_eq!(row.probes, lpnn::dataset::budget(fraction, row.valid));
         assert!(row.reference_noise.lum_smape > 0.0, "the held-out reference has noise of its own");
         for e in &row.entries {

@@ -80,6 +80,9 @@ pub struct CacheStats {
     /// Time spent reading and writing the store, milliseconds (inside the bake's time).
     pub read_ms: f64,
     pub write_ms: f64,
+    /// Store operations that failed, each with what was done about it (reopened, rebuilt, or
+    /// going on without): the placement itself is unaffected.
+    pub store_errors: Vec<String>,
 }
 
 /// [`transport::bake`], reusing what `store` holds for `scene` and storing what it computed;
@@ -99,7 +102,12 @@ pub fn bake(
 ) -> Option<(Bake, Option<CacheStats>)> {
     let started = std::time::Instant::now();
     let key = SceneKey::of(&scene.source);
-    let warn_read = |e: StoreError| tracing::warn!("cannot read the cache ({e}); tracing what it held");
+    let store_errors = std::sync::Mutex::new(Vec::new());
+    let store_error = |message: String| {
+        tracing::warn!("{message}");
+        store_errors.lock().unwrap_or_else(|p| p.into_inner()).push(message);
+    };
+    let warn_read = |e: StoreError| store_error(format!("cannot read the cache ({e}); tracing what it held"));
     let stored_heads = store.heads(key).map_err(warn_read).unwrap_or_default();
     let n_stored = stored_heads.len();
     let heads: HashMap<IVec3, Head> = stored_heads.into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
@@ -239,9 +247,10 @@ pub fn bake(
         stats.bytes_written = writes.bytes() as u64;
         match store.write(key, &writes, &table, &keep) {
             Ok(()) => store.compact_if_grown(),
-            Err(e) => tracing::warn!("cannot write the cache ({e}); the placement is unaffected"),
+            Err(e) => store_error(format!("cannot write the cache ({e}); the placement is unaffected")),
         }
     }
+    stats.store_errors = store_errors.into_inner().unwrap_or_else(|p| p.into_inner());
     stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;
     stats.store_bytes = store.file_bytes();
     complete.then_some((Bake { elps, work }, Some(stats)))

@@ -27,9 +27,9 @@ pub struct PlaceArgs {
 /// How probes are chosen: shared by `place` and the daemon.
 #[derive(Args, Debug)]
 pub struct MethodArgs {
-    /// How probes are chosen among the valid ELPs (the default, rounds, is the best of
-    /// models/README.md's table that meets its bar).
-    #[arg(long, value_enum, default_value_t = MethodArg::Rounds)]
+    /// How probes are chosen among the valid ELPs (the default, greedy, is the best of
+    /// models/README.md's table).
+    #[arg(long, value_enum, default_value_t = MethodArg::Greedy)]
     pub method: MethodArg,
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]

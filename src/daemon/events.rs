@@ -40,6 +40,9 @@ pub enum Event {
     Retry { scene: String, attempt: u32, error: String },
     /// A scene (or the watcher) failed; the last good probe file is kept.
     Error { scene: Option<String>, error: String },
+    /// A cache operation failed during a scene's placement, and what was done about it (the
+    /// store reopened, rebuilt, or done without); the placement is unaffected.
+    CacheError { scene: String, error: String },
     /// Shut down cleanly.
     Stopped,
 }
@@ -66,6 +69,7 @@ impl Event {
             Event::Retry { scene, attempt, error } => format!("{scene}: not readable yet (attempt {attempt}), retrying: {error}"),
             Event::Error { scene: Some(scene), error } => format!("{scene}: {error}; keeping the last good probe file"),
             Event::Error { scene: None, error } => error.clone(),
+            Event::CacheError { scene, error } => format!("{scene}: {error}"),
             Event::Stopped => "stopped".into(),
         }
     }
@@ -81,7 +85,7 @@ impl Events {
     pub fn emit(&self, event: Event) {
         match &event {
             Event::Error { .. } => tracing::error!("{}", event.describe()),
-            Event::Retry { .. } => tracing::warn!("{}", event.describe()),
+            Event::Retry { .. } | Event::CacheError { .. } => tracing::warn!("{}", event.describe()),
             _ => tracing::info!("{}", event.describe()),
         }
         if self.json {

@@ -102,13 +102,15 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     // Said in events as the folder is: absolute.
     options.cache = std::path::absolute(&options.cache).unwrap_or(options.cache);
     let (store, cache_error) = match open_waiting(&options.cache) {
-        Ok(store) => (Some(Arc::new(store)), None),
+        Ok(store) => (Some(store), None),
         Err(e @ crate::cache::StoreError::Locked { .. }) => return Err(e.into()),
         Err(e) => {
             tracing::warn!("{e}; running without the cache");
             (None, Some(e.to_string()))
         }
     };
+    let cache_rebuilt = store.as_ref().and_then(|s| s.rebuilt.clone());
+    let store = Arc::new(CacheSlot { path: options.cache.clone(), store: std::sync::RwLock::new(store.map(Arc::new)) });
     let options = Arc::new(options);
     let (msg_tx, msg_rx) = crossbeam_channel::unbounded();
     // Started before the first scan, so a save during the scan is not missed.
@@ -120,7 +122,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         dir: options.dir.display().to_string(),
         cache: options.cache.display().to_string(),
         scenes: scheduler.scenes.len(),
-        cache_rebuilt: store.as_ref().and_then(|s| s.rebuilt.clone()),
+        cache_rebuilt,
         cache_error,
     });
     for (scene, reason) in stale {
@@ -137,7 +139,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                 // shares the cores with a long bake instead of queueing behind its tasks.
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads()).build();
                 for (scene, cancel) in jobs {
-                    let place = || worker::place(&scene, &options, store.as_deref(), &tracers, &cancel);
+                    let place = || worker::place(&scene, &options, store.get().as_deref(), &tracers, &cancel);
                     let outcome = match &pool {
                         Ok(pool) => pool.install(place),
                         Err(_) => place(),
@@ -237,6 +239,31 @@ fn lock_folder(dir: &Path) -> Result<Option<std::fs::File>, DaemonError> {
 }
 
 const DAEMON_LOCK: &str = "daemon.lock";
+
+/// The daemon's store, shared by its workers. Where it could not be opened (a full disk, a
+/// read-only folder), each placement tries again, so the cache comes back once the disk has room,
+/// without a restart.
+struct CacheSlot {
+    path: PathBuf,
+    store: std::sync::RwLock<Option<Arc<Store>>>,
+}
+
+impl CacheSlot {
+    fn get(&self) -> Option<Arc<Store>> {
+        if let Some(store) = self.store.read().unwrap_or_else(|p| p.into_inner()).as_ref() {
+            return Some(store.clone());
+        }
+        let mut slot = self.store.write().unwrap_or_else(|p| p.into_inner());
+        if slot.is_none() {
+            // Quietly: `watching` said why there is none, and most tries fail the same way.
+            *slot = Store::open(&self.path).ok().map(Arc::new);
+            if slot.is_some() {
+                tracing::info!("{}: the cache could be opened now; using it", self.path.display());
+            }
+        }
+        slot.clone()
+    }
+}
 
 /// How long a daemon waits for a cache another lpnnd holds: a one-shot `lpnnd place --cache`
 /// lets go when it is done; a daemon does not, and this one then exits.

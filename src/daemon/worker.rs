@@ -56,6 +56,9 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, tracers: &T
         Err(PlaceError::Scene(e)) => return Outcome::Retry(e.to_string()),
         Err(e) => return Outcome::Failed(e.to_string()),
     };
+    for error in placement.cache.iter().flat_map(|stats| &stats.store_errors) {
+        options.events.emit(Event::CacheError { scene: scene.display().to_string(), error: error.clone() });
+    }
     let path: PathBuf = output::default_path(scene);
     // Deleted while it was placed: its probe file is left as it is.
     if cancel.load(std::sync::atomic::Ordering::Relaxed) || !scene.exists() {

@@ -64,6 +64,13 @@ impl EvalSet {
         EvalSet { reference_noise: Errors::between(&second, &reference), points, reference }
     }
 
+    /// Points with, as their reference, what probes at `positions` carrying `sh` give there (the
+    /// dense set's light, for an objective that costs no rays); no noise of its own.
+    pub fn interpolated(points: Vec<Vec3>, positions: &[Vec3], sh: &[Sh9Rgb]) -> Result<EvalSet, TetraError> {
+        let reference = interpolate(&Tetrahedralization::new(positions)?, sh, &points);
+        Ok(EvalSet { points, reference, reference_noise: Errors::default() })
+    }
+
     /// The error of probes at `positions` (local frame) carrying `sh`.
     pub fn error_of(&self, positions: &[Vec3], sh: &[Sh9Rgb]) -> Result<Errors, TetraError> {
         let mesh = Tetrahedralization::new(positions)?;

@@ -171,7 +171,7 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         reference_noise: reference.reference_noise,
         reference_sweep,
         settings: format!(
-            "{} rays, bounces {}, spacing {} m, threshold {} (the model keeps {count} of {} valid ELPs), {} evaluation points for greedy",
+            "{} rays, bounces {}, spacing {} m, threshold {} (the default method keeps {count} of {} valid ELPs), {} evaluation points for greedy",
             config.trace.rays,
             match config.trace.bounces {
                 Bounces::Auto => "auto".to_string(),

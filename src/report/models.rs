@@ -42,8 +42,8 @@ pub struct Row {
     pub dense: Errors,
     /// The held-out reference against a second one with other rays: the floor of the floor.
     pub reference_noise: Errors,
-    /// Uniform, greedy, rounds at each fraction, greedy's ranks through the model's rule, then
-    /// the contenders in order.
+    /// Uniform, greedy, rounds at each round fraction, rounds at the first of them against the
+    /// dense set's light, greedy's ranks through the model's rule, then the contenders in order.
     pub entries: Vec<Entry>,
 }
 
@@ -75,14 +75,18 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
     let p = &bench.dense;
     let candidates = &p.selection.candidates;
     let select_error = |source| CompareError::Select { scene: scene_path.display().to_string(), source };
-    let select_timed = |method: Method, scores: Option<&[f32]>| -> Result<(Selection, f64), CompareError> {
+    let select_against = |method: Method, objective: &crate::eval::EvalSet, scores: Option<&[f32]>| -> Result<(Selection, f64), CompareError> {
         let t = Instant::now();
-        let selection = select::select(&p.grid, &p.bake.elps, method, Some(&bench.eval), scores, &Silent).map_err(select_error)?;
+        let selection = select::select(&p.grid, &p.bake.elps, method, Some(objective), scores, &Silent).map_err(select_error)?;
         Ok((selection, t.elapsed().as_secs_f64() * 1e3))
     };
+    let select_timed = |method: Method, scores: Option<&[f32]>| select_against(method, &bench.eval, scores);
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
     let baseline = |method: Method| super::fastest(TIMED_RUNS, || select_timed(method, None));
     let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    let positions: Vec<_> = candidates.iter().map(|&i| p.grid.elps[i].position).collect();
+    let sh: Vec<_> = candidates.iter().map(|&i| p.bake.elps[i].sh).collect();
+    let dense_objective = crate::eval::EvalSet::interpolated(bench.eval.points.clone(), &positions, &sh).map_err(|e| select_error(e.into()))?;
     let mut rows = Vec::new();
     for &fraction in fractions {
         let probes = crate::dataset::budget(fraction, candidates.len());
@@ -94,6 +98,13 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
         let mut entries = vec![entry("uniform", baseline(Method::Uniform { budget: probes })?), entry("greedy", greedy)];
         for &round_fraction in round_fractions {
             entries.push(entry(&rounds_name(round_fraction), baseline(Method::Rounds { stop: Stop::at_budget(probes), round_fraction })?));
+        }
+        if let Some(&round_fraction) = round_fractions.first() {
+            // The same against the dense set's light at the same points: an objective that would
+            // cost no reference rays (it keeps what the dense set gets wrong, such as an ELP on a
+            // point light).
+            let method = Method::Rounds { stop: Stop::at_budget(probes), round_fraction };
+            entries.push(entry(&format!("{}, dense objective", rounds_name(round_fraction)), super::fastest(TIMED_RUNS, || select_against(method, &dense_objective, None))?));
         }
         entries.push(entry(TEACHER_RANKS, teacher));
         for contender in contenders {

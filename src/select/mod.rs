@@ -85,11 +85,11 @@ pub struct Spread {
 }
 
 impl Method {
-    /// What `lpnnd place` does without `--method`: greedy's decimation in rounds, down to the
-    /// threshold's fraction of the valid ELPs. It is the best method of `models/README.md`'s table
-    /// that meets the selection bar (the learned model does not, yet).
+    /// What `lpnnd place` does without `--method`: greedy, down to the threshold's fraction of the
+    /// valid ELPs: the best method of `models/README.md`'s table (the learned model misses the
+    /// selection bar, and rounds miss it in relative RMSE on one scene).
     pub fn default_for(config: &crate::config::Config) -> Method {
-        Method::Rounds { stop: Stop::at_threshold(config.select.threshold), round_fraction: config.select.round_fraction }
+        Method::Greedy { stop: Stop::at_threshold(config.select.threshold) }
     }
 
     /// Whether the method measures candidates against evaluation points.
