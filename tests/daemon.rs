@@ -561,12 +561,12 @@ fn a_full_disk_loses_no_probe_file_and_the_daemon_writes_once_there_is_room() {
     std::fs::remove_file(&filler).unwrap();
     daemon.placed(&scene);
     assert_matches_fresh(&scene);
-    // The cache is opened once there is room, without a restart: a second edit reuses cells.
+    // The cache is opened once there is room, without a restart: a second edit reuses answers.
     for shift in [0.5, 0.6] {
         save_atomic(&scene, &room(shift).to_glb());
         let placed = daemon.placed(&scene);
         if shift == 0.6 {
-            assert!(placed["cells_reused"].as_u64() > Some(0), "the cache is still unused: {placed}");
+            assert!(placed["rays_traced"].as_u64() < placed["rays"].as_u64(), "the cache is still unused: {placed}");
         }
     }
     tries += 1;

@@ -66,7 +66,7 @@ fn place_explains_missing_stopping_rules() {
         (&["place", "--method", "lumiprobes"][..], "--budget"),
         (&["place", "--method", "uniform", "--budget", "9", "--max-error", "0.1"], "greedy and rounds only"),
         (&["place", "--method", "greedy", "--round-fraction", "0.1"], "belongs to --method rounds"),
-        (&["place", "--round-fraction", "0"], "within (0, 1]"),
+        (&["place", "--method", "rounds", "--round-fraction", "0"], "within (0, 1]"),
     ];
     for (args, expected) in cases {
         let out = lpnnd(dir.path(), args, &scene);
