@@ -387,6 +387,8 @@ fn the_daemon_survives_links_conflicts_and_files_taken_away() {
         let placed = daemon.wait("the first placements", |e| e["event"] == "placed");
         first_placements.remove(Path::new(placed["scene"].as_str().unwrap()).file_name().unwrap().to_str().unwrap());
     }
+    // A loop made while it runs is walked once too, and saves are still noticed.
+    std::os::unix::fs::symlink(".", dir.path().join("a loop made later")).unwrap();
     save_atomic(&scene, &room(1.0).to_glb());
     daemon.placed(&scene);
     assert_matches_fresh(&scene);

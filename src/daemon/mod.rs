@@ -144,7 +144,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                         Ok(pool) => pool.install(place),
                         Err(_) => place(),
                     };
-                    let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p)).collect();
+                    let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p, &options.dir)).collect();
                     if done.send(Msg::Done { scene, resources, outcome }).is_err() {
                         break;
                     }
@@ -328,8 +328,9 @@ impl Scheduler {
         let mut files = Vec::new();
         watch::files_under(&self.options.dir, &mut files);
         let mut stale = Vec::new();
+        let files: Vec<PathBuf> = files.iter().map(|p| normalise(p, &self.options.dir)).collect();
         for path in files.iter().filter(|p| is_scene(p)) {
-            let resources: Vec<PathBuf> = crate::scene::gltf::referenced_files(path).iter().map(|p| normalise(p)).collect();
+            let resources: Vec<PathBuf> = crate::scene::gltf::referenced_files(path).iter().map(|p| normalise(p, &self.options.dir)).collect();
             self.set_resources(path, resources.clone());
             self.scenes.entry(path.clone()).or_default();
             stale.extend(staleness(path, &resources, &self.options).map(|reason| (path.clone(), reason)));
@@ -346,7 +347,7 @@ impl Scheduler {
                 let mut touched = BTreeSet::new();
                 let mut outputs = BTreeSet::new();
                 for path in paths {
-                    let path = normalise(&path);
+                    let path = normalise(&path, &self.options.dir);
                     outputs.extend(self.scene_of_output(&path));
                     touched.extend(self.scenes_for(&path));
                 }
@@ -516,7 +517,7 @@ impl Scheduler {
         }
         let folder = path.parent();
         let in_folder = |scene: &&PathBuf| scene.parent() == folder;
-        if self.options.extra_config.as_deref().is_some_and(|c| normalise(c) == path) {
+        if self.options.extra_config.as_deref().is_some_and(|c| normalise(c, &self.options.dir) == path) {
             return self.scenes.keys().cloned().collect();
         }
         if name == "lpnn.toml" {
@@ -538,9 +539,17 @@ fn is_scene(path: &Path) -> bool {
     !hidden && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gltf") || e.eq_ignore_ascii_case("glb"))
 }
 
-/// `a/./b` → `a/b`, so referenced files compare equal to the watcher's paths.
-fn normalise(path: &Path) -> PathBuf {
-    path.components().filter(|c| !matches!(c, Component::CurDir)).collect()
+/// One name per file, so referenced files and the watcher's paths compare equal: `a/./b` → `a/b`,
+/// and a path through a link inside `root` (a link loop, an alias of a subfolder) → through the
+/// real folder. The file itself is not resolved (a scene that is a link keeps its own name), nor a
+/// folder outside `root`.
+fn normalise(path: &Path, root: &Path) -> PathBuf {
+    let plain: PathBuf = path.components().filter(|c| !matches!(c, Component::CurDir)).collect();
+    let real_parent = plain.parent().and_then(|p| p.canonicalize().ok()).filter(|p| p.starts_with(root));
+    match (real_parent, plain.file_name()) {
+        (Some(parent), Some(name)) => parent.join(name),
+        _ => plain,
+    }
 }
 
 /// Why `scene`'s probe file must be made again, or `None` when it is up to date: it exists, is
