@@ -146,7 +146,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     let eval = match method.needs_eval() {
         true => {
             let t = Instant::now();
-            let eval = eval_set(&scene, tracer.get(), config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
+            let eval = objective_set(&scene, tracer.get(), config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
             stage("eval_points", ms_since(t) - bvh_built_now(&tracer));
             Some(eval)
         }
@@ -241,11 +241,20 @@ fn ms_since(start: Instant) -> f64 {
     start.elapsed().as_secs_f64() * 1e3
 }
 
-/// Evaluation points over the scene's probe volume with their traced reference; `None` without a
-/// volume (an empty scene with no `[volume]`).
+/// Evaluation points over the scene's probe volume with their traced reference and its noise;
+/// `None` without a volume (an empty scene with no `[volume]`).
 pub fn eval_set(scene: &Scene, tracer: &Tracer, config: &Config, plan: &EffectsPlan) -> Option<EvalSet> {
+    evaluation(scene, config, |volume| EvalSet::build(scene, tracer, volume, config, plan))
+}
+
+/// [`eval_set`] without the noise estimate: what an error-driven method decimates against.
+pub fn objective_set(scene: &Scene, tracer: &Tracer, config: &Config, plan: &EffectsPlan) -> Option<EvalSet> {
+    evaluation(scene, config, |volume| EvalSet::objective(scene, tracer, volume, config, plan))
+}
+
+fn evaluation(scene: &Scene, config: &Config, build: impl FnOnce(crate::scene::Aabb) -> EvalSet) -> Option<EvalSet> {
     let volume = crate::grid::volume_local(scene, config)?;
-    let eval = EvalSet::build(scene, tracer, volume, config, plan);
+    let eval = build(volume);
     if eval.points.len() < config.eval.points as usize {
         tracing::warn!("only {} of {} evaluation points fit in the free space of the volume", eval.points.len(), config.eval.points);
     }

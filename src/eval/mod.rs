@@ -51,17 +51,27 @@ pub struct EvalSet {
     /// Local frame.
     pub points: Vec<Vec3>,
     pub reference: Vec<Sh9Rgb>,
-    /// The error of an independent second reference against the first: the noise floor.
+    /// The error of an independent second reference against the first: the noise floor (zero
+    /// for an [`EvalSet::objective`]).
     pub reference_noise: Errors,
 }
 
 impl EvalSet {
-    /// Places EPs in `volume` and traces their references with `plan`'s effects.
+    /// Places EPs in `volume` and traces their references with `plan`'s effects, and a second
+    /// reference for the noise.
     pub fn build(scene: &Scene, tracer: &Tracer, volume: Aabb, config: &Config, plan: &EffectsPlan) -> EvalSet {
+        let mut set = EvalSet::objective(scene, tracer, volume, config, plan);
+        let second = trace_reference(scene, tracer, &set.points, config, plan, NOISE_SEED_SALT);
+        set.reference_noise = Errors::between(&second, &set.reference);
+        set
+    }
+
+    /// The same points and reference without the second reference (half the rays), for what
+    /// only decimates against them; its `reference_noise` is zero, not measured.
+    pub fn objective(scene: &Scene, tracer: &Tracer, volume: Aabb, config: &Config, plan: &EffectsPlan) -> EvalSet {
         let points = points::evaluation_points(scene, tracer, volume, config);
         let reference = trace_reference(scene, tracer, &points, config, plan, REFERENCE_SEED_SALT);
-        let second = trace_reference(scene, tracer, &points, config, plan, NOISE_SEED_SALT);
-        EvalSet { reference_noise: Errors::between(&second, &reference), points, reference }
+        EvalSet { points, reference, reference_noise: Errors::default() }
     }
 
     /// Points with, as their reference, what probes at `positions` carrying `sh` give there (the

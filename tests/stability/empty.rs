@@ -94,9 +94,12 @@ fn a_black_field_has_zero_error_everywhere_and_greedy_breaks_its_equal_costs_by_
     let p = place(&dark_room(dir.path()), &config, Method::Greedy { stop: Stop::at_budget(10) }).unwrap();
     assert!(!p.plan.shading.enabled && p.plan.shading.reason.contains("nothing emits light"), "{}", p.plan.shading.reason);
     assert_finite(&p);
-    let eval = p.eval.as_ref().unwrap();
-    // Black against black is no error (SMAPE's 0/0 is defined as 0, relative RMSE's too).
-    assert_eq!(eval.reference_noise, lpnn::eval::metric::Errors::default());
+    // Black against black is no error (SMAPE's 0/0 is defined as 0, relative RMSE's too): the
+    // measuring set's two references agree (the placement's own set measures no noise).
+    let tracer = lpnn::trace::Tracer::build(&p.scene.triangles);
+    let measured = lpnn::pipeline::eval_set(&p.scene, &tracer, &config, &p.plan).unwrap();
+    assert_eq!(measured.reference_noise, lpnn::eval::metric::Errors::default());
+    assert!(measured.reference.iter().all(|sh| sh.to_array().iter().all(|&c| c == 0.0)));
     let decimation = p.selection.decimation.as_ref().unwrap();
     assert_eq!(decimation.initial_error, 0.0);
     assert!(decimation.removals.iter().all(|r| r.error == 0.0));
@@ -108,6 +111,6 @@ fn a_black_field_has_zero_error_everywhere_and_greedy_breaks_its_equal_costs_by_
     assert_eq!(order, removable[..order.len()], "removal order");
     assert_eq!(p.file.probes.len(), 10);
     assert!(decimation.rank.iter().all(|r| (0.0..=1.0).contains(r)), "ranks in [0, 1]");
-    let errors = eval.error_of(&p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect::<Vec<_>>(), &p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect::<Vec<_>>()).unwrap();
+    let errors = measured.error_of(&p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect::<Vec<_>>(), &p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect::<Vec<_>>()).unwrap();
     assert_eq!(errors, lpnn::eval::metric::Errors::default(), "the kept probes' error, measured apart");
 }
