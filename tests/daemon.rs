@@ -132,6 +132,20 @@ fn assert_matches_fresh(scene: &Path) {
     assert!(daemon == fresh(scene), "{}: the daemon's probe file differs from a fresh placement", scene.display());
 }
 
+/// Waits for `placed` events of `scene` until its probe file is a fresh placement's: where other
+/// changes (a new link, say) may place it again first, the last save's placement is one of the
+/// next few.
+fn placed_as_fresh(daemon: &mut Daemon, scene: &Path) {
+    let expected = fresh(scene);
+    for _ in 0..4 {
+        daemon.placed(scene);
+        if without_run(&std::fs::read(lpnn::output::default_path(scene)).unwrap()) == expected {
+            return;
+        }
+    }
+    panic!("{}: no placement after the last save matched a fresh one", scene.display());
+}
+
 fn setup() -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
     std::fs::write(dir.path().join("lpnn.toml"), SETTINGS).unwrap();
@@ -387,14 +401,13 @@ fn the_daemon_survives_links_conflicts_and_files_taken_away() {
         let placed = daemon.wait("the first placements", |e| e["event"] == "placed");
         first_placements.remove(Path::new(placed["scene"].as_str().unwrap()).file_name().unwrap().to_str().unwrap());
     }
-    // A loop made while it runs is walked once too, and saves are still noticed.
+    // A loop made while it runs is walked once too (it may place the scenes again, under their
+    // own names), and saves are still noticed.
     std::os::unix::fs::symlink(".", dir.path().join("a loop made later")).unwrap();
     save_atomic(&scene, &room(1.0).to_glb());
-    daemon.placed(&scene);
-    assert_matches_fresh(&scene);
+    placed_as_fresh(&mut daemon, &scene);
     save_atomic(&target, &room(0.6).to_glb());
-    daemon.placed(&linked);
-    assert_matches_fresh(&linked);
+    placed_as_fresh(&mut daemon, &linked);
     assert!(!outside.path().join("real.probes.json").exists(), "the probe file goes next to the link");
 
     // Deleted or overwritten by someone else: the daemon puts back what it wrote.
