@@ -465,20 +465,15 @@ struct Tmpfs {
 impl Tmpfs {
     fn mount(test: &str, size: &str) -> Option<Tmpfs> {
         let dir = tempfile::tempdir().unwrap();
-        let out = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(dir.path()).output();
-        match out {
-            Ok(out) if out.status.success() => Some(Tmpfs { dir }),
-            Ok(out) => {
-                use std::io::Write;
-                let _ = writeln!(std::io::stderr(), "SKIP {test}: cannot mount a tmpfs here ({})", String::from_utf8_lossy(&out.stderr).trim());
-                None
-            }
-            Err(e) => {
-                use std::io::Write;
-                let _ = writeln!(std::io::stderr(), "SKIP {test}: cannot run mount ({e})");
-                None
-            }
-        }
+        let why = match Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(dir.path()).output() {
+            Ok(out) if out.status.success() => return Some(Tmpfs { dir }),
+            Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_string(),
+            Err(e) => format!("cannot run mount: {e}"),
+        };
+        // Straight to stderr: the harness captures the macros' output of a passing test.
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "SKIP {test}: cannot mount a tmpfs here ({why})");
+        None
     }
 
     fn path(&self) -> &Path {

@@ -85,7 +85,9 @@ impl Events {
     pub fn emit(&self, event: Event) {
         match &event {
             Event::Error { .. } => tracing::error!("{}", event.describe()),
-            Event::Retry { .. } | Event::CacheError { .. } => tracing::warn!("{}", event.describe()),
+            Event::Retry { .. } => tracing::warn!("{}", event.describe()),
+            // The cache logged it as it happened.
+            Event::CacheError { .. } => tracing::debug!("{}", event.describe()),
             _ => tracing::info!("{}", event.describe()),
         }
         if self.json {

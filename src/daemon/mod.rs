@@ -196,17 +196,15 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
 /// refused; where the lock file cannot be made (a read-only folder) the daemon runs without one.
 fn lock_folder(dir: &Path) -> Result<Option<std::fs::File>, DaemonError> {
     use std::io::{Read, Seek, Write};
+    // " (pid N)" as the holder of the lock on `file` wrote it, or nothing.
+    let holder = |file: &mut std::fs::File| {
+        let mut pid = String::new();
+        let _ = file.read_to_string(&mut pid);
+        pid.trim().parse::<u32>().map_or(String::new(), |pid| format!(" (pid {pid})"))
+    };
     let held_by = |folder: &Path| -> Option<String> {
         let mut file = std::fs::File::open(folder.join(".lpnn").join(DAEMON_LOCK)).ok()?;
-        match file.try_lock() {
-            Ok(()) => None,
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let mut pid = String::new();
-                let _ = file.read_to_string(&mut pid);
-                Some(pid.trim().parse::<u32>().map_or(String::new(), |pid| format!(" (pid {pid})")))
-            }
-            Err(std::fs::TryLockError::Error(_)) => None,
-        }
+        matches!(file.try_lock(), Err(std::fs::TryLockError::WouldBlock)).then(|| holder(&mut file))
     };
     for folder in dir.ancestors().skip(1) {
         if let Some(pid) = held_by(folder) {
@@ -227,10 +225,7 @@ fn lock_folder(dir: &Path) -> Result<Option<std::fs::File>, DaemonError> {
             let _ = file.set_len(0).and_then(|()| file.rewind()).and_then(|()| write!(file, "{}", std::process::id()));
             Ok(Some(file))
         }
-        Err(std::fs::TryLockError::WouldBlock) => {
-            let pid = held_by(dir).unwrap_or_default();
-            Err(DaemonError::Watched { dir: dir.display().to_string(), watched: dir.display().to_string(), pid })
-        }
+        Err(std::fs::TryLockError::WouldBlock) => Err(DaemonError::Watched { dir: dir.display().to_string(), watched: dir.display().to_string(), pid: holder(&mut file) }),
         Err(std::fs::TryLockError::Error(e)) => {
             tracing::warn!("{}: cannot be locked ({e}); another daemon on this folder would go unnoticed", path.display());
             Ok(None)

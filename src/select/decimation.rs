@@ -4,8 +4,9 @@
 use serde::Serialize;
 
 /// When a decimation stops: at `budget` probes (or, without one, at the top `1 − threshold` of the
-/// candidates, as the model's threshold counts them), before a removal that would make the error exceed `max_error`, or when no probe can
-/// be removed (only hull anchors are left), whichever comes first.
+/// candidates, as the model's threshold counts them), before a removal that would make the error
+/// exceed `max_error`, or when no probe can be removed (only hull anchors are left), whichever
+/// comes first.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Stop {
     #[serde(skip_serializing_if = "Option::is_none")]
