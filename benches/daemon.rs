@@ -14,7 +14,7 @@
 
 use lpnn::cache::{CacheStats, Store};
 use lpnn::config::{self, Config};
-use lpnn::pipeline::{place_cached, Silent};
+use lpnn::pipeline::{place_cached, place_reusing, Kept, Silent};
 use lpnn::scene::export::{mode, GltfBuilder, MaterialDesc};
 use lpnn::select::Method;
 use std::io::{BufRead, BufReader};
@@ -90,10 +90,11 @@ fn settings(scene: &Path) -> Config {
     config::for_scene(scene, None, None).unwrap().0
 }
 
-/// One pipeline run: seconds and what the cache did.
-fn place(scene: &Path, store: Option<&Store>) -> (f64, Option<CacheStats>, lpnn::output::ProbeFile) {
+/// One pipeline run: seconds and what the cache did; with `kept`, keeping what the daemon
+/// keeps in memory between placements (BVH, shading records).
+fn place(scene: &Path, store: Option<&Store>, kept: Option<&Kept>) -> (f64, Option<CacheStats>, lpnn::output::ProbeFile) {
     let t = Instant::now();
-    let placement = place_cached(scene, &settings(scene), Method::All, &Silent, store).unwrap();
+    let placement = place_reusing(scene, &settings(scene), Method::All, &Silent, store, kept).unwrap();
     (t.elapsed().as_secs_f64(), placement.cache, placement.file)
 }
 
@@ -144,7 +145,7 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
     let s = stats.as_ref().expect("the cache was used");
     let truly = truly_changed.map(|[cells, elps, moved]| format!("\n      results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %")).unwrap_or_default();
     println!(
-        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested), re-shaded {} ELPs in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
+        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested), re-shaded {} ELPs ({} run again, the rest from their records) in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
         s.rays_traced,
         s.rays,
         100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
@@ -153,6 +154,7 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
         s.shadow_rays_traced,
         s.segments_tested,
         s.elps_reshaded,
+        s.elps_replayed,
         s.cells_replayed,
         s.cells,
         s.bytes_written as f64 / 1e6,
@@ -197,10 +199,12 @@ fn main() {
     base.lamps = base.lamps.map(|p| free(p, None));
     let moved_lamp = free([base.lamps[0][0] + 1.0, base.lamps[0][1], base.lamps[0][2]], Some(base.lamps[0]));
     base.write(&level, work.path());
-    let (full, _, file) = place(&scene, None);
+    let (full, _, file) = place(&scene, None, None);
     println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
     let store = Store::open(&store_path).unwrap();
-    let cold = place(&scene, Some(&store));
+    // What the daemon keeps in memory from its own first placement of the level on.
+    let kept = Kept::default();
+    let cold = place(&scene, Some(&store), Some(&kept));
     let stats = cold.1.as_ref().unwrap();
     let valid = file.elps.valid as f64;
     println!(
@@ -214,11 +218,11 @@ fn main() {
     );
     drop(store);
     let store = Store::open(&store_path).unwrap();
-    report_edit("warm restart, no change", full, &place(&scene, Some(&store)), None);
+    report_edit("warm restart, no change", full, &place(&scene, Some(&store), None), None);
     let mut before = bake(&scene);
     let mut edit = |what: &str, rig: &Rig| {
         rig.write(&level, work.path());
-        let result = place(&scene, Some(&store));
+        let result = place(&scene, Some(&store), Some(&kept));
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
@@ -237,7 +241,7 @@ fn main() {
     edit("recolour the sky", &sky);
     let sun = Rig { sun_direction: [-0.5, -1.0, -0.1], ..sky.clone() };
     edit("turn the sun", &sun);
-    println!("  peak RSS {:.0} MB", peak_rss_mb());
+    println!("  peak RSS {:.0} MB; shading records kept {:.0} MB = {:.1} KB per valid ELP", peak_rss_mb(), kept.paths.heap_bytes() as f64 / 1e6, kept.paths.heap_bytes() as f64 / 1e3 / valid);
     drop(store);
 
     daemon_burst(&level, work.path(), &sun, full);
@@ -248,14 +252,16 @@ fn main() {
     let big_dir = tempfile::tempdir().unwrap();
     let scene = big.write(&level, big_dir.path());
     let store = Store::open(&big_dir.path().join(".lpnn/cache.redb")).unwrap();
-    let (seconds, stats, file) = place(&scene, Some(&store));
+    let kept = Kept::default();
+    let (seconds, stats, file) = place(&scene, Some(&store), Some(&kept));
     let stats = stats.unwrap();
     println!(
-        "  cold cache {seconds:.1} s, {} ELPs ({} valid): wrote {:.0} B per valid ELP, file {:.0} B per valid ELP; peak RSS {:.0} MB",
+        "  cold cache {seconds:.1} s, {} ELPs ({} valid): wrote {:.0} B per valid ELP, file {:.0} B per valid ELP; shading records kept {:.0} MB; peak RSS {:.0} MB",
         file.elps.total,
         file.elps.valid,
         stats.bytes_written as f64 / file.elps.valid as f64,
         stats.store_bytes as f64 / file.elps.valid as f64,
+        kept.paths.heap_bytes() as f64 / 1e6,
         peak_rss_mb()
     );
 }
@@ -348,7 +354,7 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     let _ = child.kill();
     let _ = child.wait();
     let daemon_file = std::fs::read_to_string(lpnn::output::default_path(&scene)).unwrap();
-    let (_, _, fresh) = place(&scene, None);
+    let (_, _, fresh) = place(&scene, None, None);
     let fresh = String::from_utf8(fresh.to_json()).unwrap();
     let same = without_run(&daemon_file) == without_run(&fresh);
     println!("  burst: 200 saves in {burst:.2} s → {rebuilds} rebuild(s); final probe file equals a fresh placement of the last save: {same}");
@@ -379,11 +385,12 @@ fn indoor() {
     let scene = dir.path().join("indoor.glb");
     std::fs::write(&scene, &level.glb).unwrap();
     std::fs::write(dir.path().join("indoor.lpnn.toml"), format!("{}\n[trace]\nrays = 256\nbounces = 2\n", level.sidecar)).unwrap();
-    let (full, _, file) = place(&scene, None);
+    let (full, _, file) = place(&scene, None, None);
     println!("generated indoor level (seed 11, level {index}: {} rooms, {} lights), 0.5 m spacing, {} ELPs:", level.rooms, level.lights, file.elps.total);
     println!("  full bake, no cache            {full:>6.2} s [ms: {}]", stages(&file));
     let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
-    place(&scene, Some(&store));
+    let kept = Kept::default();
+    place(&scene, Some(&store), Some(&kept));
     let (json, bin) = split_glb(&level.glb);
     let mut before = bake(&scene);
     // Each edit on top of the ones before, as an artist makes them.
@@ -391,7 +398,7 @@ fn indoor() {
     let mut edit = |what: &str, change: &dyn Fn(&mut serde_json::Value)| {
         change(&mut doc);
         std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
-        let result = place(&scene, Some(&store));
+        let result = place(&scene, Some(&store), Some(&kept));
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
@@ -419,7 +426,8 @@ fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
 }
 
 /// Recolours the ground of the zdm2 rig again and again from a warm cache: the cost of
-/// shading from the tapes alone, no rays (for a profiler).
+/// shading from the kept records (the daemon's), then from the tapes alone (a one-shot
+/// `place --cache`), no rays (for a profiler).
 fn reshade() {
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     let Some(level) = zdm2_level(&zdm2) else { return };
@@ -427,10 +435,11 @@ fn reshade() {
     let rig = Rig::base();
     let scene = rig.write(&level, work.path());
     let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
-    let (full, _, _) = place(&scene, Some(&store));
+    let kept = Kept::default();
+    let (full, _, _) = place(&scene, Some(&store), Some(&kept));
     for k in 0..6 {
         Rig { ground_colour: [0.5, 0.4, 0.1 * k as f32], ..rig.clone() }.write(&level, work.path());
-        let result = place(&scene, Some(&store));
-        report_edit("recolour the ground", full, &result, None);
+        let result = place(&scene, Some(&store), (k < 3).then_some(&kept));
+        report_edit(if k < 3 { "recolour the ground (kept)" } else { "recolour the ground (tapes)" }, full, &result, None);
     }
 }

@@ -1,7 +1,7 @@
 //! One placement, start to finish: the pipeline in the order it runs. `lpnnd place` calls it
 //! once; the daemon calls it for every scene that changed.
 
-use crate::cache::{CacheStats, Store};
+use crate::cache::{CacheStats, KeptPaths, Store};
 use crate::config::Config;
 use crate::features::{self, FeatureVector};
 use crate::grid::{Grid, GridError};
@@ -84,9 +84,26 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
     place_reusing(scene_path, config, method, progress, cache, None)
 }
 
-/// [`place_cached`], also reusing the BVH `tracers` kept of the scene's last placement (if its
-/// triangles are the same) and keeping this one's.
-pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>, tracers: Option<&Tracers>) -> Result<Placement, PlaceError> {
+/// What the daemon keeps in memory of each level's last placement to make the next one faster:
+/// its BVH (reused while the triangles are the same) and its ELPs' shading records (an edit of
+/// colours only re-shades from them). Neither changes a result.
+#[derive(Default)]
+pub struct Kept {
+    pub tracers: Tracers,
+    pub paths: KeptPaths,
+}
+
+impl Kept {
+    /// Forgets what is kept of the scene at `path` (it is gone).
+    pub fn forget(&self, path: &Path) {
+        self.tracers.forget(path);
+        self.paths.forget(path);
+    }
+}
+
+/// [`place_cached`], also reusing what `kept` holds of the scene's last placement and keeping
+/// this one's.
+pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progress: &dyn Progress, cache: Option<&Store>, kept: Option<&Kept>) -> Result<Placement, PlaceError> {
     let mut timings = BTreeMap::new();
     let mut stage = |name: &'static str, ms: f64| {
         tracing::debug!("{name}: {ms:.1} ms");
@@ -101,8 +118,8 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     stage("load", ms_since(t));
 
     // Built when first needed: a cached bake that reuses every cell, and the features, never trace.
-    let tracer = match tracers {
-        Some(tracers) => tracers.lazy(scene_path, &scene.triangles),
+    let tracer = match kept {
+        Some(kept) => kept.tracers.lazy(scene_path, &scene.triangles),
         None => LazyTracer::new(&scene.triangles),
     };
 
@@ -116,7 +133,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     progress.start("trace", grid.elps.len() as u64);
     let elp_done = || progress.advance(1);
     let (bake, cache_stats) = match cache {
-        Some(store) => crate::cache::bake(store, &scene, &tracer, &grid, config, &plan, &elp_done, &|| progress.cancelled())
+        Some(store) => crate::cache::bake(store, kept.map(|k| &k.paths), &scene, &tracer, &grid, config, &plan, &elp_done, &|| progress.cancelled())
             .ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?,
         None => (transport::bake(&scene, tracer.get(), &grid, config, &plan, &elp_done), None),
     };
@@ -230,8 +247,8 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
             versions: BTreeMap::from([("lpnnd", env!("CARGO_PKG_VERSION")), ("features", features::FEATURE_LAYOUT)]),
         },
     };
-    if let Some(tracers) = tracers {
-        tracers.keep(scene_path, &tracer);
+    if let Some(kept) = kept {
+        kept.tracers.keep(scene_path, &tracer);
     }
     drop(tracer);
     Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })

@@ -5,7 +5,7 @@
 use lpnn::cache::{CacheStats, Store};
 use lpnn::config::{self, Config, Layer};
 use lpnn::output::Run;
-use lpnn::pipeline::{place_cached, Silent};
+use lpnn::pipeline::{place_cached, place_reusing, Kept, Silent};
 use lpnn::sampling::HashRng;
 use lpnn::scene::export::{GltfBuilder, MaterialDesc};
 use lpnn::select::Method;
@@ -182,13 +182,14 @@ fn without_run(mut file: lpnn::output::ProbeFile) -> Vec<u8> {
 /// Whether the cached placement equals a fresh one (the file outside `run`, and the features,
 /// which a `--method all` file leaves out), and what the cache did.
 fn place_both(scene: &Path, config: &Config, store: &Store) -> (bool, CacheStats) {
-    place_both_on(scene, config, store, rayon::current_num_threads())
+    place_both_on(scene, config, store, None, rayon::current_num_threads())
 }
 
-/// [`place_both`], the cached placement on `threads` threads.
-fn place_both_on(scene: &Path, config: &Config, store: &Store, threads: usize) -> (bool, CacheStats) {
+/// [`place_both`], the cached placement on `threads` threads, with what the daemon keeps in
+/// memory between placements if `kept` is given.
+fn place_both_on(scene: &Path, config: &Config, store: &Store, kept: Option<&Kept>, threads: usize) -> (bool, CacheStats) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    let cached = pool.install(|| place_cached(scene, config, Method::All, &Silent, Some(store))).unwrap();
+    let cached = pool.install(|| place_reusing(scene, config, Method::All, &Silent, Some(store), kept)).unwrap();
     let stats = cached.cache.clone().expect("the cache was used");
     let fresh = place_cached(scene, config, Method::All, &Silent, None).unwrap();
     (cached.features == fresh.features && without_run(cached.file) == without_run(fresh.file), stats)
@@ -196,10 +197,10 @@ fn place_both_on(scene: &Path, config: &Config, store: &Store, threads: usize) -
 
 /// Writes `world`, places it with the store reopened, checks the result against a fresh
 /// placement, and says what the cache did.
-fn place_checked(world: &World, scene: &Path, store_path: &Path) -> CacheStats {
+fn place_checked(world: &World, scene: &Path, store_path: &Path, kept: Option<&Kept>) -> CacheStats {
     world.write(scene);
     let store = Store::open(store_path).unwrap();
-    let (same, stats) = place_both(scene, &world.config(), &store);
+    let (same, stats) = place_both_on(scene, &world.config(), &store, kept, rayon::current_num_threads());
     assert!(same, "the cached placement differs from a fresh one");
     stats
 }
@@ -207,12 +208,15 @@ fn place_checked(world: &World, scene: &Path, store_path: &Path) -> CacheStats {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 10, ..ProptestConfig::default() })]
 
-    /// On 1, 2 and 3 threads in turn.
+    /// On 1, 2 and 3 threads in turn; with what the daemon keeps in memory between
+    /// placements for even seeds (its shading records: colour edits re-shade from them), as a
+    /// one-shot `place --cache` for odd ones.
     #[test]
     fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 3usize..9) {
         let dir = tempfile::tempdir().unwrap();
         let scene = dir.path().join("room.glb");
         let store_path = dir.path().join(".lpnn/cache.redb");
+        let kept = (seed % 2 == 0).then(Kept::default);
         let mut world = World::new();
         let mut rng = HashRng::new(glam::IVec3::ZERO, seed, 0);
         for step in 0..=n_edits {
@@ -222,7 +226,7 @@ proptest! {
             world.write(&scene);
             // Reopened every step: what one run stored, the next one reads.
             let store = Store::open(&store_path).unwrap();
-            let (same, _) = place_both_on(&scene, &world.config(), &store, 1 + step % 3);
+            let (same, _) = place_both_on(&scene, &world.config(), &store, kept.as_ref(), 1 + step % 3);
             prop_assert!(same, "step {step} differs, world {world:?}");
         }
     }
@@ -239,7 +243,7 @@ fn edits_re_trace_only_the_cells_they_can_reach() {
     world.boxes[6] = ([4.0, 0.0, 0.0], [4.2, 3.0, 8.0], 1);
     (world.sun, world.sky) = (None, None);
     world.lights = vec![Lamp { position: [1.5, 2.0, 2.0], colour: [1.0; 3], intensity: 20.0, range: Some(2.0) }];
-    let run = |world: &World| place_checked(world, &scene, &store_path);
+    let run = |world: &World| place_checked(world, &scene, &store_path, None);
 
     let first = run(&world);
     assert_eq!(first.cells_retraced, first.cells, "an empty store re-traces everything");
@@ -309,38 +313,67 @@ fn a_corrupt_store_is_rebuilt_and_still_gives_the_fresh_result() {
 /// sky nothing; a light move or a turned sun shadow rays only; a moved box a few of the rays.
 #[test]
 fn edits_trace_only_what_they_can_change() {
+    edits_cost(None);
+}
+
+/// [`edits_trace_only_what_they_can_change`] through what the daemon keeps in memory: an edit
+/// of what shading only weighs by (an albedo, a light's colour or intensity, the sky's colour, a
+/// removed light) re-shades from the kept records and runs no ELP through transport; a moved,
+/// turned or added light re-lights them, tracing shadow rays toward it only; one that changes
+/// where paths go or stop (switching emission on, which the effects plan skipped; a moved box)
+/// runs them again. Every result equals a fresh placement.
+#[test]
+fn colour_edits_re_shade_from_the_kept_records() {
+    edits_cost(Some(&Kept::default()));
+}
+
+fn edits_cost(kept: Option<&Kept>) {
     let dir = tempfile::tempdir().unwrap();
     let scene = dir.path().join("room.glb");
     let store_path = dir.path().join(".lpnn/cache.redb");
     let mut world = World::new();
     world.lights.push(Lamp { position: [6.0, 2.0, 6.0], colour: [1.0; 3], intensity: 10.0, range: None });
     world.rays = 64;
-    let run = |world: &World| place_checked(world, &scene, &store_path);
+    let run = |world: &World| place_checked(world, &scene, &store_path, kept);
     let first = run(&world);
     assert_eq!(first.rays_traced, first.rays);
-    let no_rays = |what: &str, world: &World| {
+    let no_rays = |what: &str, world: &World, from_records: bool| {
         let s = run(world);
         assert_eq!(s.rays_traced, 0, "{what}: {s:?}");
         assert!(s.elps_reshaded > 0, "{what} re-shades: {s:?}");
+        match kept.is_some() && from_records {
+            true => assert_eq!(s.elps_replayed, 0, "{what} re-shades from the kept records: {s:?}"),
+            false => assert!(s.elps_replayed > 0, "{what} runs transport again: {s:?}"),
+        }
     };
     world.colours[2].0 = [0.1, 0.9, 0.2];
-    no_rays("an albedo", &world);
+    no_rays("an albedo", &world, true);
     world.colours[0].1 = [0.5, 0.5, 0.5];
-    no_rays("an emission", &world);
+    no_rays("an emission switched on", &world, false);
+    world.colours[0].1 = [0.2, 0.5, 0.5];
+    no_rays("an emission", &world, true);
     world.lights[0].colour = [0.2, 0.4, 1.0];
     world.lights[1].intensity = 3.0;
-    no_rays("a light's colour and another's intensity", &world);
+    no_rays("a light's colour and another's intensity", &world, true);
     world.sky = Some(([1.0, 0.5, 0.2], 2.0));
-    no_rays("the sky", &world);
+    no_rays("the sky", &world, true);
     world.lights.remove(0);
-    no_rays("a removed light", &world);
+    // The records match the remaining lights by placement, whatever their new numbers.
+    no_rays("a removed light", &world, true);
 
+    // The records evaluate the lights again; shadow rays go toward the moved one only.
+    let shadows_only = |what: &str, s: &CacheStats| {
+        assert!(s.rays_traced > 0 && s.rays_traced == s.shadow_rays_traced, "{what} traces shadow rays only: {s:?}");
+        if kept.is_some() {
+            assert_eq!(s.elps_replayed, 0, "{what} re-lights the kept records: {s:?}");
+        }
+    };
     world.lights[0].position = [5.0, 2.0, 6.5];
-    let lamp = run(&world);
-    assert!(lamp.rays_traced > 0 && lamp.rays_traced == lamp.shadow_rays_traced, "a light move traces shadow rays only: {lamp:?}");
+    shadows_only("a light move", &run(&world));
     world.sun = Some([0.2, -1.0, -0.3]);
-    let sun = run(&world);
-    assert!(sun.rays_traced > 0 && sun.rays_traced == sun.shadow_rays_traced, "a turned sun traces shadow rays only: {sun:?}");
+    shadows_only("a turned sun", &run(&world));
+    world.lights.push(Lamp { position: [2.0, 1.0, 6.0], colour: [1.0; 3], intensity: 5.0, range: Some(2.5) });
+    shadows_only("an added light", &run(&world));
 
     world.boxes[7].0[0] += 0.3;
     world.boxes[7].1[0] += 0.3;

@@ -303,6 +303,23 @@ pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
 }
 
 impl Tape {
+    /// This tape with its shadow answers replaced (lights numbered as the scene's): `at_vertex`
+    /// per vertex of a [`Paths`](crate::transport::Paths) record whose paths have `lengths`
+    /// vertices each (the first of each path's stored vertices), `direct` at the ELP.
+    pub fn with_shadows(&self, lengths: impl Iterator<Item = usize>, at_vertex: &[Vec<Shadow>], direct: Vec<Shadow>) -> Tape {
+        let mut tape = Tape { validity: self.validity.clone(), paths: self.paths.clone(), vertices: Vec::with_capacity(self.vertices.len()), shadows: Vec::new(), direct, normals: self.normals.clone() };
+        let mut recorded = at_vertex.iter();
+        for (i, n) in lengths.enumerate() {
+            for (j, k) in self.path(i).enumerate() {
+                tape.vertices.push(Vertex { hit: self.vertices[k].hit, shadows_start: tape.shadows.len() as u32 });
+                if j < n {
+                    tape.shadows.extend(recorded.next().expect("a record vertex per stored vertex"));
+                }
+            }
+        }
+        tape
+    }
+
     /// Whether this tape, written by a replay of `old` with lights numbered as the scene's,
     /// holds exactly what `old` held (so the stored one can stay): shadows are compared by
     /// the keys of the lights they aimed at.

@@ -39,14 +39,15 @@ pub use store::{schema_tag, SceneKey, Store, StoreError, SCHEMA};
 use crate::config::Config;
 use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
-use crate::trace::LazyTracer;
-use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Transport, Work};
+use crate::trace::{LazyTracer, Ray};
+use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
 use geometry::{Change, Dirty, Table};
 use glam::{DVec3, IVec3, Vec3};
-use memo::{Context, Counts, LightKey, Memo, Tape};
+use memo::{Context, Counts, LightKey, Memo, Shadow, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
+use std::sync::Mutex;
 use store::{Head, StoredElp, Writes};
 
 /// What the cache did for one bake.
@@ -58,8 +59,10 @@ pub struct CacheStats {
     /// Cells re-run from their tapes (re-shaded), and of those, the ones that traced a ray.
     pub cells_replayed: usize,
     pub cells_retraced: usize,
-    /// ELPs re-shaded (in replayed cells).
+    /// ELPs re-shaded (in replayed cells), and of those, the ones run through transport again
+    /// with their tapes (the rest were shaded from their kept [`Paths`]).
     pub elps_reshaded: usize,
+    pub elps_replayed: usize,
     /// Ray queries of the whole bake (what a bake without a cache casts), and those traced.
     pub rays: u64,
     pub rays_traced: u64,
@@ -85,13 +88,14 @@ pub struct CacheStats {
     pub store_errors: Vec<String>,
 }
 
-/// [`transport::bake`], reusing what `store` holds for `scene` and storing what it computed;
-/// the BVH is built only if some ray must be traced. Store failures are warnings: the bake is
+/// [`transport::bake`], reusing what `store` (and `kept`, if given) holds for `scene` and
+/// storing what it computed; the BVH is built only if some ray must be traced. Store failures are warnings: the bake is
 /// always complete and exact. `None` when `cancelled` said so before every cell was done (the
 /// cells done by then are stored).
 #[allow(clippy::too_many_arguments)]
 pub fn bake(
     store: &Store,
+    kept: Option<&KeptPaths>,
     scene: &Scene,
     tracer: &LazyTracer,
     grid: &Grid,
@@ -124,6 +128,7 @@ pub fn bake(
         });
     }
     let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
+    let mut kept_cells = kept.map(|k| k.take(key)).unwrap_or_default();
 
     let cells = elp_cells(grid, config.cache.cell_elps as i32);
     let decisions: Vec<Decision> = cells
@@ -140,7 +145,7 @@ pub fn bake(
             if head.valid_table == table.id && context.shade_digest(&triangles, head.shading_box, head.escaped) == head.shade_digest {
                 return Decision::Reuse;
             }
-            Decision::Replay { triangles, dirty: &valid_change.dirty }
+            Decision::Replay { triangles, change: valid_change }
         })
         .collect();
     // Read before the parallel part, in one read transaction.
@@ -156,33 +161,42 @@ pub fn bake(
     // A BVH is needed when a cell has nothing stored or geometry changed; it is built here,
     // with the whole pool, rather than inside a task the other threads would wait on (a light
     // edit that needs shadow rays builds it on first use).
-    if decisions.iter().any(|d| matches!(d, Decision::Fresh) || matches!(d, Decision::Replay { dirty, .. } if !dirty.is_empty())) {
+    if decisions.iter().any(|d| matches!(d, Decision::Fresh) || matches!(d, Decision::Replay { change, .. } if !change.dirty.is_empty())) {
         tracer.get();
     }
 
     let transport = Transport::new(scene, config, plan);
     let table_id = table.id;
     let damaged_tapes = std::sync::atomic::AtomicUsize::new(0);
+    // Each cell's kept records, moved into its task.
+    let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
     let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
         .zip(&decisions)
-        .map(|(&(cell, lo, hi), decision)| {
+        .zip(cell_paths)
+        .map(|((&(cell, lo, hi), decision), paths)| {
             let head = heads.get(&cell);
+            let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, kept.is_some(), elp_done).expect("a fresh cell needs no tape");
             match decision {
                 Decision::Reuse => {
                     let head = head.expect("reused cells have a head");
                     head.elps.iter().for_each(|_| elp_done());
-                    Some(Outcome::from_head(head, Counts::default(), 0))
+                    // Its records still hold: the same tape, the current table.
+                    Some(Outcome { paths, ..Outcome::from_head(head, Counts::default(), 0) })
                 }
                 _ if cancelled() => None,
-                Decision::Replay { triangles, dirty } => {
+                Decision::Replay { triangles, change } => {
                     let head = head.expect("replayed cells have a head");
-                    let n = head.elps.len();
-                    let tapes = tape_bytes.get(&cell).and_then(|b| store::decode_tapes(b, head.tape_id, n, triangles, head.lights.len()));
-                    damaged_tapes.fetch_add(usize::from(tapes.is_none()), std::sync::atomic::Ordering::Relaxed);
-                    Some(context.replay(&transport, tracer, grid, (lo, hi), tapes.map(|t| (head, t, triangles.as_slice())), dirty, table_id, elp_done))
+                    // Records made from this tape, their indices those of the table it was last proven for.
+                    let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.len() == head.elps.len());
+                    let stored = Stored { head, tape_bytes: tape_bytes.get(&cell).map(Vec::as_slice), triangles, change, paths: std::cell::Cell::new(paths) };
+                    let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, kept.is_some(), elp_done);
+                    if outcome.is_none() {
+                        damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                    Some(outcome.unwrap_or_else(fresh))
                 }
-                Decision::Fresh => Some(context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, elp_done)),
+                Decision::Fresh => Some(fresh()),
             }
         })
         .collect();
@@ -198,6 +212,7 @@ pub fn bake(
     }
     let mut counts = Counts::default();
     let mut writes = Writes::default();
+    let mut kept_paths = HashMap::new();
     // Tables still named: the current one, and those of the heads a bake keeps.
     let mut keep = vec![table.id];
     for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
@@ -206,9 +221,13 @@ pub fn bake(
         }
         work.add(&outcome.work);
         stats.rays += outcome.queries;
+        if let Some(paths) = outcome.paths {
+            kept_paths.insert(cell, paths);
+        }
         if outcome.replayed {
             stats.cells_replayed += 1;
             stats.elps_reshaded += outcome.reshaded;
+            stats.elps_replayed += outcome.replayed_elps;
             stats.cells_retraced += usize::from(outcome.counts.traced() > 0);
         } else {
             stats.cells_reused += 1;
@@ -241,6 +260,9 @@ pub fn bake(
     }
     keep.sort_unstable();
     keep.dedup();
+    if let Some(kept) = kept {
+        kept.put(key, kept_paths);
+    }
     stats.read_ms = read_ms;
     let writing = std::time::Instant::now();
     if !writes.is_empty() {
@@ -263,8 +285,71 @@ enum Decision<'a> {
     /// The stored results stand.
     Reuse,
     /// Re-run from its tape; `triangles` are the current indices of the head's hit triangles,
-    /// `dirty` the triangles changed since its tape was last proven valid.
-    Replay { triangles: Vec<u32>, dirty: &'a Dirty },
+    /// `change` how the triangles changed since its tape was last proven valid.
+    Replay { triangles: Vec<u32>, change: &'a Change },
+}
+
+/// What is stored for a replayed cell: its head, its tapes (hits as current indices), and the
+/// records kept of it with how their triangles map to the current ones.
+struct Stored<'a> {
+    head: &'a Head,
+    /// The cell's tape bytes, decoded only if an ELP needs its tape.
+    tape_bytes: Option<&'a [u8]>,
+    triangles: &'a [u32],
+    change: &'a Change,
+    /// The records kept of the cell, if they were made from this tape (taken by the replay).
+    paths: std::cell::Cell<Option<CellPaths>>,
+}
+
+/// The shading records of each level's last placement, kept in memory between placements (the
+/// daemon's; they would cost 20–30 KB per valid ELP in the store). An ELP whose tape still
+/// holds and whose *path* digest (what decides where its paths stop: the materials'
+/// sidedness and blackness, the plan) matches is re-shaded from its record without its tape:
+/// the same code and order as transport, so the same bits; if lights moved, their terms are
+/// evaluated again first, tracing shadow rays toward the moved ones only.
+#[derive(Default)]
+pub struct KeptPaths {
+    scenes: Mutex<HashMap<SceneKey, HashMap<IVec3, CellPaths>>>,
+}
+
+impl KeptPaths {
+    fn take(&self, scene: SceneKey) -> HashMap<IVec3, CellPaths> {
+        self.scenes.lock().unwrap_or_else(|p| p.into_inner()).remove(&scene).unwrap_or_default()
+    }
+
+    fn put(&self, scene: SceneKey, cells: HashMap<IVec3, CellPaths>) {
+        self.scenes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene, cells);
+    }
+
+    /// Forgets the records of the scene at `path` (it is gone).
+    pub fn forget(&self, path: &std::path::Path) {
+        self.take(SceneKey::of(path));
+    }
+
+    /// Bytes the records hold.
+    pub fn heap_bytes(&self) -> usize {
+        let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
+        scenes.values().flat_map(|cells| cells.values()).flat_map(|c| c.elps.iter().flatten()).map(|e| e.paths.heap_bytes()).sum()
+    }
+}
+
+/// One cell's records, made with its tape `tape_id`, their triangle indices those of `table`,
+/// the lights placed as `lights` says ([`Digests::light_placements`]); per ELP in canonical
+/// order (`None`: not recorded).
+struct CellPaths {
+    tape_id: [u8; 16],
+    table: [u8; 16],
+    lights: Vec<Option<Vec<u8>>>,
+    elps: Vec<Option<ElpPaths>>,
+}
+
+/// One ELP's record, with what its tape read (so the digests need no tape).
+struct ElpPaths {
+    /// [`Digests::path_digest`] when it was made.
+    path_digest: [u8; 16],
+    materials: MaterialSet,
+    queries: u64,
+    paths: Paths,
 }
 
 /// One cell's results, and what to store for it.
@@ -276,16 +361,19 @@ struct Outcome {
     /// The new head's bytes and the table its tape refers to.
     head: Option<(Vec<u8>, [u8; 16])>,
     tape: Option<Vec<u8>>,
-    /// ELPs re-run through transport (0 for a cell reused as stored).
+    /// ELPs re-shaded (0 for a cell reused as stored), and of those, run through transport.
     reshaded: usize,
+    replayed_elps: usize,
     replayed: bool,
+    /// The records to keep of the cell (replayed, with records kept).
+    paths: Option<CellPaths>,
 }
 
 impl Outcome {
     fn from_head(head: &Head, counts: Counts, reshaded: usize) -> Outcome {
         let mut work = Work::default();
         head.elps.iter().for_each(|e| work.add(&e.work));
-        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed: false }
+        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, replayed: false, paths: None }
     }
 }
 
@@ -352,16 +440,11 @@ impl Digests<'_> {
 
     /// Every enabled light that can reach the box of shading points (index and parameters), and
     /// the sky if a path escaped.
-    fn hash_lights_and_sky(&self, h: &mut blake3::Hasher, (min, max): (Vec3, Vec3), escaped: bool) {
+    fn hash_lights_and_sky(&self, h: &mut blake3::Hasher, shading_box: (Vec3, Vec3), escaped: bool) {
         h.update(b"lights");
-        // Shading points sit SURFACE_OFFSET off the hits the box was grown by.
-        let pad = DVec3::splat(1e-3);
-        let reach = (min.as_dvec3() - pad, max.as_dvec3() + pad);
-        for (i, (light, light_plan)) in self.scene.lights.iter().zip(&self.plan.lights).enumerate() {
-            if light_plan.enabled && reaches(light, reach) {
-                h.update(&(i as u32).to_le_bytes());
-                h.update(&light_bytes(light));
-            }
+        for i in self.lights_reaching(shading_box) {
+            h.update(&(i as u32).to_le_bytes());
+            h.update(&light_bytes(&self.scene.lights[i]));
         }
         if escaped {
             h.update(b"sky");
@@ -374,22 +457,61 @@ impl Digests<'_> {
         }
     }
 
-    /// The digest of what an ELP's shading reads besides its tape, as it is now (see the module
-    /// doc): the materials of its tape's hits (current indices), the lights that reach the box of
-    /// its shading points, the sky if a path escaped.
-    fn elp_digest(&self, tape: &Tape, shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 16] {
+    /// The materials an ELP's tape read (its hits' current indices).
+    fn materials_read(&self, tape: &Tape) -> MaterialSet {
         let mut materials = MaterialSet::default();
         tape.validity.iter().flatten().for_each(|&t| materials.insert_hit(self.scene, t, true));
         tape.vertices.iter().filter_map(|v| v.hit).for_each(|t| materials.insert_hit(self.scene, t, false));
+        materials
+    }
+
+    /// The enabled lights that can reach the box of shading points `min..=max`.
+    fn lights_reaching(&self, (min, max): (Vec3, Vec3)) -> impl Iterator<Item = usize> + '_ {
+        // Shading points sit SURFACE_OFFSET off the hits the box was grown by.
+        let pad = DVec3::splat(1e-3);
+        let reach = (min.as_dvec3() - pad, max.as_dvec3() + pad);
+        self.scene.lights.iter().zip(&self.plan.lights).enumerate().filter(move |(_, (light, plan))| plan.enabled && reaches(light, reach)).map(|(i, _)| i)
+    }
+
+    /// The materials an ELP's tape read, as it is now (see the module
+    /// doc): the `materials` its tape read, the lights that reach the box of its shading points,
+    /// the sky if a path escaped.
+    fn elp_digest(&self, materials: &MaterialSet, shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 16] {
         let mut h = blake3::Hasher::new();
-        self.hash_inputs(&mut h, &materials, shading_box, escaped);
+        self.hash_inputs(&mut h, materials, shading_box, escaped);
         h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
     }
 
-    /// Runs the cell's ELPs with their stored tapes (if any) as the oracle, and makes what to
-    /// store: a new head always, a new tape only if an answer changed. Where no triangle
-    /// changed (or only away from all its segments), an ELP whose inputs are all as they were keeps
-    /// its stored result, unshaded.
+    /// The digest of what decides an ELP's [`Paths`] besides its tape and the lights, as it is
+    /// now: of the `materials` read, which are single-sided, black or closed (where a path
+    /// stops, what validity counts); whether the sky is on if a path escaped; the plan.
+    /// Colours and emission are left out: shading reads them.
+    fn path_digest(&self, materials: &MaterialSet, escaped: bool) -> [u8; 16] {
+        let mut h = blake3::Hasher::new();
+        h.update(b"paths");
+        h.update(&self.shade_global);
+        h.update(&[u8::from(materials.gone), u8::from(self.plan.sky.enabled && escaped)]);
+        for &(m, closed) in &materials.read {
+            let material = &self.scene.materials[m as usize];
+            h.update(&m.to_le_bytes());
+            h.update(&[u8::from(material.double_sided), u8::from(material.albedo.max_element() > 0.0), u8::from(closed)]);
+        }
+        h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
+    }
+
+    /// What tracing reads of each scene light now ([`light_placement_bytes`]; `None` if the
+    /// plan disabled it).
+    fn light_placements(&self) -> Vec<Option<Vec<u8>>> {
+        self.scene.lights.iter().zip(&self.plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect()
+    }
+
+    /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
+    /// answer changed. Where no triangle changed (or only away from all of an ELP's segments),
+    /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
+    /// kept record's path digest matches is shaded from it (its lights evaluated again first if
+    /// lights moved, tracing shadow rays toward those only); the rest run through transport with
+    /// their tapes as the oracle. With `keep`, the outcome carries the cell's records. `None`
+    /// if a tape it needed turned out damaged (run the cell afresh).
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -397,40 +519,122 @@ impl Digests<'_> {
         tracer: &LazyTracer,
         grid: &Grid,
         (lo, hi): (IVec3, IVec3),
-        stored: Option<(&Head, Vec<Tape>, &[u32])>,
+        stored: Option<Stored>,
         dirty: &Dirty,
         table: [u8; 16],
+        keep: bool,
         elp_done: &(dyn Fn() + Sync),
-    ) -> Outcome {
-        let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |(h, _, _)| &h.lights);
+    ) -> Option<Outcome> {
+        let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |s| &s.head.lights);
         let cx = Context { scene: self.scene, tracer, dirty, near: self.config.features.occlusion_distance as f32, stored_light: memo::match_lights(self.scene, stored_lights) };
         let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
+        let placements = self.light_placements();
         let points = store::elps_of(lo, hi, grid);
+        // The stored tapes, decoded when first needed (`Some(None)`: damaged).
+        let stored_tapes: std::cell::OnceCell<Option<Vec<Tape>>> = std::cell::OnceCell::new();
+        let tapes_of = |s: &Stored| -> Option<&Vec<Tape>> {
+            stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
+        };
+        let (kept_table, kept_lights, mut records) = match stored.as_ref().and_then(|s| s.paths.take()) {
+            Some(cell) => (cell.table, cell.lights, cell.elps),
+            None => (table, Vec::new(), Vec::new()),
+        };
+        // Each enabled light's index when the records were made, if one was placed as it is.
+        let previous: Vec<Option<u32>> = placements.iter().map(|p| p.as_ref().and_then(|p| kept_lights.iter().position(|k| k.as_ref() == Some(p)).map(|j| j as u32))).collect();
+        let relight = kept_lights != placements;
+        let remap = stored.as_ref().map(|s| &s.change.remap).filter(|_| kept_table != table);
+
         let mut results = Vec::with_capacity(points.len());
         let mut counts = Counts::default();
-        let mut tapes = Vec::with_capacity(points.len());
+        // New tapes, where an ELP ran through transport.
+        let mut new_tapes: Vec<Option<Tape>> = Vec::with_capacity(points.len());
+        let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
         let mut unchanged = stored.is_some();
-        let mut reshaded = 0;
+        let (mut reshaded, mut replayed) = (0, 0);
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
+        let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
         for (k, elp) in points.iter().enumerate() {
-            let old = stored.as_ref().map(|(head, tapes, _)| (&head.elps[k], &tapes[k]));
-            let reused = old.filter(|(result, tape)| untouched(result) && self.elp_digest(tape, result.shading_box, result.escaped) == result.digest);
-            let result = match reused {
-                Some((result, tape)) => {
-                    counts.queries += tape.queries();
-                    tapes.push(tape.clone());
-                    result.clone()
+            let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r));
+            let mut record = records.get_mut(k).and_then(Option::take).filter(|_| old.is_some()).map(|mut r| {
+                if let Some(remap) = remap {
+                    r.paths.renumber(|t| remap[t as usize]);
+                }
+                r
+            });
+            // What the ELP's tape read: from its record, or its tape.
+            let materials = match (&record, old, stored.as_ref()) {
+                (Some(r), _, _) => Some((r.materials.clone(), r.queries)),
+                (None, Some(_), Some(s)) => {
+                    let tape = &tapes_of(s)?[k];
+                    Some((self.materials_read(tape), tape.queries()))
+                }
+                _ => None,
+            };
+            let standing = old.zip(materials).and_then(|(result, (materials, queries))| {
+                let digest = self.elp_digest(&materials, result.shading_box, result.escaped);
+                if digest == result.digest {
+                    // Nothing it reads changed.
+                    return Some((result.clone(), queries, None));
+                }
+                let r = record.as_mut().filter(|r| r.path_digest == self.path_digest(&materials, result.escaped))?;
+                // Only what shading weighs by changed, or where lights are.
+                reshaded += 1;
+                let mut result = StoredElp { digest, ..result.clone() };
+                if !result.light.valid {
+                    return Some((result, queries, None));
+                }
+                let mut tape = None;
+                if relight {
+                    let old_tape = &tapes_of(stored.as_ref()?)?[k];
+                    let mut reach = result.reach;
+                    let mut occluded = |ray: &Ray| {
+                        counts.shadow_rays += 1;
+                        let end = ray.origin + ray.dir * ray.tmax;
+                        reach = reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+                        tracer.get().occluded(ray)
+                    };
+                    let mut at_vertex: Vec<Vec<Shadow>> = vec![Vec::new(); r.paths.path_lengths().sum()];
+                    let mut direct = Vec::new();
+                    let mut answered = |at: Option<usize>, light: usize, blocked: bool| {
+                        let shadow = Shadow { light: light as u16, blocked };
+                        match at {
+                            Some(v) => at_vertex[v].push(shadow),
+                            None => direct.push(shadow),
+                        }
+                    };
+                    let (shadow_rays, spot_cone_tests) = transport.relight(elp, &mut r.paths, &previous, &mut occluded, &mut answered);
+                    result.work = Work { shadow_rays, spot_cone_tests, ..result.work };
+                    result.reach = reach;
+                    let relit = old_tape.with_shadows(r.paths.path_lengths(), &at_vertex, direct);
+                    unchanged &= relit.same_as(old_tape, &current_keys, stored_lights);
+                    tape = Some(relit);
+                }
+                result.light.sh = transport.shade(elp, &r.paths);
+                Some((result, queries, tape))
+            });
+            let result = match standing {
+                Some((result, queries, tape)) => {
+                    counts.queries += queries;
+                    new_tapes.push(tape);
+                    result
                 }
                 None => {
-                    let mut memo = Memo::new(&cx, old.map(|(_, t)| t), elp.position);
-                    let (light, work) = transport.elp(elp, &mut memo);
+                    let old_tape = match stored.as_ref() {
+                        Some(s) => Some(&tapes_of(s)?[k]),
+                        None => None,
+                    };
+                    let mut memo = Memo::new(&cx, old_tape, elp.position);
+                    let (light, work) = transport.elp(elp, &mut memo, &mut paths);
                     reshaded += 1;
+                    replayed += 1;
                     counts.add(&memo.counts);
-                    unchanged &= old.is_some_and(|(_, t)| memo.new.same_as(t, &current_keys, stored_lights));
-                    let digest = self.elp_digest(&memo.new, memo.shading_box, memo.escaped);
-                    tapes.push(memo.new);
+                    unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, &current_keys, stored_lights));
+                    let materials = self.materials_read(&memo.new);
+                    let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
+                    record = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, paths: paths.clone() });
+                    new_tapes.push(Some(memo.new));
                     StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach }
                 }
             };
@@ -438,14 +642,25 @@ impl Digests<'_> {
             shading_box = (shading_box.0.min(result.shading_box.0), shading_box.1.max(result.shading_box.1));
             escaped |= result.escaped;
             results.push(result);
+            if keep {
+                kept.push(record);
+            }
         }
         let tape_digest = self.tape_digest(lo, hi);
-        let (head, tape, current) = match stored.filter(|_| unchanged) {
-            Some((old, _, resolved)) => {
+        let (head, tape, current) = match stored.as_ref().filter(|_| unchanged) {
+            Some(s) => {
+                let old = s.head;
                 let head = Head { tape_id: old.tape_id, tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
-                (head, None, resolved.to_vec())
+                (head, None, s.triangles.to_vec())
             }
             None => {
+                let tapes: Vec<Tape> = match stored.as_ref() {
+                    Some(s) => {
+                        let old = tapes_of(s)?;
+                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.clone())).collect()
+                    }
+                    None => new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect(),
+                };
                 let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|&a| a).collect();
                 triangles.sort_unstable();
                 triangles.dedup();
@@ -457,13 +672,14 @@ impl Digests<'_> {
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, ..outcome }
+        let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements, elps: kept });
+        Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, paths, ..outcome })
     }
 }
 
 /// The materials a tape's hits read (index, and whether the triangle was closed, which only
 /// validity reads), few per cell: a sorted list.
-#[derive(Default)]
+#[derive(Clone, Default)]
 struct MaterialSet {
     read: Vec<(u32, bool)>,
     /// A hit triangle is no longer in the scene.
@@ -499,13 +715,20 @@ fn reaches(light: &Light, (min, max): (DVec3, DVec3)) -> bool {
 
 /// Everything transport reads of a light.
 fn light_bytes(light: &Light) -> Vec<u8> {
+    let mut bytes = light_placement_bytes(light);
+    bytes.extend(light.color.to_array().into_iter().chain([light.intensity]).flat_map(f32::to_le_bytes));
+    bytes
+}
+
+/// What tracing reads of a light (where it reaches and from where), not what it weighs by.
+fn light_placement_bytes(light: &Light) -> Vec<u8> {
     let (tag, cones) = match light.kind {
         LightKind::Point => (0u8, [0.0; 2]),
         LightKind::Spot { inner_cone, outer_cone } => (1, [inner_cone, outer_cone]),
         LightKind::Directional => (2, [0.0; 2]),
     };
     let mut bytes = vec![tag, u8::from(light.range.is_some())];
-    let floats = [light.position, light.direction, light.color].into_iter().flat_map(|v| v.to_array()).chain(cones).chain([light.intensity, light.range.unwrap_or(0.0)]);
+    let floats = [light.position, light.direction].into_iter().flat_map(|v| v.to_array()).chain(cones).chain([light.range.unwrap_or(0.0)]);
     bytes.extend(floats.flat_map(f32::to_le_bytes));
     bytes
 }

@@ -89,7 +89,7 @@ pub struct Store {
 }
 
 /// Identifies a scene's records: blake3 of its canonical path.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct SceneKey([u8; 16]);
 
 impl SceneKey {

@@ -130,16 +130,16 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
     }
 
     let (job_tx, job_rx) = crossbeam_channel::unbounded::<Job>();
-    let tracers = scheduler.tracers.clone();
+    let kept = scheduler.kept.clone();
     let workers: Vec<_> = (0..options.workers.max(1))
         .map(|_| {
-            let (jobs, done, options, store, tracers) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone(), tracers.clone());
+            let (jobs, done, options, store, kept) = (job_rx.clone(), msg_tx.clone(), options.clone(), store.clone(), kept.clone());
             std::thread::spawn(move || {
                 // A pool of its own (as many threads as the global one), so a small scene's run
                 // shares the cores with a long bake instead of queueing behind its tasks.
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads()).build();
                 for (scene, cancel) in jobs {
-                    let place = || worker::place(&scene, &options, store.get().as_deref(), &tracers, &cancel);
+                    let place = || worker::place(&scene, &options, store.get().as_deref(), &kept, &cancel);
                     let outcome = match &pool {
                         Ok(pool) => pool.install(place),
                         Err(_) => place(),
@@ -306,15 +306,15 @@ struct Scheduler {
     /// The blake3 of the probe file last written for each scene: the daemon owns those files,
     /// and puts back one that is deleted or overwritten.
     written: HashMap<PathBuf, [u8; 32]>,
-    /// Each scene's last BVH: an edit that leaves its triangles as they were reuses it.
-    tracers: Arc<crate::trace::Tracers>,
+    /// What is kept of each scene's last placement in memory (its BVH, its shading records).
+    kept: Arc<crate::pipeline::Kept>,
     /// The file watcher, told of every folder outside ours that a scene's files live in.
     watcher: watch::Watcher,
 }
 
 impl Scheduler {
     fn new(options: Arc<Options>, watcher: watch::Watcher) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new(), tracers: Arc::default(), watcher }
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new(), kept: Arc::default(), watcher }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.
@@ -355,7 +355,7 @@ impl Scheduler {
                             cancel.store(true, Ordering::Relaxed);
                         }
                         self.written.remove(&scene);
-                        self.tracers.forget(&scene);
+                        self.kept.forget(&scene);
                         tracing::info!("{}: removed; its probe file is left as it is", scene.display());
                     }
                 }

@@ -6,7 +6,6 @@ use crate::cache::Store;
 use crate::config;
 use crate::output;
 use crate::pipeline::{self, PlaceError, Progress};
-use crate::trace::Tracers;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
@@ -40,7 +39,7 @@ impl Progress for Cancellable<'_> {
 }
 
 /// Places `scene` and writes `<stem>.probes.json` beside it, unless `cancel` is set first.
-pub fn place(scene: &Path, options: &Options, store: Option<&Store>, tracers: &Tracers, cancel: &AtomicBool) -> Outcome {
+pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipeline::Kept, cancel: &AtomicBool) -> Outcome {
     let t = Instant::now();
     let config = match config::for_scene(scene, options.extra_config.as_deref(), None) {
         Ok((config, _)) => config,
@@ -50,7 +49,7 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, tracers: &T
         Ok(method) => method,
         Err(e) => return Outcome::Failed(e),
     };
-    let placement = match pipeline::place_reusing(scene, &config, method, &Cancellable(cancel), store, Some(tracers)) {
+    let placement = match pipeline::place_reusing(scene, &config, method, &Cancellable(cancel), store, Some(kept)) {
         Ok(placement) => placement,
         Err(PlaceError::Cancelled { .. }) => return Outcome::Cancelled,
         Err(PlaceError::Scene(e)) => return Outcome::Retry(e.to_string()),

@@ -15,8 +15,12 @@ pub struct Incident {
     pub to_light: Vec3,
     /// Distance to the light, metres (`INFINITY` for a directional light).
     pub distance: f32,
-    /// Irradiance on a surface facing the light, linear RGB (lux × colour).
+    /// Irradiance on a surface facing the light, linear RGB (lux × colour): the light's colour
+    /// times intensity, times `attenuation`.
     pub irradiance: DVec3,
+    /// Falloff, range window and cone: what of the light's colour × intensity arrives, a
+    /// function of the light's placement alone (1 for a directional light).
+    pub attenuation: f64,
 }
 
 /// What one evaluation cost, for the effects plan's work counters.
@@ -31,7 +35,7 @@ pub struct LightTests {
 pub fn incident(light: &Light, point: Vec3, tests: &mut LightTests) -> Option<Incident> {
     let color = || light.color.as_dvec3() * light.intensity as f64;
     if light.kind == LightKind::Directional {
-        return Some(Incident { to_light: -light.direction, distance: f32::INFINITY, irradiance: color() });
+        return Some(Incident { to_light: -light.direction, distance: f32::INFINITY, irradiance: color(), attenuation: 1.0 });
     }
     let offset = light.position - point;
     let squared = offset.length_squared();
@@ -64,7 +68,7 @@ pub fn incident(light: &Light, point: Vec3, tests: &mut LightTests) -> Option<In
         }
         attenuation *= cone;
     }
-    Some(Incident { to_light, distance: true_distance, irradiance: color * attenuation })
+    Some(Incident { to_light, distance: true_distance, irradiance: color * attenuation, attenuation })
 }
 
 /// KHR_lights_punctual's recommended window: `clamp(1 − (d/range)⁴, 0, 1)`, which reaches zero

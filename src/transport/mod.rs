@@ -16,6 +16,7 @@
 //! and ELPs are independent, so any thread count and any ELP order give bit-identical output.
 
 pub mod lights;
+mod paths;
 pub mod plan;
 pub mod validity;
 
@@ -23,10 +24,11 @@ use crate::config::Config;
 use crate::grid::{Elp, Grid};
 use crate::sampling::{cosine_hemisphere_direction, fibonacci_sphere, probe_rotation, HashRng};
 use crate::scene::{Aabb, LightKind, Scene};
-use crate::sh::{ShAccumulator, Sh9Rgb};
+use crate::sh::Sh9Rgb;
 use crate::trace::{Ray, Tracer, MIN_T};
 use glam::{DVec3, Vec3};
 use lights::{incident, LightTests};
+pub use paths::Paths;
 use plan::{Channels, EffectsPlan};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -120,8 +122,8 @@ pub fn bake_points(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Conf
     let transport = Transport::new(scene, config, plan);
     let results: Vec<(ElpLight, Work)> = points
         .par_iter()
-        .map(|elp| {
-            let result = transport.elp(elp, &mut Traced::new(tracer, config));
+        .map_init(Paths::default, |paths, elp| {
+            let result = transport.elp(elp, &mut Traced::new(tracer, config), paths);
             elp_done();
             result
         })
@@ -271,82 +273,75 @@ impl<'a> Transport<'a> {
         }
     }
 
-    /// What reaches one ELP, each ray query answered by `oracle`.
-    pub fn elp<O: Oracle>(&self, elp: &Elp, oracle: &mut O) -> (ElpLight, Work) {
+    /// What reaches one ELP, each ray query answered by `oracle`; `paths` is left holding
+    /// the record it was shaded from.
+    pub fn elp<O: Oracle>(&self, elp: &Elp, oracle: &mut O, paths: &mut Paths) -> (ElpLight, Work) {
+        paths.clear();
         let mut work = Work { shadow_rays: vec![0; self.scene.lights.len()], ..Work::default() };
         let (valid, n_cast) = validity::is_free_space_with(self.scene, elp.position, &self.validity_directions, self.backface_limit, oracle);
         work.validity_rays += n_cast;
         if !valid {
             return (ElpLight::INSIDE_GEOMETRY, work);
         }
-        let (sh, occlusion) = match self.plan.channels {
-            Channels::Luminance => self.gather::<f64, O>(elp, &mut work, oracle),
-            Channels::Rgb => self.gather::<DVec3, O>(elp, &mut work, oracle),
-        };
+        let occlusion = self.trace_paths(elp, &mut work, oracle, paths);
+        let sh = self.shade(elp, paths);
         let normal_variance = normal_variance(self.scene, elp.position, &self.normal_sphere, self.normal_radius, oracle);
         (ElpLight { sh, valid, occlusion, normal_variance }, work)
     }
 
-    /// Projects the radiance arriving at `elp` and measures its occlusion.
-    fn gather<L: Radiance, O: Oracle>(&self, elp: &Elp, work: &mut Work, oracle: &mut O) -> (Sh9Rgb, f32) {
+    /// Traces one path per direction from `elp` and the direct light at it into `paths`;
+    /// returns the occlusion feature.
+    fn trace_paths<O: Oracle>(&self, elp: &Elp, work: &mut Work, oracle: &mut O, paths: &mut Paths) -> f32 {
         let rotation = probe_rotation(elp.id, self.seed);
-        let mut sh = ShAccumulator::new();
         let mut n_near = 0u32;
         for (i, &d) in self.directions.iter().enumerate() {
             let dir = (rotation * d).normalize();
             let mut rng = HashRng::new(elp.id, self.seed, i as u64);
-            let (radiance, near) = self.path::<L, O>(i as u32, Ray::new(elp.position, dir), &mut rng, work, oracle);
-            n_near += u32::from(near);
-            sh.add_sample(dir, radiance.to_rgb(), 1.0);
+            n_near += u32::from(self.trace_path(i as u32, Ray::new(elp.position, dir), &mut rng, work, oracle, paths));
         }
         if self.plan.probe_direct_light.enabled {
             for &li in &self.lights {
-                if let Some((to_light, irradiance)) = self.visible_light(li, elp.position, work, oracle) {
-                    sh.add_delta(to_light, irradiance);
-                }
+                self.light_at_elp(li, elp.position, work, oracle, paths);
             }
         }
-        (sh.finish(), n_near as f32 / self.directions.len().max(1) as f32)
+        n_near as f32 / self.directions.len().max(1) as f32
     }
 
-    /// Path `index` from an ELP; returns its radiance and whether its first hit is near.
+    /// Path `index` from an ELP, into `paths`; returns whether its first hit is near.
     ///
     /// Where a path goes is a function of geometry alone (directions from the RNG and the
-    /// geometric normal); materials and lights only weigh what it finds, so the cache can keep
-    /// the path and re-weigh it. A path ends where the estimator has nothing more to add: at
-    /// the planned depth, an escape, the back of a single-sided surface, a black surface.
-    fn path<L: Radiance, O: Oracle>(&self, index: u32, mut ray: Ray, rng: &mut HashRng, work: &mut Work, oracle: &mut O) -> (L, bool) {
-        let mut radiance = L::default();
-        let mut throughput = L::from_rgb(DVec3::ONE);
+    /// geometric normal); materials and lights only weigh what it finds ([`Transport::shade`]),
+    /// so the cache can keep the path and re-weigh it. A path ends where the estimator has
+    /// nothing more to add: at the planned depth, an escape, the back of a single-sided
+    /// surface, a black surface.
+    fn trace_path<O: Oracle>(&self, index: u32, mut ray: Ray, rng: &mut HashRng, work: &mut Work, oracle: &mut O, paths: &mut Paths) -> bool {
         if !self.plan.shading.enabled {
             work.primary_rays += 1;
             // Nothing emits: the radiance is zero, but occlusion still needs the first hit.
             let near = oracle.closest(&ray, Query::Path { ray: index, depth: 0 }).is_some_and(|h| h.near);
-            return (radiance, near);
+            paths.end_path(false);
+            return near;
         }
         let mut near = false;
+        let mut escaped = false;
         for depth in 0..=self.plan.bounces.count {
             if depth == 0 { work.primary_rays += 1 } else { work.bounce_rays += 1 }
             let Some(hit) = oracle.closest(&ray, Query::Path { ray: index, depth }) else {
-                if self.plan.sky.enabled {
-                    work.sky_terms += 1;
-                    radiance += throughput * L::from_rgb(self.sky);
-                }
+                work.sky_terms += u64::from(self.plan.sky.enabled);
+                escaped = true;
                 break;
             };
             if depth == 0 {
                 near = hit.near;
             }
+            paths.vertex(hit.triangle, hit.front);
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
             // The back of a single-sided surface is the inside of a solid: opaque and black.
             if !hit.front && !material.double_sided {
                 break;
             }
-            if self.plan.emission.enabled {
-                work.emission_terms += 1;
-                radiance += throughput * L::from_rgb(material.emission.as_dvec3());
-            }
+            work.emission_terms += u64::from(self.plan.emission.enabled);
             if material.albedo.max_element() <= 0.0 {
                 break;
             }
@@ -354,20 +349,20 @@ impl<'a> Transport<'a> {
             let normal = if hit.front { geometric } else { -geometric };
             let point = triangle.point(hit.u, hit.v);
             let origin = point + normal * SURFACE_OFFSET;
-            throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
-            radiance += throughput * self.direct_irradiance::<L, O>(origin, normal, work, oracle) * std::f64::consts::FRAC_1_PI;
+            paths.lit_at(origin);
+            self.lights_at_vertex(origin, normal, work, oracle, paths);
             if depth == self.plan.bounces.count {
                 break;
             }
             let dir = cosine_hemisphere_direction(normal, rng.next_f32(), rng.next_f32());
             ray = Ray::from_surface(origin, dir);
         }
-        (radiance, near)
+        paths.end_path(escaped);
+        near
     }
 
-    /// Irradiance at a surface point from every enabled light it can see.
-    fn direct_irradiance<L: Radiance, O: Oracle>(&self, origin: Vec3, normal: Vec3, work: &mut Work, oracle: &mut O) -> L {
-        let mut irradiance = L::default();
+    /// Every enabled light a surface point sees, into `paths`.
+    fn lights_at_vertex<O: Oracle>(&self, origin: Vec3, normal: Vec3, work: &mut Work, oracle: &mut O, paths: &mut Paths) {
         for &li in &self.lights {
             let light = &self.scene.lights[li];
             let mut tests = LightTests::default();
@@ -380,22 +375,22 @@ impl<'a> Transport<'a> {
             }
             work.shadow_rays[li] += 1;
             if !oracle.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light), ShadowFrom::Vertex, li) {
-                irradiance += L::from_rgb(inc.irradiance * cos as f64);
+                paths.light_at_vertex(li, inc.attenuation, cos);
             }
         }
-        irradiance
     }
 
-    /// Direction to and irradiance from light `li` at `point`, if it reaches it unoccluded.
-    fn visible_light<O: Oracle>(&self, li: usize, point: Vec3, work: &mut Work, oracle: &mut O) -> Option<(Vec3, DVec3)> {
+    /// Light `li` at the ELP `point`, into `paths` if it reaches it unoccluded.
+    fn light_at_elp<O: Oracle>(&self, li: usize, point: Vec3, work: &mut Work, oracle: &mut O, paths: &mut Paths) {
         let light = &self.scene.lights[li];
         let mut tests = LightTests::default();
         let incoming = incident(light, point, &mut tests);
         work.spot_cone_tests += tests.spot_cone_tests;
-        let inc = incoming?;
+        let Some(inc) = incoming else { return };
         work.shadow_rays[li] += 1;
-        let visible = !oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li);
-        visible.then_some((inc.to_light, inc.irradiance))
+        if !oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li) {
+            paths.light_at_elp(li, inc.to_light, inc.attenuation);
+        }
     }
 }
 
