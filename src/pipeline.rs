@@ -13,8 +13,9 @@ use crate::model::{Model, ModelError};
 use crate::select::{self, Method, SelectError, Selection};
 use crate::trace::{LazyTracer, Tracer, Tracers};
 use crate::transport::{self, plan::EffectsPlan, Bake};
-use std::collections::BTreeMap;
-use std::path::Path;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -85,12 +86,14 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
 }
 
 /// What the daemon keeps in memory of each level's last placement to make the next one faster:
-/// its BVH (reused while the triangles are the same) and its ELPs' shading records (an edit of
-/// colours only re-shades from them). Neither changes a result.
+/// its BVH (reused while the triangles are the same), its ELPs' shading records (an edit of
+/// colours or lights re-shades from them) and its probes' tetrahedralization (reused while the
+/// probes are where they were). None changes a result.
 #[derive(Default)]
 pub struct Kept {
     pub tracers: Tracers,
     pub paths: KeptPaths,
+    meshes: Mutex<HashMap<PathBuf, ([u8; 32], output::Tetrahedra)>>,
 }
 
 impl Kept {
@@ -98,7 +101,28 @@ impl Kept {
     pub fn forget(&self, path: &Path) {
         self.tracers.forget(path);
         self.paths.forget(path);
+        self.meshes.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
     }
+
+    /// The tetrahedralization of `positions` if it is the one kept for `scene` (the mesh is a
+    /// function of the point set alone).
+    fn mesh(&self, scene: &Path, positions: &[glam::Vec3]) -> Option<output::Tetrahedra> {
+        let meshes = self.meshes.lock().unwrap_or_else(|p| p.into_inner());
+        meshes.get(scene).filter(|(key, _)| *key == positions_key(positions)).map(|(_, mesh)| mesh.clone())
+    }
+
+    fn keep_mesh(&self, scene: &Path, positions: &[glam::Vec3], mesh: &output::Tetrahedra) {
+        self.meshes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (positions_key(positions), mesh.clone()));
+    }
+}
+
+/// Every position's bits, in order.
+fn positions_key(positions: &[glam::Vec3]) -> [u8; 32] {
+    let mut h = blake3::Hasher::new();
+    for c in positions.iter().flat_map(|p| p.to_array()) {
+        h.update(&c.to_le_bytes());
+    }
+    *h.finalize().as_bytes()
 }
 
 /// [`place_cached`], also reusing what `kept` holds of the scene's last placement and keeping
@@ -202,12 +226,21 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     );
     let t = Instant::now();
     let positions: Vec<glam::Vec3> = selected.iter().map(|&i| grid.elps[i].position).collect();
-    let (tetrahedra, tetrahedra_error) = match crate::tetra::Tetrahedralization::new(&positions) {
-        Ok(mesh) => (Some(output::Tetrahedra { cells: mesh.tetrahedra().to_vec(), hull_faces: mesh.hull_faces().to_vec() }), None),
-        Err(e) => {
-            tracing::warn!("{}: no tetrahedralization in the probe file: {e}", scene_path.display());
-            (None, Some(e.to_string()))
-        }
+    let (tetrahedra, tetrahedra_error) = match kept.and_then(|k| k.mesh(scene_path, &positions)) {
+        Some(mesh) => (Some(mesh), None),
+        None => match crate::tetra::Tetrahedralization::new(&positions) {
+            Ok(mesh) => {
+                let mesh = output::Tetrahedra { cells: mesh.tetrahedra().to_vec(), hull_faces: mesh.hull_faces().to_vec() };
+                if let Some(kept) = kept {
+                    kept.keep_mesh(scene_path, &positions, &mesh);
+                }
+                (Some(mesh), None)
+            }
+            Err(e) => {
+                tracing::warn!("{}: no tetrahedralization in the probe file: {e}", scene_path.display());
+                (None, Some(e.to_string()))
+            }
+        },
     };
     stage("tetrahedralize", ms_since(t));
     if let Some(ms) = tracer.build_ms() {
