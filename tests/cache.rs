@@ -380,9 +380,30 @@ fn edits_cost(kept: Option<&Kept>) {
     let moved = run(&world);
     assert!(moved.segments_retraced > 0 && moved.segments_tested > 0, "{moved:?}");
     assert!(moved.rays_traced * 10 < moved.rays, "a small box moved traces a small share of the rays: {moved:?}");
+    if kept.is_some() {
+        // Paths that pass near the box but whose every segment misses it stand: no replay.
+        assert!(moved.elps_walked_clear > 0 && moved.elps_walked_clear < moved.elps_walked, "{moved:?}");
+    }
     world.rotate = 3;
     let reordered = run(&world);
     assert!(reordered.rays_traced * 10 < reordered.rays, "a re-export that reorders nodes is not a new level: {reordered:?}");
+}
+
+/// A box added over the room's open end, above everything inside: only rays that leave the
+/// room (escapes toward the sky, shadow rays toward the sun) can meet it, and the box of every
+/// bounded segment misses it. The kept records' walk must still find those rays.
+#[test]
+fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let kept = Kept::default();
+    let mut world = World::new();
+    world.rays = 64;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.boxes.push(([0.0, 4.5, 5.5], [8.0, 4.8, 9.5], 1));
+    let s = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(s.elps_walked > 0 && s.elps_replayed > 0, "{s:?}");
 }
 
 /// Damage to the store never gives a wrong placement nor a panic: bytes flipped at offsets

@@ -158,6 +158,33 @@ pub struct Memo<'a> {
     pub escaped: bool,
     /// Bounds of every segment the queries looked along; `None` once one was unbounded.
     pub reach: Option<(Vec3, Vec3)>,
+    /// The same for the bounded segments alone, and the unbounded closest-hit rays (origin,
+    /// direction): with the rays toward directional lights, which follow from the shading
+    /// points, they are where the answers could change ([`Reach`]).
+    pub reach_apart: Reach,
+}
+
+/// Where an ELP's queries looked, finer than one box: the box of its bounded segments and each
+/// unbounded closest-hit ray. Shadow rays toward directional lights are left out: they start at
+/// the ELP and at its shading points, which its record holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Reach {
+    pub bounded: (Vec3, Vec3),
+    pub unbounded: Vec<(Vec3, Vec3)>,
+}
+
+impl Reach {
+    /// Grows the box by the segment from `a` to `b`.
+    pub fn grow(&mut self, a: Vec3, b: Vec3) {
+        self.bounded = (self.bounded.0.min(a).min(b), self.bounded.1.max(a).max(b));
+    }
+
+    /// Whether no changed triangle can lie on a segment it covers, nor on a ray from `points`
+    /// toward any of `directions`.
+    pub fn misses(&self, dirty: &Dirty, points: impl Iterator<Item = Vec3>, directions: &[Vec3]) -> bool {
+        let clear = |origin: Vec3, dir: Vec3| !dirty.touches(&Ray::from_surface(origin, dir), f32::INFINITY);
+        !dirty.meets(self.bounded) && self.unbounded.iter().all(|&(o, d)| clear(o, d)) && points.into_iter().all(|p| directions.iter().all(|&d| clear(p, d)))
+    }
 }
 
 impl<'a> Memo<'a> {
@@ -171,7 +198,7 @@ impl<'a> Memo<'a> {
             direct: Vec::with_capacity(t.direct.len()),
             normals: Vec::with_capacity(t.normals.len()),
         });
-        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)) }
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)), reach_apart: Reach { bounded: (elp, elp), unbounded: Vec::new() } }
     }
 
     /// The hit `stored` stands for on `ray` (`None` inside for a miss), and how far along the
@@ -184,10 +211,16 @@ impl<'a> Memo<'a> {
         }
     }
 
-    /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`.
-    fn reached(&mut self, ray: &Ray, t_end: f32) {
+    /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`, and [`Memo::reach_apart`] by
+    /// it if it is bounded or a closest-hit ray.
+    fn reached(&mut self, ray: &Ray, t_end: f32, closest: bool) {
         let end = ray.origin + ray.dir * t_end;
         self.reach = self.reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+        match end.is_finite() {
+            true => self.reach_apart.grow(ray.origin, end),
+            false if closest => self.reach_apart.unbounded.push((ray.origin, ray.dir)),
+            false => {}
+        }
     }
 
     fn trace(&self, ray: &Ray) -> (Option<SurfaceHit>, f32) {
@@ -242,7 +275,7 @@ impl Oracle for Memo<'_> {
             }
         };
         let triangle = answer.map(|h| h.triangle);
-        self.reached(ray, t_end);
+        self.reached(ray, t_end, true);
         match query {
             Query::Validity(_) => self.new.validity.push(triangle),
             Query::Normal(_) => self.new.normals.push(triangle),
@@ -284,7 +317,7 @@ impl Oracle for Memo<'_> {
             }
         };
         // A blocked ray's answer rests on a blocker somewhere along it: all of it counts.
-        self.reached(ray, ray.tmax);
+        self.reached(ray, ray.tmax, false);
         let shadow = Shadow { light: light as u16, blocked };
         match from {
             ShadowFrom::Elp => self.new.direct.push(shadow),

@@ -43,7 +43,7 @@ use crate::trace::{LazyTracer, Ray};
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
 use geometry::{Change, Dirty, Table};
 use glam::{DVec3, IVec3, Vec3};
-use memo::{Context, Counts, LightKey, Memo, Shadow, Tape};
+use memo::{Context, Counts, LightKey, Memo, Reach, Shadow, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -63,6 +63,10 @@ pub struct CacheStats {
     /// with their tapes (the rest were shaded from their kept [`Paths`]).
     pub elps_reshaded: usize,
     pub elps_replayed: usize,
+    /// ELPs whose kept record's segments were tested against the triangles an edit changed,
+    /// and of those, the ones all of whose segments missed them (no query of theirs changed).
+    pub elps_walked: usize,
+    pub elps_walked_clear: usize,
     /// Ray queries of the whole bake (what a bake without a cache casts), and those traced.
     pub rays: u64,
     pub rays_traced: u64,
@@ -228,6 +232,8 @@ pub fn bake(
             stats.cells_replayed += 1;
             stats.elps_reshaded += outcome.reshaded;
             stats.elps_replayed += outcome.replayed_elps;
+            stats.elps_walked += outcome.walks.0;
+            stats.elps_walked_clear += outcome.walks.1;
             stats.cells_retraced += usize::from(outcome.counts.traced() > 0);
         } else {
             stats.cells_reused += 1;
@@ -343,12 +349,14 @@ struct CellPaths {
     elps: Vec<Option<ElpPaths>>,
 }
 
-/// One ELP's record, with what its tape read (so the digests need no tape).
+/// One ELP's record, with what its tape read (so the digests need no tape) and where its
+/// queries looked.
 struct ElpPaths {
     /// [`Digests::path_digest`] when it was made.
     path_digest: [u8; 16],
     materials: MaterialSet,
     queries: u64,
+    reach: Reach,
     paths: Paths,
 }
 
@@ -364,6 +372,8 @@ struct Outcome {
     /// ELPs re-shaded (0 for a cell reused as stored), and of those, run through transport.
     reshaded: usize,
     replayed_elps: usize,
+    /// ELPs whose records were walked, and of those, cleared.
+    walks: (usize, usize),
     replayed: bool,
     /// The records to keep of the cell (replayed, with records kept).
     paths: Option<CellPaths>,
@@ -373,7 +383,7 @@ impl Outcome {
     fn from_head(head: &Head, counts: Counts, reshaded: usize) -> Outcome {
         let mut work = Work::default();
         head.elps.iter().for_each(|e| work.add(&e.work));
-        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, replayed: false, paths: None }
+        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, walks: (0, 0), replayed: false, paths: None }
     }
 }
 
@@ -551,18 +561,31 @@ impl Digests<'_> {
         let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
         let mut unchanged = stored.is_some();
         let (mut reshaded, mut replayed) = (0, 0);
+        let mut walks = (0, 0);
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
+        // Shadow rays toward these leave every shading point (a record's reach leaves them out).
+        let directional: Vec<Vec3> = self.scene.lights.iter().zip(&self.plan.lights).filter(|(l, p)| p.enabled && l.kind == LightKind::Directional).map(|(l, _)| -l.direction).collect();
         for (k, elp) in points.iter().enumerate() {
-            let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r));
-            let mut record = records.get_mut(k).and_then(Option::take).filter(|_| old.is_some()).map(|mut r| {
+            let mut record = records.get_mut(k).and_then(Option::take).map(|mut r| {
                 if let Some(remap) = remap {
                     r.paths.renumber(|t| remap[t as usize]);
                 }
                 r
             });
+            // Where the box of its segments meets a changed triangle, each segment of its record.
+            let mut walked = |r: &ElpPaths| {
+                walks.0 += 1;
+                let clear = r.reach.misses(dirty, std::iter::once(elp.position).chain(r.paths.shading_points()), &directional);
+                walks.1 += usize::from(clear);
+                clear
+            };
+            let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r) || record.as_ref().is_some_and(&mut walked));
+            if old.is_none() {
+                record = None;
+            }
             // What the ELP's tape read: from its record, or its tape.
             let materials = match (&record, old, stored.as_ref()) {
                 (Some(r), _, _) => Some((r.materials.clone(), r.queries)),
@@ -589,10 +612,14 @@ impl Digests<'_> {
                 if relight {
                     let old_tape = &tapes_of(stored.as_ref()?)?[k];
                     let mut reach = result.reach;
+                    let record_reach = &mut r.reach;
                     let mut occluded = |ray: &Ray| {
                         counts.shadow_rays += 1;
                         let end = ray.origin + ray.dir * ray.tmax;
                         reach = reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+                        if end.is_finite() {
+                            record_reach.grow(ray.origin, end);
+                        }
                         tracer.get().occluded(ray)
                     };
                     let mut at_vertex: Vec<Vec<Shadow>> = vec![Vec::new(); r.paths.path_lengths().sum()];
@@ -633,7 +660,7 @@ impl Digests<'_> {
                     unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, &current_keys, stored_lights));
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
-                    record = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, paths: paths.clone() });
+                    record = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
                     new_tapes.push(Some(memo.new));
                     StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach }
                 }
@@ -673,7 +700,7 @@ impl Digests<'_> {
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
         let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements, elps: kept });
-        Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, paths, ..outcome })
+        Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, walks, paths, ..outcome })
     }
 }
 

@@ -92,6 +92,11 @@ impl Paths {
         self.ends.push(u8::try_from(n << 1).expect("paths have at most 9 vertices") | u8::from(escaped));
     }
 
+    /// The points lights were evaluated at (shadow rays start there).
+    pub fn shading_points(&self) -> impl Iterator<Item = Vec3> + '_ {
+        self.origins.iter().copied().filter(|p| !p.is_nan())
+    }
+
     /// Per path, in ray order, how many vertices it has: its first hits (a miss ends a path
     /// without a vertex).
     pub fn path_lengths(&self) -> impl Iterator<Item = usize> + '_ {
