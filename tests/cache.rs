@@ -390,20 +390,26 @@ fn edits_cost(kept: Option<&Kept>) {
 }
 
 /// A box added over the room's open end, above everything inside: only rays that leave the
-/// room (escapes toward the sky, shadow rays toward the sun) can meet it, and the box of every
-/// bounded segment misses it. The kept records' walk must still find those rays.
+/// room (escapes toward the sky, shadow rays toward the sun) can meet it, no segment between
+/// two points a record holds. The kept records' walk must still find those rays: with the sun,
+/// and without it (escapes only).
 #[test]
 fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
-    let kept = Kept::default();
-    let mut world = World::new();
-    world.rays = 64;
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.boxes.push(([0.0, 4.5, 5.5], [8.0, 4.8, 9.5], 1));
-    let s = place_checked(&world, &scene, &store_path, Some(&kept));
-    assert!(s.elps_walked > 0 && s.elps_replayed > 0, "{s:?}");
+    for sun in [true, false] {
+        let dir = tempfile::tempdir().unwrap();
+        let scene = dir.path().join("room.glb");
+        let store_path = dir.path().join(".lpnn/cache.redb");
+        let kept = Kept::default();
+        let mut world = World::new();
+        world.rays = 64;
+        if !sun {
+            world.sun = None;
+        }
+        place_checked(&world, &scene, &store_path, Some(&kept));
+        world.boxes.push(([0.0, 4.5, 5.5], [8.0, 4.8, 9.5], 1));
+        let s = place_checked(&world, &scene, &store_path, Some(&kept));
+        assert!(s.elps_walked > 0 && s.elps_replayed > 0, "sun {sun}: {s:?}");
+    }
 }
 
 /// Damage to the store never gives a wrong placement nor a panic: bytes flipped at offsets

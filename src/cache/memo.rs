@@ -158,32 +158,24 @@ pub struct Memo<'a> {
     pub escaped: bool,
     /// Bounds of every segment the queries looked along; `None` once one was unbounded.
     pub reach: Option<(Vec3, Vec3)>,
-    /// The same for the bounded segments alone, and the unbounded closest-hit rays (origin,
-    /// direction): with the rays toward directional lights, which follow from the shading
-    /// points, they are where the answers could change ([`Reach`]).
+    /// Where the queries that a [`Paths`](crate::transport::Paths) record leaves out looked.
     pub reach_apart: Reach,
 }
 
-/// Where an ELP's queries looked, finer than one box: the box of its bounded segments and each
-/// unbounded closest-hit ray. Shadow rays toward directional lights are left out: they start at
-/// the ELP and at its shading points, which its record holds.
-#[derive(Clone, Debug, PartialEq)]
+/// Where an ELP's queries looked, finer than one box, with its record: each validity and
+/// normal-variance ray and each path's escape (origin, direction, how far). A path's segments
+/// and its shadow rays run between points the record holds ([`Paths::all_clear`]).
+///
+/// [`Paths::all_clear`]: crate::transport::Paths::all_clear
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Reach {
-    pub bounded: (Vec3, Vec3),
-    pub unbounded: Vec<(Vec3, Vec3)>,
+    pub rays: Vec<(Vec3, Vec3, f32)>,
 }
 
 impl Reach {
-    /// Grows the box by the segment from `a` to `b`.
-    pub fn grow(&mut self, a: Vec3, b: Vec3) {
-        self.bounded = (self.bounded.0.min(a).min(b), self.bounded.1.max(a).max(b));
-    }
-
-    /// Whether no changed triangle can lie on a segment it covers, nor on a ray from `points`
-    /// toward any of `directions`.
-    pub fn misses(&self, dirty: &Dirty, points: impl Iterator<Item = Vec3>, directions: &[Vec3]) -> bool {
-        let clear = |origin: Vec3, dir: Vec3| !dirty.touches(&Ray::from_surface(origin, dir), f32::INFINITY);
-        !dirty.meets(self.bounded) && self.unbounded.iter().all(|&(o, d)| clear(o, d)) && points.into_iter().all(|p| directions.iter().all(|&d| clear(p, d)))
+    /// Whether no changed triangle can lie on any of these rays.
+    pub fn misses(&self, dirty: &Dirty) -> bool {
+        self.rays.iter().all(|&(origin, dir, t_end)| !dirty.touches(&Ray::from_surface(origin, dir), t_end))
     }
 }
 
@@ -198,7 +190,7 @@ impl<'a> Memo<'a> {
             direct: Vec::with_capacity(t.direct.len()),
             normals: Vec::with_capacity(t.normals.len()),
         });
-        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)), reach_apart: Reach { bounded: (elp, elp), unbounded: Vec::new() } }
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)), reach_apart: Reach::default() }
     }
 
     /// The hit `stored` stands for on `ray` (`None` inside for a miss), and how far along the
@@ -211,16 +203,10 @@ impl<'a> Memo<'a> {
         }
     }
 
-    /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`, and [`Memo::reach_apart`] by
-    /// it if it is bounded or a closest-hit ray.
-    fn reached(&mut self, ray: &Ray, t_end: f32, closest: bool) {
+    /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`.
+    fn reached(&mut self, ray: &Ray, t_end: f32) {
         let end = ray.origin + ray.dir * t_end;
         self.reach = self.reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
-        match end.is_finite() {
-            true => self.reach_apart.grow(ray.origin, end),
-            false if closest => self.reach_apart.unbounded.push((ray.origin, ray.dir)),
-            false => {}
-        }
     }
 
     fn trace(&self, ray: &Ray) -> (Option<SurfaceHit>, f32) {
@@ -275,7 +261,10 @@ impl Oracle for Memo<'_> {
             }
         };
         let triangle = answer.map(|h| h.triangle);
-        self.reached(ray, t_end, true);
+        self.reached(ray, t_end);
+        if !matches!(query, Query::Path { .. }) || answer.is_none() {
+            self.reach_apart.rays.push((ray.origin, ray.dir, t_end));
+        }
         match query {
             Query::Validity(_) => self.new.validity.push(triangle),
             Query::Normal(_) => self.new.normals.push(triangle),
@@ -317,7 +306,7 @@ impl Oracle for Memo<'_> {
             }
         };
         // A blocked ray's answer rests on a blocker somewhere along it: all of it counts.
-        self.reached(ray, ray.tmax, false);
+        self.reached(ray, ray.tmax);
         let shadow = Shadow { light: light as u16, blocked };
         match from {
             ShadowFrom::Elp => self.new.direct.push(shadow),
@@ -336,17 +325,18 @@ pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
 }
 
 impl Tape {
-    /// This tape with its shadow answers replaced (lights numbered as the scene's): `at_vertex`
-    /// per vertex of a [`Paths`](crate::transport::Paths) record whose paths have `lengths`
-    /// vertices each (the first of each path's stored vertices), `direct` at the ELP.
-    pub fn with_shadows(&self, lengths: impl Iterator<Item = usize>, at_vertex: &[Vec<Shadow>], direct: Vec<Shadow>) -> Tape {
-        let mut tape = Tape { validity: self.validity.clone(), paths: self.paths.clone(), vertices: Vec::with_capacity(self.vertices.len()), shadows: Vec::new(), direct, normals: self.normals.clone() };
-        let mut recorded = at_vertex.iter();
-        for (i, n) in lengths.enumerate() {
+    /// This tape with its shadow answers those of `paths` (lights numbered as the scene's),
+    /// a record of the same paths: its vertices are the first of each path's stored vertices.
+    pub fn with_shadows(&self, paths: &crate::transport::Paths) -> Tape {
+        let shadow = |(light, blocked): (usize, bool)| Shadow { light: light as u16, blocked };
+        let mut tape = Tape { validity: self.validity.clone(), paths: self.paths.clone(), vertices: Vec::with_capacity(self.vertices.len()), shadows: Vec::new(), direct: paths.elp_shadows().map(shadow).collect(), normals: self.normals.clone() };
+        let mut recorded = 0;
+        for (i, n) in paths.path_lengths().enumerate() {
             for (j, k) in self.path(i).enumerate() {
                 tape.vertices.push(Vertex { hit: self.vertices[k].hit, shadows_start: tape.shadows.len() as u32 });
                 if j < n {
-                    tape.shadows.extend(recorded.next().expect("a record vertex per stored vertex"));
+                    tape.shadows.extend(paths.vertex_shadows(recorded).map(shadow));
+                    recorded += 1;
                 }
             }
         }

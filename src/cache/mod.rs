@@ -43,7 +43,7 @@ use crate::trace::{LazyTracer, Ray};
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
 use geometry::{Change, Dirty, Table};
 use glam::{DVec3, IVec3, Vec3};
-use memo::{Context, Counts, LightKey, Memo, Reach, Shadow, Tape};
+use memo::{Context, Counts, LightKey, Memo, Reach, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -133,6 +133,13 @@ pub fn bake(
     }
     let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
     let mut kept_cells = kept.map(|k| k.take(key)).unwrap_or_default();
+    // The first placement of a scene with records kept makes one for every ELP, so that the
+    // edits after it find them (it costs a replay of the level).
+    let records = match kept {
+        None => Records::Skip,
+        Some(_) if kept_cells.is_empty() => Records::Make,
+        Some(_) => Records::Keep,
+    };
 
     let cells = elp_cells(grid, config.cache.cell_elps as i32);
     let decisions: Vec<Decision> = cells
@@ -146,7 +153,7 @@ pub fn bake(
             };
             let triangles: Option<Vec<u32>> = head.triangles.iter().map(|&t| tape_change.remap.get(t as usize).copied()).collect();
             let Some(triangles) = triangles else { return Decision::Fresh };
-            if head.valid_table == table.id && context.shade_digest(&triangles, head.shading_box, head.escaped) == head.shade_digest {
+            if head.valid_table == table.id && records != Records::Make && context.shade_digest(&triangles, head.shading_box, head.escaped) == head.shade_digest {
                 return Decision::Reuse;
             }
             Decision::Replay { triangles, change: valid_change }
@@ -180,7 +187,7 @@ pub fn bake(
         .zip(cell_paths)
         .map(|((&(cell, lo, hi), decision), paths)| {
             let head = heads.get(&cell);
-            let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, kept.is_some(), elp_done).expect("a fresh cell needs no tape");
+            let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, records, elp_done).expect("a fresh cell needs no tape");
             match decision {
                 Decision::Reuse => {
                     let head = head.expect("reused cells have a head");
@@ -194,7 +201,7 @@ pub fn bake(
                     // Records made from this tape, their indices those of the table it was last proven for.
                     let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.len() == head.elps.len());
                     let stored = Stored { head, tape_bytes: tape_bytes.get(&cell).map(Vec::as_slice), triangles, change, paths: std::cell::Cell::new(paths) };
-                    let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, kept.is_some(), elp_done);
+                    let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, records, elp_done);
                     if outcome.is_none() {
                         damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     }
@@ -337,6 +344,17 @@ impl KeptPaths {
         let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
         scenes.values().flat_map(|cells| cells.values()).flat_map(|c| c.elps.iter().flatten()).map(|e| e.paths.heap_bytes()).sum()
     }
+}
+
+/// What a bake does with the records kept between placements.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Records {
+    /// None are kept (a one-shot placement).
+    Skip,
+    /// Use them, and keep those of the ELPs that ran or were re-shaded.
+    Keep,
+    /// Also make one for every ELP that has none (running it through transport).
+    Make,
 }
 
 /// One cell's records, made with its tape `tape_id`, their triangle indices those of `table`,
@@ -520,7 +538,7 @@ impl Digests<'_> {
     /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
     /// kept record's path digest matches is shaded from it (its lights evaluated again first if
     /// lights moved, tracing shadow rays toward those only); the rest run through transport with
-    /// their tapes as the oracle. With `keep`, the outcome carries the cell's records. `None`
+    /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's records. `None`
     /// if a tape it needed turned out damaged (run the cell afresh).
     #[allow(clippy::too_many_arguments)]
     fn replay(
@@ -532,9 +550,10 @@ impl Digests<'_> {
         stored: Option<Stored>,
         dirty: &Dirty,
         table: [u8; 16],
-        keep: bool,
+        records: Records,
         elp_done: &(dyn Fn() + Sync),
     ) -> Option<Outcome> {
+        let keep = records != Records::Skip;
         let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |s| &s.head.lights);
         let cx = Context { scene: self.scene, tracer, dirty, near: self.config.features.occlusion_distance as f32, stored_light: memo::match_lights(self.scene, stored_lights) };
         let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
@@ -545,7 +564,7 @@ impl Digests<'_> {
         let tapes_of = |s: &Stored| -> Option<&Vec<Tape>> {
             stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
         };
-        let (kept_table, kept_lights, mut records) = match stored.as_ref().and_then(|s| s.paths.take()) {
+        let (kept_table, kept_lights, mut cell_records) = match stored.as_ref().and_then(|s| s.paths.take()) {
             Some(cell) => (cell.table, cell.lights, cell.elps),
             None => (table, Vec::new(), Vec::new()),
         };
@@ -566,10 +585,15 @@ impl Digests<'_> {
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
-        // Shadow rays toward these leave every shading point (a record's reach leaves them out).
-        let directional: Vec<Vec3> = self.scene.lights.iter().zip(&self.plan.lights).filter(|(l, p)| p.enabled && l.kind == LightKind::Directional).map(|(l, _)| -l.direction).collect();
+        // Whether no changed triangle can lie on a shadow ray from `point` toward an enabled light.
+        let shadows_clear = |point: Vec3| {
+            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point)).all(|(light, _)| match light.kind {
+                LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
+                _ => !dirty.touches(&Ray::from_surface(point, light.position - point), 1.0),
+            })
+        };
         for (k, elp) in points.iter().enumerate() {
-            let mut record = records.get_mut(k).and_then(Option::take).map(|mut r| {
+            let mut record = cell_records.get_mut(k).and_then(Option::take).map(|mut r| {
                 if let Some(remap) = remap {
                     r.paths.renumber(|t| remap[t as usize]);
                 }
@@ -578,7 +602,7 @@ impl Digests<'_> {
             // Where the box of its segments meets a changed triangle, each segment of its record.
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
-                let clear = r.reach.misses(dirty, std::iter::once(elp.position).chain(r.paths.shading_points()), &directional);
+                let clear = r.reach.misses(dirty) && shadows_clear(elp.position) && r.paths.all_clear(self.scene, elp.position, &mut |a, b| !dirty.touches(&Ray::from_surface(a, b - a), 1.0), &mut |p| shadows_clear(p));
                 walks.1 += usize::from(clear);
                 clear
             };
@@ -597,7 +621,7 @@ impl Digests<'_> {
             };
             let standing = old.zip(materials).and_then(|(result, (materials, queries))| {
                 let digest = self.elp_digest(&materials, result.shading_box, result.escaped);
-                if digest == result.digest {
+                if digest == result.digest && (record.is_some() || records != Records::Make) {
                     // Nothing it reads changed.
                     return Some((result.clone(), queries, None));
                 }
@@ -612,29 +636,17 @@ impl Digests<'_> {
                 if relight {
                     let old_tape = &tapes_of(stored.as_ref()?)?[k];
                     let mut reach = result.reach;
-                    let record_reach = &mut r.reach;
                     let mut occluded = |ray: &Ray| {
                         counts.shadow_rays += 1;
                         let end = ray.origin + ray.dir * ray.tmax;
                         reach = reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
-                        if end.is_finite() {
-                            record_reach.grow(ray.origin, end);
-                        }
                         tracer.get().occluded(ray)
                     };
-                    let mut at_vertex: Vec<Vec<Shadow>> = vec![Vec::new(); r.paths.path_lengths().sum()];
-                    let mut direct = Vec::new();
-                    let mut answered = |at: Option<usize>, light: usize, blocked: bool| {
-                        let shadow = Shadow { light: light as u16, blocked };
-                        match at {
-                            Some(v) => at_vertex[v].push(shadow),
-                            None => direct.push(shadow),
-                        }
-                    };
-                    let (shadow_rays, spot_cone_tests) = transport.relight(elp, &mut r.paths, &previous, &mut occluded, &mut answered);
+                    transport.relight(elp, &mut r.paths, &previous, &mut occluded);
+                    let (shadow_rays, spot_cone_tests) = r.paths.light_work();
                     result.work = Work { shadow_rays, spot_cone_tests, ..result.work };
                     result.reach = reach;
-                    let relit = old_tape.with_shadows(r.paths.path_lengths(), &at_vertex, direct);
+                    let relit = old_tape.with_shadows(&r.paths);
                     unchanged &= relit.same_as(old_tape, &current_keys, stored_lights);
                     tape = Some(relit);
                 }

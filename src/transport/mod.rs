@@ -16,7 +16,7 @@
 //! and ELPs are independent, so any thread count and any ELP order give bit-identical output.
 
 pub mod lights;
-mod paths;
+pub mod paths;
 pub mod plan;
 pub mod validity;
 
@@ -276,7 +276,7 @@ impl<'a> Transport<'a> {
     /// What reaches one ELP, each ray query answered by `oracle`; `paths` is left holding
     /// the record it was shaded from.
     pub fn elp<O: Oracle>(&self, elp: &Elp, oracle: &mut O, paths: &mut Paths) -> (ElpLight, Work) {
-        paths.clear();
+        paths.clear(self.scene.lights.len());
         let mut work = Work { shadow_rays: vec![0; self.scene.lights.len()], ..Work::default() };
         let (valid, n_cast) = validity::is_free_space_with(self.scene, elp.position, &self.validity_directions, self.backface_limit, oracle);
         work.validity_rays += n_cast;
@@ -334,9 +334,10 @@ impl<'a> Transport<'a> {
             if depth == 0 {
                 near = hit.near;
             }
-            paths.vertex(hit.triangle, hit.front);
             let triangle = &self.scene.triangles[hit.triangle as usize];
             let material = &self.scene.materials[triangle.material as usize];
+            let point = triangle.point(hit.u, hit.v);
+            paths.vertex(hit.triangle, hit.front, point);
             // The back of a single-sided surface is the inside of a solid: opaque and black.
             if !hit.front && !material.double_sided {
                 break;
@@ -345,11 +346,8 @@ impl<'a> Transport<'a> {
             if material.albedo.max_element() <= 0.0 {
                 break;
             }
-            let geometric = triangle.normal_raw().normalize_or_zero();
-            let normal = if hit.front { geometric } else { -geometric };
-            let point = triangle.point(hit.u, hit.v);
-            let origin = point + normal * SURFACE_OFFSET;
-            paths.lit_at(origin);
+            let (origin, normal) = paths::shading_point(triangle, hit.front, point);
+            paths.lit();
             self.lights_at_vertex(origin, normal, work, oracle, paths);
             if depth == self.plan.bounces.count {
                 break;
@@ -368,15 +366,15 @@ impl<'a> Transport<'a> {
             let mut tests = LightTests::default();
             let incoming = incident(light, origin, &mut tests);
             work.spot_cone_tests += tests.spot_cone_tests;
+            paths.cone_tests(li, tests.spot_cone_tests);
             let Some(inc) = incoming else { continue };
             let cos = normal.dot(inc.to_light);
             if cos <= 0.0 {
                 continue;
             }
             work.shadow_rays[li] += 1;
-            if !oracle.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light), ShadowFrom::Vertex, li) {
-                paths.light_at_vertex(li, inc.attenuation, cos);
-            }
+            let blocked = oracle.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light), ShadowFrom::Vertex, li);
+            paths.shadow_at_vertex(li, inc.attenuation, cos, blocked);
         }
     }
 
@@ -386,11 +384,11 @@ impl<'a> Transport<'a> {
         let mut tests = LightTests::default();
         let incoming = incident(light, point, &mut tests);
         work.spot_cone_tests += tests.spot_cone_tests;
+        paths.cone_tests(li, tests.spot_cone_tests);
         let Some(inc) = incoming else { return };
         work.shadow_rays[li] += 1;
-        if !oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li) {
-            paths.light_at_elp(li, inc.to_light, inc.attenuation);
-        }
+        let blocked = oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li);
+        paths.shadow_at_elp(li, inc.to_light, inc.attenuation, blocked);
     }
 }
 

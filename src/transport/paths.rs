@@ -1,21 +1,22 @@
 //! What shading reads of an ELP's paths, recorded as transport traces them, and the shading
 //! that reads it back.
 //!
-//! Transport runs in two steps: tracing decides where each path goes and which lights each
-//! vertex sees (geometry and light *placement*: triangles, shadow-ray answers, attenuation and
-//! cosine), and shading weighs that by the materials, the lights' colours and intensities and
-//! the sky. [`Paths`] is what passes between them. A bake shades each record as soon as it is
-//! made; the daemon keeps the records (`cache::KeptPaths`), so an edit that changes only what
-//! shading weighs by re-shades an ELP from its record, without its tape or a ray, in the same
-//! code and order: the same bits.
+//! Transport runs in two steps: tracing decides where each path goes and what each shading
+//! point sees of each light (geometry and light *placement*: triangles, shadow-ray answers,
+//! attenuation and cosine), and shading weighs that by the materials, the lights' colours and
+//! intensities and the sky. [`Paths`] is what passes between them. A bake shades each record as
+//! soon as it is made; the daemon keeps the records (`cache::KeptPaths`), so an edit that
+//! changes only what shading weighs by re-shades an ELP from its record, without its tape or a
+//! ray, in the same code and order: the same bits. A moved light re-lights it
+//! ([`Transport::relight`]).
 
 use super::lights::{incident, LightTests};
-use super::{shadow_ray, Radiance, Transport};
-use crate::trace::Ray;
+use super::{shadow_ray, Radiance, Transport, SURFACE_OFFSET};
 use crate::grid::Elp;
 use crate::sampling::probe_rotation;
-use crate::scene::Light;
+use crate::scene::{Light, LightKind, Scene, Triangle};
 use crate::sh::{ShAccumulator, Sh9Rgb};
+use crate::trace::Ray;
 use glam::{DVec3, Vec3};
 
 /// One ELP's paths as shading reads them.
@@ -23,24 +24,27 @@ use glam::{DVec3, Vec3};
 pub struct Paths {
     /// Per path, in ray order: its vertex count times two, plus one if it escaped to the sky.
     ends: Vec<u8>,
-    /// Per vertex, in path order: the hit triangle's index, the top bit set for a back face.
+    /// Per vertex, in path order: the hit triangle's index, [`BACK`] for a back face, [`LIT`]
+    /// where its lights were evaluated (the path did not stop there).
     vertices: Vec<u32>,
-    /// Per vertex: where its direct-light terms end in `terms`.
+    /// Per vertex: the hit point (the shading point is lifted off it, [`shading_point`]).
+    points: Vec<Vec3>,
+    /// Per vertex: where its shadow queries end in `terms`.
     term_ends: Vec<u32>,
-    /// Per vertex: the shading point its lights were evaluated at (`NAN` where the path
-    /// stopped before evaluating them), for a re-light when a light moves.
-    origins: Vec<Vec3>,
-    /// The lights a vertex sees, in the order transport visited them.
+    /// Every shadow query of a vertex, in the order transport asked them.
     terms: Vec<Term>,
-    /// The punctual lights the ELP itself sees (direct light at the probe): light, direction
-    /// toward it, attenuation.
-    at_elp: Vec<(u32, Vec3, f64)>,
+    /// The shadow queries from the ELP itself (direct light at the probe), with the direction
+    /// toward the light.
+    at_elp: Vec<(Term, Vec3)>,
+    /// Spot-cone tests per scene light (the work counter is their sum).
+    cone_tests: Vec<u64>,
     /// Vertices of the paths ended so far.
     ended: u32,
 }
 
-/// One light seen from a vertex: its attenuation there (irradiance per unit of the light's
-/// colour times intensity) and the cosine at the surface.
+/// One shadow query toward a light: the light ([`BLOCKED`] set if the ray was), its attenuation
+/// at the point (irradiance per unit of the light's colour times intensity) and the cosine at
+/// the surface (1 at the ELP, which takes the light as a delta).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Term {
     light: u32,
@@ -49,40 +53,67 @@ struct Term {
 }
 
 const BACK: u32 = 1 << 31;
+const LIT: u32 = 1 << 30;
+const TRIANGLE: u32 = LIT - 1;
+const BLOCKED: u32 = 1 << 31;
+
+impl Term {
+    fn light(&self) -> usize {
+        (self.light & !BLOCKED) as usize
+    }
+
+    fn visible(&self) -> bool {
+        self.light & BLOCKED == 0
+    }
+}
+
+/// The point a surface hit's shadow and bounce rays leave from, lifted off the surface toward
+/// the side that was hit, and that side's normal.
+pub(super) fn shading_point(triangle: &Triangle, front: bool, point: Vec3) -> (Vec3, Vec3) {
+    let geometric = triangle.normal_raw().normalize_or_zero();
+    let normal = if front { geometric } else { -geometric };
+    (point + normal * SURFACE_OFFSET, normal)
+}
 
 impl Paths {
-    pub fn clear(&mut self) {
+    pub fn clear(&mut self, n_lights: usize) {
         self.ends.clear();
         self.vertices.clear();
+        self.points.clear();
         self.term_ends.clear();
-        self.origins.clear();
         self.terms.clear();
         self.at_elp.clear();
+        self.cone_tests.clear();
+        self.cone_tests.resize(n_lights, 0);
         self.ended = 0;
     }
 
     /// A vertex of the path being recorded.
-    pub(super) fn vertex(&mut self, triangle: u32, front: bool) {
-        debug_assert!(triangle < BACK, "triangle indices fit in 31 bits");
+    pub(super) fn vertex(&mut self, triangle: u32, front: bool, point: Vec3) {
+        debug_assert!(triangle <= TRIANGLE, "triangle indices fit in 30 bits");
         self.vertices.push(triangle | if front { 0 } else { BACK });
+        self.points.push(point);
         self.term_ends.push(self.terms.len() as u32);
-        self.origins.push(Vec3::NAN);
     }
 
-    /// The last vertex's lights are evaluated at `origin`.
-    pub(super) fn lit_at(&mut self, origin: Vec3) {
-        *self.origins.last_mut().expect("a vertex is lit") = origin;
+    /// The last vertex's lights are evaluated (at its shading point).
+    pub(super) fn lit(&mut self) {
+        *self.vertices.last_mut().expect("a vertex is lit") |= LIT;
     }
 
-    /// Light `light` seen from the last vertex.
-    pub(super) fn light_at_vertex(&mut self, light: usize, attenuation: f64, cos: f32) {
-        self.terms.push(Term { light: light as u32, cos, attenuation });
+    /// A shadow query toward light `light` from the last vertex.
+    pub(super) fn shadow_at_vertex(&mut self, light: usize, attenuation: f64, cos: f32, blocked: bool) {
+        self.terms.push(Term { light: light as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation });
         *self.term_ends.last_mut().expect("a light is seen from a vertex") = self.terms.len() as u32;
     }
 
-    /// Light `light` seen from the ELP, toward `to_light`.
-    pub(super) fn light_at_elp(&mut self, light: usize, to_light: Vec3, attenuation: f64) {
-        self.at_elp.push((light as u32, to_light, attenuation));
+    /// A shadow query toward light `light` from the ELP, toward `to_light`.
+    pub(super) fn shadow_at_elp(&mut self, light: usize, to_light: Vec3, attenuation: f64, blocked: bool) {
+        self.at_elp.push((Term { light: light as u32 | if blocked { BLOCKED } else { 0 }, cos: 1.0, attenuation }, to_light));
+    }
+
+    pub(super) fn cone_tests(&mut self, light: usize, n: u64) {
+        self.cone_tests[light] += n;
     }
 
     /// Ends the path being recorded: its vertices are those since the last end.
@@ -92,27 +123,75 @@ impl Paths {
         self.ends.push(u8::try_from(n << 1).expect("paths have at most 9 vertices") | u8::from(escaped));
     }
 
-    /// The points lights were evaluated at (shadow rays start there).
-    pub fn shading_points(&self) -> impl Iterator<Item = Vec3> + '_ {
-        self.origins.iter().copied().filter(|p| !p.is_nan())
-    }
-
-    /// Per path, in ray order, how many vertices it has: its first hits (a miss ends a path
-    /// without a vertex).
+    /// Per path, in ray order, how many vertices it has: its hits (a miss ends a path without a
+    /// vertex).
     pub fn path_lengths(&self) -> impl Iterator<Item = usize> + '_ {
         self.ends.iter().map(|&e| usize::from(e >> 1))
+    }
+
+    /// The shadow queries of vertex `k` (over all paths, in order): light, blocked.
+    pub fn vertex_shadows(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
+        let start = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
+        self.terms[start..self.term_ends[k] as usize].iter().map(|t| (t.light(), !t.visible()))
+    }
+
+    /// The shadow queries from the ELP: light, blocked.
+    pub fn elp_shadows(&self) -> impl Iterator<Item = (usize, bool)> + '_ {
+        self.at_elp.iter().map(|(t, _)| (t.light(), !t.visible()))
+    }
+
+    /// Shadow rays per scene light and spot-cone tests: the light work of the record.
+    pub fn light_work(&self) -> (Vec<u64>, u64) {
+        let mut shadow_rays = vec![0u64; self.cone_tests.len()];
+        for t in self.terms.iter().chain(self.at_elp.iter().map(|(t, _)| t)) {
+            shadow_rays[t.light()] += 1;
+        }
+        (shadow_rays, self.cone_tests.iter().sum())
+    }
+
+    /// Whether `clear` holds for every path segment (from the ELP, or a shading point, to the
+    /// next hit point) and `clear_from` for every shading point (where shadow rays start).
+    pub fn all_clear(&self, scene: &Scene, elp: Vec3, clear: &mut dyn FnMut(Vec3, Vec3) -> bool, clear_from: &mut dyn FnMut(Vec3) -> bool) -> bool {
+        let mut k = 0;
+        for n in self.path_lengths() {
+            let mut from = elp;
+            for v in k..k + n {
+                if !clear(from, self.points[v]) {
+                    return false;
+                }
+                if self.vertices[v] & LIT == 0 {
+                    break;
+                }
+                from = self.shading_point_of(scene, v).0;
+                if !clear_from(from) {
+                    return false;
+                }
+            }
+            k += n;
+        }
+        true
+    }
+
+    fn shading_point_of(&self, scene: &Scene, k: usize) -> (Vec3, Vec3) {
+        let v = self.vertices[k];
+        shading_point(&scene.triangles[(v & TRIANGLE) as usize], v & BACK == 0, self.points[k])
     }
 
     /// Renumbers the hit triangles (after an edit that left them but moved their indices).
     pub fn renumber(&mut self, current: impl Fn(u32) -> u32) {
         for v in &mut self.vertices {
-            *v = current(*v & !BACK) | (*v & BACK);
+            *v = current(*v & TRIANGLE) | (*v & !TRIANGLE);
         }
     }
 
     /// Bytes held, for the daemon's accounting.
     pub fn heap_bytes(&self) -> usize {
-        self.ends.capacity() + 4 * (self.vertices.capacity() + self.term_ends.capacity()) + 12 * self.origins.capacity() + std::mem::size_of::<Term>() * self.terms.capacity() + 24 * self.at_elp.capacity()
+        self.ends.capacity()
+            + 4 * (self.vertices.capacity() + self.term_ends.capacity())
+            + 12 * self.points.capacity()
+            + std::mem::size_of::<Term>() * self.terms.capacity()
+            + std::mem::size_of::<(Term, Vec3)>() * self.at_elp.capacity()
+            + 8 * self.cone_tests.capacity()
     }
 }
 
@@ -126,47 +205,41 @@ impl Transport<'_> {
     /// Evaluates the lights again at every shading point of `paths` and at the ELP, after
     /// lights moved, were added, removed or renumbered: the same arithmetic and order as
     /// tracing, so `paths` ends as tracing would leave it. `previous[i]` is the index that a
-    /// light placed exactly as scene light `i` had when `paths` was made, if one was; its
-    /// visibility is what `paths` held (a shadow ray depends on the light's placement alone).
-    /// Any other light's is asked of `occluded` (a shadow ray). Every shadow query's answer goes
-    /// to `answered` in tracing's order: the vertex (`None`: the ELP), the light, whether it was
-    /// blocked. Returns the light work (shadow rays per light, spot-cone tests), which replaces
-    /// the ELP's.
-    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool, answered: &mut dyn FnMut(Option<usize>, usize, bool)) -> (Vec<u64>, u64) {
-        let mut shadow_rays = vec![0u64; self.scene.lights.len()];
-        let mut cone_tests = 0;
+    /// light placed exactly as scene light `i` had when `paths` was made, if one was: its
+    /// queries are those that light's (a shadow ray depends on the light's placement alone).
+    /// Any other light is evaluated afresh, its shadow rays asked of `occluded`.
+    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool) {
         let old_terms = std::mem::take(&mut paths.terms);
-        // `seen(j)`: whether the light numbered `j` in `paths` was seen from there.
-        let mut visible = |li: usize, origin: Vec3, to_light: Vec3, seen: &dyn Fn(u32) -> bool| {
-            let light = &self.scene.lights[li];
-            match previous.get(li).copied().flatten() {
-                Some(j) => seen(j),
-                None => !occluded(&shadow_ray(origin, light.kind, light.position, to_light)),
+        let old_cones = std::mem::replace(&mut paths.cone_tests, vec![0; self.scene.lights.len()]);
+        for (li, &j) in previous.iter().enumerate() {
+            if let Some(j) = j.filter(|_| self.lights.contains(&li)) {
+                paths.cone_tests[li] = old_cones.get(j as usize).copied().unwrap_or(0);
             }
+        }
+        // The queries toward light `li` from one point: the old ones if it kept its placement.
+        let evaluate = |paths: &mut Paths, li: usize, old: &[Term], fresh: &mut dyn FnMut(&mut Paths) -> Option<Term>| match previous.get(li).copied().flatten() {
+            Some(j) => old.iter().find(|t| t.light() == j as usize).map(|t| Term { light: li as u32 | (t.light & BLOCKED), ..*t }),
+            None => fresh(paths),
         };
         let mut start = 0;
         for k in 0..paths.vertices.len() {
             let end = paths.term_ends[k] as usize;
-            let origin = paths.origins[k];
-            if !origin.is_nan() {
-                let triangle = &self.scene.triangles[(paths.vertices[k] & !BACK) as usize];
-                let geometric = triangle.normal_raw().normalize_or_zero();
-                let normal = if paths.vertices[k] & BACK == 0 { geometric } else { -geometric };
+            if paths.vertices[k] & LIT != 0 {
+                let (origin, normal) = paths.shading_point_of(self.scene, k);
                 for &li in &self.lights {
-                    let mut tests = LightTests::default();
-                    let incoming = incident(&self.scene.lights[li], origin, &mut tests);
-                    cone_tests += tests.spot_cone_tests;
-                    let Some(inc) = incoming else { continue };
-                    let cos = normal.dot(inc.to_light);
-                    if cos <= 0.0 {
-                        continue;
-                    }
-                    shadow_rays[li] += 1;
-                    let seen = visible(li, origin, inc.to_light, &|j| old_terms[start..end].iter().any(|t| t.light == j));
-                    answered(Some(k), li, !seen);
-                    if seen {
-                        paths.terms.push(Term { light: li as u32, cos, attenuation: inc.attenuation });
-                    }
+                    let light = &self.scene.lights[li];
+                    let term = evaluate(paths, li, &old_terms[start..end], &mut |paths| {
+                        let mut tests = LightTests::default();
+                        let incoming = incident(light, origin, &mut tests);
+                        paths.cone_tests[li] += tests.spot_cone_tests;
+                        let inc = incoming?;
+                        let cos = normal.dot(inc.to_light);
+                        (cos > 0.0).then(|| {
+                            let blocked = occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light));
+                            Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation: inc.attenuation }
+                        })
+                    });
+                    paths.terms.extend(term);
                 }
             }
             start = end;
@@ -174,20 +247,22 @@ impl Transport<'_> {
         }
         let old_at_elp = std::mem::take(&mut paths.at_elp);
         if self.plan.probe_direct_light.enabled {
+            let old: Vec<Term> = old_at_elp.iter().map(|(t, _)| *t).collect();
             for &li in &self.lights {
-                let mut tests = LightTests::default();
-                let incoming = incident(&self.scene.lights[li], elp.position, &mut tests);
-                cone_tests += tests.spot_cone_tests;
-                let Some(inc) = incoming else { continue };
-                shadow_rays[li] += 1;
-                let seen = visible(li, elp.position, inc.to_light, &|j| old_at_elp.iter().any(|t| t.0 == j));
-                answered(None, li, !seen);
-                if seen {
-                    paths.at_elp.push((li as u32, inc.to_light, inc.attenuation));
-                }
+                let light = &self.scene.lights[li];
+                let mut to_light = old_at_elp.iter().find(|(t, _)| Some(t.light() as u32) == previous[li]).map_or(Vec3::ZERO, |(_, d)| *d);
+                let term = evaluate(paths, li, &old, &mut |paths| {
+                    let mut tests = LightTests::default();
+                    let incoming = incident(light, elp.position, &mut tests);
+                    paths.cone_tests[li] += tests.spot_cone_tests;
+                    let inc = incoming?;
+                    to_light = inc.to_light;
+                    let blocked = occluded(&shadow_ray(elp.position, light.kind, light.position, inc.to_light));
+                    Some(Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos: 1.0, attenuation: inc.attenuation })
+                });
+                paths.at_elp.extend(term.map(|t| (t, to_light)));
             }
         }
-        (shadow_rays, cone_tests)
     }
 
     /// The radiance `paths` carry to `elp`, with the scene's materials, lights and sky as they
@@ -210,19 +285,19 @@ impl Transport<'_> {
             first += n;
             sh.add_sample(dir, radiance.to_rgb(), 1.0);
         }
-        for &(light, to_light, attenuation) in &paths.at_elp {
-            sh.add_delta(to_light, irradiance(&self.scene.lights[light as usize], attenuation));
+        for (term, to_light) in paths.at_elp.iter().filter(|(t, _)| t.visible()) {
+            sh.add_delta(*to_light, irradiance(&self.scene.lights[term.light()], term.attenuation));
         }
         sh.finish()
     }
 
-    /// One path's radiance: [`Transport::path`]'s shading, term by term in its order.
+    /// One path's radiance: [`Transport::trace_path`]'s shading, term by term in its order.
     fn shade_path<L: Radiance>(&self, paths: &Paths, vertices: std::ops::Range<usize>, escaped: bool) -> L {
         let mut radiance = L::default();
         let mut throughput = L::from_rgb(DVec3::ONE);
         for k in vertices {
             let v = paths.vertices[k];
-            let triangle = &self.scene.triangles[(v & !BACK) as usize];
+            let triangle = &self.scene.triangles[(v & TRIANGLE) as usize];
             let material = &self.scene.materials[triangle.material as usize];
             if v & BACK != 0 && !material.double_sided {
                 return radiance;
@@ -236,8 +311,8 @@ impl Transport<'_> {
             throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
             let terms = if k == 0 { 0 } else { paths.term_ends[k - 1] as usize }..paths.term_ends[k] as usize;
             let mut direct = L::default();
-            for term in &paths.terms[terms] {
-                direct += L::from_rgb(irradiance(&self.scene.lights[term.light as usize], term.attenuation) * term.cos as f64);
+            for term in paths.terms[terms].iter().filter(|t| t.visible()) {
+                direct += L::from_rgb(irradiance(&self.scene.lights[term.light()], term.attenuation) * term.cos as f64);
             }
             radiance += throughput * direct * std::f64::consts::FRAC_1_PI;
         }
@@ -245,5 +320,15 @@ impl Transport<'_> {
             radiance += throughput * L::from_rgb(self.sky);
         }
         radiance
+    }
+}
+
+/// Whether a shadow ray from `point` toward `light` can be cast at all: a bounded light beyond
+/// its range (with a margin) casts none. Conservative: the cache's walk tests every ray this
+/// admits.
+pub fn may_cast(light: &Light, point: Vec3) -> bool {
+    match (light.kind, light.range) {
+        (LightKind::Directional, _) | (_, None) => true,
+        (_, Some(range)) => (light.position - point).length_squared() <= range * range * (1.0 + 1e-3) + 1e-6,
     }
 }
