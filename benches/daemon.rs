@@ -176,9 +176,13 @@ fn main() {
         indoor();
         return;
     }
-    // `-- reshade`: only re-shades from a warm cache (for a profiler).
+    // `-- reshade`: only re-shades from a warm cache (for a profiler); `-- relight` moves a light.
     if std::env::args().skip(1).any(|a| a == "reshade") {
         reshade();
+        return;
+    }
+    if std::env::args().skip(1).any(|a| a == "relight") {
+        relight();
         return;
     }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
@@ -415,6 +419,25 @@ fn indoor() {
         let t = node["translation"].as_array().unwrap().iter().map(|c| c.as_f64().unwrap()).collect::<Vec<_>>();
         node["translation"] = serde_json::json!([t[0] + 0.5, t[1], t[2]]);
     });
+}
+
+/// Moves a point light of the zdm2 rig back and forth from a warm cache with the daemon's kept
+/// records: the cost of re-lighting (for a profiler).
+fn relight() {
+    let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
+    let Some(level) = zdm2_level(&zdm2) else { return };
+    let work = tempfile::tempdir().unwrap();
+    let rig = Rig::base();
+    let scene = rig.write(&level, work.path());
+    let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
+    let kept = Kept::default();
+    let (full, _, _) = place(&scene, Some(&store), Some(&kept));
+    for k in 0..6 {
+        let mut lamps = rig.lamps;
+        lamps[0][0] += if k % 2 == 0 { 1.0 } else { 0.0 };
+        Rig { lamps, ..rig.clone() }.write(&level, work.path());
+        report_edit("move a point light", full, &place(&scene, Some(&store), Some(&kept)), None);
+    }
 }
 
 /// A GLB's JSON chunk and binary chunk.

@@ -206,7 +206,7 @@ fn place_checked(world: &World, scene: &Path, store_path: &Path, kept: Option<&K
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 10, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
 
     /// On 1, 2 and 3 threads in turn; with what the daemon keeps in memory between
     /// placements for even seeds (its shading records: colour edits re-shade from them), as a
@@ -410,6 +410,30 @@ fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
         let s = place_checked(&world, &scene, &store_path, Some(&kept));
         assert!(s.elps_walked > 0 && s.elps_replayed > 0, "sun {sun}: {s:?}");
     }
+}
+
+/// Re-lights leave an ELP's stored tape as it was, its shadows numbered as the lights were
+/// then; when a later edit rewrites its cell's tape (another ELP of it ran again), the kept
+/// tapes are renumbered for the current lights. The sequence a random run found.
+#[test]
+fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let kept = Kept::default();
+    let mut world = World::new();
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights[0].position[0] = 4.46;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights.push(Lamp { position: [6.48, 1.65, 3.29], colour: [1.0; 3], intensity: 20.0, range: Some(3.0) });
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.sky = None;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights.pop();
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.colours[0].2 = true;
+    let s = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(s.elps_replayed > 0, "{s:?}");
 }
 
 /// Damage to the store never gives a wrong placement nor a panic: bytes flipped at offsets

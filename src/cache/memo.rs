@@ -18,7 +18,7 @@
 use super::geometry::{Dirty, GONE};
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::{self, LazyTracer, Ray};
-use crate::transport::{Oracle, Query, ShadowFrom, SurfaceHit};
+use crate::transport::{Oracle, Paths, Query, ShadowFrom, SurfaceHit};
 use glam::Vec3;
 
 /// One query's stored answer: the hit triangle (a current scene index, or [`GONE`]), or a miss.
@@ -160,6 +160,25 @@ pub struct Memo<'a> {
     pub reach: Option<(Vec3, Vec3)>,
     /// Where the queries that a [`Paths`](crate::transport::Paths) record leaves out looked.
     pub reach_apart: Reach,
+    /// The ELP's kept record, if it was made from `old`: the answers toward lights the tape
+    /// has none for (a re-light leaves the tape as it was).
+    record: Option<Recorded<'a>>,
+    /// The path and depth of the last path query.
+    at: (u32, u32),
+}
+
+/// A kept record beside the tape it was made from.
+pub struct Recorded<'a> {
+    pub paths: &'a Paths,
+    /// Per current scene light, its number in the record if one was placed as it is.
+    pub previous: &'a [Option<u32>],
+    starts: Vec<u32>,
+}
+
+impl<'a> Recorded<'a> {
+    pub fn new(paths: &'a Paths, previous: &'a [Option<u32>]) -> Recorded<'a> {
+        Recorded { paths, previous, starts: paths.path_starts() }
+    }
 }
 
 /// Where an ELP's queries looked, finer than one box, with its record: each validity and
@@ -180,7 +199,7 @@ impl Reach {
 }
 
 impl<'a> Memo<'a> {
-    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>, elp: Vec3) -> Memo<'a> {
+    pub fn new(cx: &'a Context<'a>, old: Option<&'a Tape>, record: Option<Recorded<'a>>, elp: Vec3) -> Memo<'a> {
         // Sized as the old tape: a replay mostly asks what it asked before.
         let new = old.map_or_else(Tape::default, |t| Tape {
             validity: Vec::with_capacity(t.validity.len()),
@@ -190,7 +209,7 @@ impl<'a> Memo<'a> {
             direct: Vec::with_capacity(t.direct.len()),
             normals: Vec::with_capacity(t.normals.len()),
         });
-        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)), reach_apart: Reach::default() }
+        Memo { cx, old, new, counts: Counts::default(), following: None, old_vertex: None, shading_box: (elp, elp), escaped: false, reach: Some((elp, elp)), reach_apart: Reach::default(), record: record.filter(|_| old.is_some()), at: (0, 0) }
     }
 
     /// The hit `stored` stands for on `ray` (`None` inside for a miss), and how far along the
@@ -225,6 +244,7 @@ impl Oracle for Memo<'_> {
             Query::Validity(k) => old.and_then(|t| t.validity.get(k as usize)).copied(),
             Query::Normal(k) => old.and_then(|t| t.normals.get(k as usize)).copied(),
             Query::Path { ray: i, depth } => {
+                self.at = (i, depth);
                 if depth == 0 {
                     self.new.paths.push(self.new.vertices.len() as u32);
                     self.following = old.filter(|t| (i as usize) < t.paths.len()).map(|t| t.path(i as usize));
@@ -293,6 +313,22 @@ impl Oracle for Memo<'_> {
             };
             list?.iter().find(|s| s.light == key).map(|s| s.blocked)
         });
+        // The record was made from the same tape: where the path still follows it, its vertex is
+        // the record's, and so is the ray toward a light placed as one was then.
+        let stored = stored.or_else(|| {
+            let record = self.record.as_ref()?;
+            let j = record.previous.get(light).copied().flatten()?;
+            match from {
+                ShadowFrom::Elp => record.paths.elp_shadow_answer(j),
+                ShadowFrom::Vertex => {
+                    let (i, depth) = self.at;
+                    self.old_vertex?;
+                    let lengths = record.paths.path_lengths().nth(i as usize)?;
+                    (depth < lengths as u32).then_some(())?;
+                    record.paths.shadow_answer(record.starts[i as usize], depth, j)
+                }
+            }
+        });
         let tested = !self.cx.dirty.is_empty();
         let blocked = match stored {
             Some(b) if !tested || !self.cx.dirty.touches(ray, ray.tmax) => {
@@ -325,20 +361,16 @@ pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
 }
 
 impl Tape {
-    /// This tape with its shadow answers those of `paths` (lights numbered as the scene's),
-    /// a record of the same paths: its vertices are the first of each path's stored vertices.
-    pub fn with_shadows(&self, paths: &crate::transport::Paths) -> Tape {
-        let shadow = |(light, blocked): (usize, bool)| Shadow { light: light as u16, blocked };
-        let mut tape = Tape { validity: self.validity.clone(), paths: self.paths.clone(), vertices: Vec::with_capacity(self.vertices.len()), shadows: Vec::new(), direct: paths.elp_shadows().map(shadow).collect(), normals: self.normals.clone() };
-        let mut recorded = 0;
-        for (i, n) in paths.path_lengths().enumerate() {
-            for (j, k) in self.path(i).enumerate() {
-                tape.vertices.push(Vertex { hit: self.vertices[k].hit, shadows_start: tape.shadows.len() as u32 });
-                if j < n {
-                    tape.shadows.extend(paths.vertex_shadows(recorded).map(shadow));
-                    recorded += 1;
-                }
-            }
+    /// This tape with its shadows' lights numbered by `current` instead of `stored` (the keys
+    /// their numbers index): each as the first current light with its key; a shadow toward a
+    /// key no current light has is left out (no query of the current scene can ask for it).
+    pub fn renumbered(&self, stored: &[LightKey], current: &[LightKey]) -> Tape {
+        let map: Vec<Option<u16>> = stored.iter().map(|k| current.iter().position(|c| c.same(k)).map(|i| i as u16)).collect();
+        let renumber = |shadows: &[Shadow]| shadows.iter().filter_map(|s| Some(Shadow { light: map[s.light as usize]?, ..*s })).collect::<Vec<_>>();
+        let mut tape = Tape { validity: self.validity.clone(), paths: self.paths.clone(), vertices: Vec::with_capacity(self.vertices.len()), shadows: Vec::with_capacity(self.shadows.len()), direct: renumber(&self.direct), normals: self.normals.clone() };
+        for k in 0..self.vertices.len() {
+            tape.vertices.push(Vertex { hit: self.vertices[k].hit, shadows_start: tape.shadows.len() as u32 });
+            tape.shadows.extend(renumber(self.vertex_shadows(k)));
         }
         tape
     }

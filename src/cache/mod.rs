@@ -43,7 +43,7 @@ use crate::trace::{LazyTracer, Ray};
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
 use geometry::{Change, Dirty, Table};
 use glam::{DVec3, IVec3, Vec3};
-use memo::{Context, Counts, LightKey, Memo, Reach, Tape};
+use memo::{Context, Counts, LightKey, Memo, Reach, Recorded, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -587,7 +587,7 @@ impl Digests<'_> {
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
         // Whether no changed triangle can lie on a shadow ray from `point` toward an enabled light.
         let shadows_clear = |point: Vec3| {
-            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point)).all(|(light, _)| match light.kind {
+            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point, 0.0)).all(|(light, _)| match light.kind {
                 LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
                 _ => !dirty.touches(&Ray::from_surface(point, light.position - point), 1.0),
             })
@@ -607,12 +607,9 @@ impl Digests<'_> {
                 clear
             };
             let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r) || record.as_ref().is_some_and(&mut walked));
-            if old.is_none() {
-                record = None;
-            }
             // What the ELP's tape read: from its record, or its tape.
             let materials = match (&record, old, stored.as_ref()) {
-                (Some(r), _, _) => Some((r.materials.clone(), r.queries)),
+                (Some(r), Some(_), _) => Some((r.materials.clone(), r.queries)),
                 (None, Some(_), Some(s)) => {
                     let tape = &tapes_of(s)?[k];
                     Some((self.materials_read(tape), tape.queries()))
@@ -623,18 +620,16 @@ impl Digests<'_> {
                 let digest = self.elp_digest(&materials, result.shading_box, result.escaped);
                 if digest == result.digest && (record.is_some() || records != Records::Make) {
                     // Nothing it reads changed.
-                    return Some((result.clone(), queries, None));
+                    return Some((result.clone(), queries));
                 }
                 let r = record.as_mut().filter(|r| r.path_digest == self.path_digest(&materials, result.escaped))?;
                 // Only what shading weighs by changed, or where lights are.
                 reshaded += 1;
                 let mut result = StoredElp { digest, ..result.clone() };
                 if !result.light.valid {
-                    return Some((result, queries, None));
+                    return Some((result, queries));
                 }
-                let mut tape = None;
                 if relight {
-                    let old_tape = &tapes_of(stored.as_ref()?)?[k];
                     let mut reach = result.reach;
                     let mut occluded = |ray: &Ray| {
                         counts.shadow_rays += 1;
@@ -642,21 +637,21 @@ impl Digests<'_> {
                         reach = reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
                         tracer.get().occluded(ray)
                     };
+                    // The stored tape keeps its answers, for the lights where they were: a
+                    // replay of it traces those toward lights that moved since (see the module
+                    // doc), and rewriting every relit tape would cost more than the rays.
                     transport.relight(elp, &mut r.paths, &previous, &mut occluded);
                     let (shadow_rays, spot_cone_tests) = r.paths.light_work();
                     result.work = Work { shadow_rays, spot_cone_tests, ..result.work };
                     result.reach = reach;
-                    let relit = old_tape.with_shadows(&r.paths);
-                    unchanged &= relit.same_as(old_tape, &current_keys, stored_lights);
-                    tape = Some(relit);
                 }
                 result.light.sh = transport.shade(elp, &r.paths);
-                Some((result, queries, tape))
+                Some((result, queries))
             });
             let result = match standing {
-                Some((result, queries, tape)) => {
+                Some((result, queries)) => {
                     counts.queries += queries;
-                    new_tapes.push(tape);
+                    new_tapes.push(None);
                     result
                 }
                 None => {
@@ -664,7 +659,7 @@ impl Digests<'_> {
                         Some(s) => Some(&tapes_of(s)?[k]),
                         None => None,
                     };
-                    let mut memo = Memo::new(&cx, old_tape, elp.position);
+                    let mut memo = Memo::new(&cx, old_tape, record.as_ref().map(|r| Recorded::new(&r.paths, &previous)), elp.position);
                     let (light, work) = transport.elp(elp, &mut memo, &mut paths);
                     reshaded += 1;
                     replayed += 1;
@@ -672,9 +667,11 @@ impl Digests<'_> {
                     unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, &current_keys, stored_lights));
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
-                    record = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
+                    let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
+                    let result = StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach };
                     new_tapes.push(Some(memo.new));
-                    StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach }
+                    record = made;
+                    result
                 }
             };
             elp_done();
@@ -694,9 +691,10 @@ impl Digests<'_> {
             }
             None => {
                 let tapes: Vec<Tape> = match stored.as_ref() {
+                    // The head names the current lights: the stored tapes kept are renumbered.
                     Some(s) => {
                         let old = tapes_of(s)?;
-                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.clone())).collect()
+                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.renumbered(&s.head.lights, &current_keys))).collect()
                     }
                     None => new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect(),
                 };

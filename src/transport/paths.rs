@@ -129,15 +129,22 @@ impl Paths {
         self.ends.iter().map(|&e| usize::from(e >> 1))
     }
 
-    /// The shadow queries of vertex `k` (over all paths, in order): light, blocked.
-    pub fn vertex_shadows(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
-        let start = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
-        self.terms[start..self.term_ends[k] as usize].iter().map(|t| (t.light(), !t.visible()))
+    /// Where each path's vertices start (for [`Paths::shadow_answer`]).
+    pub fn path_starts(&self) -> Vec<u32> {
+        self.path_lengths().scan(0u32, |start, n| Some(std::mem::replace(start, *start + n as u32))).collect()
     }
 
-    /// The shadow queries from the ELP: light, blocked.
-    pub fn elp_shadows(&self) -> impl Iterator<Item = (usize, bool)> + '_ {
-        self.at_elp.iter().map(|(t, _)| (t.light(), !t.visible()))
+    /// Whether the shadow ray toward light `light` (numbered as when the record was made) from
+    /// vertex `depth` of the path starting at vertex `start` was blocked, if it was cast.
+    pub fn shadow_answer(&self, start: u32, depth: u32, light: u32) -> Option<bool> {
+        let k = (start + depth) as usize;
+        let first = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
+        self.terms[first..self.term_ends[k] as usize].iter().find(|t| t.light() == light as usize).map(|t| !t.visible())
+    }
+
+    /// The same from the ELP.
+    pub fn elp_shadow_answer(&self, light: u32) -> Option<bool> {
+        self.at_elp.iter().find(|(t, _)| t.light() == light as usize).map(|(t, _)| !t.visible())
     }
 
     /// Shadow rays per scene light and spot-cone tests: the light work of the record.
@@ -225,10 +232,17 @@ impl Transport<'_> {
         for k in 0..paths.vertices.len() {
             let end = paths.term_ends[k] as usize;
             if paths.vertices[k] & LIT != 0 {
-                let (origin, normal) = paths.shading_point_of(self.scene, k);
+                let point = paths.points[k];
+                let mut shading_point = None;
                 for &li in &self.lights {
                     let light = &self.scene.lights[li];
                     let term = evaluate(paths, li, &old_terms[start..end], &mut |paths| {
+                        // The shading point is within SURFACE_OFFSET of the hit: a light whose
+                        // range ends short of that casts nothing there, and needs no more.
+                        if !may_cast(light, point, SURFACE_OFFSET) {
+                            return None;
+                        }
+                        let (origin, normal) = *shading_point.get_or_insert_with(|| paths.shading_point_of(self.scene, k));
                         let mut tests = LightTests::default();
                         let incoming = incident(light, origin, &mut tests);
                         paths.cone_tests[li] += tests.spot_cone_tests;
@@ -323,12 +337,15 @@ impl Transport<'_> {
     }
 }
 
-/// Whether a shadow ray from `point` toward `light` can be cast at all: a bounded light beyond
-/// its range (with a margin) casts none. Conservative: the cache's walk tests every ray this
-/// admits.
-pub fn may_cast(light: &Light, point: Vec3) -> bool {
+/// Whether `light` can reach a point within `slack` metres of `point`: a bounded light whose
+/// range ends short of that (with a margin for rounding) sends nothing and casts no shadow ray
+/// there. Conservative: it admits every point [`incident`] does.
+pub fn may_cast(light: &Light, point: Vec3, slack: f32) -> bool {
     match (light.kind, light.range) {
         (LightKind::Directional, _) | (_, None) => true,
-        (_, Some(range)) => (light.position - point).length_squared() <= range * range * (1.0 + 1e-3) + 1e-6,
+        (_, Some(range)) => {
+            let reach = range * (1.0 + 1e-3) + slack + 1e-4;
+            (light.position - point).length_squared() <= reach * reach
+        }
     }
 }
