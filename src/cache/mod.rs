@@ -29,6 +29,16 @@
 //! tape is rewritten only if an answer changed; the head records that it now holds for the
 //! current table. Reuse never depends on the edit history: every check compares the stored
 //! state with the current scene.
+//!
+//! **Kept records (the daemon's, in memory: [`KeptPaths`]).** Each ELP's
+//! [`Paths`](crate::transport::Paths) record, made from the cell's current tape, lets a replayed
+//! ELP skip transport: shaded again where only colours changed (its *path digest*, what decides
+//! where its paths stop, matches), re-lit first where lights moved (shadow rays toward those
+//! only), and, after a mesh edit, tested segment by segment against the changed triangles
+//! (`all_clear` and [`memo::Reach`]) before it is replayed. A re-light leaves the stored tape as
+//! it was (its shadows keyed to the lights where they were); a replay takes the answers its tape
+//! lacks from the record, and a rewritten cell renumbers the tapes it keeps. ARCHITECTURE.md has
+//! the exactness argument.
 
 mod geometry;
 mod memo;
@@ -47,7 +57,7 @@ use memo::{Context, Counts, LightKey, Memo, Reach, Recorded, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use store::{Head, StoredElp, Writes};
 
 /// What the cache did for one bake.
@@ -124,12 +134,18 @@ pub fn bake(
     let table = Table::of(scene);
     let margin = margin_m(scene);
     // How each table a head names maps to the current triangles (`None`: not stored, or damaged).
-    let mut changes: HashMap<[u8; 16], Option<Change>> = HashMap::new();
+    // The daemon keeps those it matched last time (the tables a head names change seldom).
+    let mut kept_changes = kept.map(|k| k.take_changes(key, table.id)).unwrap_or_default();
+    let mut changes: HashMap<[u8; 16], Option<Arc<Change>>> = HashMap::new();
     for id in heads.values().flat_map(|h| [h.tape_table, h.valid_table]) {
-        changes.entry(id).or_insert_with(|| match id == table.id {
-            true => Some(Change::none(&table)),
-            false => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| geometry::change(&old, &table, margin)),
+        changes.entry(id).or_insert_with(|| match (id == table.id, kept_changes.remove(&id)) {
+            (true, _) => Some(Arc::new(Change::none(&table))),
+            (false, Some(change)) => Some(change),
+            (false, None) => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| Arc::new(geometry::change(&old, &table, margin))),
         });
+    }
+    if let Some(kept) = kept {
+        kept.put_changes(key, table.id, changes.iter().filter(|(id, _)| **id != table.id).filter_map(|(&id, c)| Some((id, c.clone()?))).collect());
     }
     let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
     let mut kept_cells = kept.map(|k| k.take(key)).unwrap_or_default();
@@ -323,9 +339,25 @@ struct Stored<'a> {
 #[derive(Default)]
 pub struct KeptPaths {
     scenes: Mutex<HashMap<SceneKey, HashMap<IVec3, CellPaths>>>,
+    /// Per scene, how the older tables its heads name map to the table it had last
+    /// (`geometry::change` of 60k triangles is tens of milliseconds).
+    changes: Mutex<HashMap<SceneKey, ([u8; 16], TableChanges)>>,
 }
 
+/// How older tables (by id) map to one table.
+type TableChanges = HashMap<[u8; 16], Arc<Change>>;
+
 impl KeptPaths {
+    /// The kept matches of older tables to `table`, if `table` is the one they were made for.
+    fn take_changes(&self, scene: SceneKey, table: [u8; 16]) -> TableChanges {
+        let mut changes = self.changes.lock().unwrap_or_else(|p| p.into_inner());
+        changes.remove(&scene).filter(|(t, _)| *t == table).map(|(_, c)| c).unwrap_or_default()
+    }
+
+    fn put_changes(&self, scene: SceneKey, table: [u8; 16], changes: TableChanges) {
+        self.changes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene, (table, changes));
+    }
+
     fn take(&self, scene: SceneKey) -> HashMap<IVec3, CellPaths> {
         self.scenes.lock().unwrap_or_else(|p| p.into_inner()).remove(&scene).unwrap_or_default()
     }
@@ -337,6 +369,7 @@ impl KeptPaths {
     /// Forgets the records of the scene at `path` (it is gone).
     pub fn forget(&self, path: &std::path::Path) {
         self.take(SceneKey::of(path));
+        self.changes.lock().unwrap_or_else(|p| p.into_inner()).remove(&SceneKey::of(path));
     }
 
     /// Bytes the records hold.
@@ -709,7 +742,7 @@ impl Digests<'_> {
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements, elps: kept });
+        let paths = keep.then_some(CellPaths { tape_id: head.tape_id, table, lights: placements, elps: kept });
         Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, walks, paths, ..outcome })
     }
 }
