@@ -424,6 +424,26 @@ fn indoor() {
 /// Moves a point light of the zdm2 rig back and forth from a warm cache with the daemon's kept
 /// records: the cost of re-lighting (for a profiler).
 fn relight() {
+    repeat_edit(&|k, rig| {
+        let mut lamps = rig.lamps;
+        lamps[0][0] += if k % 2 == 0 { 1.0 } else { 0.0 };
+        (Rig { lamps, ..rig.clone() }, "move a point light", true)
+    });
+}
+
+/// Recolours the ground of the zdm2 rig again and again from a warm cache: the cost of
+/// shading from the kept records (the daemon's), then from the tapes alone (a one-shot
+/// `place --cache`), no rays (for a profiler).
+fn reshade() {
+    repeat_edit(&|k, rig| {
+        let edited = Rig { ground_colour: [0.5, 0.4, 0.1 * k as f32], ..rig.clone() };
+        (edited, if k < 3 { "recolour the ground (kept)" } else { "recolour the ground (tapes)" }, k < 3)
+    });
+}
+
+/// Six edits of the zdm2 rig from a warm cache, each `edit(k, base)`: the rig, what it is, and
+/// whether the placement keeps what the daemon keeps in memory.
+fn repeat_edit(edit: &dyn Fn(usize, &Rig) -> (Rig, &'static str, bool)) {
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     let Some(level) = zdm2_level(&zdm2) else { return };
     let work = tempfile::tempdir().unwrap();
@@ -433,10 +453,9 @@ fn relight() {
     let kept = Kept::default();
     let (full, _, _) = place(&scene, Some(&store), Some(&kept));
     for k in 0..6 {
-        let mut lamps = rig.lamps;
-        lamps[0][0] += if k % 2 == 0 { 1.0 } else { 0.0 };
-        Rig { lamps, ..rig.clone() }.write(&level, work.path());
-        report_edit("move a point light", full, &place(&scene, Some(&store), Some(&kept)), None);
+        let (edited, what, keep) = edit(k, &rig);
+        edited.write(&level, work.path());
+        report_edit(what, full, &place(&scene, Some(&store), keep.then_some(&kept)), None);
     }
 }
 
@@ -450,21 +469,3 @@ fn split_glb(glb: &[u8]) -> (Vec<u8>, Vec<u8>) {
     (json, bin)
 }
 
-/// Recolours the ground of the zdm2 rig again and again from a warm cache: the cost of
-/// shading from the kept records (the daemon's), then from the tapes alone (a one-shot
-/// `place --cache`), no rays (for a profiler).
-fn reshade() {
-    let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
-    let Some(level) = zdm2_level(&zdm2) else { return };
-    let work = tempfile::tempdir().unwrap();
-    let rig = Rig::base();
-    let scene = rig.write(&level, work.path());
-    let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
-    let kept = Kept::default();
-    let (full, _, _) = place(&scene, Some(&store), Some(&kept));
-    for k in 0..6 {
-        Rig { ground_colour: [0.5, 0.4, 0.1 * k as f32], ..rig.clone() }.write(&level, work.path());
-        let result = place(&scene, Some(&store), (k < 3).then_some(&kept));
-        report_edit(if k < 3 { "recolour the ground (kept)" } else { "recolour the ground (tapes)" }, full, &result, None);
-    }
-}
