@@ -242,6 +242,9 @@ pub struct Transport<'a> {
     plan: &'a EffectsPlan,
     /// Indices of the lights the plan enabled.
     lights: Vec<usize>,
+    /// Per scene light, its colour times intensity (what its attenuation weighs), as
+    /// [`lights::incident`] computes it.
+    radiant: Vec<DVec3>,
     sky: DVec3,
     directions: Vec<Vec3>,
     validity_directions: Vec<Vec3>,
@@ -263,6 +266,7 @@ impl<'a> Transport<'a> {
             scene,
             plan,
             lights: plan.lights.iter().enumerate().filter(|(_, l)| l.enabled).map(|(i, _)| i).collect(),
+            radiant: scene.lights.iter().map(|l| l.color.as_dvec3() * l.intensity as f64).collect(),
             sky,
             directions: fibonacci_sphere(config.trace.rays as usize),
             validity_directions: validity::directions(config.validity.rays),

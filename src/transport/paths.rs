@@ -202,12 +202,6 @@ impl Paths {
     }
 }
 
-/// The irradiance of light `light` from a point it reaches with `attenuation`: the same
-/// arithmetic as [`super::lights::incident`]'s, so a recorded term gives its bits.
-fn irradiance(light: &Light, attenuation: f64) -> DVec3 {
-    light.color.as_dvec3() * light.intensity as f64 * attenuation
-}
-
 impl Transport<'_> {
     /// Evaluates the lights again at every shading point of `paths` and at the ELP, after
     /// lights moved, were added, removed or renumbered: the same arithmetic and order as
@@ -300,7 +294,7 @@ impl Transport<'_> {
             sh.add_sample(dir, radiance.to_rgb(), 1.0);
         }
         for (term, to_light) in paths.at_elp.iter().filter(|(t, _)| t.visible()) {
-            sh.add_delta(*to_light, irradiance(&self.scene.lights[term.light()], term.attenuation));
+            sh.add_delta(*to_light, self.radiant[term.light()] * term.attenuation);
         }
         sh.finish()
     }
@@ -326,7 +320,7 @@ impl Transport<'_> {
             let terms = if k == 0 { 0 } else { paths.term_ends[k - 1] as usize }..paths.term_ends[k] as usize;
             let mut direct = L::default();
             for term in paths.terms[terms].iter().filter(|t| t.visible()) {
-                direct += L::from_rgb(irradiance(&self.scene.lights[term.light()], term.attenuation) * term.cos as f64);
+                direct += L::from_rgb(self.radiant[term.light()] * term.attenuation * term.cos as f64);
             }
             radiance += throughput * direct * std::f64::consts::FRAC_1_PI;
         }
