@@ -4,7 +4,9 @@
 //! their share of the bake's, the ELPs re-shaded, the bytes written and the time against a full
 //! bake; a warm restart; a light move and a crate move saved through the running daemon, with
 //! the stage split, and a burst of 200 saves; store bytes per valid ELP and peak RSS at about 10k
-//! and 100k ELPs. Prints numbers; asserts nothing but the burst's final output.
+//! and 100k ELPs. The placements keep what the daemon keeps in memory between them (BVH, shading
+//! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
+//! would. Prints numbers; asserts nothing but the burst's final output.
 //!
 //! `cargo bench --bench daemon`. Bounces are fixed at 2 (zdm2 has no materials, so `auto` would
 //! give 8 on its white default) so the bench runs in minutes on a small machine. "Results differ"

@@ -96,6 +96,8 @@ pub struct EvalConfig {
 pub struct CacheConfig {
     /// Edge of a cache cell, in ELPs: the unit the cache stores and re-traces.
     pub cell_elps: u32,
+    /// Most memory, MiB, the daemon's shading records of one level may take.
+    pub kept_records_mb: u32,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

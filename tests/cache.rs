@@ -436,6 +436,25 @@ fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() 
     assert!(s.elps_replayed > 0, "{s:?}");
 }
 
+/// `cache.kept_records_mb` bounds the records a level keeps: with 0 the daemon keeps none, and a
+/// recolour runs the ELPs it reaches through transport again, as a one-shot placement does.
+#[test]
+fn records_past_their_budget_are_not_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
+    let kept = Kept::default();
+    let mut world = World::new();
+    let config = |world: &World| Config { cache: lpnn::config::CacheConfig { kept_records_mb: 0, ..world.config().cache }, ..world.config() };
+    world.write(&scene);
+    assert!(place_both_on(&scene, &config(&world), &store, Some(&kept), 2).0);
+    assert_eq!(kept.paths.heap_bytes(), 0);
+    world.colours[2].0 = [0.1, 0.9, 0.2];
+    world.write(&scene);
+    let (same, s) = place_both_on(&scene, &config(&world), &store, Some(&kept), 2);
+    assert!(same && s.elps_reshaded > 0 && s.elps_replayed == s.elps_reshaded, "{s:?}");
+}
+
 /// Damage to the store never gives a wrong placement nor a panic: bytes flipped at offsets
 /// across a real store (its header and its pages) and truncations; each damaged copy is opened
 /// and placed with, and the result compared with a fresh placement.

@@ -148,14 +148,16 @@ pub fn bake(
         kept.put_changes(key, table.id, changes.iter().filter(|(id, _)| **id != table.id).filter_map(|(&id, c)| Some((id, c.clone()?))).collect());
     }
     let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
-    let mut kept_cells = kept.map(|k| k.take(key)).unwrap_or_default();
+    let kept_cells = kept.and_then(|k| k.take(key));
     // The first placement of a scene with records kept makes one for every ELP, so that the
     // edits after it find them (it costs a replay of the level).
-    let records = match kept {
-        None => Records::Skip,
-        Some(_) if kept_cells.is_empty() => Records::Make,
-        Some(_) => Records::Keep,
+    let records = match (kept, &kept_cells) {
+        (None, _) => Records::Skip,
+        (Some(_), None) => Records::Make,
+        (Some(_), Some(_)) => Records::Keep,
     };
+    let mut kept_cells = kept_cells.unwrap_or_default();
+    let mut kept_budget = config.cache.kept_records_mb as usize * (1 << 20);
 
     let cells = elp_cells(grid, config.cache.cell_elps as i32);
     let decisions: Vec<Decision> = cells
@@ -248,8 +250,13 @@ pub fn bake(
         }
         work.add(&outcome.work);
         stats.rays += outcome.queries;
+        // Cells in canonical order, while the level's records fit `cache.kept_records_mb`.
         if let Some(paths) = outcome.paths {
-            kept_paths.insert(cell, paths);
+            let bytes = paths.heap_bytes();
+            if bytes <= kept_budget {
+                kept_budget -= bytes;
+                kept_paths.insert(cell, paths);
+            }
         }
         if outcome.replayed {
             stats.cells_replayed += 1;
@@ -358,8 +365,9 @@ impl KeptPaths {
         self.changes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene, (table, changes));
     }
 
-    fn take(&self, scene: SceneKey) -> HashMap<IVec3, CellPaths> {
-        self.scenes.lock().unwrap_or_else(|p| p.into_inner()).remove(&scene).unwrap_or_default()
+    /// The records kept of `scene`: `None` if none of its placements kept any yet.
+    fn take(&self, scene: SceneKey) -> Option<HashMap<IVec3, CellPaths>> {
+        self.scenes.lock().unwrap_or_else(|p| p.into_inner()).remove(&scene)
     }
 
     fn put(&self, scene: SceneKey, cells: HashMap<IVec3, CellPaths>) {
@@ -375,7 +383,7 @@ impl KeptPaths {
     /// Bytes the records hold.
     pub fn heap_bytes(&self) -> usize {
         let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
-        scenes.values().flat_map(|cells| cells.values()).flat_map(|c| c.elps.iter().flatten()).map(|e| e.paths.heap_bytes()).sum()
+        scenes.values().flat_map(|cells| cells.values()).map(CellPaths::heap_bytes).sum()
     }
 }
 
@@ -398,6 +406,12 @@ struct CellPaths {
     table: [u8; 16],
     lights: Vec<Option<Vec<u8>>>,
     elps: Vec<Option<ElpPaths>>,
+}
+
+impl CellPaths {
+    fn heap_bytes(&self) -> usize {
+        self.elps.iter().flatten().map(|e| e.paths.heap_bytes()).sum()
+    }
 }
 
 /// One ELP's record, with what its tape read (so the digests need no tape) and where its
