@@ -169,6 +169,11 @@ impl Paths {
                 if self.vertices[v] & LIT == 0 {
                     break;
                 }
+                // A triangle that left the scene has its hit point in a changed box, so the
+                // segment above was not clear; this only keeps a bad index from panicking.
+                if (self.vertices[v] & TRIANGLE) as usize >= scene.triangles.len() {
+                    return false;
+                }
                 from = self.shading_point_of(scene, v).0;
                 if !clear_from(from) {
                     return false;
