@@ -436,6 +436,28 @@ fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() 
     assert!(s.elps_replayed > 0, "{s:?}");
 }
 
+/// A light's range or cone changed but not where it is: its shadow rays go where they went, so
+/// a re-light traces only those toward the points it newly reaches, as a replay of the tapes
+/// does (both in lockstep on the same edits).
+#[test]
+fn a_widened_range_traces_only_toward_the_points_it_newly_reaches() {
+    let (with, without) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let kept = Kept::default();
+    let mut world = World::new();
+    let mut run = |world: &World| {
+        let traced: Vec<CacheStats> = [(&with, Some(&kept)), (&without, None)]
+            .into_iter()
+            .map(|(dir, kept)| place_checked(world, &dir.path().join("room.glb"), &dir.path().join(".lpnn/cache.redb"), kept))
+            .collect();
+        (traced[0].clone(), traced[1].clone())
+    };
+    run(&world);
+    world.lights[0].range = Some(4.5);
+    let (relit, replayed) = run(&world);
+    assert!(relit.shadow_rays_traced > 0 && relit.elps_replayed == 0, "{relit:?}");
+    assert_eq!(relit.shadow_rays_traced, replayed.shadow_rays_traced, "{relit:?}\n{replayed:?}");
+}
+
 /// `cache.kept_records_mb` bounds the records a level keeps: with 0 the daemon keeps none, and a
 /// recolour runs the ELPs it reaches through transport again, as a one-shot placement does.
 #[test]

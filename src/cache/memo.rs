@@ -92,7 +92,7 @@ impl LightKey {
         }
     }
 
-    fn same(&self, other: &LightKey) -> bool {
+    pub fn same(&self, other: &LightKey) -> bool {
         self.directional == other.directional && self.vector.to_array().map(f32::to_bits) == other.vector.to_array().map(f32::to_bits)
     }
 }

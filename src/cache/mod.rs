@@ -405,6 +405,8 @@ struct CellPaths {
     tape_id: [u8; 16],
     table: [u8; 16],
     lights: Vec<Option<Vec<u8>>>,
+    /// Where each light's shadow rays went ([`Digests::light_keys`]).
+    keys: Vec<Option<LightKey>>,
     elps: Vec<Option<ElpPaths>>,
 }
 
@@ -580,6 +582,11 @@ impl Digests<'_> {
         self.scene.lights.iter().zip(&self.plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect()
     }
 
+    /// Where each scene light's shadow rays go ([`LightKey`]; `None` if the plan disabled it).
+    fn light_keys(&self) -> Vec<Option<LightKey>> {
+        self.scene.lights.iter().zip(&self.plan.lights).map(|(light, plan)| plan.enabled.then(|| LightKey::of(light))).collect()
+    }
+
     /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
     /// answer changed. Where no triangle changed (or only away from all of an ELP's segments),
     /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
@@ -611,12 +618,15 @@ impl Digests<'_> {
         let tapes_of = |s: &Stored| -> Option<&Vec<Tape>> {
             stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
         };
-        let (kept_table, kept_lights, mut cell_records) = match stored.as_ref().and_then(|s| s.paths.take()) {
-            Some(cell) => (cell.table, cell.lights, cell.elps),
-            None => (table, Vec::new(), Vec::new()),
+        let (kept_table, kept_lights, kept_keys, mut cell_records) = match stored.as_ref().and_then(|s| s.paths.take()) {
+            Some(cell) => (cell.table, cell.lights, cell.keys, cell.elps),
+            None => (table, Vec::new(), Vec::new(), Vec::new()),
         };
-        // Each enabled light's index when the records were made, if one was placed as it is.
+        // Each enabled light's index when the records were made, if one was placed as it is, and
+        // if one's shadow rays went where its go.
         let previous: Vec<Option<u32>> = placements.iter().map(|p| p.as_ref().and_then(|p| kept_lights.iter().position(|k| k.as_ref() == Some(p)).map(|j| j as u32))).collect();
+        let keys = self.light_keys();
+        let same_rays: Vec<Option<u32>> = keys.iter().map(|key| key.as_ref().and_then(|key| kept_keys.iter().position(|k| k.as_ref().is_some_and(|k| k.same(key))).map(|j| j as u32))).collect();
         let relight = kept_lights != placements;
         let remap = stored.as_ref().map(|s| &s.change.remap).filter(|_| kept_table != table);
 
@@ -687,7 +697,7 @@ impl Digests<'_> {
                     // The stored tape keeps its answers, for the lights where they were: a
                     // replay of it traces those toward lights that moved since (see the module
                     // doc), and rewriting every relit tape would cost more than the rays.
-                    transport.relight(elp, &mut r.paths, &previous, &mut occluded);
+                    transport.relight(elp, &mut r.paths, &previous, &same_rays, &mut occluded);
                     let (shadow_rays, spot_cone_tests) = r.paths.light_work();
                     result.work = Work { shadow_rays, spot_cone_tests, ..result.work };
                     result.reach = reach;
@@ -756,7 +766,7 @@ impl Digests<'_> {
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        let paths = keep.then_some(CellPaths { tape_id: head.tape_id, table, lights: placements, elps: kept });
+        let paths = keep.then_some(CellPaths { tape_id: head.tape_id, table, lights: placements, keys, elps: kept });
         Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, walks, paths, ..outcome })
     }
 }

@@ -213,8 +213,11 @@ impl Transport<'_> {
     /// tracing, so `paths` ends as tracing would leave it. `previous[i]` is the index that a
     /// light placed exactly as scene light `i` had when `paths` was made, if one was: its
     /// queries are those that light's (a shadow ray depends on the light's placement alone).
-    /// Any other light is evaluated afresh, its shadow rays asked of `occluded`.
-    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool) {
+    /// Any other light is evaluated afresh; where `same_rays[i]` names a light whose shadow rays
+    /// went where this one's go (the same position, or a directional light's direction: only
+    /// its range or cone changed) and that one cast the same ray, its answer stands; the other
+    /// shadow rays are asked of `occluded`.
+    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], same_rays: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool) {
         let old_terms = std::mem::take(&mut paths.terms);
         let old_cones = std::mem::replace(&mut paths.cone_tests, vec![0; self.scene.lights.len()]);
         for (li, &j) in previous.iter().enumerate() {
@@ -227,15 +230,21 @@ impl Transport<'_> {
             Some(j) => old.iter().find(|t| t.light() == j as usize).map(|t| Term { light: li as u32 | (t.light & BLOCKED), ..*t }),
             None => fresh(paths),
         };
+        // Whether the shadow ray `ray` toward light `li` is blocked, from `old` where it was cast.
+        let mut blocked = |li: usize, old: &[Term], ray: &Ray| match same_rays.get(li).copied().flatten().and_then(|j| old.iter().find(|t| t.light() == j as usize)) {
+            Some(t) => t.light & BLOCKED != 0,
+            None => occluded(ray),
+        };
         let mut start = 0;
         for k in 0..paths.vertices.len() {
             let end = paths.term_ends[k] as usize;
             if paths.vertices[k] & LIT != 0 {
                 let point = paths.points[k];
                 let mut shading_point = None;
+                let old = &old_terms[start..end];
                 for &li in &self.lights {
                     let light = &self.scene.lights[li];
-                    let term = evaluate(paths, li, &old_terms[start..end], &mut |paths| {
+                    let term = evaluate(paths, li, old, &mut |paths| {
                         // The shading point is within SURFACE_OFFSET of the hit: a light whose
                         // range ends short of that casts nothing there, and needs no more.
                         if !may_cast(light, point, SURFACE_OFFSET) {
@@ -248,7 +257,7 @@ impl Transport<'_> {
                         let inc = incoming?;
                         let cos = normal.dot(inc.to_light);
                         (cos > 0.0).then(|| {
-                            let blocked = occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light));
+                            let blocked = blocked(li, old, &shadow_ray(origin, light.kind, light.position, inc.to_light));
                             Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation: inc.attenuation }
                         })
                     });
@@ -270,7 +279,7 @@ impl Transport<'_> {
                     paths.cone_tests[li] += tests.spot_cone_tests;
                     let inc = incoming?;
                     to_light = inc.to_light;
-                    let blocked = occluded(&shadow_ray(elp.position, light.kind, light.position, inc.to_light));
+                    let blocked = blocked(li, &old, &shadow_ray(elp.position, light.kind, light.position, inc.to_light));
                     Some(Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos: 1.0, attenuation: inc.attenuation })
                 });
                 paths.at_elp.extend(term.map(|t| (t, to_light)));
