@@ -224,8 +224,7 @@ impl<'a> Memo<'a> {
 
     /// Grows [`Memo::reach`] by the segment `ray` up to `t_end`.
     fn reached(&mut self, ray: &Ray, t_end: f32) {
-        let end = ray.origin + ray.dir * t_end;
-        self.reach = self.reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+        self.reach = grown(self.reach, ray, t_end);
     }
 
     fn trace(&self, ray: &Ray) -> (Option<SurfaceHit>, f32) {
@@ -321,11 +320,9 @@ impl Oracle for Memo<'_> {
             match from {
                 ShadowFrom::Elp => record.paths.elp_shadow_answer(j),
                 ShadowFrom::Vertex => {
-                    let (i, depth) = self.at;
                     self.old_vertex?;
-                    let lengths = record.paths.path_lengths().nth(i as usize)?;
-                    (depth < lengths as u32).then_some(())?;
-                    record.paths.shadow_answer(record.starts[i as usize], depth, j)
+                    let (i, depth) = self.at;
+                    record.paths.shadow_answer(i as usize, *record.starts.get(i as usize)?, depth, j)
                 }
             }
         });
@@ -350,6 +347,13 @@ impl Oracle for Memo<'_> {
         }
         blocked
     }
+}
+
+/// `reach` (the bounds of segments, `None` once one was unbounded) grown by the segment `ray`
+/// up to `t_end`.
+pub fn grown(reach: Option<(Vec3, Vec3)>, ray: &Ray, t_end: f32) -> Option<(Vec3, Vec3)> {
+    let end = ray.origin + ray.dir * t_end;
+    reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)))
 }
 
 /// The stored light key each current light matches (the first equal one).

@@ -103,8 +103,8 @@ pub struct CacheStats {
 }
 
 /// [`transport::bake`], reusing what `store` (and `kept`, if given) holds for `scene` and
-/// storing what it computed; the BVH is built only if some ray must be traced. Store failures are warnings: the bake is
-/// always complete and exact. `None` when `cancelled` said so before every cell was done (the
+/// storing what it computed; the BVH is built only if some ray must be traced. Store failures
+/// are warnings: the bake is always complete and exact. `None` when `cancelled` said so before every cell was done (the
 /// cells done by then are stored).
 #[allow(clippy::too_many_arguments)]
 pub fn bake(
@@ -147,7 +147,15 @@ pub fn bake(
     if let Some(kept) = kept {
         kept.put_changes(key, table.id, changes.iter().filter(|(id, _)| **id != table.id).filter_map(|(&id, c)| Some((id, c.clone()?))).collect());
     }
-    let context = Digests { scene, plan, config, tape_global: tape_global(config, scene), shade_global: shade_global(config, plan) };
+    let context = Digests {
+        scene,
+        plan,
+        config,
+        tape_global: tape_global(config, scene),
+        shade_global: shade_global(config, plan),
+        placements: scene.lights.iter().zip(&plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect(),
+        keys: scene.lights.iter().map(LightKey::of).collect(),
+    };
     let kept_cells = kept.and_then(|k| k.take(key));
     // The first placement of a scene with records kept makes one for every ELP, so that the
     // edits after it find them (it costs a replay of the level).
@@ -338,7 +346,7 @@ struct Stored<'a> {
 }
 
 /// The shading records of each level's last placement, kept in memory between placements (the
-/// daemon's; they would cost 20–30 KB per valid ELP in the store). An ELP whose tape still
+/// daemon's; they would cost 15–25 KB per valid ELP in the store). An ELP whose tape still
 /// holds and whose *path* digest (what decides where its paths stop: the materials'
 /// sidedness and blackness, the plan) matches is re-shaded from its record without its tape:
 /// the same code and order as transport, so the same bits; if lights moved, their terms are
@@ -376,8 +384,9 @@ impl KeptPaths {
 
     /// Forgets the records of the scene at `path` (it is gone).
     pub fn forget(&self, path: &std::path::Path) {
-        self.take(SceneKey::of(path));
-        self.changes.lock().unwrap_or_else(|p| p.into_inner()).remove(&SceneKey::of(path));
+        let key = SceneKey::of(path);
+        self.take(key);
+        self.changes.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
     }
 
     /// Bytes the records hold.
@@ -399,14 +408,14 @@ enum Records {
 }
 
 /// One cell's records, made with its tape `tape_id`, their triangle indices those of `table`,
-/// the lights placed as `lights` says ([`Digests::light_placements`]); per ELP in canonical
+/// the lights placed as `lights` says ([`Digests::placements`]); per ELP in canonical
 /// order (`None`: not recorded).
 struct CellPaths {
     tape_id: [u8; 16],
     table: [u8; 16],
     lights: Vec<Option<Vec<u8>>>,
-    /// Where each light's shadow rays went ([`Digests::light_keys`]).
-    keys: Vec<Option<LightKey>>,
+    /// Where each light's shadow rays went.
+    keys: Vec<LightKey>,
     elps: Vec<Option<ElpPaths>>,
 }
 
@@ -480,6 +489,10 @@ struct Digests<'a> {
     config: &'a Config,
     tape_global: [u8; 32],
     shade_global: [u8; 32],
+    /// What tracing reads of each scene light ([`light_placement_bytes`]; `None` if the plan
+    /// disabled it), and where its shadow rays go.
+    placements: Vec<Option<Vec<u8>>>,
+    keys: Vec<LightKey>,
 }
 
 impl Digests<'_> {
@@ -550,7 +563,7 @@ impl Digests<'_> {
         self.scene.lights.iter().zip(&self.plan.lights).enumerate().filter(move |(_, (light, plan))| plan.enabled && reaches(light, reach)).map(|(i, _)| i)
     }
 
-    /// The materials an ELP's tape read, as it is now (see the module
+    /// The digest of what an ELP's shading reads besides its tape, as it is now (see the module
     /// doc): the `materials` its tape read, the lights that reach the box of its shading points,
     /// the sky if a path escaped.
     fn elp_digest(&self, materials: &MaterialSet, shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 16] {
@@ -576,24 +589,13 @@ impl Digests<'_> {
         h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
     }
 
-    /// What tracing reads of each scene light now ([`light_placement_bytes`]; `None` if the
-    /// plan disabled it).
-    fn light_placements(&self) -> Vec<Option<Vec<u8>>> {
-        self.scene.lights.iter().zip(&self.plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect()
-    }
-
-    /// Where each scene light's shadow rays go ([`LightKey`]; `None` if the plan disabled it).
-    fn light_keys(&self) -> Vec<Option<LightKey>> {
-        self.scene.lights.iter().zip(&self.plan.lights).map(|(light, plan)| plan.enabled.then(|| LightKey::of(light))).collect()
-    }
-
     /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
     /// answer changed. Where no triangle changed (or only away from all of an ELP's segments),
     /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
     /// kept record's path digest matches is shaded from it (its lights evaluated again first if
     /// lights moved, tracing shadow rays toward those only); the rest run through transport with
-    /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's records. `None`
-    /// if a tape it needed turned out damaged (run the cell afresh).
+    /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's
+    /// records. `None` if a tape it needed turned out damaged (run the cell afresh).
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -610,8 +612,8 @@ impl Digests<'_> {
         let keep = records != Records::Skip;
         let stored_lights: &[LightKey] = stored.as_ref().map_or(&[], |s| &s.head.lights);
         let cx = Context { scene: self.scene, tracer, dirty, near: self.config.features.occlusion_distance as f32, stored_light: memo::match_lights(self.scene, stored_lights) };
-        let current_keys: Vec<LightKey> = self.scene.lights.iter().map(LightKey::of).collect();
-        let placements = self.light_placements();
+        let current_keys = &self.keys;
+        let placements = &self.placements;
         let points = store::elps_of(lo, hi, grid);
         // The stored tapes, decoded when first needed (`Some(None)`: damaged).
         let stored_tapes: std::cell::OnceCell<Option<Vec<Tape>>> = std::cell::OnceCell::new();
@@ -625,9 +627,15 @@ impl Digests<'_> {
         // Each enabled light's index when the records were made, if one was placed as it is, and
         // if one's shadow rays went where its go.
         let previous: Vec<Option<u32>> = placements.iter().map(|p| p.as_ref().and_then(|p| kept_lights.iter().position(|k| k.as_ref() == Some(p)).map(|j| j as u32))).collect();
-        let keys = self.light_keys();
-        let same_rays: Vec<Option<u32>> = keys.iter().map(|key| key.as_ref().and_then(|key| kept_keys.iter().position(|k| k.as_ref().is_some_and(|k| k.same(key))).map(|j| j as u32))).collect();
-        let relight = kept_lights != placements;
+        let same_rays: Vec<Option<u32>> = placements
+            .iter()
+            .zip(current_keys)
+            .map(|(placement, key)| {
+                placement.as_ref()?;
+                kept_keys.iter().zip(&kept_lights).position(|(k, then)| then.is_some() && k.same(key)).map(|j| j as u32)
+            })
+            .collect();
+        let relight = kept_lights != *placements;
         let remap = stored.as_ref().map(|s| &s.change.remap).filter(|_| kept_table != table);
 
         let mut results = Vec::with_capacity(points.len());
@@ -690,8 +698,7 @@ impl Digests<'_> {
                     let mut reach = result.reach;
                     let mut occluded = |ray: &Ray| {
                         counts.shadow_rays += 1;
-                        let end = ray.origin + ray.dir * ray.tmax;
-                        reach = reach.filter(|_| end.is_finite()).map(|(lo, hi)| (lo.min(ray.origin).min(end), hi.max(ray.origin).max(end)));
+                        reach = memo::grown(reach, ray, ray.tmax);
                         tracer.get().occluded(ray)
                     };
                     // The stored tape keeps its answers, for the lights where they were: a
@@ -721,7 +728,7 @@ impl Digests<'_> {
                     reshaded += 1;
                     replayed += 1;
                     counts.add(&memo.counts);
-                    unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, &current_keys, stored_lights));
+                    unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, current_keys, stored_lights));
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
                     let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
@@ -751,7 +758,7 @@ impl Digests<'_> {
                     // The head names the current lights: the stored tapes kept are renumbered.
                     Some(s) => {
                         let old = tapes_of(s)?;
-                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.renumbered(&s.head.lights, &current_keys))).collect()
+                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.renumbered(&s.head.lights, current_keys))).collect()
                     }
                     None => new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect(),
                 };
@@ -759,14 +766,14 @@ impl Digests<'_> {
                 triangles.sort_unstable();
                 triangles.dedup();
                 let bytes = store::encode_tapes(&tapes, |t| triangles.binary_search(&t).expect("every hit is listed") as u32);
-                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: triangles.clone(), lights: current_keys, elps: results };
+                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: triangles.clone(), lights: current_keys.clone(), elps: results };
                 (head, Some(bytes), triangles)
             }
         };
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        let paths = keep.then_some(CellPaths { tape_id: head.tape_id, table, lights: placements, keys, elps: kept });
+        let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements.clone(), keys: current_keys.clone(), elps: kept });
         Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, walks, paths, ..outcome })
     }
 }

@@ -27,7 +27,6 @@ use crate::scene::{Aabb, LightKind, Scene};
 use crate::sh::Sh9Rgb;
 use crate::trace::{Ray, Tracer, MIN_T};
 use glam::{DVec3, Vec3};
-use lights::{incident, LightTests};
 pub use paths::Paths;
 use plan::{Channels, EffectsPlan};
 use rayon::prelude::*;
@@ -288,6 +287,7 @@ impl<'a> Transport<'a> {
             return (ElpLight::INSIDE_GEOMETRY, work);
         }
         let occlusion = self.trace_paths(elp, &mut work, oracle, paths);
+        (work.shadow_rays, work.spot_cone_tests) = paths.light_work();
         let sh = self.shade(elp, paths);
         let normal_variance = normal_variance(self.scene, elp.position, &self.normal_sphere, self.normal_radius, oracle);
         (ElpLight { sh, valid, occlusion, normal_variance }, work)
@@ -305,7 +305,7 @@ impl<'a> Transport<'a> {
         }
         if self.plan.probe_direct_light.enabled {
             for &li in &self.lights {
-                self.light_at_elp(li, elp.position, work, oracle, paths);
+                self.light_at_elp(li, elp.position, oracle, paths);
             }
         }
         n_near as f32 / self.directions.len().max(1) as f32
@@ -352,7 +352,7 @@ impl<'a> Transport<'a> {
             }
             let (origin, normal) = paths::shading_point(triangle, hit.front, point);
             paths.lit();
-            self.lights_at_vertex(origin, normal, work, oracle, paths);
+            self.lights_at_vertex(origin, normal, oracle, paths);
             if depth == self.plan.bounces.count {
                 break;
             }
@@ -363,36 +363,26 @@ impl<'a> Transport<'a> {
         near
     }
 
-    /// Every enabled light a surface point sees, into `paths`.
-    fn lights_at_vertex<O: Oracle>(&self, origin: Vec3, normal: Vec3, work: &mut Work, oracle: &mut O, paths: &mut Paths) {
+    /// Every enabled light's shadow query from a surface point, into `paths`.
+    fn lights_at_vertex<O: Oracle>(&self, origin: Vec3, normal: Vec3, oracle: &mut O, paths: &mut Paths) {
         for &li in &self.lights {
-            let light = &self.scene.lights[li];
-            let mut tests = LightTests::default();
-            let incoming = incident(light, origin, &mut tests);
-            work.spot_cone_tests += tests.spot_cone_tests;
-            paths.cone_tests(li, tests.spot_cone_tests);
-            let Some(inc) = incoming else { continue };
-            let cos = normal.dot(inc.to_light);
-            if cos <= 0.0 {
-                continue;
+            let mut cone_tests = 0;
+            let query = self.light_query(li, origin, Some(normal), &mut cone_tests, &mut |ray| oracle.occluded(ray, ShadowFrom::Vertex, li));
+            paths.cone_tests(li, cone_tests);
+            if let Some((term, _)) = query {
+                paths.query_at_vertex(term);
             }
-            work.shadow_rays[li] += 1;
-            let blocked = oracle.occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light), ShadowFrom::Vertex, li);
-            paths.shadow_at_vertex(li, inc.attenuation, cos, blocked);
         }
     }
 
-    /// Light `li` at the ELP `point`, into `paths` if it reaches it unoccluded.
-    fn light_at_elp<O: Oracle>(&self, li: usize, point: Vec3, work: &mut Work, oracle: &mut O, paths: &mut Paths) {
-        let light = &self.scene.lights[li];
-        let mut tests = LightTests::default();
-        let incoming = incident(light, point, &mut tests);
-        work.spot_cone_tests += tests.spot_cone_tests;
-        paths.cone_tests(li, tests.spot_cone_tests);
-        let Some(inc) = incoming else { return };
-        work.shadow_rays[li] += 1;
-        let blocked = oracle.occluded(&shadow_ray(point, light.kind, light.position, inc.to_light), ShadowFrom::Elp, li);
-        paths.shadow_at_elp(li, inc.to_light, inc.attenuation, blocked);
+    /// Light `li`'s shadow query from the ELP `point`, into `paths`.
+    fn light_at_elp<O: Oracle>(&self, li: usize, point: Vec3, oracle: &mut O, paths: &mut Paths) {
+        let mut cone_tests = 0;
+        let query = self.light_query(li, point, None, &mut cone_tests, &mut |ray| oracle.occluded(ray, ShadowFrom::Elp, li));
+        paths.cone_tests(li, cone_tests);
+        if let Some((term, to_light)) = query {
+            paths.query_at_elp(term, to_light);
+        }
     }
 }
 

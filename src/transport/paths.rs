@@ -46,7 +46,7 @@ pub struct Paths {
 /// at the point (irradiance per unit of the light's colour times intensity) and the cosine at
 /// the surface (1 at the ELP, which takes the light as a delta).
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Term {
+pub(super) struct Term {
     light: u32,
     cos: f32,
     attenuation: f64,
@@ -101,19 +101,25 @@ impl Paths {
         *self.vertices.last_mut().expect("a vertex is lit") |= LIT;
     }
 
-    /// A shadow query toward light `light` from the last vertex.
-    pub(super) fn shadow_at_vertex(&mut self, light: usize, attenuation: f64, cos: f32, blocked: bool) {
-        self.terms.push(Term { light: light as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation });
+    /// A shadow query from the last vertex.
+    pub(super) fn query_at_vertex(&mut self, term: Term) {
+        self.terms.push(term);
         *self.term_ends.last_mut().expect("a light is seen from a vertex") = self.terms.len() as u32;
     }
 
-    /// A shadow query toward light `light` from the ELP, toward `to_light`.
-    pub(super) fn shadow_at_elp(&mut self, light: usize, to_light: Vec3, attenuation: f64, blocked: bool) {
-        self.at_elp.push((Term { light: light as u32 | if blocked { BLOCKED } else { 0 }, cos: 1.0, attenuation }, to_light));
+    /// A shadow query from the ELP, toward `to_light`.
+    pub(super) fn query_at_elp(&mut self, term: Term, to_light: Vec3) {
+        self.at_elp.push((term, to_light));
     }
 
     pub(super) fn cone_tests(&mut self, light: usize, n: u64) {
         self.cone_tests[light] += n;
+    }
+
+    /// The shadow queries of vertex `k` (counted over all paths).
+    fn terms_of(&self, k: usize) -> &[Term] {
+        let start = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
+        &self.terms[start..self.term_ends[k] as usize]
     }
 
     /// Ends the path being recorded: its vertices are those since the last end.
@@ -135,11 +141,11 @@ impl Paths {
     }
 
     /// Whether the shadow ray toward light `light` (numbered as when the record was made) from
-    /// vertex `depth` of the path starting at vertex `start` was blocked, if it was cast.
-    pub fn shadow_answer(&self, start: u32, depth: u32, light: u32) -> Option<bool> {
-        let k = (start + depth) as usize;
-        let first = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
-        self.terms[first..self.term_ends[k] as usize].iter().find(|t| t.light() == light as usize).map(|t| !t.visible())
+    /// vertex `depth` of path `path`, which starts at vertex `start`, was blocked, if it was
+    /// cast.
+    pub fn shadow_answer(&self, path: usize, start: u32, depth: u32, light: u32) -> Option<bool> {
+        (depth < u32::from(*self.ends.get(path)? >> 1)).then_some(())?;
+        self.terms_of((start + depth) as usize).iter().find(|t| t.light() == light as usize).map(|t| !t.visible())
     }
 
     /// The same from the ELP.
@@ -225,11 +231,9 @@ impl Transport<'_> {
                 paths.cone_tests[li] = old_cones.get(j as usize).copied().unwrap_or(0);
             }
         }
-        // The queries toward light `li` from one point: the old ones if it kept its placement.
-        let evaluate = |paths: &mut Paths, li: usize, old: &[Term], fresh: &mut dyn FnMut(&mut Paths) -> Option<Term>| match previous.get(li).copied().flatten() {
-            Some(j) => old.iter().find(|t| t.light() == j as usize).map(|t| Term { light: li as u32 | (t.light & BLOCKED), ..*t }),
-            None => fresh(paths),
-        };
+        // A light that kept its placement has the queries of the one placed so then, renamed.
+        let kept = |li: usize| previous.get(li).copied().flatten().map(|j| j as usize);
+        let renamed = |t: &Term, li: usize| Term { light: li as u32 | (t.light & BLOCKED), ..*t };
         // Whether the shadow ray `ray` toward light `li` is blocked, from `old` where it was cast.
         let mut blocked = |li: usize, old: &[Term], ray: &Ray| match same_rays.get(li).copied().flatten().and_then(|j| old.iter().find(|t| t.light() == j as usize)) {
             Some(t) => t.light & BLOCKED != 0,
@@ -239,28 +243,19 @@ impl Transport<'_> {
         for k in 0..paths.vertices.len() {
             let end = paths.term_ends[k] as usize;
             if paths.vertices[k] & LIT != 0 {
-                let point = paths.points[k];
-                let mut shading_point = None;
                 let old = &old_terms[start..end];
+                let mut shading_point = None;
                 for &li in &self.lights {
-                    let light = &self.scene.lights[li];
-                    let term = evaluate(paths, li, old, &mut |paths| {
+                    let term = match kept(li) {
+                        Some(j) => old.iter().find(|t| t.light() == j).map(|t| renamed(t, li)),
                         // The shading point is within SURFACE_OFFSET of the hit: a light whose
                         // range ends short of that casts nothing there, and needs no more.
-                        if !may_cast(light, point, SURFACE_OFFSET) {
-                            return None;
+                        None if !may_cast(&self.scene.lights[li], paths.points[k], SURFACE_OFFSET) => None,
+                        None => {
+                            let (origin, normal) = *shading_point.get_or_insert_with(|| paths.shading_point_of(self.scene, k));
+                            self.light_query(li, origin, Some(normal), &mut paths.cone_tests[li], &mut |ray| blocked(li, old, ray)).map(|(t, _)| t)
                         }
-                        let (origin, normal) = *shading_point.get_or_insert_with(|| paths.shading_point_of(self.scene, k));
-                        let mut tests = LightTests::default();
-                        let incoming = incident(light, origin, &mut tests);
-                        paths.cone_tests[li] += tests.spot_cone_tests;
-                        let inc = incoming?;
-                        let cos = normal.dot(inc.to_light);
-                        (cos > 0.0).then(|| {
-                            let blocked = blocked(li, old, &shadow_ray(origin, light.kind, light.position, inc.to_light));
-                            Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation: inc.attenuation }
-                        })
-                    });
+                    };
                     paths.terms.extend(term);
                 }
             }
@@ -271,20 +266,32 @@ impl Transport<'_> {
         if self.plan.probe_direct_light.enabled {
             let old: Vec<Term> = old_at_elp.iter().map(|(t, _)| *t).collect();
             for &li in &self.lights {
-                let light = &self.scene.lights[li];
-                let mut to_light = old_at_elp.iter().find(|(t, _)| Some(t.light() as u32) == previous[li]).map_or(Vec3::ZERO, |(_, d)| *d);
-                let term = evaluate(paths, li, &old, &mut |paths| {
-                    let mut tests = LightTests::default();
-                    let incoming = incident(light, elp.position, &mut tests);
-                    paths.cone_tests[li] += tests.spot_cone_tests;
-                    let inc = incoming?;
-                    to_light = inc.to_light;
-                    let blocked = blocked(li, &old, &shadow_ray(elp.position, light.kind, light.position, inc.to_light));
-                    Some(Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos: 1.0, attenuation: inc.attenuation })
-                });
-                paths.at_elp.extend(term.map(|t| (t, to_light)));
+                let query = match kept(li) {
+                    Some(j) => old_at_elp.iter().find(|(t, _)| t.light() == j).map(|(t, to_light)| (renamed(t, li), *to_light)),
+                    None => self.light_query(li, elp.position, None, &mut paths.cone_tests[li], &mut |ray| blocked(li, &old, ray)),
+                };
+                paths.at_elp.extend(query);
             }
         }
+    }
+
+    /// The shadow query toward light `li` from `origin`, on a surface facing `normal` or at the
+    /// ELP (`None`: no cosine, the light is a delta there), with the direction toward the light;
+    /// `None` where the light sends nothing there (beyond its range, outside its cone, behind
+    /// the surface). `blocked` answers its shadow ray; spot-cone tests go to `cone_tests`. The
+    /// one evaluation tracing and re-lighting share.
+    pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, blocked: &mut dyn FnMut(&Ray) -> bool) -> Option<(Term, Vec3)> {
+        let light = &self.scene.lights[li];
+        let mut tests = LightTests::default();
+        let incoming = incident(light, origin, &mut tests);
+        *cone_tests += tests.spot_cone_tests;
+        let inc = incoming?;
+        let cos = match normal {
+            Some(normal) => Some(normal.dot(inc.to_light)).filter(|&cos| cos > 0.0)?,
+            None => 1.0,
+        };
+        let blocked = blocked(&shadow_ray(origin, light.kind, light.position, inc.to_light));
+        Some((Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation: inc.attenuation }, inc.to_light))
     }
 
     /// The radiance `paths` carry to `elp`, with the scene's materials, lights and sky as they
@@ -331,9 +338,8 @@ impl Transport<'_> {
                 return radiance;
             }
             throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
-            let terms = if k == 0 { 0 } else { paths.term_ends[k - 1] as usize }..paths.term_ends[k] as usize;
             let mut direct = L::default();
-            for term in paths.terms[terms].iter().filter(|t| t.visible()) {
+            for term in paths.terms_of(k).iter().filter(|t| t.visible()) {
                 direct += L::from_rgb(self.radiant[term.light()] * term.attenuation * term.cos as f64);
             }
             radiance += throughput * direct * std::f64::consts::FRAC_1_PI;
