@@ -178,13 +178,18 @@ fn main() {
         indoor();
         return;
     }
-    // `-- reshade`: only re-shades from a warm cache (for a profiler); `-- relight` moves a light.
+    // `-- reshade`: only re-shades from a warm cache (for a profiler); `-- relight` moves a light,
+    // `-- crate` the crate.
     if std::env::args().skip(1).any(|a| a == "reshade") {
         reshade();
         return;
     }
     if std::env::args().skip(1).any(|a| a == "relight") {
         relight();
+        return;
+    }
+    if std::env::args().skip(1).any(|a| a == "crate") {
+        move_crate();
         return;
     }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
@@ -431,6 +436,12 @@ fn relight() {
         lamps[0][0] += if k % 2 == 0 { 1.0 } else { 0.0 };
         (Rig { lamps, ..rig.clone() }, "move a point light", true)
     });
+}
+
+/// Moves the zdm2 rig's crate back and forth from a warm cache with the daemon's kept records:
+/// the cost of a mesh edit (for a profiler).
+fn move_crate() {
+    repeat_edit(&|k, rig| (Rig { crate_x: rig.crate_x + if k % 2 == 0 { 1.0 } else { 0.0 }, ..rig.clone() }, "move the crate", true));
 }
 
 /// Recolours the ground of the zdm2 rig again and again from a warm cache: the cost of

@@ -330,3 +330,109 @@ fn degenerate_and_huge_inputs_give_no_nan() {
     let far = Ray::new(DVec3::splat(1e6 / 3.0).as_vec3() * 2.0, -Vec3::ONE.normalize());
     assert_eq!(tracer.closest_hit(&far).map(|h| h.triangle), Some(tris.len() as u32 - 1));
 }
+
+/// Rays from random points toward every vertex, edge midpoint and centre of `tris`, and
+/// segments ending on them (as shadow rays do).
+fn rays_at(tris: &[Triangle], seed: u64) -> Vec<Ray> {
+    let mut rng = Rng(seed);
+    let mut rays = Vec::new();
+    for t in tris {
+        let [a, b, c] = t.v;
+        for target in [a, b, c, (a + b) * 0.5, (b + c) * 0.5, (c + a) * 0.5, (a + b + c) / 3.0] {
+            let from = target + rng.on_sphere() * (0.5 + 10.0 * rng.f32());
+            let ray = Ray::new(from, (target - from).normalize());
+            rays.push(ray);
+            rays.push(Ray { tmax: (target - from).length(), ..ray });
+        }
+    }
+    rays
+}
+
+/// Every field of every answer, bit for bit, and the occlusion answers.
+fn assert_same_answers(edited: &Tracer, fresh: &Tracer, rays: &[Ray], what: &str) {
+    assert_eq!(bits(&edited.closest_hits(rays)), bits(&fresh.closest_hits(rays)), "{what}: closest hits differ");
+    assert_eq!(edited.occluded_batch(rays), fresh.occluded_batch(rays), "{what}: occlusion differs");
+    assert_eq!(edited.triangle_count(), fresh.triangle_count(), "{what}");
+}
+
+/// What the daemon does after an edit that moved a few triangles ([`Tracer::edited`]) answers
+/// every ray as a BVH built afresh would: boxes moved (twice, the second edit made from the
+/// first's tracer), removed, added, a degenerate one added, unrelated triangles swapped in the
+/// list (new indices, same places), a triangle moved onto another's place (a tie), and rays
+/// aimed at the edges and corners of everything that changed. An edit of most triangles
+/// builds afresh.
+#[test]
+fn an_edited_tracer_answers_as_a_fresh_build() {
+    let base = level();
+    let n_ground = 60 * 60 * 2;
+    let boxes = |tris: &[Triangle], k: usize| tris[n_ground + 12 * k..n_ground + 12 * (k + 1)].to_vec();
+    let (lo, hi) = bounds(&base);
+    let kept = Tracer::build(&base);
+
+    // First edit: box 3 moved 1 m, box 7 removed, a new box, a degenerate triangle, two
+    // ground triangles swapped, box 5's first triangle put exactly onto box 6's.
+    let mut first = base.clone();
+    for t in &mut first[n_ground + 36..n_ground + 48] {
+        t.v = t.v.map(|p| p + vec3(1.0, 0.0, 0.0));
+    }
+    first.drain(n_ground + 84..n_ground + 96);
+    first.swap(10, 2000);
+    first[n_ground + 60].v = first[n_ground + 72].v;
+    first.extend(cuboid(vec3(3.0, 2.0, -4.0), vec3(0.5, 0.5, 0.5), Mat3::IDENTITY));
+    first.push(tri(vec3(0., 3., 0.), vec3(1., 3., 0.), vec3(2., 3., 0.)));
+    let edited = kept.edited(&first).expect("a small edit is made from the kept tracer");
+    let mut rays = random_rays(20_000, lo, hi, 7);
+    rays.extend(rays_at(&boxes(&base, 3), 8));
+    rays.extend(rays_at(&boxes(&first, 3), 9));
+    rays.extend(rays_at(&boxes(&base, 7), 10));
+    rays.extend(rays_at(&first[first.len() - 13..], 11));
+    rays.extend(rays_at(&boxes(&first, 5), 12));
+    assert_same_answers(&edited, &Tracer::build(&first), &rays, "first edit");
+
+    // Second edit, from the first's tracer: box 3 moved on, the new box moved back out.
+    let mut second = first.clone();
+    for t in &mut second[n_ground + 36..n_ground + 48] {
+        t.v = t.v.map(|p| p + vec3(0.0, 0.5, 0.3));
+    }
+    let n = second.len();
+    second.drain(n - 13..n - 1);
+    let twice = edited.edited(&second).expect("a second small edit");
+    rays.extend(rays_at(&boxes(&second, 3), 13));
+    assert_same_answers(&twice, &Tracer::build(&second), &rays, "second edit");
+
+    // Every triangle moved: built afresh.
+    let moved: Vec<Triangle> = base.iter().map(|t| tri(t.v[0] + Vec3::Y, t.v[1] + Vec3::Y, t.v[2] + Vec3::Y)).collect();
+    assert!(kept.edited(&moved).is_none());
+}
+
+/// The same on a real scene: 40 of a room's triangles that rays see moved 0.3 m, rays from
+/// where those saw them aimed at their corners, edge midpoints and centres, before and after.
+#[test]
+fn an_edited_tracer_answers_as_a_fresh_build_on_a_real_scene() {
+    let Some(scenes) = util::shared_scenes("an_edited_tracer_answers_as_a_fresh_build_on_a_real_scene") else { return };
+    let scene = lpnn::scene::gltf::load(&scenes.join("godot_living_room/living_room.glb"), 1.0).unwrap();
+    let kept = Tracer::build(&scene.triangles);
+    let mut rays = random_rays(5000, scene.bounds.min, scene.bounds.max, 14);
+    let mut seen: Vec<(u32, Vec3)> = Vec::new();
+    for (ray, hit) in rays.iter().zip(kept.closest_hits(&rays)) {
+        if let Some(h) = hit.filter(|h| seen.len() < 40 && !seen.iter().any(|s| s.0 == h.triangle)) {
+            seen.push((h.triangle, ray.origin));
+        }
+    }
+    assert_eq!(seen.len(), 40);
+    let mut edited = scene.triangles.clone();
+    for &(t, _) in &seen {
+        edited[t as usize].v = edited[t as usize].v.map(|p| p + vec3(0.3, 0.0, 0.0));
+    }
+    let tracer = kept.edited(&edited).expect("a small edit");
+    for tris in [&scene.triangles, &edited] {
+        for &(t, from) in &seen {
+            let [a, b, c] = tris[t as usize].v;
+            for target in [a, b, c, (a + b) * 0.5, (b + c) * 0.5, (c + a) * 0.5, (a + b + c) / 3.0] {
+                let ray = Ray::new(from, (target - from).normalize());
+                rays.extend([ray, Ray { tmax: (target - from).length(), ..ray }]);
+            }
+        }
+    }
+    assert_same_answers(&tracer, &Tracer::build(&edited), &rays, "living_room");
+}

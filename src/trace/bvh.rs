@@ -87,74 +87,105 @@ impl Bvh {
         self.n_triangles
     }
 
+    #[cfg(test)]
     pub(super) fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
+        self.closest_hit_with(None, ray)
+    }
+
+    /// The closest hit over this BVH's triangles and those of `added`, if given: the smallest
+    /// `(t, tie key, index)` over both, so the same as one BVH over all of them would give.
+    pub(super) fn closest_hit_with(&self, added: Option<&Bvh>, ray: &Ray) -> Option<Hit> {
         let r = to_obvhs(ray);
-        let (t, triangle, slot) = match self.kernel {
-            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { self.closest_avx2(&r) },
-            Kernel::Portable => self.closest(&r, node_portable),
-        };
-        (triangle != u32::MAX).then(|| {
-            let tri = &self.tris[slot];
-            let (u, v) = tri.barycentrics(&Shear::new(&r));
-            Hit { t, triangle, u, v, front: tri.n.dot(r.direction) < 0.0 }
+        let shear = Shear::new(&r);
+        let mut best = Best { t: r.tmax, index: u32::MAX, tie: u64::MAX, slot: None };
+        self.nearest(&r, &shear, &mut best);
+        let mut tri = best.slot.map(|slot| &self.tris[slot]);
+        if let Some(added) = added {
+            best.slot = None;
+            added.nearest(&r, &shear, &mut best);
+            if let Some(slot) = best.slot {
+                tri = Some(&added.tris[slot]);
+            }
+        }
+        tri.map(|tri| {
+            let (u, v) = tri.barycentrics(&shear);
+            Hit { t: best.t, triangle: best.index, u, v, front: tri.n.dot(r.direction) < 0.0 }
         })
     }
 
-    /// The `t` of the first hit the traversal finds in `[tmin, tmax]`, not necessarily the closest.
-    pub(super) fn blocker(&self, ray: &Ray) -> Option<f32> {
-        let r = to_obvhs(ray);
+    /// Lowers `best` to the smallest `(t, tie key, index)` over this BVH's triangles, if one is
+    /// smaller; `best.slot` is set where one was.
+    fn nearest(&self, r: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         match self.kernel {
-            // SAFETY: as in `closest_hit`.
+            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2 => unsafe { self.any_hit_avx2(&r) },
-            Kernel::Portable => self.any_hit(&r, node_portable),
+            Kernel::Avx2 => unsafe { self.closest_avx2(r, shear, best) },
+            Kernel::Portable => self.closest(r, shear, best, node_portable),
         }
     }
 
-    /// The smallest `(t, tie key, index)` over the triangles hit in `[tmin, tmax]`: its t,
-    /// index and slot; `index == u32::MAX` for a miss.
+    /// The `t` of the first hit the traversal finds in `[tmin, tmax]`, not necessarily the closest.
+    #[cfg(test)]
+    pub(super) fn blocker(&self, ray: &Ray) -> Option<f32> {
+        self.blocker_with(None, ray)
+    }
+
+    /// The same over this BVH's triangles and those of `added`.
+    pub(super) fn blocker_with(&self, added: Option<&Bvh>, ray: &Ray) -> Option<f32> {
+        let r = to_obvhs(ray);
+        let shear = Shear::new(&r);
+        self.first_hit(&r, &shear).or_else(|| added?.first_hit(&r, &shear))
+    }
+
+    fn first_hit(&self, r: &obvhs::ray::Ray, shear: &Shear) -> Option<f32> {
+        match self.kernel {
+            // SAFETY: as in `nearest`.
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { self.any_hit_avx2(r, shear) },
+            Kernel::Portable => self.any_hit(r, shear, node_portable),
+        }
+    }
+
+    /// [`Bvh::nearest`] with the child-box test `node_test`.
     #[inline(always)]
     fn closest(
         &self,
         ray: &obvhs::ray::Ray,
+        shear: &Shear,
+        best: &mut Best,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
-    ) -> (f32, u32, usize) {
-        let mut best = (ray.tmax, u32::MAX, 0);
-        let mut best_tie = u64::MAX;
+    ) {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower key is found.
-        let mut r = *ray;
-        let shear = Shear::new(ray);
+        let mut r = obvhs::ray::Ray { tmax: best.t, ..*ray };
+        let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
         let mut state = self.cwbvh.new_traversal(r.direction);
         let mut node;
         obvhs::traverse!(self.cwbvh, node, state, node_test(node, &r, state.oct_inv4), {
             let slot = state.primitive_id as usize;
-            let t = self.tris[slot].intersect(&r, &shear);
+            let t = self.tris[slot].intersect(&r, shear);
             let index = self.index[slot];
-            if t < best.0 || (t == best.0 && (self.tie[slot], index) < (best_tie, best.1)) {
-                best = (t, index, slot);
-                best_tie = self.tie[slot];
+            if t < t_best || (t == t_best && (self.tie[slot], index) < (tie_best, index_best)) {
+                (t_best, index_best, tie_best, slot_best) = (t, index, self.tie[slot], Some(slot));
                 r.tmax = t;
             }
         });
-        best
+        *best = Best { t: t_best, index: index_best, tie: tie_best, slot: slot_best };
     }
 
     #[inline(always)]
     fn any_hit(
         &self,
         ray: &obvhs::ray::Ray,
+        shear: &Shear,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
     ) -> Option<f32> {
-        let shear = Shear::new(ray);
         let mut state = self.cwbvh.new_traversal(ray.direction);
         let mut node;
         // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
         'found: {
             obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                let t = self.tris[state.primitive_id as usize].intersect(ray, &shear);
+                let t = self.tris[state.primitive_id as usize].intersect(ray, shear);
                 if t <= ray.tmax {
                     break 'found Some(t);
                 }
@@ -166,15 +197,42 @@ impl Bvh {
     /// The whole traversal is compiled for AVX2, not just the box test, so that it inlines.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn closest_avx2(&self, ray: &obvhs::ray::Ray) -> (f32, u32, usize) {
-        self.closest(ray, |node, r, oct| node_avx2(node, r, oct))
+    unsafe fn closest_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
+        self.closest(ray, shear, best, |node, r, oct| node_avx2(node, r, oct))
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray) -> Option<f32> {
-        self.any_hit(ray, |node, r, oct| node_avx2(node, r, oct))
+    unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<f32> {
+        self.any_hit(ray, shear, |node, r, oct| node_avx2(node, r, oct))
     }
+
+    /// This BVH with its triangles renumbered, `current[i]` the new index of triangle `i`, and
+    /// those with none left out: their slots hold a triangle no ray hits. The boxes still
+    /// bound what is left, so the traversal stays exact. `n_triangles` is the count left.
+    pub(super) fn renumbered(&self, current: &[Option<u32>], n_triangles: usize) -> Bvh {
+        let index: Vec<u32> = self.index.iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
+        let tris = self.tris.iter().zip(&index).map(|(tri, &i)| if i == u32::MAX { Tri::NEVER } else { *tri }).collect();
+        Bvh { cwbvh: self.cwbvh.clone(), tris, index, tie: self.tie.clone(), n_triangles, kernel: self.kernel }
+    }
+
+    /// The indices of the triangles it holds (a triangle in several leaves, several times).
+    pub(super) fn indices(&self) -> impl Iterator<Item = u32> + '_ {
+        self.index.iter().copied().filter(|&i| i != u32::MAX)
+    }
+
+    /// Leaf slots, and those left out by [`Bvh::renumbered`].
+    pub(super) fn slots(&self) -> (usize, usize) {
+        (self.index.len(), self.index.iter().filter(|&&i| i == u32::MAX).count())
+    }
+}
+
+/// The closest hit so far: its t, index and tie key, and its slot in the BVH being walked.
+struct Best {
+    t: f32,
+    index: u32,
+    tie: u64,
+    slot: Option<usize>,
 }
 
 /// A triangle for the watertight ray test (Woop, Benthin and Wald 2013, "Watertight
@@ -235,6 +293,9 @@ impl Shear {
 }
 
 impl Tri {
+    /// A triangle no ray hits: its edge tests are NaN, so never all of one sign.
+    const NEVER: Tri = Tri { a: Vec3A::NAN, b: Vec3A::NAN, c: Vec3A::NAN, n: Vec3A::NAN };
+
     fn new(tri: &Triangle) -> Tri {
         let [a, b, c] = tri.v.map(Vec3A::from);
         Tri { a, b, c, n: (b - a).cross(c - a) }

@@ -106,7 +106,17 @@ pub struct Hit {
 /// An immutable BVH over a triangle list.
 pub struct Tracer {
     bvh: bvh::Bvh,
+    /// Triangles an edit added or changed since `bvh` was built, in a BVH of their own
+    /// ([`Tracer::edited`]).
+    added: Option<bvh::Bvh>,
+    /// The vertices of the triangles it was made for, by index: what an edit is matched against.
+    vertices: Vec<[Vec3; 3]>,
 }
+
+/// An edit adds at most this share of the triangles (plus [`ADDED_MIN`]) to a kept BVH, and
+/// leaves at most this share of its leaf slots empty, before the BVH is built afresh.
+const ADDED_SHARE: usize = 16;
+const ADDED_MIN: usize = 64;
 
 impl Tracer {
     /// Builds the BVH. Degenerate triangles (zero area up to rounding, or a non-finite vertex)
@@ -123,11 +133,37 @@ impl Tracer {
             ms = start.elapsed().as_secs_f64() * 1e3,
             "built BVH"
         );
-        Tracer { bvh }
+        Tracer { bvh, added: None, vertices: triangles.iter().map(|t| t.v).collect() }
+    }
+
+    /// A tracer for `triangles` made from this one, where an edit changed few of them (a moved
+    /// object): its BVH renumbered, the triangles that left masked out, and the new ones in a
+    /// small BVH of their own beside it. Triangles are matched by their vertices' bits, so a
+    /// triangle that kept its place in space keeps its leaf whatever its index now. Answers are
+    /// those of [`Tracer::build`] on `triangles`: the closest hit is the smallest
+    /// `(t, tie key, index)` over the same set of triangles, whichever BVH holds each. `None`
+    /// where the edit changed too much for that to pay (build afresh).
+    pub fn edited(&self, triangles: &[Triangle]) -> Option<Tracer> {
+        let current = match_triangles(&self.vertices, triangles);
+        let mut covered = vec![false; triangles.len()];
+        for i in self.bvh.indices().filter_map(|i| current[i as usize]) {
+            covered[i as usize] = true;
+        }
+        let added: Vec<u32> = (0..triangles.len() as u32).filter(|&i| !covered[i as usize] && !is_degenerate(&triangles[i as usize])).collect();
+        let (slots, empty) = self.bvh.slots();
+        let removed = current.iter().filter(|c| c.is_none()).count();
+        if added.len() > triangles.len() / ADDED_SHARE + ADDED_MIN || empty + removed > slots / ADDED_SHARE + ADDED_MIN {
+            return None;
+        }
+        Some(Tracer {
+            bvh: self.bvh.renumbered(&current, covered.iter().filter(|&&c| c).count()),
+            added: (!added.is_empty()).then(|| bvh::Bvh::build(triangles, &added)),
+            vertices: triangles.iter().map(|t| t.v).collect(),
+        })
     }
 
     pub fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
-        self.bvh.closest_hit(ray)
+        self.bvh.closest_hit_with(self.added.as_ref(), ray)
     }
 
     /// Whether anything is hit in `[tmin, tmax]`; stops at the first hit found.
@@ -139,7 +175,7 @@ impl Tracer {
     /// The distance to some hit in `[tmin, tmax]`, the first the traversal finds (at or beyond
     /// the closest), if there is one: what answers [`occluded`](Self::occluded).
     pub fn blocker(&self, ray: &Ray) -> Option<f32> {
-        self.bvh.blocker(ray)
+        self.bvh.blocker_with(self.added.as_ref(), ray)
     }
 
     /// [`closest_hit`](Self::closest_hit) for every ray, in parallel; `out[i]` is the answer for
@@ -161,8 +197,32 @@ impl Tracer {
 
     /// Number of triangles in the BVH (degenerate ones left out).
     pub fn triangle_count(&self) -> usize {
-        self.bvh.triangle_count()
+        self.bvh.triangle_count() + self.added.as_ref().map_or(0, bvh::Bvh::triangle_count)
     }
+}
+
+/// For each of the triangles `old`, the index in `new` of one with the same vertices (bit for
+/// bit), each used once: first those at the same index, then any.
+fn match_triangles(old: &[[Vec3; 3]], new: &[Triangle]) -> Vec<Option<u32>> {
+    let bits = |v: &[Vec3; 3]| v.map(|p| p.to_array().map(f32::to_bits));
+    let mut current: Vec<Option<u32>> = (0..old.len()).map(|i| new.get(i).filter(|t| bits(&t.v) == bits(&old[i])).map(|_| i as u32)).collect();
+    let mut free: std::collections::HashMap<[[u32; 3]; 3], Vec<u32>> = std::collections::HashMap::new();
+    // Highest first, so that `pop` takes the lowest.
+    for j in (0..old.len()).rev().filter(|&j| current[j].is_none()) {
+        free.entry(bits(&old[j])).or_default().push(j as u32);
+    }
+    if free.is_empty() {
+        return current;
+    }
+    for (i, t) in new.iter().enumerate() {
+        if current.get(i).is_some_and(|c| *c == Some(i as u32)) {
+            continue;
+        }
+        if let Some(j) = free.get_mut(&bits(&t.v)).and_then(Vec::pop) {
+            current[j as usize] = Some(i as u32);
+        }
+    }
+    current
 }
 
 /// The hit of `ray` on `triangles[index]` alone, bit for bit what [`Tracer::closest_hit`]
@@ -174,10 +234,13 @@ pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
 
 /// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
 /// nothing, and the BVH build is half of such a run. It may start with a tracer kept from an
-/// earlier placement of the same triangles ([`Tracers`]).
+/// earlier placement of the same triangles, or be made from one kept of other triangles
+/// ([`Tracers`], [`Tracer::edited`]).
 pub struct LazyTracer<'a> {
     triangles: &'a [Triangle],
     kept: Option<std::sync::Arc<Tracer>>,
+    /// A tracer kept of other triangles (an earlier version of the level), to edit.
+    edit_of: Option<std::sync::Arc<Tracer>>,
     /// [`triangles_key`] of `triangles`, when a [`Tracers`] made this one.
     key: Option<[u8; 32]>,
     /// The tracer and how long its build took, milliseconds.
@@ -186,7 +249,7 @@ pub struct LazyTracer<'a> {
 
 impl<'a> LazyTracer<'a> {
     pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
-        LazyTracer { triangles, kept: None, key: None, built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept: None, edit_of: None, key: None, built: std::sync::OnceLock::new() }
     }
 
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
@@ -200,12 +263,12 @@ impl<'a> LazyTracer<'a> {
     fn built(&self) -> &(std::sync::Arc<Tracer>, f64) {
         self.built.get_or_init(|| {
             let start = std::time::Instant::now();
-            let tracer = Tracer::build(self.triangles);
+            let tracer = self.edit_of.as_ref().and_then(|t| t.edited(self.triangles)).unwrap_or_else(|| Tracer::build(self.triangles));
             (std::sync::Arc::new(tracer), start.elapsed().as_secs_f64() * 1e3)
         })
     }
 
-    /// How long the build took, milliseconds, if it happened.
+    /// How long the build (or edit) took, milliseconds, if it happened.
     pub fn build_ms(&self) -> Option<f64> {
         self.built.get().map(|b| b.1)
     }
@@ -213,18 +276,25 @@ impl<'a> LazyTracer<'a> {
 
 /// BVHs kept between placements (the daemon's): a level whose triangles are those of its last
 /// placement reuses that BVH instead of building it again (a light or material edit that traces
-/// shadow rays). Exact whichever is used: answers depend on the triangles only, never on the BVH.
+/// shadow rays); one where an edit changed a few triangles edits it ([`Tracer::edited`]). Exact
+/// whichever is used: answers depend on the triangles only, never on the BVH.
 #[derive(Default)]
 pub struct Tracers {
     kept: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, ([u8; 32], std::sync::Arc<Tracer>)>>,
 }
 
 impl Tracers {
-    /// A lazy tracer for `scene`'s `triangles`, starting with the kept one if they are the same.
+    /// A lazy tracer for `scene`'s `triangles`, starting with the kept one if they are the same,
+    /// else made from it if it needs only an edit.
     pub fn lazy<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
         let key = triangles_key(triangles);
-        let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).filter(|(k, _)| *k == key).map(|(_, t)| t.clone());
-        LazyTracer { triangles, kept, key: Some(key), built: std::sync::OnceLock::new() }
+        let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).map(|(k, t)| (*k == key, t.clone()));
+        let (kept, edit_of) = match kept {
+            Some((true, t)) => (Some(t), None),
+            Some((false, t)) => (None, Some(t)),
+            None => (None, None),
+        };
+        LazyTracer { triangles, kept, edit_of, key: Some(key), built: std::sync::OnceLock::new() }
     }
 
     /// Keeps the tracer `lazy` built for `scene`, if it built one.
