@@ -229,9 +229,8 @@ impl Dirty {
 
     /// Whether the box `lo..=hi` overlaps a changed triangle's widened box.
     pub fn meets(&self, (lo, hi): (Vec3, Vec3)) -> bool {
-        let (lo, hi) = (lo.as_dvec3(), hi.as_dvec3());
-        let overlap = |b: &(DVec3, DVec3)| b.0.cmple(hi).all() && lo.cmple(b.1).all();
-        self.groups.iter().any(|g| overlap(&g.bounds) && g.boxes.iter().any(overlap))
+        let b = (lo.as_dvec3(), hi.as_dvec3());
+        self.groups.iter().any(|g| overlap(g.bounds, b) && g.boxes.iter().any(|&c| overlap(c, b)))
     }
 
     /// Whether the segment `ray.origin + t·ray.dir`, `t ∈ [0, t_end]`, touches a changed
@@ -241,8 +240,18 @@ impl Dirty {
             return false;
         }
         let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);
-        self.groups.iter().any(|g| slab(o, d, t_end, g.bounds) && g.boxes.iter().any(|&b| slab(o, d, t_end, b)))
+        // A bounded segment lies in the box of its ends: most miss a changed box by that alone,
+        // without the slab test's divisions.
+        let end = o + d * t_end;
+        let ends = if end.is_finite() { (o.min(end), o.max(end)) } else { (DVec3::NEG_INFINITY, DVec3::INFINITY) };
+        let meets = |b: &(DVec3, DVec3)| overlap(ends, *b) && slab(o, d, t_end, *b);
+        self.groups.iter().any(|g| meets(&g.bounds) && g.boxes.iter().any(meets))
     }
+}
+
+/// Whether two closed boxes share a point.
+fn overlap(a: (DVec3, DVec3), b: (DVec3, DVec3)) -> bool {
+    a.0.cmple(b.1).all() && b.0.cmple(a.1).all()
 }
 
 /// Whether the segment meets the closed box `lo..=hi`. Conservative under rounding: the boxes

@@ -241,6 +241,9 @@ pub struct Transport<'a> {
     plan: &'a EffectsPlan,
     /// Indices of the lights the plan enabled.
     lights: Vec<usize>,
+    /// Each triangle's material, apart from the triangles: shading a record looks up one per
+    /// vertex, and this list stays in cache where the triangles do not.
+    triangle_materials: Vec<u32>,
     /// Per scene light, its colour times intensity (what its attenuation weighs), as
     /// [`lights::incident`] computes it.
     radiant: Vec<DVec3>,
@@ -265,6 +268,7 @@ impl<'a> Transport<'a> {
             scene,
             plan,
             lights: plan.lights.iter().enumerate().filter(|(_, l)| l.enabled).map(|(i, _)| i).collect(),
+            triangle_materials: scene.triangles.iter().map(|t| t.material).collect(),
             radiant: scene.lights.iter().map(|l| l.color.as_dvec3() * l.intensity as f64).collect(),
             sky,
             directions: fibonacci_sphere(config.trace.rays as usize),
@@ -367,7 +371,7 @@ impl<'a> Transport<'a> {
     fn lights_at_vertex<O: Oracle>(&self, origin: Vec3, normal: Vec3, oracle: &mut O, paths: &mut Paths) {
         for &li in &self.lights {
             let mut cone_tests = 0;
-            let query = self.light_query(li, origin, Some(normal), &mut cone_tests, &mut |ray| oracle.occluded(ray, ShadowFrom::Vertex, li));
+            let query = self.light_query(li, origin, Some(normal), &mut cone_tests, |ray| oracle.occluded(ray, ShadowFrom::Vertex, li));
             paths.cone_tests(li, cone_tests);
             if let Some((term, _)) = query {
                 paths.query_at_vertex(term);
@@ -378,7 +382,7 @@ impl<'a> Transport<'a> {
     /// Light `li`'s shadow query from the ELP `point`, into `paths`.
     fn light_at_elp<O: Oracle>(&self, li: usize, point: Vec3, oracle: &mut O, paths: &mut Paths) {
         let mut cone_tests = 0;
-        let query = self.light_query(li, point, None, &mut cone_tests, &mut |ray| oracle.occluded(ray, ShadowFrom::Elp, li));
+        let query = self.light_query(li, point, None, &mut cone_tests, |ray| oracle.occluded(ray, ShadowFrom::Elp, li));
         paths.cone_tests(li, cone_tests);
         if let Some((term, to_light)) = query {
             paths.query_at_elp(term, to_light);

@@ -253,7 +253,7 @@ impl Transport<'_> {
                         None if !may_cast(&self.scene.lights[li], paths.points[k], SURFACE_OFFSET) => None,
                         None => {
                             let (origin, normal) = *shading_point.get_or_insert_with(|| paths.shading_point_of(self.scene, k));
-                            self.light_query(li, origin, Some(normal), &mut paths.cone_tests[li], &mut |ray| blocked(li, old, ray)).map(|(t, _)| t)
+                            self.light_query(li, origin, Some(normal), &mut paths.cone_tests[li], |ray| blocked(li, old, ray)).map(|(t, _)| t)
                         }
                     };
                     paths.terms.extend(term);
@@ -268,7 +268,7 @@ impl Transport<'_> {
             for &li in &self.lights {
                 let query = match kept(li) {
                     Some(j) => old_at_elp.iter().find(|(t, _)| t.light() == j).map(|(t, to_light)| (renamed(t, li), *to_light)),
-                    None => self.light_query(li, elp.position, None, &mut paths.cone_tests[li], &mut |ray| blocked(li, &old, ray)),
+                    None => self.light_query(li, elp.position, None, &mut paths.cone_tests[li], |ray| blocked(li, &old, ray)),
                 };
                 paths.at_elp.extend(query);
             }
@@ -280,7 +280,8 @@ impl Transport<'_> {
     /// `None` where the light sends nothing there (beyond its range, outside its cone, behind
     /// the surface). `blocked` answers its shadow ray; spot-cone tests go to `cone_tests`. The
     /// one evaluation tracing and re-lighting share.
-    pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, blocked: &mut dyn FnMut(&Ray) -> bool) -> Option<(Term, Vec3)> {
+    #[inline]
+    pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, mut blocked: impl FnMut(&Ray) -> bool) -> Option<(Term, Vec3)> {
         let light = &self.scene.lights[li];
         let mut tests = LightTests::default();
         let incoming = incident(light, origin, &mut tests);
@@ -321,13 +322,13 @@ impl Transport<'_> {
     }
 
     /// One path's radiance: [`Transport::trace_path`]'s shading, term by term in its order.
+    #[inline]
     fn shade_path<L: Radiance>(&self, paths: &Paths, vertices: std::ops::Range<usize>, escaped: bool) -> L {
         let mut radiance = L::default();
         let mut throughput = L::from_rgb(DVec3::ONE);
         for k in vertices {
             let v = paths.vertices[k];
-            let triangle = &self.scene.triangles[(v & TRIANGLE) as usize];
-            let material = &self.scene.materials[triangle.material as usize];
+            let material = &self.scene.materials[self.triangle_materials[(v & TRIANGLE) as usize] as usize];
             if v & BACK != 0 && !material.double_sided {
                 return radiance;
             }
