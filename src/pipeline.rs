@@ -147,8 +147,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         None => LazyTracer::new(&scene.triangles),
     };
 
-    let grid = Grid::for_scene(&scene, config).map_err(|source| PlaceError::Grid { scene: scene_path.display().to_string(), source })?;
-    let plan = EffectsPlan::new(&scene, config, transport::reach(&scene, &grid));
+    let (grid, plan) = grid_and_plan(scene_path, &scene, config)?;
     for line in plan.summary() {
         tracing::info!("effects: {line}");
     }
@@ -285,6 +284,25 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     }
     drop(tracer);
     Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
+}
+
+/// The ELP lattice over `scene` and the effects it calls for.
+fn grid_and_plan(scene_path: &Path, scene: &Scene, config: &Config) -> Result<(Grid, EffectsPlan), PlaceError> {
+    let grid = Grid::for_scene(scene, config).map_err(|source| PlaceError::Grid { scene: scene_path.display().to_string(), source })?;
+    let plan = EffectsPlan::new(scene, config, transport::reach(scene, &grid));
+    Ok((grid, plan))
+}
+
+/// Makes what `kept` holds of a scene's placement (its ELPs' shading records, and its BVH where
+/// the bake traces) from the cache, without placing it: the daemon warms each level whose probe
+/// file was up to date at start, so that the first edit costs what later ones do.
+pub fn warm(scene_path: &Path, config: &Config, progress: &dyn Progress, cache: &Store, kept: &Kept) -> Result<(), PlaceError> {
+    let scene = scene::load(scene_path, config)?;
+    let tracer = kept.tracers.lazy(scene_path, &scene.triangles);
+    let (grid, plan) = grid_and_plan(scene_path, &scene, config)?;
+    crate::cache::bake(cache, Some(&kept.paths), &scene, &tracer, &grid, config, &plan, &|| (), &|| progress.cancelled()).ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?;
+    kept.tracers.keep(scene_path, &tracer);
+    Ok(())
 }
 
 fn ms_since(start: Instant) -> f64 {

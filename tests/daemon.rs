@@ -19,9 +19,14 @@ const PATIENCE: Duration = Duration::from_secs(120);
 
 /// A small lit room; `shift` moves the loose box, so scenes differ only there.
 fn room(shift: f32) -> GltfBuilder {
+    room_with_crate(shift, [0.8, 0.2, 0.1])
+}
+
+/// The same with the loose box in `colour`.
+fn room_with_crate(shift: f32, colour: [f32; 3]) -> GltfBuilder {
     let mut b = GltfBuilder::new();
     let grey = b.material(&MaterialDesc::diffuse("grey", [0.6, 0.6, 0.6]));
-    let red = b.material(&MaterialDesc::diffuse("red", [0.8, 0.2, 0.1]));
+    let red = b.material(&MaterialDesc::diffuse("red", colour));
     b.add_box("floor", [0.0, -0.2, 0.0], [6.0, 0.0, 4.0], Some(grey));
     b.add_box("back wall", [0.0, 0.0, -0.2], [6.0, 2.5, 0.0], Some(grey));
     b.add_box("pillar", [2.8, 0.0, 1.8], [3.2, 2.5, 2.2], Some(grey));
@@ -261,6 +266,32 @@ fn a_restart_skips_up_to_date_scenes_and_re_traces_nothing() {
     let changed = daemon.placed(&scene);
     assert_eq!(changed["cells_retraced"], changed["cells"], "{changed}");
     assert_matches_fresh(&scene);
+}
+
+/// A daemon started on up-to-date probe files makes each level's shading records from the cache
+/// while idle, writing nothing, so that the first edit re-shades from them as later edits do
+/// instead of replaying the level.
+#[test]
+fn a_restart_warms_up_so_the_first_edit_re_shades_from_records() {
+    let (dir, scene) = setup();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.placed(&scene);
+    assert!(daemon.interrupt().success());
+    let probe_file = lpnn::output::default_path(&scene);
+    let written = std::fs::read(&probe_file).unwrap();
+
+    let mut daemon = Daemon::start(dir.path());
+    daemon.wait("warmed", |e| e["event"] == "warmed");
+    assert_eq!(std::fs::read(&probe_file).unwrap(), written, "a warm-up wrote the probe file");
+    save_atomic(&scene, &room_with_crate(0.0, [0.1, 0.3, 0.8]).to_glb());
+    let placed = daemon.placed(&scene);
+    assert_eq!(placed["rays_traced"], 0, "{placed}");
+    assert!(placed["elps_reshaded"].as_u64().unwrap() > 0, "{placed}");
+    assert_eq!(placed["elps_replayed"], 0, "the first edit after the restart replayed ELPs: {placed}");
+    assert_matches_fresh(&scene);
+    let (status, seen) = daemon.interrupt_and_keep_events();
+    assert!(status.success());
+    assert!(seen.iter().filter(|e| e["event"] == "queued").count() == 1, "only the edit is queued: {seen:?}");
 }
 
 #[test]

@@ -184,6 +184,9 @@ fn longest_increasing(seq: &[u32]) -> Vec<usize> {
 #[derive(Debug, Default)]
 pub struct Dirty {
     groups: Vec<Group>,
+    /// The box of every group in f32, widened past the rounding of a segment's end point
+    /// ([`Dirty::touches`]' first test; empty with no group).
+    bounds: (Vec3, Vec3),
 }
 
 #[derive(Debug)]
@@ -220,7 +223,11 @@ impl Dirty {
             }
             last = Some(key);
         }
-        Dirty { groups }
+        let (lo, hi) = groups.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), g| (lo.min(g.bounds.0), hi.max(g.bounds.1)));
+        // A segment's end computed in f32 is off by a few ulps of its coordinates; this is far more.
+        let slack = 1e-3 + 1e-5 * lo.abs().max(hi.abs()).max_element();
+        let bounds = if groups.is_empty() { (Vec3::INFINITY, Vec3::NEG_INFINITY) } else { ((lo - slack).as_vec3(), (hi + slack).as_vec3()) };
+        Dirty { groups, bounds }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -237,6 +244,11 @@ impl Dirty {
     /// triangle's widened box: if not, no changed triangle can decide a query along it.
     pub fn touches(&self, ray: &Ray, t_end: f32) -> bool {
         if self.groups.is_empty() {
+            return false;
+        }
+        // Most segments lie away from every change, which the box of their ends shows in f32.
+        let end = ray.origin + ray.dir * t_end;
+        if end.is_finite() && !(ray.origin.min(end).cmple(self.bounds.1).all() && self.bounds.0.cmple(ray.origin.max(end)).all()) {
             return false;
         }
         let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);

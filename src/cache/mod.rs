@@ -667,7 +667,7 @@ impl Digests<'_> {
             // Where the box of its segments meets a changed triangle, each segment of its record.
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
-                let clear = r.reach.misses(dirty) && shadows_clear(elp.position) && r.paths.all_clear(self.scene, elp.position, &mut |a, b| !dirty.touches(&Ray::from_surface(a, b - a), 1.0), &mut |p| shadows_clear(p));
+                let clear = r.reach.misses(dirty) && shadows_clear(elp.position) && r.paths.all_clear(self.scene, elp.position, |a, b| !dirty.touches(&Ray::from_surface(a, b - a), 1.0), shadows_clear);
                 walks.1 += usize::from(clear);
                 clear
             };

@@ -29,11 +29,18 @@ pub enum Event {
         rays: u64,
         rays_traced: u64,
         elps_reshaded: usize,
+        /// Of those, the ELPs run through transport again (the rest re-shaded from the records
+        /// the daemon keeps in memory).
+        elps_replayed: usize,
         /// Stored records that failed their integrity check: traced again, never used.
         records_damaged: usize,
         /// Per pipeline stage, and `total` from the worker taking the job to the file's rename.
         timings_ms: BTreeMap<String, f64>,
     },
+    /// What the daemon keeps in memory of a scene whose probe file was up to date at start is
+    /// made (its shading records, from the cache), so that its first edit costs what later ones
+    /// do; no probe file is written.
+    Warmed { scene: String, ms: f64 },
     /// A run was given up for a newer save (or a stop); the cells it traced are kept.
     Cancelled { scene: String },
     /// The scene could not be placed yet (a save in progress?); it is tried again after the debounce.
@@ -61,6 +68,7 @@ impl Event {
             }
             Event::Queued { scene, reason } => format!("{scene}: queued ({reason})"),
             Event::Started { scene } => format!("{scene}: placing"),
+            Event::Warmed { scene, ms } => format!("{scene}: records made for its next edit in {ms:.0} ms"),
             Event::Cancelled { scene } => format!("{scene}: run given up (newer save or stop)"),
             Event::Placed { output, probes, rays, rays_traced, timings_ms, .. } => format!(
                 "wrote {output}: {probes} probes; traced {rays_traced} of {rays} rays in {:.0} ms",

@@ -80,7 +80,8 @@ pub enum DaemonError {
 }
 
 /// A scene to place, and the flag that tells its worker to give up.
-type Job = (PathBuf, Arc<AtomicBool>);
+/// A scene to place (or, `true`, only to warm up), with the flag that cancels it.
+type Job = (PathBuf, Arc<AtomicBool>, bool);
 
 /// What reaches the scheduler.
 pub enum Msg {
@@ -125,6 +126,11 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         cache_rebuilt,
         cache_error,
     });
+    // The others are up to date: warmed up when nothing waits, so that their first edit
+    // re-shades from records instead of replaying the level.
+    if store.get().is_some() {
+        scheduler.scenes.values_mut().for_each(|s| s.warm = true);
+    }
     for (scene, reason) in stale {
         scheduler.mark(&scene, reason);
     }
@@ -138,8 +144,11 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                 // A pool of its own (as many threads as the global one), so a small scene's run
                 // shares the cores with a long bake instead of queueing behind its tasks.
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads()).build();
-                for (scene, cancel) in jobs {
-                    let place = || worker::place(&scene, &options, store.get().as_deref(), &kept, &cancel);
+                for (scene, cancel, warm) in jobs {
+                    let place = || match warm {
+                        true => worker::warm(&scene, &options, store.get().as_deref(), &kept, &cancel),
+                        false => worker::place(&scene, &options, store.get().as_deref(), &kept, &cancel),
+                    };
                     let outcome = match &pool {
                         Ok(pool) => pool.install(place),
                         Err(_) => place(),
@@ -294,6 +303,8 @@ struct SceneState {
     write_failures: u32,
     /// Bytes of the scene file, for the smallest-first order.
     size: u64,
+    /// Up to date at start, and nothing of it in memory yet: warm it up when workers are idle.
+    warm: bool,
 }
 
 struct Scheduler {
@@ -303,6 +314,8 @@ struct Scheduler {
     users: HashMap<PathBuf, BTreeSet<PathBuf>>,
     /// Scenes being placed, with the flag that cancels each.
     running: BTreeMap<PathBuf, Arc<AtomicBool>>,
+    /// Those of them only warming up.
+    warming: BTreeSet<PathBuf>,
     /// The blake3 of the probe file last written for each scene: the daemon owns those files,
     /// and puts back one that is deleted or overwritten.
     written: HashMap<PathBuf, [u8; 32]>,
@@ -314,7 +327,7 @@ struct Scheduler {
 
 impl Scheduler {
     fn new(options: Arc<Options>, watcher: watch::Watcher) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), written: HashMap::new(), kept: Arc::default(), watcher }
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), warming: BTreeSet::new(), written: HashMap::new(), kept: Arc::default(), watcher }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.
@@ -366,6 +379,13 @@ impl Scheduler {
             Msg::WatchError(error) => self.options.events.emit(Event::Error { scene: None, error: format!("file watcher: {error}") }),
             Msg::Done { scene, resources, outcome } => {
                 self.running.remove(&scene);
+                if self.warming.remove(&scene) {
+                    // Given up (a save, a stop, a worker wanted) or not possible: quietly.
+                    if let Outcome::Warmed(event) = outcome {
+                        self.options.events.emit(event);
+                    }
+                    return;
+                }
                 let debounce = self.options.debounce;
                 if !self.scenes.contains_key(&scene) {
                     // Removed while it was placed: the worker gave up before writing.
@@ -400,6 +420,7 @@ impl Scheduler {
                             state.ready_at = Some(Instant::now() + wait);
                         }
                     }
+                    Outcome::Warmed(_) => unreachable!("only warm-ups warm"),
                     Outcome::Retry(error) | Outcome::Failed(error) => {
                         state.attempts = 0;
                         self.options.events.emit(Event::Error { scene: Some(scene.display().to_string()), error });
@@ -417,6 +438,8 @@ impl Scheduler {
         }
         let now = Instant::now();
         let state = self.scenes.entry(scene.to_path_buf()).or_default();
+        // Its run makes what a warm-up would.
+        state.warm = false;
         // A newer save: earlier failed loads were of a file that is no longer there.
         if reason == "changed" {
             state.attempts = 0;
@@ -430,17 +453,29 @@ impl Scheduler {
         }
     }
 
-    /// Starts the ready scenes, smallest first and then most recently changed, while workers are free.
+    /// Starts the ready scenes, smallest first and then most recently changed, while workers are
+    /// free; then warm-ups, smallest first. A warm-up gives its worker up to a ready scene (and
+    /// starts again later).
     fn dispatch(&mut self, jobs: &Sender<Job>) {
         let now = Instant::now();
-        while self.running.len() < self.options.workers.max(1) {
+        let workers = self.options.workers.max(1);
+        loop {
             let next = self
                 .scenes
                 .iter()
                 .filter(|(path, s)| s.pending && s.ready_at.is_none_or(|t| t <= now) && !self.running.contains_key(*path))
                 .min_by_key(|(_, s)| (s.size, std::cmp::Reverse(s.last_change)))
                 .map(|(path, _)| path.clone());
-            let Some(scene) = next else { return };
+            if self.running.len() >= workers {
+                if next.is_some() {
+                    for scene in &self.warming {
+                        self.running[scene].store(true, Ordering::Relaxed);
+                        self.scenes.get_mut(scene).into_iter().for_each(|s| s.warm = true);
+                    }
+                }
+                return;
+            }
+            let Some(scene) = next else { return self.warm_up(jobs) };
             let state = self.scenes.get_mut(&scene).expect("picked from the map");
             state.pending = false;
             if let Some(other) = self.output_conflict(&scene) {
@@ -452,7 +487,23 @@ impl Scheduler {
             let cancel = Arc::new(AtomicBool::new(false));
             self.running.insert(scene.clone(), cancel.clone());
             self.options.events.emit(Event::Started { scene: scene.display().to_string() });
-            if jobs.send((scene, cancel)).is_err() {
+            if jobs.send((scene, cancel, false)).is_err() {
+                return;
+            }
+        }
+    }
+
+    /// Starts warm-ups while workers are free, smallest scene first.
+    fn warm_up(&mut self, jobs: &Sender<Job>) {
+        while self.running.len() < self.options.workers.max(1) {
+            let next = self.scenes.iter().filter(|(path, s)| s.warm && !s.pending && !self.running.contains_key(*path)).min_by_key(|(_, s)| s.size).map(|(path, _)| path.clone());
+            let Some(scene) = next else { return };
+            self.scenes.get_mut(&scene).expect("picked from the map").warm = false;
+            tracing::info!("{}: probe file up to date; making its records for the next edit", scene.display());
+            let cancel = Arc::new(AtomicBool::new(false));
+            self.running.insert(scene.clone(), cancel.clone());
+            self.warming.insert(scene.clone());
+            if jobs.send((scene, cancel, true)).is_err() {
                 return;
             }
         }

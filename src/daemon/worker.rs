@@ -24,6 +24,8 @@ pub enum Outcome {
     WriteFailed(String),
     /// The scene is readable but cannot be placed; retrying will not help until it changes.
     Failed(String),
+    /// A warm-up ([`warm`]) made what the daemon keeps of the scene.
+    Warmed(Event),
 }
 
 /// Asks the pipeline to give up once `cancel` is set.
@@ -82,7 +84,24 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipe
         rays: stats.rays,
         rays_traced: stats.rays_traced,
         elps_reshaded: stats.elps_reshaded,
+        elps_replayed: stats.elps_replayed,
         records_damaged: stats.records_damaged,
         timings_ms,
     }, written)
+}
+
+/// Makes what the daemon keeps in memory of `scene` from the cache, writing nothing (its probe
+/// file is up to date); `Cancelled` where it was cancelled, or there is no cache or nothing to
+/// gain (a failure here is the next save's to report).
+pub fn warm(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipeline::Kept, cancel: &AtomicBool) -> Outcome {
+    let t = Instant::now();
+    let Some(store) = store else { return Outcome::Cancelled };
+    let Ok((config, _)) = config::for_scene(scene, options.extra_config.as_deref(), None) else { return Outcome::Cancelled };
+    match pipeline::warm(scene, &config, &Cancellable(cancel), store, kept) {
+        Ok(()) => Outcome::Warmed(Event::Warmed { scene: scene.display().to_string(), ms: t.elapsed().as_secs_f64() * 1e3 }),
+        Err(e) => {
+            tracing::debug!("{}: no warm-up: {e}", scene.display());
+            Outcome::Cancelled
+        }
+    }
 }

@@ -164,7 +164,7 @@ impl Paths {
 
     /// Whether `clear` holds for every path segment (from the ELP, or a shading point, to the
     /// next hit point) and `clear_from` for every shading point (where shadow rays start).
-    pub fn all_clear(&self, scene: &Scene, elp: Vec3, clear: &mut dyn FnMut(Vec3, Vec3) -> bool, clear_from: &mut dyn FnMut(Vec3) -> bool) -> bool {
+    pub fn all_clear(&self, scene: &Scene, elp: Vec3, mut clear: impl FnMut(Vec3, Vec3) -> bool, mut clear_from: impl FnMut(Vec3) -> bool) -> bool {
         let mut k = 0;
         for n in self.path_lengths() {
             let mut from = elp;
