@@ -15,7 +15,7 @@ use crate::trace::{LazyTracer, Tracer, Tracers};
 use crate::transport::{self, plan::EffectsPlan, Bake};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -86,7 +86,8 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
 }
 
 /// What the daemon keeps in memory of each level's last placement to make the next one faster:
-/// its BVH (reused while the triangles are the same), its ELPs' shading records (an edit of
+/// its loaded glTF (reused while its files hold the same bytes), its BVH (reused while the
+/// triangles are the same, edited where a few changed), its ELPs' shading records (an edit of
 /// colours or lights re-shades from them) and its probes' tetrahedralization (reused while the
 /// probes are where they were). None changes a result.
 #[derive(Default)]
@@ -94,6 +95,9 @@ pub struct Kept {
     pub tracers: Tracers,
     pub paths: KeptPaths,
     meshes: Mutex<HashMap<PathBuf, ([u8; 32], output::Tetrahedra)>>,
+    /// Each level's glTF as last loaded (before the side-car's lights), with the key of the bytes
+    /// it was loaded from: a side-car edit (a light moved) parses nothing.
+    loaded: Mutex<HashMap<PathBuf, ([u8; 32], Arc<Scene>)>>,
 }
 
 impl Kept {
@@ -102,6 +106,27 @@ impl Kept {
         self.tracers.forget(path);
         self.paths.forget(path);
         self.meshes.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
+        self.loaded.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
+    }
+
+    /// [`scene::load`], from the glTF kept of `path` if its files hold the bytes it was loaded
+    /// from. A load is kept only if the files were the same before and after it (no save
+    /// meanwhile), so a kept scene is always the one its key names.
+    fn load(&self, path: &Path, config: &Config) -> Result<Scene, SceneError> {
+        let key = source_key(path, config.unit_scale);
+        let kept = self.loaded.lock().unwrap_or_else(|p| p.into_inner()).get(path).filter(|(k, _)| Some(*k) == key).map(|(_, s)| s.clone());
+        let mut scene = match kept {
+            Some(scene) => Scene::clone(&scene),
+            None => {
+                let scene = scene::gltf::load(path, config.unit_scale)?;
+                if let Some(key) = key.filter(|&k| source_key(path, config.unit_scale) == Some(k)) {
+                    self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone())));
+                }
+                scene
+            }
+        };
+        scene.add_config_lights(&config.lights);
+        Ok(scene)
     }
 
     /// The tetrahedralization of `positions` if it is the one kept for `scene` (the mesh is a
@@ -114,6 +139,19 @@ impl Kept {
     fn keep_mesh(&self, scene: &Path, positions: &[glam::Vec3], mesh: &output::Tetrahedra) {
         self.meshes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (positions_key(positions), mesh.clone()));
     }
+}
+
+/// What a glTF's load reads: the unit scale, the file's bytes and those of every file it refers
+/// to (`None` where one cannot be read).
+fn source_key(path: &Path, unit_scale: f64) -> Option<[u8; 32]> {
+    let mut h = blake3::Hasher::new();
+    h.update(&unit_scale.to_le_bytes());
+    h.update(&std::fs::read(path).ok()?);
+    for file in scene::gltf::referenced_files(path) {
+        h.update(file.as_os_str().as_encoded_bytes());
+        h.update(&std::fs::read(&file).ok()?);
+    }
+    Some(*h.finalize().as_bytes())
 }
 
 /// Every position's bits, in order.
@@ -135,7 +173,10 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     };
 
     let t = Instant::now();
-    let scene = scene::load(scene_path, config)?;
+    let scene = match kept {
+        Some(kept) => kept.load(scene_path, config)?,
+        None => scene::load(scene_path, config)?,
+    };
     for warning in &scene.warnings {
         tracing::warn!("{}: {warning}", scene_path.display());
     }
@@ -297,7 +338,7 @@ fn grid_and_plan(scene_path: &Path, scene: &Scene, config: &Config) -> Result<(G
 /// the bake traces) from the cache, without placing it: the daemon warms each level whose probe
 /// file was up to date at start, so that the first edit costs what later ones do.
 pub fn warm(scene_path: &Path, config: &Config, progress: &dyn Progress, cache: &Store, kept: &Kept) -> Result<(), PlaceError> {
-    let scene = scene::load(scene_path, config)?;
+    let scene = kept.load(scene_path, config)?;
     let tracer = kept.tracers.lazy(scene_path, &scene.triangles);
     let (grid, plan) = grid_and_plan(scene_path, &scene, config)?;
     crate::cache::bake(cache, Some(&kept.paths), &scene, &tracer, &grid, config, &plan, &|| (), &|| progress.cancelled()).ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?;

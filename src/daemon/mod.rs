@@ -319,7 +319,7 @@ struct Scheduler {
     /// The blake3 of the probe file last written for each scene: the daemon owns those files,
     /// and puts back one that is deleted or overwritten.
     written: HashMap<PathBuf, [u8; 32]>,
-    /// What is kept of each scene's last placement in memory (its BVH, shading records, mesh).
+    /// What is kept of each scene's last placement in memory (its glTF, BVH, shading records, mesh).
     kept: Arc<crate::pipeline::Kept>,
     /// The file watcher, told of every folder outside ours that a scene's files live in.
     watcher: watch::Watcher,
