@@ -325,10 +325,15 @@ impl<'a> Transport<'a> {
     fn trace_path<O: Oracle>(&self, index: u32, mut ray: Ray, rng: &mut HashRng, work: &mut Work, oracle: &mut O, paths: &mut Paths) -> bool {
         if !self.plan.shading.enabled {
             work.primary_rays += 1;
-            // Nothing emits: the radiance is zero, but occlusion still needs the first hit.
-            let near = oracle.closest(&ray, Query::Path { ray: index, depth: 0 }).is_some_and(|h| h.near);
+            // Nothing emits: the radiance is zero, but occlusion still needs the first hit. It is
+            // recorded as the path's one vertex, unlit, so that the cache's walk after a mesh
+            // edit tests its segment too (shading it adds exactly zero).
+            let hit = oracle.closest(&ray, Query::Path { ray: index, depth: 0 });
+            if let Some(hit) = hit {
+                paths.vertex(hit.triangle, hit.front, self.scene.triangles[hit.triangle as usize].point(hit.u, hit.v));
+            }
             paths.end_path(false);
-            return near;
+            return hit.is_some_and(|h| h.near);
         }
         let mut near = false;
         let mut escaped = false;
