@@ -6,7 +6,9 @@
 //! harmonics ([`sh`], with the direction sets of [`sampling`]), [`features`] describe each ELP,
 //! [`select`] keeps some of them, and [`output`] writes the probe file. Beside the pipeline,
 //! [`eval`] measures a probe set against a traced reference, interpolating it over a Delaunay
-//! tetrahedralization ([`tetra`]) as engines do, and [`report`] compares methods with it.
+//! tetrahedralization ([`tetra`]) as engines do, and [`report`] compares methods with it. The
+//! [`daemon`] keeps probe files up to date as levels are saved, and [`view`] serves a page that shows
+//! them in 3D.
 pub mod config;
 pub mod scene;
 pub mod grid;
@@ -26,3 +28,4 @@ pub mod daemon;
 pub mod gen;
 pub mod dataset;
 pub mod report;
+pub mod view;

@@ -6,6 +6,7 @@ mod gen_scenes;
 mod info;
 mod place;
 mod report;
+mod view;
 mod watch;
 
 use anyhow::Result;
@@ -45,6 +46,8 @@ pub enum Command {
     Dataset(dataset::DatasetArgs),
     /// Compare placement methods on a scene (`pareto`: error against probe count, CSV + SVG).
     Report(report::ReportArgs),
+    /// Serve a page that shows a scene and its probes in 3D (read-only, loopback by default).
+    View(view::ViewArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -64,6 +67,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::GenScenes(args) => gen_scenes::run(args),
         Command::Dataset(args) => dataset::run(args),
         Command::Report(args) => report::run(args),
+        Command::View(args) => view::run(args),
     }
 }
 

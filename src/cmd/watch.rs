@@ -1,9 +1,11 @@
 //! `lpnnd --watch DIR`: the daemon. Flags → [`lpnn::daemon::Options`]; SIGINT/SIGTERM stop it.
+//! With `--serve`, the live view of the folder follows its events.
 
 use super::place::MethodArgs;
 use anyhow::{bail, Result};
 use clap::{Args, ValueEnum};
 use lpnn::daemon::{self, Events, Options};
+use lpnn::view::{files::Scope, Serve, View};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -28,6 +30,11 @@ pub struct WatchArgs {
     pub jobs: usize,
     #[command(flatten)]
     pub method: MethodArgs,
+    /// Also serve the live view of the folder's scenes at ADDR (default 127.0.0.1:7878).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = lpnn::view::DEFAULT_ADDRESS, requires = "watch")]
+    pub serve: Option<std::net::SocketAddr>,
+    #[command(flatten)]
+    pub public: super::view::PublicArg,
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -47,6 +54,16 @@ pub fn run(dir: PathBuf, args: WatchArgs) -> Result<()> {
     ctrlc::set_handler(move || {
         let _ = stop_tx.try_send(());
     })?;
+    // Started first, so the page sees every event; stopped when the daemon is.
+    let view = match args.serve {
+        Some(addr) => {
+            let scope = Scope::folder(&dir).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+            let view = View::start(scope, Serve { addr, public: args.public.serve_public })?;
+            eprintln!("lpnnd: live view at http://{}/", view.addr());
+            Some(view)
+        }
+        None => None,
+    };
     let options = Options {
         cache: args.cache.unwrap_or_else(|| dir.join(".lpnn").join("cache.redb")),
         dir,
@@ -54,7 +71,7 @@ pub fn run(dir: PathBuf, args: WatchArgs) -> Result<()> {
         method: Box::new(move |config| method_args.method(config).map_err(|e| format!("{e:#}"))),
         debounce: Duration::from_millis(args.debounce_ms),
         workers: args.jobs,
-        events: Events { json: args.events.is_some() },
+        events: Events { json: args.events.is_some(), listener: view.as_ref().map(View::listener) },
     };
     Ok(daemon::run(options, stop_rx)?)
 }

@@ -76,9 +76,11 @@ impl Event {
 }
 
 /// Where events go.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Events {
     pub json: bool,
+    /// Also sent here (the live view, `--serve`); a listener that went away is ignored.
+    pub listener: Option<crossbeam_channel::Sender<Event>>,
 }
 
 impl Events {
@@ -89,6 +91,9 @@ impl Events {
             // The cache logged it as it happened.
             Event::CacheError { .. } => tracing::debug!("{}", event.describe()),
             _ => tracing::info!("{}", event.describe()),
+        }
+        if let Some(listener) = &self.listener {
+            let _ = listener.send(event.clone());
         }
         if self.json {
             let mut line = serde_json::to_vec(&event).expect("events serialize");

@@ -529,7 +529,17 @@ impl Scheduler {
     }
 }
 
-fn is_scene(path: &Path) -> bool {
+/// The scenes under `dir` as the daemon finds them (hidden files and folders such as `.lpnn` left
+/// out, each folder once whatever links lead to it), in name order folder by folder.
+pub fn scenes_under(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    watch::files_under(dir, &mut files);
+    files.retain(|p| is_scene(p));
+    files
+}
+
+/// A `.gltf` or `.glb` file that is not hidden.
+pub fn is_scene(path: &Path) -> bool {
     let hidden = path.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'));
     !hidden && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("gltf") || e.eq_ignore_ascii_case("glb"))
 }

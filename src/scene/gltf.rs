@@ -593,8 +593,9 @@ pub fn srgb_to_linear(c: f64) -> f64 {
     if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
 }
 
-/// Decodes `%XX` escapes in a URI path (glTF URIs are RFC 3986 references).
-fn percent_decode(uri: &str) -> String {
+/// Decodes `%XX` escapes in a URI path (glTF URIs are RFC 3986 references; the live view's
+/// request paths too).
+pub fn percent_decode(uri: &str) -> String {
     let bytes = uri.as_bytes();
     let mut out = Vec::with_capacity(bytes.len());
     let mut i = 0;
