@@ -67,6 +67,8 @@ impl Browser {
         for domain in ["Runtime.enable", "Log.enable", "Page.enable"] {
             browser.call(domain, json!({}));
         }
+        // The page's size exactly (the window's includes what headless keeps for its frame).
+        browser.call("Emulation.setDeviceMetricsOverride", json!({ "width": width, "height": height, "deviceScaleFactor": 1, "mobile": false }));
         Some(browser)
     }
 

@@ -53,7 +53,8 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
         assert_eq!(served.get(path).status, status, "GET {path}");
     }
 
-    let host = format!("Host: {}\r\n", served.addr);
+    // Closed after the answer: a kept-alive connection would leave the read below waiting.
+    let host = format!("Host: {}\r\nConnection: close\r\n", served.addr);
     let long_target = format!("GET /files/{} HTTP/1.1\r\n{host}\r\n", "a".repeat(3000));
     let big_head = format!("GET / HTTP/1.1\r\n{host}X-Filler: {}\r\n\r\n", "b".repeat(20_000));
     for (request, status) in [
@@ -62,8 +63,8 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
         (format!("GET / HTTP/1.1\r\n{host}Content-Length: 10\r\n\r\n0123456789"), 413),
         (long_target, 414),
         (big_head, 431),
-        ("GET / HTTP/1.1\r\nHost: evil.example:7878\r\n\r\n".to_string(), 403),
-        ("GET / HTTP/1.1\r\n\r\n".to_string(), 403),
+        ("GET / HTTP/1.1\r\nHost: evil.example:7878\r\nConnection: close\r\n\r\n".to_string(), 403),
+        ("GET / HTTP/1.1\r\nConnection: close\r\n\r\n".to_string(), 403),
         ("GARBAGE\r\n\r\n".to_string(), 400),
     ] {
         let answer = served.raw(request.as_bytes());

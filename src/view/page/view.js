@@ -319,7 +319,8 @@ function frame() {
   const size = box.getSize(new Vector3()).length();
   camera.near = size / 500;
   camera.far = size * 20;
-  camera.position.copy(centre).add(new Vector3(0.35, 0.9, 0.75).multiplyScalar(size * 0.75));
+  // From above and to the south, steep enough to see over the near walls.
+  camera.position.copy(centre).add(new Vector3(0.15, 1.0, 0.5).multiplyScalar(size * 0.85));
   controls.target.copy(centre);
   camera.updateProjectionMatrix();
   controls.update();
