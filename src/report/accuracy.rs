@@ -308,17 +308,21 @@ impl Accuracy {
         md
     }
 
-    /// Luminance SMAPE against seconds, one colour per knob, the Pareto front as a line, the
-    /// default placement ringed.
+    /// Luminance SMAPE against seconds: each knob a series of its own colour, its points joined
+    /// in sweep order (the method's values are not an order: not joined) and labelled with their
+    /// value; the Pareto front as a line, the default placement ringed; the time axis labelled
+    /// at 1, 2 and 5 times each power of ten.
     pub fn time_plot_svg(&self) -> Result<String, String> {
         let finite: Vec<&Point> = self.points.iter().filter(|p| p.errors.lum_smape.is_finite()).collect();
         let (t_lo, t_hi) = finite.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), p| (lo.min(p.seconds), hi.max(p.seconds)));
+        let (x_lo, x_hi) = (t_lo.max(1e-3) * 0.8, t_hi.max(1e-3) * 1.25);
         let e_hi = finite.iter().map(|p| p.errors.lum_smape).fold(self.reference_noise.lum_smape, f64::max);
         let mut front: Vec<&Point> = self.pareto_front().into_iter().map(|i| &self.points[i]).collect();
         front.sort_by(|a, b| a.seconds.total_cmp(&b.seconds));
+        let (labelled, light) = super::log_ticks(x_lo, x_hi);
         let mut svg = String::new();
         {
-            let root = SVGBackend::with_string(&mut svg, (900, 600)).into_drawing_area();
+            let root = SVGBackend::with_string(&mut svg, (1000, 650)).into_drawing_area();
             root.fill(&WHITE).map_err(|e| e.to_string())?;
             let title = format!("{}: error against time", Path::new(&self.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
             let mut chart = ChartBuilder::on(&root)
@@ -326,39 +330,119 @@ impl Accuracy {
                 .margin(15)
                 .x_label_area_size(45)
                 .y_label_area_size(70)
-                .build_cartesian_2d((t_lo.max(1e-3) * 0.8..t_hi.max(1e-3) * 1.25).log_scale(), 0.0..e_hi * 1.1)
+                .build_cartesian_2d((x_lo..x_hi).log_scale().with_key_points(labelled).with_light_points(light), 0.0..e_hi * 1.1)
                 .map_err(|e| e.to_string())?;
-            chart.configure_mesh().x_desc("placement time, s (log scale)").y_desc("luminance SMAPE").draw().map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("placement time, s (log scale)")
+                .y_desc("luminance SMAPE")
+                .x_label_formatter(&|x| super::tick_label(*x))
+                .y_max_light_lines(1)
+                .draw()
+                .map_err(|e| e.to_string())?;
             let knobs = ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"];
-            let colours = [BLACK, BLUE, RED, GREEN, MAGENTA, CYAN, RGBColor(200, 120, 0), RGBColor(120, 120, 120), RGBColor(120, 0, 160)];
+            let colours = [BLACK, BLUE, RED, RGBColor(0, 150, 0), MAGENTA, RGBColor(0, 150, 170), RGBColor(200, 120, 0), RGBColor(120, 120, 120), RGBColor(120, 0, 160)];
+            let mut labels = Vec::new();
             for (knob, colour) in knobs.iter().zip(colours) {
-                let dots: Vec<(f64, f64)> = finite.iter().filter(|p| p.knob == *knob).map(|p| (p.seconds, p.errors.lum_smape)).collect();
-                if dots.is_empty() {
+                let series: Vec<&&Point> = finite.iter().filter(|p| p.knob == *knob).collect();
+                if series.is_empty() {
                     continue;
                 }
+                let joined = series.len() > 1 && *knob != "method";
+                if joined {
+                    chart.draw_series(LineSeries::new(series.iter().map(|p| (p.seconds, p.errors.lum_smape)), colour.stroke_width(1))).map_err(|e| e.to_string())?;
+                }
+                labels.extend(series.iter().map(|p| ((p.seconds, p.errors.lum_smape), if p.knob == "default" { "defaults".to_string() } else { point_label(&p.value) }, colour)));
                 chart
-                    .draw_series(dots.iter().map(|&xy| Circle::new(xy, 4, colour.filled())))
+                    .draw_series(series.iter().map(|p| Circle::new((p.seconds, p.errors.lum_smape), 4, colour.filled())))
                     .map_err(|e| e.to_string())?
                     .label(*knob)
-                    .legend(move |(x, y)| Circle::new((x + 10, y), 4, colour.filled()));
+                    .legend(move |(x, y)| {
+                        let line = if joined { vec![(0, 0), (20, 0)] } else { vec![] };
+                        EmptyElement::at((x, y)) + PathElement::new(line, colour.stroke_width(1)) + Circle::new((10, 0), 4, colour.filled())
+                    });
             }
+            // Each label where it covers no point and no label placed before it.
+            let mut taken: Vec<[i32; 4]> = labels.iter().map(|(xy, ..)| chart.backend_coord(xy)).map(|(x, y)| [x - 5, y - 5, x + 5, y + 5]).collect();
+            let placed: Vec<_> = labels
+                .into_iter()
+                .map(|(xy, text, colour)| {
+                    let offset = free_offset(chart.backend_coord(&xy), &text, &mut taken);
+                    (xy, text, colour, offset)
+                })
+                .collect();
             chart
-                .draw_series(LineSeries::new(front.iter().map(|p| (p.seconds, p.errors.lum_smape)), BLACK.stroke_width(1)))
+                .draw_series(placed.into_iter().map(|(xy, text, colour, offset)| EmptyElement::at(xy) + Text::new(text, offset, ("sans-serif", LABEL_PX).into_font().color(&colour))))
+                .map_err(|e| e.to_string())?;
+            chart
+                .draw_series(LineSeries::new(front.iter().map(|p| (p.seconds, p.errors.lum_smape)), BLACK.stroke_width(2)))
                 .map_err(|e| e.to_string())?
                 .label("Pareto front")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(2)));
             if let Some(d) = finite.iter().find(|p| p.knob == "default") {
                 chart.draw_series([Circle::new((d.seconds, d.errors.lum_smape), 9, BLACK.stroke_width(2))]).map_err(|e| e.to_string())?;
             }
             let noise = self.reference_noise.lum_smape;
             chart
-                .draw_series(DashedLineSeries::new([(t_lo.max(1e-3) * 0.8, noise), (t_hi.max(1e-3) * 1.25, noise)], 6, 4, RGBColor(150, 150, 150).stroke_width(1)))
+                .draw_series(DashedLineSeries::new([(x_lo, noise), (x_hi, noise)], 6, 4, RGBColor(150, 150, 150).stroke_width(1)))
                 .map_err(|e| e.to_string())?
                 .label("reference noise")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(150, 150, 150).stroke_width(1)));
-            chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+            chart.configure_series_labels().position(SeriesLabelPosition::LowerLeft).background_style(WHITE.mix(0.85)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
             root.present().map_err(|e| e.to_string())?;
         }
         Ok(svg)
+    }
+}
+
+/// A point's value as its label: numbers without the zeros they were printed with (`6.000 m` →
+/// `6 m`, `32 rays; 4.500 m` → `32 rays; 4.5 m`).
+fn point_label(value: &str) -> String {
+    let words: Vec<String> = value.split(' ').map(|word| word.parse::<f64>().map_or_else(|_| word.to_string(), super::tick_label)).collect();
+    words.join(" ")
+}
+
+/// Point labels' font size, and the width of a character at that size (for placing them).
+const LABEL_PX: i32 = 11;
+const LABEL_CHAR_PX: i32 = 6;
+
+/// Where beside the point at pixel `at` its label covers none of the `taken` boxes (points and
+/// labels placed so far): right, left, then further above or below; the first if none is free.
+/// The label's box is added to `taken`.
+fn free_offset(at: (i32, i32), text: &str, taken: &mut Vec<[i32; 4]>) -> (i32, i32) {
+    let width = LABEL_CHAR_PX * text.chars().count() as i32;
+    let candidates = [(6, -14), (6, 2), (-width - 6, -14), (-width - 6, 2), (6, -27), (6, 15), (-width - 6, -27), (-width - 6, 15)];
+    let overlaps = |b: &[i32; 4], c: &[i32; 4]| b[0] < c[2] && c[0] < b[2] && b[1] < c[3] && c[1] < b[3];
+    let boxed = |(dx, dy): (i32, i32)| [at.0 + dx, at.1 + dy, at.0 + dx + width, at.1 + dy + LABEL_PX];
+    let offset = candidates.iter().copied().find(|&o| !taken.iter().any(|t| overlaps(&boxed(o), t))).unwrap_or(candidates[0]);
+    taken.push(boxed(offset));
+    offset
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn point(knob: &'static str, value: &str, seconds: f64, lum_smape: f64) -> Point {
+        Point { knob, value: value.into(), method: "greedy".into(), elps: 0, valid: 0, probes: 0, errors: Errors { lum_smape, ..Errors::default() }, seconds, stages_ms: BTreeMap::new() }
+    }
+
+    #[test]
+    fn the_time_plot_names_every_point_and_labels_the_log_axis_at_one_two_five() {
+        let points = vec![point("default", "scene settings", 1.2, 0.3), point("rays", "64", 0.6, 0.35), point("rays", "512", 3.1, 0.29), point("spacing", "4.500 m", 0.7, 0.4)];
+        let report = Accuracy { scene: "a.glb".into(), reference_points: 0, reference_rays: 0, reference_noise: Errors::default(), reference_sweep: vec![], settings: String::new(), plan: vec![], points };
+        let svg = report.time_plot_svg().unwrap();
+        for label in ["defaults", "64", "512", "4.5 m", "0.5", "1", "2"] {
+            assert!(svg.contains(&format!(">\n{label}\n</text>")), "{label} missing");
+        }
+    }
+
+    #[test]
+    fn labels_do_not_cover_each_other() {
+        let mut taken = vec![[95, 95, 105, 105]];
+        let first = free_offset((100, 100), "1024", &mut taken);
+        let second = free_offset((100, 100), "1024", &mut taken);
+        assert_ne!(first, second);
+        assert_eq!(taken.len(), 3);
     }
 }

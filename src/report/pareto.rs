@@ -171,7 +171,8 @@ impl Pareto {
         csv
     }
 
-    /// Luminance SMAPE against probe count (log scale), one line per method, the floors dashed.
+    /// Luminance SMAPE against probe count (log scale, labelled at 1, 2 and 5 times each power of
+    /// ten), one line per method, the floors dashed.
     pub fn to_svg(&self) -> Result<String, String> {
         let mut svg = String::new();
         {
@@ -181,15 +182,23 @@ impl Pareto {
             let (lo, hi) = (probes.clone().min().unwrap_or(1).max(1) as f64, probes.max().unwrap_or(2) as f64);
             let errors = self.points.iter().map(|p| p.errors.lum_smape).chain([self.dense.lum_smape, self.reference_noise.lum_smape]).filter(|e| e.is_finite());
             let top = errors.fold(0.0, f64::max) * 1.1;
+            let (labelled, light) = super::log_ticks(lo * 0.9, hi * 1.1);
             let title = format!("{} ({} valid ELPs, {} EPs)", Path::new(&self.scene).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), self.valid, self.eval_points);
             let mut chart = ChartBuilder::on(&root)
                 .caption(title, ("sans-serif", 20))
                 .margin(15)
                 .x_label_area_size(45)
                 .y_label_area_size(70)
-                .build_cartesian_2d((lo * 0.9..hi * 1.1).log_scale(), 0.0..top.max(1e-6))
+                .build_cartesian_2d((lo * 0.9..hi * 1.1).log_scale().with_key_points(labelled).with_light_points(light), 0.0..top.max(1e-6))
                 .map_err(|e| e.to_string())?;
-            chart.configure_mesh().x_desc("probes (log scale)").y_desc("luminance SMAPE").x_label_formatter(&|x| format!("{x:.0}")).draw().map_err(|e| e.to_string())?;
+            chart
+                .configure_mesh()
+                .x_desc("probes (log scale)")
+                .y_desc("luminance SMAPE")
+                .x_label_formatter(&|x| super::tick_label(*x))
+                .y_max_light_lines(1)
+                .draw()
+                .map_err(|e| e.to_string())?;
             let methods = ["uniform", "model", "greedy", "greedy_from_subset", "lumiprobes_from_subset"];
             let colours = [BLUE, RGBColor(230, 150, 0), RED, MAGENTA, GREEN];
             for (method, colour) in methods.iter().zip(colours) {
