@@ -2,7 +2,7 @@
 //!
 //! The rule is an allow list, not a deny list: a request names a path relative to the served
 //! folder, and it is served only if it is a scene under the folder (or the one scene of `lpnnd
-//! view`), a buffer or image such a scene references, or a scene's probe file. A path is refused
+//! view`), a buffer or image such a scene references, a scene's probe file, or its report plots. A path is refused
 //! before the file system sees it when, once percent-decoded, it is absolute or has an empty,
 //! `.`, `..` or hidden (`.lpnn`, `.git`) component, a backslash or a NUL; and after, when the real
 //! file (links resolved) is outside the folder.
@@ -44,6 +44,9 @@ pub fn relative_path(encoded: &str) -> Result<PathBuf, Refusal> {
     debug_assert!(path.components().all(|c| matches!(c, Component::Normal(_))));
     Ok(path)
 }
+
+/// The plots of `lpnnd report accuracy` the view shows beside a scene.
+pub const PLOT_KINDS: [&str; 2] = ["accuracy", "pareto"];
 
 /// What the view serves: the scenes under a watched folder, or one scene with its probe file.
 #[derive(Clone, Debug)]
@@ -91,6 +94,13 @@ impl Scope {
             Scope::Scene { probes, .. } => probes.clone(),
             Scope::Folder { .. } => crate::output::default_path(scene),
         }
+    }
+
+    /// The report plot `<stem>.<kind>.svg` beside a served scene (`lpnnd report accuracy` writes
+    /// them there unless given `--out`).
+    pub fn plot_file(&self, scene: &Path, kind: &str) -> Option<PathBuf> {
+        let name = format!("{}.{kind}.svg", scene.file_stem()?.to_str()?);
+        PLOT_KINDS.contains(&kind).then(|| scene.with_file_name(name)).and_then(|plot| self.inside(&plot).ok())
     }
 
     /// The served scene at `relative` (a checked request path), if it is one.

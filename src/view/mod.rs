@@ -11,6 +11,7 @@
 //! | `/api/events` | Server-Sent Events: each daemon event, the JSON `--events json` prints |
 //! | `/files/<path>` | a served scene, or a buffer or image one references ([`files::Scope::file_at`]) |
 //! | `/probes/<scene path>` | that scene's probe file |
+//! | `/plots/<kind>/<scene path>` | `<stem>.accuracy.svg` or `<stem>.pareto.svg` beside the scene, where `report accuracy` wrote them |
 //!
 //! Safety: the server listens on a loopback address unless told otherwise ([`Serve::public`]),
 //! serves only what [`files`] allows, changes nothing, sends no CORS header (so other sites'
@@ -212,6 +213,8 @@ fn route(shared: &Shared, target: &str) -> Answer {
         files::relative_path(path).and_then(|p| shared.scope.file_at(&p))
     } else if let Some(path) = target.strip_prefix("/probes/") {
         files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)).map(|scene| shared.scope.probe_file(&scene))
+    } else if let Some((kind, path)) = target.strip_prefix("/plots/").and_then(|rest| rest.split_once('/')) {
+        files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)).and_then(|scene| shared.scope.plot_file(&scene, kind).ok_or(Refusal::NotServed))
     } else {
         return text(404, "not found");
     };
@@ -237,7 +240,8 @@ fn scene_list(shared: &Shared) -> Vec<u8> {
         .filter_map(|scene| {
             let relative = scene.strip_prefix(root).ok()?.to_str()?.to_string();
             let status = statuses.of(scene, &shared.scope.probe_file(scene));
-            Some(serde_json::json!({ "name": relative, "path": scene.display().to_string(), "status": status }))
+            let plots: Vec<&str> = files::PLOT_KINDS.into_iter().filter(|kind| shared.scope.plot_file(scene, kind).is_some()).collect();
+            Some(serde_json::json!({ "name": relative, "path": scene.display().to_string(), "status": status, "plots": plots }))
         })
         .collect();
     let mode = match shared.scope {
@@ -282,6 +286,7 @@ fn content_type(path: &Path) -> &'static str {
         Some("gltf") => "model/gltf+json",
         Some("glb") => "model/gltf-binary",
         Some("json") => "application/json",
+        Some("svg") => "image/svg+xml",
         Some("png") => "image/png",
         Some("jpg" | "jpeg") => "image/jpeg",
         _ => "application/octet-stream",

@@ -14,10 +14,12 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
     std::fs::create_dir_all(&outside).unwrap();
     let scene = copy_example(&levels);
     std::fs::write(levels.join("notes.txt"), b"private").unwrap();
+    std::fs::write(levels.join("two_rooms.accuracy.svg"), b"<svg/>").unwrap();
     std::fs::write(outside.join("secret.glb"), b"secret").unwrap();
     std::fs::write(dir.path().join("secret.txt"), b"secret").unwrap();
     std::os::unix::fs::symlink(outside.join("secret.glb"), levels.join("link.glb")).unwrap();
     std::os::unix::fs::symlink(&outside, levels.join("linked")).unwrap();
+    std::os::unix::fs::symlink(dir.path().join("secret.txt"), levels.join("two_rooms.pareto.svg")).unwrap();
     // `all` keeps the daemon's first placement short; the refusals do not depend on it.
     let served = Served::start(&["--watch", levels.to_str().unwrap(), "--events", "json", "--method", "all", "--threads", "2"]);
 
@@ -31,6 +33,9 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
     let list: Value = serde_json::from_slice(&served.get("/api/scenes").body).unwrap();
     let names: Vec<&str> = list["scenes"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["two_rooms.glb"], "the link out of the folder is not listed");
+    assert_eq!(list["scenes"][0]["plots"], serde_json::json!(["accuracy"]));
+    let plot = served.get("/plots/accuracy/two_rooms.glb");
+    assert_eq!((plot.status, plot.header("Content-Type"), plot.body.as_slice()), (200, Some("image/svg+xml"), &b"<svg/>"[..]));
 
     for (path, status) in [
         ("/files/../secret.txt", 400),
@@ -47,6 +52,9 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
         ("/files/", 404),
         ("/probes/notes.txt", 404),
         ("/probes/link.glb", 404),
+        ("/plots/pareto/two_rooms.glb", 404),
+        ("/plots/notes/two_rooms.glb", 404),
+        ("/plots/accuracy/../two_rooms.glb", 400),
         ("/nothing/here", 404),
         ("/assets/missing.js", 404),
     ] {

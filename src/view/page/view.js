@@ -421,6 +421,19 @@ function showFigures() {
     rows.push(['cells re-traced', `${placed.cells_retraced} of ${placed.cells}`], ['rays traced', `${placed.rays_traced} of ${placed.rays}`], ['ELPs re-shaded', placed.elps_reshaded]);
   }
   for (const [stage, ms] of Object.entries(timings)) rows.push([stage, formatMs(ms)]);
+  // What `lpnnd report accuracy` measured for this scene, where it wrote its plots beside it.
+  $('plots').replaceChildren(
+    ...(entry?.plots ?? []).map((kind) => {
+      const link = document.createElement('a');
+      link.href = `/plots/${kind}/${encodePath(entry.name)}`;
+      link.target = '_blank';
+      const image = document.createElement('img');
+      image.src = link.href;
+      image.alt = `${kind} plot of ${entry.name}`;
+      link.append(image);
+      return link;
+    }),
+  );
   $('figures').replaceChildren(
     ...rows.flatMap(([name, value]) => {
       const dt = document.createElement('dt');
