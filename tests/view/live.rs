@@ -77,7 +77,7 @@ fn with_pillar_moved(glb: &[u8], translation: [f64; 3]) -> Vec<u8> {
     let pillar = json["nodes"].as_array_mut().unwrap().iter_mut().find(|n| n["name"] == "pillar").expect("the example has a pillar");
     pillar["translation"] = serde_json::json!(translation);
     let mut json = serde_json::to_vec(&json).unwrap();
-    while json.len() % 4 != 0 {
+    while !json.len().is_multiple_of(4) {
         json.push(b' ');
     }
     let rest = &glb[20 + json_len..];
