@@ -24,11 +24,7 @@ fn the_page_draws_the_example_level_and_follows_a_save() {
 
     browser.navigate(&served.url("/"));
     assert!(browser.wait_for("window.lpnnView?.ready === true", PATIENCE), "the page never finished loading: {:?}", browser.errors);
-    let probes_in_file = |dir: &Path| {
-        let file: Value = serde_json::from_slice(&std::fs::read(dir.join("two_rooms.probes.json")).unwrap()).unwrap();
-        file["probes"].as_array().unwrap().len()
-    };
-    let count = probes_in_file(dir.path());
+    let count = probe_file(dir.path())["probes"].as_array().unwrap().len();
     assert_eq!(first["probes"], count);
     assert_eq!(browser.evaluate("lpnnView.instances"), count, "probe instances drawn");
     assert_eq!(browser.evaluate("document.getElementById('status').dataset.instances"), count.to_string());
@@ -38,13 +34,18 @@ fn the_page_draws_the_example_level_and_follows_a_save() {
 
     // Marks this page: a reload would lose it.
     browser.evaluate("window.sameDocument = true");
-    save_atomic(&scene, &with_pillar_moved(&std::fs::read(&scene).unwrap(), [1.0, 0.0, 0.75]));
-    let placed = served.wait("placed after the save", |e| e["event"] == "placed");
-    let count = probes_in_file(dir.path());
+    let camera = browser.evaluate("lpnnView.cameraPosition()");
+    let saved = with_pillar_moved(&std::fs::read(&scene).unwrap(), [1.0, 0.0, 0.75]);
+    let hash = blake3::hash(&saved).to_hex().to_string();
+    save_atomic(&scene, &saved);
+    // The placement of these bytes (the first copy's file events may cause one more before it).
+    let placed = served.wait("placed after the save", |e| e["event"] == "placed" && probe_file(dir.path())["scene"]["blake3"] == hash.as_str());
+    let count = probe_file(dir.path())["probes"].as_array().unwrap().len();
     assert_eq!(placed["probes"], count);
-    let shown = format!("lpnnView.probeSets === 2 && lpnnView.instances === {count}");
+    let shown = format!("lpnnView.sceneHash === '{hash}' && lpnnView.instances === {count}");
     assert!(browser.wait_for(&shown, Duration::from_secs(5)), "the new probe set was not shown within 5 s of its `placed` event: {:?}", browser.evaluate("lpnnView"));
     assert_eq!(browser.evaluate("window.sameDocument"), true, "shown without a reload");
+    assert_eq!(browser.evaluate("lpnnView.cameraPosition()"), camera, "the camera stays where it was");
     let change = browser.evaluate("lpnnView.lastChange");
     assert!(change["added"].as_u64().unwrap() > 0 && change["removed"].as_u64().unwrap() > 0, "the moved pillar frees some ELPs and covers others: {change}");
 
@@ -55,6 +56,10 @@ fn the_page_draws_the_example_level_and_follows_a_save() {
         std::fs::write(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/view.png"), &shot).unwrap();
     }
     assert!(browser.errors.is_empty(), "console errors: {:#?}", browser.errors);
+}
+
+fn probe_file(dir: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(dir.join("two_rooms.probes.json")).unwrap()).unwrap()
 }
 
 /// The fraction of the 3D view's pixels (right of the sidebar) that are not the background.

@@ -54,7 +54,7 @@ impl Served {
     }
 
     /// Waits for the first event (from now on) that `want` accepts.
-    fn wait(&self, what: &str, want: impl Fn(&Value) -> bool) -> Value {
+    fn wait(&self, what: &str, mut want: impl FnMut(&Value) -> bool) -> Value {
         let deadline = Instant::now() + PATIENCE;
         loop {
             let event = self.events.recv_timeout(deadline.saturating_duration_since(Instant::now())).unwrap_or_else(|_| panic!("no {what} event"));

@@ -93,30 +93,62 @@ fn events_stream_to_the_page_as_the_daemon_prints_them() {
     let dir = tempfile::tempdir().unwrap();
     let scene = copy_example(dir.path());
     let served = Served::start(&["--watch", dir.path().to_str().unwrap(), "--events", "json", "--method", "all", "--threads", "2", "--debounce-ms", "50"]);
-    served.wait("first placed", |e| e["event"] == "placed");
+    // Everything printed, to compare with what is streamed (which may start a little earlier
+    // than the connection suggests: the view's queue is read on a thread of its own).
+    let mut printed = Vec::new();
+    served.wait("first placed", |e| {
+        printed.push(e.clone());
+        e["event"] == "placed"
+    });
     let mut stream = TcpStream::connect(served.addr).unwrap();
     stream.set_read_timeout(Some(PATIENCE)).unwrap();
     write!(stream, "GET /api/events HTTP/1.1\r\nHost: {}\r\n\r\n", served.addr).unwrap();
     let mut lines = BufReader::new(stream).lines().map_while(Result::ok);
     assert!(lines.next().unwrap().starts_with("HTTP/1.1 200"));
     assert!(lines.by_ref().take_while(|l| !l.is_empty()).any(|l| l.eq_ignore_ascii_case("Content-Type: text/event-stream")));
-    save_atomic(&scene, &std::fs::read(&scene).unwrap());
-    let printed = served.wait("placed after the save", |e| e["event"] == "placed");
+    // A new scene, so its events are told apart from any the first scene's files still cause.
+    let added = dir.path().canonicalize().unwrap().join("copy.glb");
+    save_atomic(&added, &std::fs::read(&scene).unwrap());
+    let name = added.display().to_string();
+    let placed = served.wait("placed of the new scene", |e| {
+        printed.push(e.clone());
+        e["event"] == "placed" && e["scene"] == name.as_str()
+    });
     let mut streamed = Vec::new();
     for line in lines {
         let Some(json) = line.strip_prefix("data: ") else { continue };
         let event: Value = serde_json::from_str(json).unwrap();
-        let placed = event["event"] == "placed";
+        let done = event == placed;
         streamed.push(event);
-        if placed {
+        if done {
             break;
         }
     }
-    let kinds: Vec<&str> = streamed.iter().map(|e| e["event"].as_str().unwrap()).collect();
+    let kinds: Vec<&str> = streamed.iter().filter(|e| e["scene"] == name.as_str()).map(|e| e["event"].as_str().unwrap()).collect();
     assert_eq!(kinds, ["queued", "started", "placed"]);
-    assert_eq!(streamed.last(), Some(&printed), "the same JSON as --events json");
-    let probes = serde_json::from_slice::<Value>(&served.get("/probes/two_rooms.glb").body).unwrap()["probes"].as_array().unwrap().len();
-    assert_eq!(printed["probes"], probes, "the probe file served is the one just written");
+    for event in &streamed {
+        assert!(printed.contains(event), "streamed but not printed as it is: {event}");
+    }
+    let probes = serde_json::from_slice::<Value>(&served.get("/probes/copy.glb").body).unwrap()["probes"].as_array().unwrap().len();
+    assert_eq!(placed["probes"], probes, "the probe file served is the one just written");
+}
+
+#[test]
+fn view_serves_its_one_scene_with_the_probe_file_it_was_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = copy_example(dir.path());
+    std::fs::copy(&scene, dir.path().join("other.glb")).unwrap();
+    let elsewhere = tempfile::tempdir().unwrap();
+    let probes = elsewhere.path().join("mine.json");
+    std::fs::write(&probes, br#"{"probes": []}"#).unwrap();
+    let served = Served::start(&["view", scene.to_str().unwrap(), "--probes", probes.to_str().unwrap()]);
+    let list: Value = serde_json::from_slice(&served.get("/api/scenes").body).unwrap();
+    assert_eq!(list["mode"], "view");
+    assert_eq!(list["scenes"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect::<Vec<_>>(), ["two_rooms.glb"]);
+    assert_eq!(served.get("/probes/two_rooms.glb").body, std::fs::read(&probes).unwrap());
+    assert_eq!(served.get("/files/two_rooms.glb").status, 200);
+    assert_eq!(served.get("/files/other.glb").status, 404, "only the scene viewed");
+    assert_eq!(served.get("/probes/other.glb").status, 404);
 }
 
 #[test]

@@ -9,7 +9,7 @@ import {
 } from './three.min.js';
 
 // What the page shows, for people (the sidebar) and for the browser tests (read over CDP).
-const view = { ready: false, instances: 0, levelMeshes: 0, probeSets: 0, errors: [], lastChange: null };
+const view = { ready: false, instances: 0, levelMeshes: 0, sceneHash: null, errors: [], lastChange: null };
 window.lpnnView = view;
 const report = (message) => {
   view.errors.push(String(message));
@@ -28,6 +28,7 @@ const scene = new Scene();
 scene.background = new Color(0x20242a);
 const camera = new PerspectiveCamera(50, 1, 0.01, 1000);
 const controls = new OrbitControls(camera, renderer.domElement);
+view.cameraPosition = () => camera.position.toArray();
 // The level is lit for reading its shapes, not as the engine would light it (its own lights'
 // units would need the engine's exposure); the probes carry the light lpnnd computed.
 scene.add(new HemisphereLight(0xffffff, 0x445566, 1.6));
@@ -266,6 +267,7 @@ function showProbes(file) {
   open.probes = probeMesh(file.probes);
   scene.add(open.probes);
   view.instances = open.probes.geometry.instanceCount;
+  view.sceneHash = file.scene?.blake3 ?? null; // which save of the level these probes were placed for
   open.edges = tetraEdges(file);
   open.edges.visible = $('show-tetra').checked;
   scene.add(open.edges);
@@ -345,7 +347,6 @@ async function loadOpen() {
   updateCut();
   showProbes(file);
   showFigures();
-  view.probeSets++;
   view.ready = true;
   const count = file ? `${view.instances} probes` : 'no probe file yet';
   $('status').textContent = count;
