@@ -131,6 +131,15 @@ fn events_stream_to_the_page_as_the_daemon_prints_them() {
     }
     let probes = serde_json::from_slice::<Value>(&served.get("/probes/copy.glb").body).unwrap()["probes"].as_array().unwrap().len();
     assert_eq!(placed["probes"], probes, "the probe file served is the one just written");
+
+    // The scene list follows the events: placed with the figures of its placement, and an error
+    // with its message.
+    std::fs::write(dir.path().join("broken.glb"), b"not a glb").unwrap();
+    let error = served.wait("error of the broken scene", |e| e["event"] == "error");
+    let list: Value = serde_json::from_slice(&served.get("/api/scenes").body).unwrap();
+    let status = |name: &str| list["scenes"].as_array().unwrap().iter().find(|s| s["name"] == name).unwrap()["status"].clone();
+    assert_eq!((status("broken.glb")["state"].clone(), status("broken.glb")["error"].clone()), ("error".into(), error["error"].clone()));
+    assert_eq!((status("copy.glb")["state"].clone(), status("copy.glb")["placed"].clone()), ("placed".into(), placed));
 }
 
 #[test]
