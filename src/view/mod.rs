@@ -11,6 +11,7 @@
 //! | `/api/events` | Server-Sent Events: each daemon event, the JSON `--events json` prints |
 //! | `/files/<path>` | a served scene, or a buffer or image one references ([`files::Scope::file_at`]) |
 //! | `/probes/<scene path>` | that scene's probe file |
+//! | `/api/inside/<scene path>` | the ELPs its placement rejected as inside geometry (JSON; computed on request) |
 //! | `/plots/<kind>/<scene path>` | `<stem>.accuracy.svg` or `<stem>.pareto.svg` beside the scene, where `report accuracy` wrote them |
 //!
 //! Safety: the server listens on a loopback address unless told otherwise ([`Serve::public`]),
@@ -20,6 +21,7 @@
 //! 4xx. This module is the only user of `tiny_http`.
 
 pub mod files;
+mod inside;
 mod status;
 
 use crate::daemon::Event;
@@ -78,7 +80,7 @@ impl View {
         let server = tiny_http::Server::http(serve.addr).map_err(|e| ViewError::Listen { addr: serve.addr, why: e.to_string() })?;
         let addr = server.server_addr().to_ip().ok_or_else(|| ViewError::Listen { addr: serve.addr, why: "not an IP socket".into() })?;
         let server = Arc::new(server);
-        let shared = Arc::new(Shared { scope, loopback: addr.ip().is_loopback(), statuses: Mutex::default(), streams: Mutex::default() });
+        let shared = Arc::new(Shared { scope, loopback: addr.ip().is_loopback(), statuses: Mutex::default(), finding_inside: Mutex::default(), streams: Mutex::default() });
         let (events, received) = crossbeam_channel::unbounded();
         let for_events = shared.clone();
         std::thread::spawn(move || follow_events(&for_events, &received));
@@ -114,6 +116,9 @@ struct Shared {
     /// Listening on loopback: only requests for a loopback host name are answered.
     loopback: bool,
     statuses: Mutex<status::Statuses>,
+    /// Held while the ELPs inside geometry are found for a request: one at a time, so requests
+    /// cannot pile up work.
+    finding_inside: Mutex<()>,
     /// The open event streams, each fed JSON lines.
     streams: Mutex<Vec<Sender<String>>>,
 }
@@ -140,7 +145,7 @@ const ASSETS: [(&str, &str, &[u8]); 5] = [
 /// textures and buffers embedded in a glTF.
 const CONTENT_SECURITY_POLICY: &str = "default-src 'self'; img-src 'self' blob: data:; connect-src 'self' blob: data:; frame-ancestors 'none'";
 
-fn respond(shared: &Shared, request: Request) {
+fn respond(shared: &Arc<Shared>, request: Request) {
     let url = request.url().to_string();
     let answer = match check(shared, &request) {
         Err(refused) => refused,
@@ -148,6 +153,14 @@ fn respond(shared: &Shared, request: Request) {
             let target = url.split(['?', '#']).next().unwrap_or_default();
             if target == "/api/events" {
                 return stream_events(shared, request);
+            }
+            if let Some(path) = target.strip_prefix("/api/inside/") {
+                // Seconds on a large level: on a thread of its own, so the page stays served.
+                let (shared, path) = (shared.clone(), path.to_string());
+                std::thread::spawn(move || {
+                    let _ = request.respond(inside_geometry(&shared, &path));
+                });
+                return;
             }
             route(shared, target)
         }
@@ -225,6 +238,19 @@ fn route(shared: &Shared, target: &str) -> Answer {
         },
         Err(Refusal::BadPath(why)) => text(400, why),
         Err(Refusal::NotServed) => text(404, "not found"),
+    }
+}
+
+fn inside_geometry(shared: &Shared, path: &str) -> Answer {
+    let scene = match files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)) {
+        Ok(scene) => scene,
+        Err(Refusal::BadPath(why)) => return text(400, why),
+        Err(Refusal::NotServed) => return text(404, "not found"),
+    };
+    let Ok(_one_at_a_time) = shared.finding_inside.try_lock() else { return text(503, "busy finding another scene's ELPs; try again") };
+    match inside::inside_geometry(&scene, &shared.scope.probe_file(&scene)) {
+        Ok(positions) => with_type(Response::from_data(serde_json::to_vec(&serde_json::json!({ "positions": positions })).expect("positions serialize")).boxed(), "application/json"),
+        Err(why) => text(404, &why),
     }
 }
 

@@ -29,6 +29,11 @@ fn the_page_draws_the_example_level_and_follows_a_save() {
     assert_eq!(browser.evaluate("lpnnView.instances"), count, "probe instances drawn");
     assert_eq!(browser.evaluate("document.getElementById('status').dataset.instances"), count.to_string());
     assert!(browser.evaluate("lpnnView.levelMeshes").as_u64().unwrap() > 0, "the level's meshes are in the scene");
+    // The rejected ELPs, found again by the server: as many as the probe file counts.
+    browser.evaluate("document.getElementById('show-inside').click()");
+    let inside = probe_file(dir.path())["elps"]["inside_geometry"].as_u64().unwrap();
+    assert!(browser.wait_for(&format!("lpnnView.inside === {inside}"), PATIENCE), "ELPs inside geometry drawn: {}, errors {:?}", browser.evaluate("lpnnView.inside"), browser.errors);
+    browser.evaluate("document.getElementById('show-inside').click()");
     let drawn = drawn_fraction(&browser.screenshot());
     assert!(drawn > 0.15, "only {:.1} % of the 3D view differs from the background", 100.0 * drawn);
 

@@ -132,6 +132,13 @@ fn events_stream_to_the_page_as_the_daemon_prints_them() {
     let probes = serde_json::from_slice::<Value>(&served.get("/probes/copy.glb").body).unwrap()["probes"].as_array().unwrap().len();
     assert_eq!(placed["probes"], probes, "the probe file served is the one just written");
 
+    // The ELPs the placement rejected, found again with the file's settings: as many as it counts.
+    let inside: Value = serde_json::from_slice(&served.get("/api/inside/copy.glb").body).unwrap();
+    let file: Value = serde_json::from_slice(&served.get("/probes/copy.glb").body).unwrap();
+    assert_eq!(inside["positions"].as_array().unwrap().len() as u64, file["elps"]["inside_geometry"].as_u64().unwrap());
+    assert_eq!(served.get("/api/inside/notes.txt").status, 404);
+    assert_eq!(served.get("/api/inside/%2e%2e/copy.glb").status, 400);
+
     // The scene list follows the events: placed with the figures of its placement, and an error
     // with its message.
     std::fs::write(dir.path().join("broken.glb"), b"not a glb").unwrap();

@@ -9,7 +9,7 @@ import {
 } from './three.min.js';
 
 // What the page shows, for people (the sidebar) and for the browser tests (read over CDP).
-const view = { ready: false, instances: 0, levelMeshes: 0, sceneHash: null, errors: [], lastChange: null };
+const view = { ready: false, instances: 0, inside: 0, levelMeshes: 0, sceneHash: null, errors: [], lastChange: null };
 window.lpnnView = view;
 const report = (message) => {
   view.errors.push(String(message));
@@ -215,7 +215,7 @@ function changeMarkers(change, radius) {
 
 // ---- The open scene ----
 
-const open = { name: null, path: null, level: null, file: null, previous: null, probes: null, edges: null, markers: null, change: null, framed: false, exposed: false };
+const open = { name: null, path: null, level: null, file: null, previous: null, probes: null, edges: null, markers: null, inside: null, change: null, framed: false, exposed: false };
 const encodePath = (name) => name.split('/').map(encodeURIComponent).join('/');
 let version = 0;
 
@@ -254,10 +254,11 @@ function spacing(file) {
 }
 
 function showProbes(file) {
-  for (const part of ['probes', 'edges', 'markers']) {
+  for (const part of ['probes', 'edges', 'markers', 'inside']) {
     if (open[part]) scene.remove(open[part]);
     open[part] = null;
   }
+  view.inside = 0;
   if (!file) {
     view.instances = 0;
     return;
@@ -275,6 +276,35 @@ function showProbes(file) {
   compareWithPrevious();
   updateSizes();
   if (!open.exposed) autoExposure(file);
+  if ($('show-inside').checked) showInside().catch(report);
+}
+
+// The ELPs rejected as inside geometry: the probe file has only their count, so the server finds
+// them (with the file's settings) when asked, once per probe set.
+async function showInside() {
+  const on = $('show-inside').checked;
+  if (open.inside) open.inside.visible = on;
+  if (on && !open.inside && open.file) {
+    const file = open.file;
+    const response = await fetch(`/api/inside/${encodePath(open.name)}?v=${version}`);
+    if (!response.ok) throw new Error(`ELPs inside geometry: ${(await response.text()).trim()}`);
+    const { positions } = await response.json();
+    if (file !== open.file) return; // a newer probe set came meanwhile
+    const mesh = new InstancedMesh(new IcosahedronGeometry(1, 0), new MeshBasicMaterial({ color: 0xd04040 }), Math.max(positions.length, 1));
+    mesh.count = positions.length;
+    const place = new Object3D();
+    positions.forEach((p, i) => {
+      place.position.fromArray(p);
+      place.scale.setScalar(0.05 * spacing(file));
+      place.updateMatrix();
+      mesh.setMatrixAt(i, place.matrix);
+    });
+    mesh.frustumCulled = false;
+    open.inside = mesh;
+    scene.add(mesh);
+    view.inside = positions.length;
+  }
+  render();
 }
 
 function updateSizes() {
@@ -475,6 +505,7 @@ $('show-tetra').addEventListener('change', () => {
   if (open.edges) open.edges.visible = $('show-tetra').checked;
   render();
 });
+$('show-inside').addEventListener('change', () => showInside().catch(report));
 $('show-changes').addEventListener('change', () => {
   if (open.markers) open.markers.visible = $('show-changes').checked;
   render();
