@@ -143,8 +143,15 @@ fn events_stream_to_the_page_as_the_daemon_prints_them() {
     // with its message.
     std::fs::write(dir.path().join("broken.glb"), b"not a glb").unwrap();
     let error = served.wait("error of the broken scene", |e| e["event"] == "error");
-    let list: Value = serde_json::from_slice(&served.get("/api/scenes").body).unwrap();
-    let status = |name: &str| list["scenes"].as_array().unwrap().iter().find(|s| s["name"] == name).unwrap()["status"].clone();
+    // The view reads its events on a thread of its own: it may be a moment behind stdout.
+    let status = |name: &str| {
+        let list: Value = serde_json::from_slice(&served.get("/api/scenes").body).unwrap();
+        list["scenes"].as_array().unwrap().iter().find(|s| s["name"] == name).unwrap()["status"].clone()
+    };
+    let deadline = Instant::now() + PATIENCE;
+    while status("broken.glb")["state"] != "error" && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(50));
+    }
     assert_eq!((status("broken.glb")["state"].clone(), status("broken.glb")["error"].clone()), ("error".into(), error["error"].clone()));
     assert_eq!((status("copy.glb")["state"].clone(), status("copy.glb")["placed"].clone()), ("placed".into(), placed));
 }
