@@ -32,8 +32,8 @@ impl Statuses {
             Event::Started { scene } => (scene, "placing", None),
             Event::Placed { scene, .. } => (scene, "placed", None),
             Event::Error { scene: Some(scene), error } => (scene, "error", Some(error.clone())),
-            // A cache error leaves the placement as it was; the rest concern no scene.
-            Event::CacheError { .. } | Event::Error { scene: None, .. } | Event::Watching { .. } | Event::Stopped => return,
+            // A cache error or a warm-up leaves the placement as it was; the rest concern no scene.
+            Event::CacheError { .. } | Event::Warmed { .. } | Event::Error { scene: None, .. } | Event::Watching { .. } | Event::Stopped => return,
         };
         let entry = self.scenes.entry(scene.clone()).or_insert(SceneStatus { state, error: None, placed: None });
         entry.state = state;
@@ -77,6 +77,7 @@ mod tests {
             rays: 10,
             rays_traced: 4,
             elps_reshaded: 0,
+            elps_replayed: 0,
             records_damaged: 0,
             timings_ms: BTreeMap::from([("total".to_string(), 12.5)]),
         };
