@@ -191,6 +191,14 @@ pub fn default_path(scene: &Path) -> PathBuf {
     scene.with_file_name(format!("{stem}.probes.json"))
 }
 
+/// Where `lpnnd eval` writes the evaluation points of the probe file `probes` with their errors:
+/// `<stem>.eval.json` beside it (`<stem>.probes.json` → `<stem>.eval.json`).
+pub fn eval_points_path(probes: &Path) -> PathBuf {
+    let name = probes.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let stem = name.strip_suffix(".probes.json").or_else(|| name.strip_suffix(".json")).unwrap_or(&name);
+    probes.with_file_name(format!("{stem}.eval.json"))
+}
+
 /// Writes `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let folder = match path.parent() {

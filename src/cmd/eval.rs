@@ -45,7 +45,28 @@ struct Report {
     dense_lum_rel_rmse: f64,
     reference_noise_lum_smape: f64,
     reference_noise_lum_rel_rmse: f64,
+    /// Where the points and their errors were written (for the live view).
+    points_file: String,
     ms: f64,
+}
+
+/// Writes the evaluation points (world positions, as the probe file's) with each one's luminance
+/// SMAPE beside the probe file, naming the probe file's blake3 so a reader can tell it is current.
+fn write_points(probes: &std::path::Path, scene: &lpnn::scene::Scene, eval: &lpnn::eval::EvalSet, points: &str, positions: &[glam::Vec3], sh: &[Sh9Rgb]) -> Result<PathBuf> {
+    let errors = eval.lum_smape_per_point(positions, sh).map_err(|e| anyhow!("{}: {e}", probes.display()))?;
+    let world: Vec<[f64; 3]> = eval.points.iter().map(|&p| scene.frame.to_world(p).to_array()).collect();
+    let bytes = std::fs::read(probes).map_err(|e| anyhow!("{}: cannot read: {e}", probes.display()))?;
+    let file = serde_json::json!({
+        "format": "lpnn-eval-points",
+        "probes_blake3": blake3::hash(&bytes).to_hex().to_string(),
+        "points": points,
+        "metric": "luminance SMAPE over 14 normals",
+        "positions": world,
+        "lum_smape": errors,
+    });
+    let path = lpnn::output::eval_points_path(probes);
+    lpnn::output::write_atomic(&path, &serde_json::to_vec(&file)?).map_err(|e| anyhow!("cannot write {}: {e}", path.display()))?;
+    Ok(path)
 }
 
 pub fn run(args: EvalArgs) -> Result<()> {
@@ -65,6 +86,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let positions: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(DVec3::from(p.position))).collect();
     let sh: Vec<Sh9Rgb> = file.probes.iter().map(|p| Sh9Rgb::from_array(p.sh)).collect();
     let errors = eval.error_of(&positions, &sh).map_err(|e| anyhow!("{}: {e}", args.probes.display()))?;
+    let points_file = write_points(&args.probes, &scene, &eval, points, &positions, &sh)?;
 
     let bake = transport::bake(&scene, &tracer, &grid, &config, &plan, &|| ());
     let dense: Vec<usize> = (0..grid.elps.len()).filter(|&i| bake.elps[i].valid).collect();
@@ -85,6 +107,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         dense_lum_rel_rmse: dense_errors.lum_rel_rmse,
         reference_noise_lum_smape: eval.reference_noise.lum_smape,
         reference_noise_lum_rel_rmse: eval.reference_noise.lum_rel_rmse,
+        points_file: points_file.display().to_string(),
         ms: start.elapsed().as_secs_f64() * 1e3,
     };
     if args.json {
@@ -97,6 +120,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         println!("{:<26} {:>10.4} {:>12.4}", format!("dense ({} probes), lum.", report.dense_probes), report.dense_lum_smape, report.dense_lum_rel_rmse);
         println!("{:<26} {:>10.4} {:>12.4}", "reference noise, lum.", report.reference_noise_lum_smape, report.reference_noise_lum_rel_rmse);
         println!("SMAPE is a fraction in [0, 2]; irradiance compared over 14 normals per point, in YCoCg. {:.0} ms", report.ms);
+        println!("each point's error: {}", report.points_file);
     }
     Ok(())
 }

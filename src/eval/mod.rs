@@ -87,6 +87,13 @@ impl EvalSet {
         Ok(Errors::between(&interpolate(&mesh, sh, &self.points), &self.reference))
     }
 
+    /// Each EP's luminance SMAPE (over the [`NORMALS`](metric::NORMALS)) for probes at
+    /// `positions` carrying `sh`: what `lpnnd eval` writes for the live view to colour them by.
+    pub fn lum_smape_per_point(&self, positions: &[Vec3], sh: &[Sh9Rgb]) -> Result<Vec<f64>, TetraError> {
+        let mesh = Tetrahedralization::new(positions)?;
+        Ok(self.ep_errors(&mesh, sh).iter().map(|e| e.lum_smape / metric::NORMALS.len() as f64).collect())
+    }
+
     /// Per-EP errors of interpolating `sh` over `mesh` (for searches that update a few at a time).
     pub fn ep_errors(&self, mesh: &Tetrahedralization, sh: &[Sh9Rgb]) -> Vec<EpError> {
         interpolate(mesh, sh, &self.points).iter().zip(&self.reference).map(|(a, b)| EpError::between(a, b)).collect()

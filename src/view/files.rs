@@ -96,6 +96,17 @@ impl Scope {
         }
     }
 
+    /// The evaluation points `lpnnd eval` wrote beside a served scene's probe file, if it did.
+    pub fn eval_file(&self, scene: &Path) -> Option<PathBuf> {
+        let path = crate::output::eval_points_path(&self.probe_file(scene));
+        match self {
+            // Beside the probe file it was given, wherever that is.
+            Scope::Scene { .. } => path.is_file().then_some(path),
+            // In the folder, its real path too (a link out of it is not served).
+            Scope::Folder { .. } => self.inside(&path).ok(),
+        }
+    }
+
     /// The report plot `<stem>.<kind>.svg` beside a served scene (`lpnnd report accuracy` writes
     /// them there unless given `--out`).
     pub fn plot_file(&self, scene: &Path, kind: &str) -> Option<PathBuf> {

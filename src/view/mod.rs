@@ -12,6 +12,7 @@
 //! | `/files/<path>` | a served scene, or a buffer or image one references ([`files::Scope::file_at`]) |
 //! | `/probes/<scene path>` | that scene's probe file |
 //! | `/api/inside/<scene path>` | the ELPs its placement rejected as inside geometry (JSON; computed on request) |
+//! | `/eval/<scene path>` | the evaluation points `lpnnd eval` wrote beside its probe file, with each one's error |
 //! | `/plots/<kind>/<scene path>` | `<stem>.accuracy.svg` or `<stem>.pareto.svg` beside the scene, where `report accuracy` wrote them |
 //!
 //! Safety: the server listens on a loopback address unless told otherwise ([`Serve::public`]),
@@ -226,6 +227,8 @@ fn route(shared: &Shared, target: &str) -> Answer {
         files::relative_path(path).and_then(|p| shared.scope.file_at(&p))
     } else if let Some(path) = target.strip_prefix("/probes/") {
         files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)).map(|scene| shared.scope.probe_file(&scene))
+    } else if let Some(path) = target.strip_prefix("/eval/") {
+        files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)).and_then(|scene| shared.scope.eval_file(&scene).ok_or(Refusal::NotServed))
     } else if let Some((kind, path)) = target.strip_prefix("/plots/").and_then(|rest| rest.split_once('/')) {
         files::relative_path(path).and_then(|p| shared.scope.scene_at(&p)).and_then(|scene| shared.scope.plot_file(&scene, kind).ok_or(Refusal::NotServed))
     } else {
@@ -267,7 +270,7 @@ fn scene_list(shared: &Shared) -> Vec<u8> {
             let relative = scene.strip_prefix(root).ok()?.to_str()?.to_string();
             let status = statuses.of(scene, &shared.scope.probe_file(scene));
             let plots: Vec<&str> = files::PLOT_KINDS.into_iter().filter(|kind| shared.scope.plot_file(scene, kind).is_some()).collect();
-            Some(serde_json::json!({ "name": relative, "path": scene.display().to_string(), "status": status, "plots": plots }))
+            Some(serde_json::json!({ "name": relative, "path": scene.display().to_string(), "status": status, "plots": plots, "eval": eval_state(&shared.scope, scene) }))
         })
         .collect();
     let mode = match shared.scope {
@@ -275,6 +278,15 @@ fn scene_list(shared: &Shared) -> Vec<u8> {
         Scope::Scene { .. } => "view",
     };
     serde_json::to_vec(&serde_json::json!({ "mode": mode, "dir": root.display().to_string(), "scenes": scenes })).expect("JSON values serialize")
+}
+
+/// Whether `lpnnd eval` measured the scene's current probe file (`current`), an older one
+/// (`stale`: the probes changed since), or never (`null`).
+fn eval_state(scope: &Scope, scene: &std::path::Path) -> serde_json::Value {
+    let Some(path) = scope.eval_file(scene) else { return serde_json::Value::Null };
+    let measured = std::fs::read(&path).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok()).and_then(|v| v["probes_blake3"].as_str().map(str::to_string));
+    let current = std::fs::read(scope.probe_file(scene)).ok().map(|b| blake3::hash(&b).to_hex().to_string());
+    (if measured.is_some() && measured == current { "current" } else { "stale" }).into()
 }
 
 /// Holds the connection open and writes each event as `data: <json>` (Server-Sent Events), on a

@@ -34,6 +34,25 @@ fn the_page_draws_the_example_level_and_follows_a_save() {
     let inside = probe_file(dir.path())["elps"]["inside_geometry"].as_u64().unwrap();
     assert!(browser.wait_for(&format!("lpnnView.inside === {inside}"), PATIENCE), "ELPs inside geometry drawn: {}, errors {:?}", browser.evaluate("lpnnView.inside"), browser.errors);
     browser.evaluate("document.getElementById('show-inside').click()");
+    // After `lpnnd eval` (few points, few rays: quick), its points with their errors: as many as
+    // it measured, coloured by error.
+    let eval_dir = tempfile::tempdir().unwrap();
+    let small = eval_dir.path().join("small.toml");
+    std::fs::write(&small, "[eval]\npoints = 150\nreference_rays = 32\n").unwrap();
+    let probes = lpnn::output::default_path(&scene);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_lpnnd"))
+        .args(["eval", scene.to_str().unwrap(), "--probes", probes.to_str().unwrap(), "--config", small.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "lpnnd eval failed: {}", String::from_utf8_lossy(&out.stderr));
+    let report: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let points: Value = serde_json::from_slice(&std::fs::read(report["points_file"].as_str().unwrap()).unwrap()).unwrap();
+    let n_points = points["positions"].as_array().unwrap().len();
+    assert_eq!(n_points, report["eval_points"].as_u64().unwrap() as usize);
+    assert_eq!(points["lum_smape"].as_array().unwrap().len(), n_points);
+    browser.evaluate("document.getElementById('show-eval').disabled = false; document.getElementById('show-eval').click()");
+    assert!(browser.wait_for(&format!("lpnnView.evalPoints === {n_points}"), PATIENCE), "evaluation points drawn: {}, errors {:?}", browser.evaluate("lpnnView.evalPoints"), browser.errors);
+    browser.evaluate("document.getElementById('show-eval').click()");
     let drawn = drawn_fraction(&browser.screenshot());
     assert!(drawn > 0.15, "only {:.1} % of the 3D view differs from the background", 100.0 * drawn);
 

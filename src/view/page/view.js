@@ -9,7 +9,7 @@ import {
 } from './three.min.js';
 
 // What the page shows, for people (the sidebar) and for the browser tests (read over CDP).
-const view = { ready: false, instances: 0, inside: 0, levelMeshes: 0, sceneHash: null, errors: [], lastChange: null };
+const view = { ready: false, instances: 0, inside: 0, evalPoints: 0, levelMeshes: 0, sceneHash: null, errors: [], lastChange: null };
 window.lpnnView = view;
 const report = (message) => {
   view.errors.push(String(message));
@@ -254,11 +254,12 @@ function spacing(file) {
 }
 
 function showProbes(file) {
-  for (const part of ['probes', 'edges', 'markers', 'inside']) {
+  for (const part of ['probes', 'edges', 'markers', 'inside', 'eval']) {
     if (open[part]) scene.remove(open[part]);
     open[part] = null;
   }
   view.inside = 0;
+  view.evalPoints = 0;
   if (!file) {
     view.instances = 0;
     return;
@@ -277,6 +278,39 @@ function showProbes(file) {
   updateSizes();
   if (!open.exposed) autoExposure(file);
   if ($('show-inside').checked) showInside().catch(report);
+  if ($('show-eval').checked) showEval().catch(report);
+}
+
+// The evaluation points `lpnnd eval` wrote beside the probe file, coloured by their luminance
+// SMAPE: green at none, through yellow to red at twice the mean or more.
+async function showEval() {
+  const on = $('show-eval').checked;
+  if (open.eval) open.eval.visible = on;
+  if (on && !open.eval && open.file) {
+    const file = open.file;
+    const response = await fetch(`/eval/${encodePath(open.name)}?v=${version}`);
+    if (!response.ok) throw new Error('no evaluation points: run lpnnd eval on this probe file');
+    const { positions, lum_smape: errors } = await response.json();
+    if (file !== open.file) return;
+    const mean = errors.reduce((a, b) => a + b, 0) / Math.max(errors.length, 1);
+    const mesh = new InstancedMesh(new IcosahedronGeometry(1, 0), new MeshBasicMaterial(), Math.max(positions.length, 1));
+    mesh.count = positions.length;
+    const place = new Object3D();
+    const colour = new Color();
+    positions.forEach((p, i) => {
+      place.position.fromArray(p);
+      place.scale.setScalar(0.04 * spacing(file));
+      place.updateMatrix();
+      mesh.setMatrixAt(i, place.matrix);
+      const x = mean > 0 ? Math.min(errors[i] / (2 * mean), 1) : 0;
+      mesh.setColorAt(i, colour.setHSL((1 - x) / 3, 0.9, 0.5));
+    });
+    mesh.frustumCulled = false;
+    open.eval = mesh;
+    scene.add(mesh);
+    view.evalPoints = positions.length;
+  }
+  render();
 }
 
 // The ELPs rejected as inside geometry: the probe file has only their count, so the server finds
@@ -440,6 +474,8 @@ function showList() {
 
 function showFigures() {
   const entry = list.scenes.find((s) => s.name === open.name);
+  $('show-eval').disabled = !entry?.eval;
+  $('eval-state').textContent = { current: '', stale: '(measured on an older probe set)' }[entry?.eval] ?? '(run lpnnd eval)';
   const placed = entry?.status.placed;
   const file = open.file;
   const rows = [];
@@ -506,6 +542,7 @@ $('show-tetra').addEventListener('change', () => {
   render();
 });
 $('show-inside').addEventListener('change', () => showInside().catch(report));
+$('show-eval').addEventListener('change', () => showEval().catch(report));
 $('show-changes').addEventListener('change', () => {
   if (open.markers) open.markers.visible = $('show-changes').checked;
   render();
