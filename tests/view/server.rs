@@ -1,4 +1,5 @@
-//! The server's refusals, end to end: traversal (plain, encoded, through links), hidden and
+//! The server's refusals, end to end: traversal (plain, encoded, through links, a probe file's
+//! evaluation points linked out of the folder), hidden and
 //! unknown paths, other methods, bodies, oversized and malformed requests, foreign host names,
 //! and a non-loopback address without the flag. Each must be a 4xx, and the server must still
 //! answer afterwards.
@@ -20,6 +21,7 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
     std::os::unix::fs::symlink(outside.join("secret.glb"), levels.join("link.glb")).unwrap();
     std::os::unix::fs::symlink(&outside, levels.join("linked")).unwrap();
     std::os::unix::fs::symlink(dir.path().join("secret.txt"), levels.join("two_rooms.pareto.svg")).unwrap();
+    std::os::unix::fs::symlink(dir.path().join("secret.txt"), levels.join("two_rooms.eval.json")).unwrap();
     // `all` keeps the daemon's first placement short; the refusals do not depend on it.
     let served = Served::start(&["--watch", levels.to_str().unwrap(), "--events", "json", "--method", "all", "--threads", "2"]);
 
@@ -34,6 +36,7 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
     let names: Vec<&str> = list["scenes"].as_array().unwrap().iter().map(|s| s["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["two_rooms.glb"], "the link out of the folder is not listed");
     assert_eq!(list["scenes"][0]["plots"], serde_json::json!(["accuracy"]));
+    assert_eq!(list["scenes"][0]["eval"], Value::Null, "evaluation points linked out of the folder are not offered");
     let plot = served.get("/plots/accuracy/two_rooms.glb");
     assert_eq!((plot.status, plot.header("Content-Type"), plot.body.as_slice()), (200, Some("image/svg+xml"), &b"<svg/>"[..]));
 
@@ -55,6 +58,9 @@ fn serves_the_folders_scenes_and_refuses_everything_else() {
         ("/plots/pareto/two_rooms.glb", 404),
         ("/plots/notes/two_rooms.glb", 404),
         ("/plots/accuracy/../two_rooms.glb", 400),
+        ("/eval/two_rooms.glb", 404),
+        ("/eval/link.glb", 404),
+        ("/eval/%2e%2e/secret.txt", 400),
         ("/nothing/here", 404),
         ("/assets/missing.js", 404),
     ] {
