@@ -162,6 +162,11 @@ impl Tracer {
         })
     }
 
+    /// Whether it was made for exactly `triangles` (every vertex's bits, in order).
+    pub fn traces(&self, triangles: &[Triangle]) -> bool {
+        self.vertices.len() == triangles.len() && self.vertices.iter().zip(triangles).all(|(v, t)| bits(v) == bits(&t.v))
+    }
+
     pub fn closest_hit(&self, ray: &Ray) -> Option<Hit> {
         self.bvh.closest_hit_with(self.added.as_ref(), ray)
     }
@@ -201,10 +206,14 @@ impl Tracer {
     }
 }
 
+/// A triangle's vertices as bits: what "the same triangle" means to a kept tracer.
+fn bits(v: &[Vec3; 3]) -> [[u32; 3]; 3] {
+    v.map(|p| p.to_array().map(f32::to_bits))
+}
+
 /// For each of the triangles `old`, the index in `new` of one with the same vertices (bit for
 /// bit), each used once: first those at the same index, then any.
 fn match_triangles(old: &[[Vec3; 3]], new: &[Triangle]) -> Vec<Option<u32>> {
-    let bits = |v: &[Vec3; 3]| v.map(|p| p.to_array().map(f32::to_bits));
     let mut current: Vec<Option<u32>> = (0..old.len()).map(|i| new.get(i).filter(|t| bits(&t.v) == bits(&old[i])).map(|_| i as u32)).collect();
     let mut free: std::collections::HashMap<[[u32; 3]; 3], Vec<u32>> = std::collections::HashMap::new();
     // Highest first, so that `pop` takes the lowest.
@@ -241,15 +250,13 @@ pub struct LazyTracer<'a> {
     kept: Option<std::sync::Arc<Tracer>>,
     /// A tracer kept of other triangles (an earlier version of the level), to edit.
     edit_of: Option<std::sync::Arc<Tracer>>,
-    /// [`triangles_key`] of `triangles`, when a [`Tracers`] made this one.
-    key: Option<[u8; 32]>,
     /// The tracer and how long its build took, milliseconds.
     built: std::sync::OnceLock<(std::sync::Arc<Tracer>, f64)>,
 }
 
 impl<'a> LazyTracer<'a> {
     pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
-        LazyTracer { triangles, kept: None, edit_of: None, key: None, built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept: None, edit_of: None, built: std::sync::OnceLock::new() }
     }
 
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
@@ -280,28 +287,25 @@ impl<'a> LazyTracer<'a> {
 /// whichever is used: answers depend on the triangles only, never on the BVH.
 #[derive(Default)]
 pub struct Tracers {
-    kept: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, ([u8; 32], std::sync::Arc<Tracer>)>>,
+    kept: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, std::sync::Arc<Tracer>>>,
 }
 
 impl Tracers {
     /// A lazy tracer for `scene`'s `triangles`, starting with the kept one if they are the same,
     /// else made from it if it needs only an edit.
     pub fn lazy<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
-        let key = triangles_key(triangles);
-        let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).map(|(k, t)| (*k == key, t.clone()));
+        let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).cloned();
         let (kept, edit_of) = match kept {
-            Some((true, t)) => (Some(t), None),
-            Some((false, t)) => (None, Some(t)),
-            None => (None, None),
+            Some(t) if t.traces(triangles) => (Some(t), None),
+            other => (None, other),
         };
-        LazyTracer { triangles, kept, edit_of, key: Some(key), built: std::sync::OnceLock::new() }
+        LazyTracer { triangles, kept, edit_of, built: std::sync::OnceLock::new() }
     }
 
     /// Keeps the tracer `lazy` built for `scene`, if it built one.
     pub fn keep(&self, scene: &std::path::Path, lazy: &LazyTracer) {
         if let Some((tracer, _)) = lazy.built.get() {
-            let key = lazy.key.unwrap_or_else(|| triangles_key(lazy.triangles));
-            self.kept.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), (key, tracer.clone()));
+            self.kept.lock().unwrap_or_else(|p| p.into_inner()).insert(scene.to_path_buf(), tracer.clone());
         }
     }
 
@@ -309,17 +313,6 @@ impl Tracers {
     pub fn forget(&self, scene: &std::path::Path) {
         self.kept.lock().unwrap_or_else(|p| p.into_inner()).remove(scene);
     }
-}
-
-/// What a BVH is built from: every vertex's bits, in order.
-fn triangles_key(triangles: &[Triangle]) -> [u8; 32] {
-    let mut h = blake3::Hasher::new();
-    for t in triangles {
-        for c in t.v.iter().flat_map(|p| p.to_array()) {
-            h.update(&c.to_le_bytes());
-        }
-    }
-    *h.finalize().as_bytes()
 }
 
 /// Rays per rayon task: a ray costs 0.1–0.3 µs, so smaller tasks are mostly overhead.
