@@ -5,7 +5,7 @@ use super::SceneArgs;
 use anyhow::{anyhow, Result};
 use clap::Args;
 use glam::DVec3;
-use lpnn::eval::metric::Errors;
+use lpnn::eval::metric::{EpError, Errors};
 use lpnn::grid::Grid;
 use lpnn::sh::Sh9Rgb;
 use lpnn::trace::Tracer;
@@ -52,8 +52,8 @@ struct Report {
 
 /// Writes the evaluation points (world positions, as the probe file's) with each one's luminance
 /// SMAPE beside the probe file, naming the probe file's blake3 so a reader can tell it is current.
-fn write_points(probes: &std::path::Path, scene: &lpnn::scene::Scene, eval: &lpnn::eval::EvalSet, points: &str, positions: &[glam::Vec3], sh: &[Sh9Rgb]) -> Result<PathBuf> {
-    let errors = eval.lum_smape_per_point(positions, sh).map_err(|e| anyhow!("{}: {e}", probes.display()))?;
+fn write_points(probes: &std::path::Path, scene: &lpnn::scene::Scene, eval: &lpnn::eval::EvalSet, points: &str, by_point: &[EpError]) -> Result<PathBuf> {
+    let errors: Vec<f64> = by_point.iter().map(EpError::mean_lum_smape).collect();
     let world: Vec<[f64; 3]> = eval.points.iter().map(|&p| scene.frame.to_world(p).to_array()).collect();
     let bytes = std::fs::read(probes).map_err(|e| anyhow!("{}: cannot read: {e}", probes.display()))?;
     let file = serde_json::json!({
@@ -85,8 +85,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let eval = lpnn::pipeline::eval_set(&scene, &tracer, &measure_config, &plan).ok_or_else(|| anyhow!("{}: the scene is empty and no [volume] is set", args.scene.scene.display()))?;
     let positions: Vec<_> = file.probes.iter().map(|p| scene.frame.to_local(DVec3::from(p.position))).collect();
     let sh: Vec<Sh9Rgb> = file.probes.iter().map(|p| Sh9Rgb::from_array(p.sh)).collect();
-    let errors = eval.error_of(&positions, &sh).map_err(|e| anyhow!("{}: {e}", args.probes.display()))?;
-    let points_file = write_points(&args.probes, &scene, &eval, points, &positions, &sh)?;
+    let (errors, by_point) = eval.errors_by_point(&positions, &sh).map_err(|e| anyhow!("{}: {e}", args.probes.display()))?;
+    let points_file = write_points(&args.probes, &scene, &eval, points, &by_point)?;
 
     let bake = transport::bake(&scene, &tracer, &grid, &config, &plan, &|| ());
     let dense: Vec<usize> = (0..grid.elps.len()).filter(|&i| bake.elps[i].valid).collect();

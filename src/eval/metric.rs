@@ -68,6 +68,11 @@ impl EpError {
         e
     }
 
+    /// Its luminance SMAPE, the mean over the [`NORMALS`].
+    pub fn mean_lum_smape(&self) -> f64 {
+        self.lum_smape / NORMALS.len() as f64
+    }
+
     pub fn add(&mut self, other: &EpError) {
         self.lum_smape += other.lum_smape;
         self.lum_sq_err += other.lum_sq_err;
@@ -121,11 +126,17 @@ impl Errors {
     /// Compares two equally long lists of SH, EP by EP.
     pub fn between(estimate: &[Sh9Rgb], reference: &[Sh9Rgb]) -> Errors {
         assert_eq!(estimate.len(), reference.len(), "one estimate per reference");
-        let mut sum = EpError::default();
-        for (a, b) in estimate.iter().zip(reference) {
-            sum.add(&EpError::between(a, b));
+        Errors::of(estimate.iter().zip(reference).map(|(a, b)| EpError::between(a, b)))
+    }
+
+    /// The errors of these EPs together, summed in the order given.
+    pub fn of(eps: impl IntoIterator<Item = impl std::borrow::Borrow<EpError>>) -> Errors {
+        let (mut sum, mut n) = (EpError::default(), 0);
+        for e in eps {
+            sum.add(e.borrow());
+            n += 1;
         }
-        Errors::from_sum(&sum, reference.len())
+        Errors::from_sum(&sum, n)
     }
 }
 

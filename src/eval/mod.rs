@@ -87,11 +87,10 @@ impl EvalSet {
         Ok(Errors::between(&interpolate(&mesh, sh, &self.points), &self.reference))
     }
 
-    /// Each EP's luminance SMAPE (over the [`NORMALS`](metric::NORMALS)) for probes at
-    /// `positions` carrying `sh`: what `lpnnd eval` writes for the live view to colour them by.
-    pub fn lum_smape_per_point(&self, positions: &[Vec3], sh: &[Sh9Rgb]) -> Result<Vec<f64>, TetraError> {
-        let mesh = Tetrahedralization::new(positions)?;
-        Ok(self.ep_errors(&mesh, sh).iter().map(|e| e.lum_smape / metric::NORMALS.len() as f64).collect())
+    /// The same, and each EP's part of it (what `lpnnd eval` writes for the live view).
+    pub fn errors_by_point(&self, positions: &[Vec3], sh: &[Sh9Rgb]) -> Result<(Errors, Vec<EpError>), TetraError> {
+        let eps = self.ep_errors(&Tetrahedralization::new(positions)?, sh);
+        Ok((Errors::of(&eps), eps))
     }
 
     /// Per-EP errors of interpolating `sh` over `mesh` (for searches that update a few at a time).
