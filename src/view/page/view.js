@@ -281,64 +281,58 @@ function showProbes(file) {
   if ($('show-eval').checked) showEval().catch(report);
 }
 
-// The evaluation points `lpnnd eval` wrote beside the probe file, coloured by their luminance
-// SMAPE: green at none, through yellow to red at twice the mean or more.
-async function showEval() {
-  const on = $('show-eval').checked;
-  if (open.eval) open.eval.visible = on;
-  if (on && !open.eval && open.file) {
+// A layer of points the server gives for the open probe set, fetched when its toggle is first
+// turned on: `draw(data, file)` makes its mesh, `failed(response)` says why there is none.
+async function showLayer(part, toggle, route, draw, failed) {
+  const on = $(toggle).checked;
+  if (open[part]) open[part].visible = on;
+  if (on && !open[part] && open.file) {
     const file = open.file;
-    const response = await fetch(`/eval/${encodePath(open.name)}?v=${version}`);
-    if (!response.ok) throw new Error('no evaluation points: run lpnnd eval on this probe file');
-    const { positions, lum_smape: errors } = await response.json();
-    if (file !== open.file) return;
-    const mean = errors.reduce((a, b) => a + b, 0) / Math.max(errors.length, 1);
-    const mesh = new InstancedMesh(new IcosahedronGeometry(1, 0), new MeshBasicMaterial(), Math.max(positions.length, 1));
-    mesh.count = positions.length;
-    const place = new Object3D();
-    const colour = new Color();
-    positions.forEach((p, i) => {
-      place.position.fromArray(p);
-      place.scale.setScalar(0.04 * spacing(file));
-      place.updateMatrix();
-      mesh.setMatrixAt(i, place.matrix);
-      const x = mean > 0 ? Math.min(errors[i] / (2 * mean), 1) : 0;
-      mesh.setColorAt(i, colour.setHSL((1 - x) / 3, 0.9, 0.5));
-    });
-    mesh.frustumCulled = false;
-    open.eval = mesh;
-    scene.add(mesh);
-    view.evalPoints = positions.length;
+    const response = await fetch(`${route}/${encodePath(open.name)}?v=${version}`);
+    if (!response.ok) throw new Error(await failed(response));
+    const data = await response.json();
+    if (file !== open.file) return; // a newer probe set came meanwhile
+    open[part] = draw(data, file);
+    scene.add(open[part]);
   }
   render();
 }
 
+// Small icosahedra at `positions`, `size` grid spacings across, coloured `paint(i, colour)`.
+function pointMarkers(positions, size, file, paint) {
+  const mesh = new InstancedMesh(new IcosahedronGeometry(1, 0), new MeshBasicMaterial(), Math.max(positions.length, 1));
+  mesh.count = positions.length;
+  const place = new Object3D();
+  const colour = new Color();
+  positions.forEach((p, i) => {
+    place.position.fromArray(p);
+    place.scale.setScalar(size * spacing(file));
+    place.updateMatrix();
+    mesh.setMatrixAt(i, place.matrix);
+    mesh.setColorAt(i, paint(i, colour));
+  });
+  mesh.frustumCulled = false;
+  return mesh;
+}
+
+// The evaluation points `lpnnd eval` wrote beside the probe file, coloured by their luminance
+// SMAPE: green at none, through yellow to red at twice the mean or more.
+function showEval() {
+  return showLayer('eval', 'show-eval', '/eval', ({ positions, lum_smape: errors }, file) => {
+    const mean = errors.reduce((a, b) => a + b, 0) / Math.max(errors.length, 1);
+    const redness = (i) => (mean > 0 ? Math.min(errors[i] / (2 * mean), 1) : 0);
+    view.evalPoints = positions.length;
+    return pointMarkers(positions, 0.04, file, (i, colour) => colour.setHSL((1 - redness(i)) / 3, 0.9, 0.5));
+  }, async () => 'no evaluation points: run lpnnd eval on this probe file');
+}
+
 // The ELPs rejected as inside geometry: the probe file has only their count, so the server finds
 // them (with the file's settings) when asked, once per probe set.
-async function showInside() {
-  const on = $('show-inside').checked;
-  if (open.inside) open.inside.visible = on;
-  if (on && !open.inside && open.file) {
-    const file = open.file;
-    const response = await fetch(`/api/inside/${encodePath(open.name)}?v=${version}`);
-    if (!response.ok) throw new Error(`ELPs inside geometry: ${(await response.text()).trim()}`);
-    const { positions } = await response.json();
-    if (file !== open.file) return; // a newer probe set came meanwhile
-    const mesh = new InstancedMesh(new IcosahedronGeometry(1, 0), new MeshBasicMaterial({ color: 0xd04040 }), Math.max(positions.length, 1));
-    mesh.count = positions.length;
-    const place = new Object3D();
-    positions.forEach((p, i) => {
-      place.position.fromArray(p);
-      place.scale.setScalar(0.05 * spacing(file));
-      place.updateMatrix();
-      mesh.setMatrixAt(i, place.matrix);
-    });
-    mesh.frustumCulled = false;
-    open.inside = mesh;
-    scene.add(mesh);
+function showInside() {
+  return showLayer('inside', 'show-inside', '/api/inside', ({ positions }, file) => {
     view.inside = positions.length;
-  }
-  render();
+    return pointMarkers(positions, 0.05, file, (_, colour) => colour.setHex(0xd04040));
+  }, async (response) => `ELPs inside geometry: ${(await response.text()).trim()}`);
 }
 
 function updateSizes() {
