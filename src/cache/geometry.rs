@@ -223,11 +223,29 @@ impl Dirty {
             }
             last = Some(key);
         }
+        Dirty::of_groups(groups)
+    }
+
+    fn of_groups(groups: Vec<Group>) -> Dirty {
         let (lo, hi) = groups.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), g| (lo.min(g.bounds.0), hi.max(g.bounds.1)));
         // A segment's end computed in f32 is off by a few ulps of its coordinates; this is far more.
         let slack = 1e-3 + 1e-5 * lo.abs().max(hi.abs()).max_element();
         let bounds = if groups.is_empty() { (Vec3::INFINITY, Vec3::NEG_INFINITY) } else { ((lo - slack).as_vec3(), (hi + slack).as_vec3()) };
         Dirty { groups, bounds }
+    }
+
+    /// Every box grown by `by` metres: a segment within `by` of one that touches none of
+    /// these touches none of the boxes of `self`.
+    pub fn widened(&self, by: f32) -> Dirty {
+        let by = DVec3::splat(by as f64);
+        let grow = |(lo, hi): (DVec3, DVec3)| (lo - by, hi + by);
+        Dirty::of_groups(self.groups.iter().map(|g| Group { bounds: grow(g.bounds), boxes: g.boxes.iter().copied().map(grow).collect() }).collect())
+    }
+
+    /// Whether a closed ball overlaps the box of every changed triangle's widened box (a
+    /// cheap test that rules out every segment inside the ball).
+    pub fn near_ball(&self, centre: Vec3, radius: f32) -> bool {
+        !self.groups.is_empty() && centre.clamp(self.bounds.0, self.bounds.1).distance(centre) <= radius * (1.0 + 1e-5) + 1e-5
     }
 
     pub fn is_empty(&self) -> bool {

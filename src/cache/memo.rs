@@ -301,6 +301,23 @@ impl Oracle for Memo<'_> {
         answer
     }
 
+    /// The copied path's queries go on the new tape as they were: its hits, and the shadows of
+    /// each vertex as the record has them (with the current lights' numbers), a miss if it
+    /// escaped.
+    fn copied(&mut self, record: &Paths, path: usize, vertices: std::ops::Range<usize>) {
+        self.new.paths.push(self.new.vertices.len() as u32);
+        for k in vertices {
+            let (triangle, point) = record.hit(k);
+            self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: self.new.shadows.len() as u32 });
+            self.new.shadows.extend(record.vertex_shadows(k).map(|(light, blocked)| Shadow { light: light as u16, blocked }));
+            self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
+        }
+        if record.escaped(path) {
+            self.new.vertices.push(Vertex { hit: None, shadows_start: self.new.shadows.len() as u32 });
+            self.escaped = true;
+        }
+    }
+
     fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool {
         self.counts.queries += 1;
         let old = self.old;
@@ -346,6 +363,17 @@ impl Oracle for Memo<'_> {
             ShadowFrom::Vertex => self.new.shadows.push(shadow),
         }
         blocked
+    }
+}
+
+impl Memo<'_> {
+    /// The ELP's own queries (validity, normal variance, direct light) answered as before, for
+    /// [`Transport::elp_retouched`](crate::transport::Transport::elp_retouched): their answers
+    /// from the old tape and, for the direct light, from `record`, made with the current lights.
+    pub fn standing_queries(&mut self, old: &Tape, record: &Paths) {
+        self.new.validity.clone_from(&old.validity);
+        self.new.normals.clone_from(&old.normals);
+        self.new.direct = record.elp_shadows().map(|(light, blocked)| Shadow { light: light as u16, blocked }).collect();
     }
 }
 

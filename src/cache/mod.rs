@@ -73,6 +73,9 @@ pub struct CacheStats {
     /// with their tapes (the rest were shaded from their kept [`Paths`]).
     pub elps_reshaded: usize,
     pub elps_replayed: usize,
+    /// Of those replayed, the ELPs whose record stood but for some paths, which alone ran again
+    /// (the rest copied from the record).
+    pub elps_retouched: usize,
     /// ELPs whose kept record's segments were tested against the triangles an edit changed,
     /// and of those, the ones all of whose segments missed them (no query of theirs changed).
     pub elps_walked: usize,
@@ -185,13 +188,29 @@ pub fn bake(
             Decision::Replay { triangles, change: valid_change }
         })
         .collect();
-    // Read before the parallel part, in one read transaction.
-    let replayed: Vec<IVec3> = cells.iter().zip(&decisions).filter(|(_, d)| matches!(d, Decision::Replay { .. })).map(|(c, _)| c.0).collect();
-    let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &replayed) {
-        Ok(tapes) => replayed.iter().zip(tapes).filter_map(|(&c, t)| Some((c, t?))).collect(),
+    // Read before the parallel part, in one read transaction, except where the cell's kept
+    // records should make its tape unneeded (no triangle changed): those are read if an ELP
+    // turns out to need its tape after all.
+    let records_stand = |cell: IVec3, head: &Head| kept_cells.get(&cell).is_some_and(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.iter().all(Option::is_some));
+    let prefetched: Vec<IVec3> = cells
+        .iter()
+        .zip(&decisions)
+        .filter(|((cell, ..), d)| matches!(d, Decision::Replay { change, .. } if !change.dirty.is_empty() || !records_stand(*cell, &heads[cell])))
+        .map(|(c, _)| c.0)
+        .collect();
+    let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &prefetched) {
+        Ok(tapes) => prefetched.iter().zip(tapes).filter_map(|(&c, t)| Some((c, t?))).collect(),
         Err(e) => {
             warn_read(e);
             HashMap::new()
+        }
+    };
+    let prefetched: std::collections::HashSet<IVec3> = prefetched.into_iter().collect();
+    let read_tape = |cell: IVec3| match store.tapes(key, &[cell]) {
+        Ok(mut tapes) => tapes.pop().flatten(),
+        Err(e) => {
+            warn_read(e);
+            None
         }
     };
     let read_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -207,11 +226,13 @@ pub fn bake(
     let damaged_tapes = std::sync::atomic::AtomicUsize::new(0);
     // Each cell's kept records, moved into its task.
     let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
+    let cell_tapes: Vec<std::cell::OnceCell<Option<Vec<u8>>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
     let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
         .zip(&decisions)
         .zip(cell_paths)
-        .map(|((&(cell, lo, hi), decision), paths)| {
+        .zip(cell_tapes)
+        .map(|(((&(cell, lo, hi), decision), paths), tape_bytes)| {
             let head = heads.get(&cell);
             let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, records, elp_done).expect("a fresh cell needs no tape");
             match decision {
@@ -226,7 +247,7 @@ pub fn bake(
                     let head = head.expect("replayed cells have a head");
                     // Records made from this tape, their indices those of the table it was last proven for.
                     let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.len() == head.elps.len());
-                    let stored = Stored { head, tape_bytes: tape_bytes.get(&cell).map(Vec::as_slice), triangles, change, paths: std::cell::Cell::new(paths) };
+                    let stored = Stored { head, tape_bytes, read_tape: &|| read_tape(cell), triangles, change, paths: std::cell::Cell::new(paths) };
                     let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, records, elp_done);
                     if outcome.is_none() {
                         damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -237,7 +258,6 @@ pub fn bake(
             }
         })
         .collect();
-    tape_bytes.clear();
     damaged += damaged_tapes.into_inner();
     let complete = outcomes.iter().all(Option::is_some);
 
@@ -270,6 +290,7 @@ pub fn bake(
             stats.cells_replayed += 1;
             stats.elps_reshaded += outcome.reshaded;
             stats.elps_replayed += outcome.replayed_elps;
+            stats.elps_retouched += outcome.retouched_elps;
             stats.elps_walked += outcome.walks.0;
             stats.elps_walked_clear += outcome.walks.1;
             stats.cells_retraced += usize::from(outcome.counts.traced() > 0);
@@ -337,12 +358,20 @@ enum Decision<'a> {
 /// records kept of it with how their triangles map to the current ones.
 struct Stored<'a> {
     head: &'a Head,
-    /// The cell's tape bytes, decoded only if an ELP needs its tape.
-    tape_bytes: Option<&'a [u8]>,
+    /// The cell's tape bytes, decoded only if an ELP needs its tape; read by `read_tape` when
+    /// first needed if they were not read with the heads.
+    tape_bytes: std::cell::OnceCell<Option<Vec<u8>>>,
+    read_tape: &'a dyn Fn() -> Option<Vec<u8>>,
     triangles: &'a [u32],
     change: &'a Change,
     /// The records kept of the cell, if they were made from this tape (taken by the replay).
     paths: std::cell::Cell<Option<CellPaths>>,
+}
+
+impl Stored<'_> {
+    fn tape_bytes(&self) -> Option<&[u8]> {
+        self.tape_bytes.get_or_init(self.read_tape).as_deref()
+    }
 }
 
 /// The shading records of each level's last placement, kept in memory between placements (the
@@ -445,9 +474,11 @@ struct Outcome {
     /// The new head's bytes and the table its tape refers to.
     head: Option<(Vec<u8>, [u8; 16])>,
     tape: Option<Vec<u8>>,
-    /// ELPs re-shaded (0 for a cell reused as stored), and of those, run through transport.
+    /// ELPs re-shaded (0 for a cell reused as stored), of those run through transport, and of
+    /// those only in their touched paths.
     reshaded: usize,
     replayed_elps: usize,
+    retouched_elps: usize,
     /// ELPs whose records were walked, and of those, cleared.
     walks: (usize, usize),
     replayed: bool,
@@ -459,7 +490,7 @@ impl Outcome {
     fn from_head(head: &Head, counts: Counts, reshaded: usize) -> Outcome {
         let mut work = Work::default();
         head.elps.iter().for_each(|e| work.add(&e.work));
-        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, walks: (0, 0), replayed: false, paths: None }
+        Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, retouched_elps: 0, walks: (0, 0), replayed: false, paths: None }
     }
 }
 
@@ -618,7 +649,7 @@ impl Digests<'_> {
         // The stored tapes, decoded when first needed (`Some(None)`: damaged).
         let stored_tapes: std::cell::OnceCell<Option<Vec<Tape>>> = std::cell::OnceCell::new();
         let tapes_of = |s: &Stored| -> Option<&Vec<Tape>> {
-            stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
+            stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes()?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
         };
         let (kept_table, kept_lights, kept_keys, mut cell_records) = match stored.as_ref().and_then(|s| s.paths.take()) {
             Some(cell) => (cell.table, cell.lights, cell.keys, cell.elps),
@@ -636,6 +667,7 @@ impl Digests<'_> {
             })
             .collect();
         let relight = kept_lights != *placements;
+        let spots = transport.has_spot_lights();
         let remap = stored.as_ref().map(|s| &s.change.remap).filter(|_| kept_table != table);
 
         let mut results = Vec::with_capacity(points.len());
@@ -644,19 +676,25 @@ impl Digests<'_> {
         let mut new_tapes: Vec<Option<Tape>> = Vec::with_capacity(points.len());
         let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
         let mut unchanged = stored.is_some();
-        let (mut reshaded, mut replayed) = (0, 0);
+        let (mut reshaded, mut replayed, mut retouched) = (0, 0, 0);
         let mut walks = (0, 0);
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
-        // Whether no changed triangle can lie on a shadow ray from `point` toward an enabled light.
-        let shadows_clear = |point: Vec3| {
-            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point, 0.0)).all(|(light, _)| match light.kind {
-                LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
+        // Whether no changed triangle can lie on a shadow ray from within `slack` of `point`
+        // toward an enabled light, tested against `dirty` widened by `slack`.
+        let shadows_clear = |dirty: &Dirty, point: Vec3, slack: f32| {
+            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point, slack)).all(|(light, _)| match (light.kind, light.range) {
+                (LightKind::Directional, _) => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
+                // Its shadow rays lie in the ball of its range: none meets a change outside it.
+                (_, Some(range)) if !dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4) => true,
                 _ => !dirty.touches(&Ray::from_surface(point, light.position - point), 1.0),
             })
         };
+        // The walk tests segments from the hit points a record holds, against boxes widened by
+        // the shading points' lift off them, so it needs no surface normal.
+        let dirty_near = std::cell::OnceCell::new();
         for (k, elp) in points.iter().enumerate() {
             let mut record = cell_records.get_mut(k).and_then(Option::take).map(|mut r| {
                 if let Some(remap) = remap {
@@ -664,11 +702,19 @@ impl Digests<'_> {
                 }
                 r
             });
-            // Where the box of its segments meets a changed triangle, each segment of its record.
+            // Where the box of its segments meets a changed triangle, each segment of its record;
+            // if only some paths meet one (the ELP's own queries do not), those paths.
+            let mut touched = None;
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
-                let clear = r.reach.misses(dirty) && shadows_clear(elp.position) && r.paths.all_clear(self.scene, elp.position, |a, b| !dirty.touches(&Ray::from_surface(a, b - a), 1.0), shadows_clear);
+                let near = dirty_near.get_or_init(|| dirty.widened(transport::SURFACE_OFFSET));
+                if !r.reach.misses(dirty) || !shadows_clear(dirty, elp.position, 0.0) {
+                    return false;
+                }
+                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches(&Ray::from_surface(a, b - a), 1.0), |p| shadows_clear(near, p, transport::SURFACE_OFFSET));
+                let clear = paths.is_empty();
                 walks.1 += usize::from(clear);
+                touched = Some(paths).filter(|_| !clear);
                 clear
             };
             let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r) || record.as_ref().is_some_and(&mut walked));
@@ -724,7 +770,26 @@ impl Digests<'_> {
                         None => None,
                     };
                     let mut memo = Memo::new(&cx, old_tape, record.as_ref().map(|r| Recorded::new(&r.paths, &previous)), elp.position);
-                    let (light, work) = transport.elp(elp, &mut memo, &mut paths);
+                    // Only the touched paths run again where the rest of the record stands as
+                    // it is: made with the lights as they are, no spot light's cone tests to
+                    // apportion between paths.
+                    let retouch = match (&touched, &record, stored.as_ref().map(|s| &s.head.elps[k]), old_tape) {
+                        (Some(touched), Some(r), Some(s), Some(tape)) if !relight && !spots && s.light.valid => Some((touched, r, s, tape)),
+                        _ => None,
+                    };
+                    let (light, work) = match retouch {
+                        Some((touched, r, s, tape)) => {
+                            memo.standing_queries(tape, &r.paths);
+                            let result = transport.elp_retouched(elp, &s.light, s.work.validity_rays, &r.paths, touched, &mut memo, &mut paths);
+                            // Its own queries and the copied paths looked where they did before.
+                            memo.reach = memo.reach.zip(s.reach).map(|(a, b)| (a.0.min(b.0), a.1.max(b.1)));
+                            memo.reach_apart.rays.extend_from_slice(&r.reach.rays);
+                            memo.counts.queries = memo.new.queries();
+                            retouched += 1;
+                            result
+                        }
+                        None => transport.elp(elp, &mut memo, &mut paths),
+                    };
                     reshaded += 1;
                     replayed += 1;
                     counts.add(&memo.counts);
@@ -774,7 +839,7 @@ impl Digests<'_> {
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
         let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements.clone(), keys: current_keys.clone(), elps: kept });
-        Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, walks, paths, ..outcome })
+        Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, retouched_elps: retouched, walks, paths, ..outcome })
     }
 }
 

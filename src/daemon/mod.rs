@@ -79,13 +79,13 @@ pub enum DaemonError {
     Watched { dir: String, watched: String, pid: String },
 }
 
-/// A scene to place, and the flag that tells its worker to give up.
 /// A scene to place (or, `true`, only to warm up), with the flag that cancels it.
 type Job = (PathBuf, Arc<AtomicBool>, bool);
 
 /// What reaches the scheduler.
 pub enum Msg {
-    Changed(Vec<PathBuf>),
+    /// Paths written, each with when it last was.
+    Changed(Vec<(PathBuf, Instant)>),
     WatchError(String),
     Done { scene: PathBuf, resources: Vec<PathBuf>, outcome: Outcome },
 }
@@ -132,7 +132,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
         scheduler.scenes.values_mut().for_each(|s| s.warm = true);
     }
     for (scene, reason) in stale {
-        scheduler.mark(&scene, reason);
+        scheduler.mark(&scene, reason, Instant::now());
     }
 
     let (job_tx, job_rx) = crossbeam_channel::unbounded::<Job>();
@@ -352,16 +352,25 @@ impl Scheduler {
     fn handle(&mut self, msg: Msg) {
         match msg {
             Msg::Changed(paths) => {
-                let mut touched = BTreeSet::new();
-                let mut outputs = BTreeSet::new();
-                for path in paths {
+                // Each scene touched, with when its last file was written.
+                let mut touched = BTreeMap::new();
+                let mut outputs = BTreeMap::new();
+                let latest = |scenes: &mut BTreeMap<PathBuf, Instant>, scene: PathBuf, at: Instant| {
+                    let last = scenes.entry(scene).or_insert(at);
+                    *last = (*last).max(at);
+                };
+                for (path, at) in paths {
                     let path = normalise(&path, &self.options.dir);
-                    outputs.extend(self.scene_of_output(&path));
-                    touched.extend(self.scenes_for(&path));
+                    if let Some(scene) = self.scene_of_output(&path) {
+                        latest(&mut outputs, scene, at);
+                    }
+                    for scene in self.scenes_for(&path) {
+                        latest(&mut touched, scene, at);
+                    }
                 }
-                for scene in touched {
+                for (scene, at) in touched {
                     if scene.exists() {
-                        self.mark(&scene, "changed");
+                        self.mark(&scene, "changed", at);
                     } else if self.scenes.remove(&scene).is_some() {
                         // A run of it would write a probe file for a scene that is gone.
                         if let Some(cancel) = self.running.get(&scene) {
@@ -372,8 +381,8 @@ impl Scheduler {
                         tracing::info!("{}: removed; its probe file is left as it is", scene.display());
                     }
                 }
-                for scene in outputs {
-                    self.mark(&scene, "probe file deleted or overwritten");
+                for (scene, at) in outputs {
+                    self.mark(&scene, "probe file deleted or overwritten", at);
                 }
             }
             Msg::WatchError(error) => self.options.events.emit(Event::Error { scene: None, error: format!("file watcher: {error}") }),
@@ -430,9 +439,10 @@ impl Scheduler {
         }
     }
 
-    /// Marks `scene` as needing a run after the debounce; a run of it in progress is cancelled,
-    /// its result would be out of date.
-    fn mark(&mut self, scene: &Path, reason: &str) {
+    /// Marks `scene`, last written at `changed_at`, as needing a run once it has been quiet for
+    /// the debounce (the watcher's own quiet wait counts toward it); a run of it in progress is
+    /// cancelled, its result would be out of date.
+    fn mark(&mut self, scene: &Path, reason: &str, changed_at: Instant) {
         if let Some(cancel) = self.running.get(scene) {
             cancel.store(true, Ordering::Relaxed);
         }
@@ -445,8 +455,8 @@ impl Scheduler {
             state.attempts = 0;
         }
         state.size = std::fs::metadata(scene).map_or(0, |m| m.len());
-        state.last_change = Some(now);
-        state.ready_at = Some(now + self.options.debounce);
+        state.last_change = Some(changed_at.min(now));
+        state.ready_at = Some((changed_at + self.options.debounce).max(now));
         if !state.pending {
             state.pending = true;
             self.options.events.emit(Event::Queued { scene: scene.display().to_string(), reason: reason.into() });

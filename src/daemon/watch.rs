@@ -9,7 +9,7 @@ use crossbeam_channel::Sender;
 use notify_debouncer_full::notify::{EventKind, RecursiveMode};
 use notify_debouncer_full::{new_debouncer, DebounceEventResult, Debouncer, RecommendedCache};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The watch on the folder, and on each folder outside it that a followed link points into.
 pub struct Watcher {
@@ -50,13 +50,16 @@ pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher,
     let mut debouncer = new_debouncer(quiet, None, move |result: DebounceEventResult| {
         let msg = match result {
             Ok(events) => {
-                let mut paths = Vec::new();
+                // Each path with its latest write (folders: every file under them).
+                let mut paths: Vec<(PathBuf, Instant)> = Vec::new();
                 for event in events.iter().filter(|e| !matches!(e.kind, EventKind::Access(_))) {
                     for path in &event.paths {
+                        let mut found = Vec::new();
                         match path.is_dir() {
-                            true => files_under(path, &mut paths),
-                            false => paths.push(path.clone()),
+                            true => files_under(path, &mut found),
+                            false => found.push(path.clone()),
                         }
+                        paths.extend(found.into_iter().map(|p| (p, event.time)));
                     }
                 }
                 if paths.is_empty() {

@@ -180,6 +180,9 @@ pub trait Oracle {
     fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit>;
     /// Whether `ray`, toward scene light `light`, is blocked.
     fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool;
+    /// Path `path`, vertices `vertices` of `record`, was copied from the record instead of
+    /// asked ([`Transport::elp_retouched`]).
+    fn copied(&mut self, _record: &Paths, _path: usize, _vertices: std::ops::Range<usize>) {}
 }
 
 /// Every query goes to the tracer.
@@ -332,8 +335,9 @@ impl<'a> Transport<'a> {
             if let Some(hit) = hit {
                 paths.vertex(hit.triangle, hit.front, self.scene.triangles[hit.triangle as usize].point(hit.u, hit.v));
             }
-            paths.end_path(false);
-            return hit.is_some_and(|h| h.near);
+            let near = hit.is_some_and(|h| h.near);
+            paths.end_path(hit.is_none(), near);
+            return near;
         }
         let mut near = false;
         let mut escaped = false;
@@ -368,7 +372,7 @@ impl<'a> Transport<'a> {
             let dir = cosine_hemisphere_direction(normal, rng.next_f32(), rng.next_f32());
             ray = Ray::from_surface(origin, dir);
         }
-        paths.end_path(escaped);
+        paths.end_path(escaped, near);
         near
     }
 

@@ -11,9 +11,9 @@
 //! ([`Transport::relight`]).
 
 use super::lights::{incident, LightTests};
-use super::{shadow_ray, Radiance, Transport, SURFACE_OFFSET};
+use super::{shadow_ray, ElpLight, Oracle, Radiance, Transport, Work, SURFACE_OFFSET};
 use crate::grid::Elp;
-use crate::sampling::probe_rotation;
+use crate::sampling::{probe_rotation, HashRng};
 use crate::scene::{Light, LightKind, Scene, Triangle};
 use crate::sh::{ShAccumulator, Sh9Rgb};
 use crate::trace::Ray;
@@ -22,7 +22,8 @@ use glam::{DVec3, Vec3};
 /// One ELP's paths as shading reads them.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Paths {
-    /// Per path, in ray order: its vertex count times two, plus one if it escaped to the sky.
+    /// Per path, in ray order: its vertex count times four, plus [`NEAR`] if its first hit was
+    /// near (the occlusion feature), plus [`ESCAPED`] if it left the level.
     ends: Vec<u8>,
     /// Per vertex, in path order: the hit triangle's index, [`BACK`] for a back face, [`LIT`]
     /// where its lights were evaluated (the path did not stop there).
@@ -56,6 +57,8 @@ const BACK: u32 = 1 << 31;
 const LIT: u32 = 1 << 30;
 const TRIANGLE: u32 = LIT - 1;
 const BLOCKED: u32 = 1 << 31;
+const ESCAPED: u8 = 1;
+const NEAR: u8 = 2;
 
 impl Term {
     fn light(&self) -> usize {
@@ -123,16 +126,53 @@ impl Paths {
     }
 
     /// Ends the path being recorded: its vertices are those since the last end.
-    pub(super) fn end_path(&mut self, escaped: bool) {
+    pub(super) fn end_path(&mut self, escaped: bool, near: bool) {
         let n = self.vertices.len() - self.ended as usize;
         self.ended = self.vertices.len() as u32;
-        self.ends.push(u8::try_from(n << 1).expect("paths have at most 9 vertices") | u8::from(escaped));
+        self.ends.push(u8::try_from(n << 2).expect("paths have at most 9 vertices") | if near { NEAR } else { 0 } | if escaped { ESCAPED } else { 0 });
+    }
+
+    /// Appends path `i` of `record`, whose vertices are `vertices`, as it was recorded.
+    pub(super) fn copy_path(&mut self, record: &Paths, i: usize, vertices: std::ops::Range<usize>) {
+        for k in vertices {
+            self.vertices.push(record.vertices[k]);
+            self.points.push(record.points[k]);
+            self.terms.extend_from_slice(record.terms_of(k));
+            self.term_ends.push(self.terms.len() as u32);
+        }
+        self.ended = self.vertices.len() as u32;
+        self.ends.push(record.ends[i]);
     }
 
     /// Per path, in ray order, how many vertices it has: its hits (a miss ends a path without a
     /// vertex).
     pub fn path_lengths(&self) -> impl Iterator<Item = usize> + '_ {
-        self.ends.iter().map(|&e| usize::from(e >> 1))
+        self.ends.iter().map(|&e| usize::from(e >> 2))
+    }
+
+    /// Whether path `i` left the level (its last query missed).
+    pub fn escaped(&self, i: usize) -> bool {
+        self.ends[i] & ESCAPED != 0
+    }
+
+    fn near(&self, i: usize) -> bool {
+        self.ends[i] & NEAR != 0
+    }
+
+    /// The hit triangle of vertex `k` (counted over all paths) and its hit point.
+    pub fn hit(&self, k: usize) -> (u32, Vec3) {
+        (self.vertices[k] & TRIANGLE, self.points[k])
+    }
+
+    /// The shadow queries of vertex `k` (counted over all paths): each light's index and
+    /// whether its ray was blocked, in the order transport asked them.
+    pub fn vertex_shadows(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
+        self.terms_of(k).iter().map(|t| (t.light(), !t.visible()))
+    }
+
+    /// The same for the shadow queries from the ELP.
+    pub fn elp_shadows(&self) -> impl Iterator<Item = (usize, bool)> + '_ {
+        self.at_elp.iter().map(|(t, _)| (t.light(), !t.visible()))
     }
 
     /// Where each path's vertices start (for [`Paths::shadow_answer`]).
@@ -144,7 +184,7 @@ impl Paths {
     /// vertex `depth` of path `path`, which starts at vertex `start`, was blocked, if it was
     /// cast.
     pub fn shadow_answer(&self, path: usize, start: u32, depth: u32, light: u32) -> Option<bool> {
-        (depth < u32::from(*self.ends.get(path)? >> 1)).then_some(())?;
+        (depth < u32::from(*self.ends.get(path)? >> 2)).then_some(())?;
         self.terms_of((start + depth) as usize).iter().find(|t| t.light() == light as usize).map(|t| !t.visible())
     }
 
@@ -162,32 +202,29 @@ impl Paths {
         (shadow_rays, self.cone_tests.iter().sum())
     }
 
-    /// Whether `clear` holds for every path segment (from the ELP, or a shading point, to the
-    /// next hit point) and `clear_from` for every shading point (where shadow rays start).
-    pub fn all_clear(&self, scene: &Scene, elp: Vec3, mut clear: impl FnMut(Vec3, Vec3) -> bool, mut clear_from: impl FnMut(Vec3) -> bool) -> bool {
+    /// The paths (ascending) for which `clear` fails on a segment, taken from the ELP or the
+    /// hit point it leaves (its shading point lies within [`SURFACE_OFFSET`] of that) to the
+    /// next hit point, or `clear_from` on a hit point whose lights were evaluated (its shadow
+    /// rays leave from within `SURFACE_OFFSET` of it). Empty: every path stands.
+    pub fn touched_paths(&self, elp: Vec3, mut clear: impl FnMut(Vec3, Vec3) -> bool, mut clear_from: impl FnMut(Vec3) -> bool) -> Vec<u32> {
+        let mut touched = Vec::new();
         let mut k = 0;
-        for n in self.path_lengths() {
+        for (i, n) in self.path_lengths().enumerate() {
             let mut from = elp;
             for v in k..k + n {
-                if !clear(from, self.points[v]) {
-                    return false;
-                }
-                if self.vertices[v] & LIT == 0 {
+                let (point, lit) = (self.points[v], self.vertices[v] & LIT != 0);
+                if !clear(from, point) || (lit && !clear_from(point)) {
+                    touched.push(i as u32);
                     break;
                 }
-                // A triangle that left the scene has its hit point in a changed box, so the
-                // segment above was not clear; this only keeps a bad index from panicking.
-                if (self.vertices[v] & TRIANGLE) as usize >= scene.triangles.len() {
-                    return false;
+                if !lit {
+                    break;
                 }
-                from = self.shading_point_of(scene, v).0;
-                if !clear_from(from) {
-                    return false;
-                }
+                from = point;
             }
             k += n;
         }
-        true
+        touched
     }
 
     fn shading_point_of(&self, scene: &Scene, k: usize) -> (Vec3, Vec3) {
@@ -224,7 +261,9 @@ impl Transport<'_> {
     /// its range or cone changed) and that one cast the same ray, its answer stands; the other
     /// shadow rays are asked of `occluded`.
     pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], same_rays: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool) {
-        let old_terms = std::mem::take(&mut paths.terms);
+        // As many terms again, give or take the moved lights': one allocation, not a doubling run.
+        let n = paths.terms.len();
+        let old_terms = std::mem::replace(&mut paths.terms, Vec::with_capacity(n + n / 4));
         let old_cones = std::mem::replace(&mut paths.cone_tests, vec![0; self.scene.lights.len()]);
         for (li, &j) in previous.iter().enumerate() {
             if let Some(j) = j.filter(|_| self.lights.contains(&li)) {
@@ -275,6 +314,67 @@ impl Transport<'_> {
         }
     }
 
+    /// [`Transport::elp`] for a valid ELP whose `record`, made with the lights as they are,
+    /// still holds but for the paths `touched` names (ascending): the ELP's own queries
+    /// (validity, direct light, normal variance) stand, so `stored` keeps those results and
+    /// `validity_rays` its count; the paths that stand are copied from the record (and handed to
+    /// [`Oracle::copied`]), the touched ones traced again with `oracle`. Where a path goes and
+    /// what it finds depends on its own queries alone, so `paths`, the result and the work are
+    /// those [`Transport::elp`] gives. Not for a plan with spot lights (a record does not say
+    /// which path made which cone test).
+    #[allow(clippy::too_many_arguments)]
+    pub fn elp_retouched<O: Oracle>(&self, elp: &Elp, stored: &ElpLight, validity_rays: u64, record: &Paths, touched: &[u32], oracle: &mut O, paths: &mut Paths) -> (ElpLight, Work) {
+        debug_assert!(!self.has_spot_lights(), "cone tests are not recorded per path");
+        paths.clear(self.scene.lights.len());
+        let mut work = Work { validity_rays, shadow_rays: vec![0; self.scene.lights.len()], ..Work::default() };
+        let rotation = probe_rotation(elp.id, self.seed);
+        let mut touched = touched.iter().copied().peekable();
+        let (mut start, mut n_near) = (0, 0u32);
+        for (i, (&d, n)) in self.directions.iter().zip(record.path_lengths()).enumerate() {
+            let near = if touched.next_if_eq(&(i as u32)).is_some() {
+                let dir = (rotation * d).normalize();
+                let mut rng = HashRng::new(elp.id, self.seed, i as u64);
+                self.trace_path(i as u32, Ray::new(elp.position, dir), &mut rng, &mut work, oracle, paths)
+            } else {
+                oracle.copied(record, i, start..start + n);
+                paths.copy_path(record, i, start..start + n);
+                self.count_path(record, i, start..start + n, &mut work);
+                record.near(i)
+            };
+            n_near += u32::from(near);
+            start += n;
+        }
+        paths.at_elp.clone_from(&record.at_elp);
+        (work.shadow_rays, work.spot_cone_tests) = paths.light_work();
+        let sh = self.shade(elp, paths);
+        let occlusion = n_near as f32 / self.directions.len().max(1) as f32;
+        (ElpLight { sh, valid: true, occlusion, normal_variance: stored.normal_variance }, work)
+    }
+
+    /// Whether the plan evaluates a spot light.
+    pub fn has_spot_lights(&self) -> bool {
+        self.lights.iter().any(|&li| matches!(self.scene.lights[li].kind, LightKind::Spot { .. }))
+    }
+
+    /// What [`Transport::trace_path`] counts for path `i` of `paths`, whose vertices are
+    /// `vertices`: a query per vertex and one more if it escaped, the emission and sky terms.
+    fn count_path(&self, paths: &Paths, i: usize, vertices: std::ops::Range<usize>, work: &mut Work) {
+        work.primary_rays += 1;
+        if !self.plan.shading.enabled {
+            return;
+        }
+        let escaped = paths.escaped(i);
+        work.bounce_rays += (vertices.len() + usize::from(escaped) - 1) as u64;
+        work.sky_terms += u64::from(escaped && self.plan.sky.enabled);
+        for k in vertices {
+            let v = paths.vertices[k];
+            if v & BACK != 0 && !self.scene.materials[self.triangle_materials[(v & TRIANGLE) as usize] as usize].double_sided {
+                break;
+            }
+            work.emission_terms += u64::from(self.plan.emission.enabled);
+        }
+    }
+
     /// The shadow query toward light `li` from `origin`, on a surface facing `normal` or at the
     /// ELP (`None`: no cosine, the light is a delta there), with the direction toward the light;
     /// `None` where the light sends nothing there (beyond its range, outside its cone, behind
@@ -310,8 +410,8 @@ impl Transport<'_> {
         let mut first = 0;
         for (&d, &end) in self.directions.iter().zip(&paths.ends) {
             let dir = (rotation * d).normalize();
-            let n = usize::from(end >> 1);
-            let radiance = self.shade_path::<L>(paths, first..first + n, end & 1 == 1);
+            let n = usize::from(end >> 2);
+            let radiance = self.shade_path::<L>(paths, first..first + n, end & ESCAPED != 0);
             first += n;
             sh.add_sample(dir, radiance.to_rgb(), 1.0);
         }
