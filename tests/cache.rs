@@ -27,6 +27,8 @@ struct World {
     bounces: u32,
     /// The file lists the boxes from this one on, then the rest (a re-export that reorders nodes).
     rotate: usize,
+    /// A spot light at this position, pointing down (random edits leave it alone).
+    spot: Option<[f32; 3]>,
 }
 
 #[derive(Clone, Debug)]
@@ -59,6 +61,7 @@ impl World {
             rays: 16,
             bounces: 2,
             rotate: 0,
+            spot: None,
         }
     }
 
@@ -90,6 +93,9 @@ impl World {
         }
         if let Some(d) = self.sun {
             writeln!(t, "[[lights]]\ntype = \"directional\"\ndirection = {d:?}\nintensity = 3.0").unwrap();
+        }
+        if let Some(p) = self.spot {
+            writeln!(t, "[[lights]]\ntype = \"spot\"\nposition = {p:?}\ndirection = [0.0, -1.0, 0.0]\nintensity = 15.0\nouter_cone = 0.8").unwrap();
         }
         for l in &self.lights {
             writeln!(t, "[[lights]]\ntype = \"point\"\nposition = {:?}\ncolor = {:?}\nintensity = {}", l.position, l.colour, l.intensity).unwrap();
@@ -381,8 +387,10 @@ fn edits_cost(kept: Option<&Kept>) {
     assert!(moved.segments_retraced > 0 && moved.segments_tested > 0, "{moved:?}");
     assert!(moved.rays_traced * 10 < moved.rays, "a small box moved traces a small share of the rays: {moved:?}");
     if kept.is_some() {
-        // Paths that pass near the box but whose every segment misses it stand: no replay.
+        // Paths that pass near the box but whose every segment misses it stand: no replay; of
+        // an ELP some of whose paths meet it, only those run again.
         assert!(moved.elps_walked_clear > 0 && moved.elps_walked_clear < moved.elps_walked, "{moved:?}");
+        assert!(moved.elps_retouched > 0 && moved.elps_retouched <= moved.elps_replayed, "{moved:?}");
     }
     world.rotate = 3;
     let reordered = run(&world);
@@ -410,6 +418,50 @@ fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
         let s = place_checked(&world, &scene, &store_path, Some(&kept));
         assert!(s.elps_walked > 0 && s.elps_replayed > 0, "sun {sun}: {s:?}");
     }
+}
+
+/// A walked ELP whose record stands but for the paths that meet a moved box runs those paths
+/// only, copying the rest from its record: unless the same save also changed where the copied
+/// paths stop (a material turned black, another double-sided), moved a light (the record's
+/// shadows are toward where it was) or the plan has a spot light (cone tests are not recorded
+/// per path); then the whole ELP runs again. Each placement equals a fresh one.
+#[test]
+fn a_moved_box_re_traces_only_the_paths_that_meet_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let kept = Kept::default();
+    let mut world = World::new();
+    world.rays = 64;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    let mut shift = |world: &mut World, d: f32| {
+        world.boxes[7].0[0] += d;
+        world.boxes[7].1[0] += d;
+    };
+    shift(&mut world, 0.3);
+    let moved = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(moved.elps_retouched > 0, "{moved:?}");
+
+    shift(&mut world, -0.3);
+    world.colours[1].0 = [0.0; 3];
+    world.colours[2].2 = !world.colours[2].2;
+    let stops_moved = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(stops_moved.elps_replayed > 0, "{stops_moved:?}");
+
+    shift(&mut world, 0.3);
+    world.lights[0].position[0] += 0.5;
+    let light_moved = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(light_moved.elps_replayed > 0 && light_moved.elps_retouched == 0, "{light_moved:?}");
+
+    shift(&mut world, -0.3);
+    let retouched = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(retouched.elps_retouched > 0, "{retouched:?}");
+
+    world.spot = Some([3.0, 2.8, 3.0]);
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    shift(&mut world, 0.3);
+    let with_spot = place_checked(&world, &scene, &store_path, Some(&kept));
+    assert!(with_spot.elps_replayed > 0 && with_spot.elps_retouched == 0, "{with_spot:?}");
 }
 
 /// Re-lights leave an ELP's stored tape as it was, its shadows numbered as the lights were

@@ -771,10 +771,11 @@ impl Digests<'_> {
                     };
                     let mut memo = Memo::new(&cx, old_tape, record.as_ref().map(|r| Recorded::new(&r.paths, &previous)), elp.position);
                     // Only the touched paths run again where the rest of the record stands as
-                    // it is: made with the lights as they are, no spot light's cone tests to
-                    // apportion between paths.
+                    // it is: made with the lights as they are, its paths stopping where they
+                    // did (its path digest), no spot light's cone tests to apportion between
+                    // paths.
                     let retouch = match (&touched, &record, stored.as_ref().map(|s| &s.head.elps[k]), old_tape) {
-                        (Some(touched), Some(r), Some(s), Some(tape)) if !relight && !spots && s.light.valid => Some((touched, r, s, tape)),
+                        (Some(touched), Some(r), Some(s), Some(tape)) if !relight && !spots && s.light.valid && r.path_digest == self.path_digest(&r.materials, s.escaped) => Some((touched, r, s, tape)),
                         _ => None,
                     };
                     let (light, work) = match retouch {
