@@ -264,9 +264,14 @@ impl Dirty {
         if self.groups.is_empty() {
             return false;
         }
-        // Most segments lie away from every change, which the box of their ends shows in f32.
+        // Most segments lie away from every change, which the box of their ends shows in f32;
+        // an unbounded ray (toward the sun) whose direction leads away from the box, by signs.
         let end = ray.origin + ray.dir * t_end;
-        if end.is_finite() && !(ray.origin.min(end).cmple(self.bounds.1).all() && self.bounds.0.cmple(ray.origin.max(end)).all()) {
+        let away = match end.is_finite() {
+            true => !(ray.origin.min(end).cmple(self.bounds.1).all() && self.bounds.0.cmple(ray.origin.max(end)).all()),
+            false => (0..3).any(|a| (ray.dir[a] >= 0.0 && ray.origin[a] > self.bounds.1[a]) || (ray.dir[a] <= 0.0 && ray.origin[a] < self.bounds.0[a])),
+        };
+        if away {
             return false;
         }
         let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);

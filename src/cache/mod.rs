@@ -682,19 +682,27 @@ impl Digests<'_> {
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
-        // Whether no changed triangle can lie on a shadow ray from within `slack` of `point`
-        // toward an enabled light, tested against `dirty` widened by `slack`.
-        let shadows_clear = |dirty: &Dirty, point: Vec3, slack: f32| {
-            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && transport::paths::may_cast(light, point, slack)).all(|(light, _)| match (light.kind, light.range) {
-                (LightKind::Directional, _) => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
-                // Its shadow rays lie in the ball of its range: none meets a change outside it.
-                (_, Some(range)) if !dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4) => true,
+        // The enabled lights toward which a shadow ray from within `slack` of a point could meet
+        // a box of `dirty`: a bounded light's rays lie in the ball of its range.
+        let shadow_lights = |dirty: &Dirty, slack: f32| -> Vec<&Light> {
+            let meets = |light: &Light| match (light.kind, light.range) {
+                (LightKind::Directional, _) | (_, None) => true,
+                (_, Some(range)) => dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4),
+            };
+            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && meets(light)).map(|(light, _)| light).collect()
+        };
+        // Whether no box of `dirty` can lie on a shadow ray from within `slack` of `point` toward
+        // one of `lights`.
+        let shadows_clear = |dirty: &Dirty, lights: &[&Light], point: Vec3, slack: f32| {
+            lights.iter().filter(|light| transport::paths::may_cast(light, point, slack)).all(|light| match light.kind {
+                LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
                 _ => !dirty.touches(&Ray::from_surface(point, light.position - point), 1.0),
             })
         };
         // The walk tests segments from the hit points a record holds, against boxes widened by
-        // the shading points' lift off them, so it needs no surface normal.
-        let dirty_near = std::cell::OnceCell::new();
+        // the shading points' lift off them, so it needs no surface normal; shadow rays from
+        // the ELP against the boxes themselves.
+        let walk_sets: std::cell::OnceCell<(Vec<&Light>, Vec<&Light>, Dirty)> = std::cell::OnceCell::new();
         for (k, elp) in points.iter().enumerate() {
             let mut record = cell_records.get_mut(k).and_then(Option::take).map(|mut r| {
                 if let Some(remap) = remap {
@@ -707,11 +715,14 @@ impl Digests<'_> {
             let mut touched = None;
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
-                let near = dirty_near.get_or_init(|| dirty.widened(transport::SURFACE_OFFSET));
-                if !r.reach.misses(dirty) || !shadows_clear(dirty, elp.position, 0.0) {
+                let (elp_lights, near_lights, near) = walk_sets.get_or_init(|| {
+                    let near = dirty.widened(transport::SURFACE_OFFSET);
+                    (shadow_lights(dirty, 0.0), shadow_lights(&near, transport::SURFACE_OFFSET), near)
+                });
+                if !r.reach.misses(dirty) || !shadows_clear(dirty, elp_lights, elp.position, 0.0) {
                     return false;
                 }
-                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches(&Ray::from_surface(a, b - a), 1.0), |p| shadows_clear(near, p, transport::SURFACE_OFFSET));
+                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches(&Ray::from_surface(a, b - a), 1.0), |p| shadows_clear(near, near_lights, p, transport::SURFACE_OFFSET));
                 let clear = paths.is_empty();
                 walks.1 += usize::from(clear);
                 touched = Some(paths).filter(|_| !clear);
