@@ -51,7 +51,7 @@ use crate::grid::Grid;
 use crate::scene::{Light, LightKind, Scene};
 use crate::trace::{LazyTracer, Ray};
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
-use geometry::{Change, Dirty, Table};
+use geometry::{Change, Dirty, Table, GONE};
 use glam::{DVec3, IVec3, Vec3};
 use memo::{Context, Counts, LightKey, Memo, Reach, Recorded, Tape};
 use rayon::prelude::*;
@@ -180,7 +180,7 @@ pub fn bake(
             let (Some(Some(tape_change)), Some(Some(valid_change))) = (changes.get(&head.tape_table), changes.get(&head.valid_table)) else {
                 return Decision::Fresh;
             };
-            let triangles: Option<Vec<u32>> = head.triangles.iter().map(|&t| tape_change.remap.get(t as usize).copied()).collect();
+            let triangles: Option<Vec<u32>> = head.triangles.iter().map(|&t| if t == store::EMPTY_SLOT { Some(t) } else { tape_change.remap.get(t as usize).copied() }).collect();
             let Some(triangles) = triangles else { return Decision::Fresh };
             if head.valid_table == table.id && records != Records::Make && context.shade_digest(&triangles, head.shading_box, head.escaped) == head.shade_digest {
                 return Decision::Reuse;
@@ -539,7 +539,7 @@ impl Digests<'_> {
     /// What shading read, as it is now: `triangles` the current indices of the hit triangles.
     fn shade_digest(&self, triangles: &[u32], shading_box: (Vec3, Vec3), escaped: bool) -> [u8; 32] {
         let mut materials = MaterialSet::default();
-        triangles.iter().for_each(|&t| materials.insert_hit(self.scene, t, true));
+        triangles.iter().filter(|&&t| t != store::EMPTY_SLOT).for_each(|&t| materials.insert_hit(self.scene, t, true));
         let mut h = blake3::Hasher::new();
         self.hash_inputs(&mut h, &materials, shading_box, escaped);
         *h.finalize().as_bytes()
@@ -646,10 +646,25 @@ impl Digests<'_> {
         let current_keys = &self.keys;
         let placements = &self.placements;
         let points = store::elps_of(lo, hi, grid);
-        // The stored tapes, decoded when first needed (`Some(None)`: damaged).
-        let stored_tapes: std::cell::OnceCell<Option<Vec<Tape>>> = std::cell::OnceCell::new();
-        let tapes_of = |s: &Stored| -> Option<&Vec<Tape>> {
-            stored_tapes.get_or_init(|| store::decode_tapes(s.tape_bytes()?, s.head.tape_id, s.head.elps.len(), s.triangles, s.head.lights.len())).as_ref()
+        // The stored tape, checked when first needed and each ELP's decoded when first needed
+        // (`Some(None)`: damaged).
+        let stored_tape: std::cell::OnceCell<Option<store::CellTape>> = std::cell::OnceCell::new();
+        let cell_tape = || {
+            stored_tape
+                .get_or_init(|| {
+                    let s = stored.as_ref()?;
+                    store::CellTape::parse(s.tape_bytes()?, s.head.tape_id, s.head.elps.len())
+                })
+                .as_ref()
+        };
+        let decoded: Vec<std::cell::OnceCell<Option<Tape>>> = points.iter().map(|_| std::cell::OnceCell::new()).collect();
+        let tape_of = |k: usize| {
+            decoded[k]
+                .get_or_init(|| {
+                    let s = stored.as_ref()?;
+                    cell_tape()?.decode(k, s.triangles, s.head.lights.len())
+                })
+                .as_ref()
         };
         let (kept_table, kept_lights, kept_keys, mut cell_records) = match stored.as_ref().and_then(|s| s.paths.take()) {
             Some(cell) => (cell.table, cell.lights, cell.keys, cell.elps),
@@ -730,10 +745,10 @@ impl Digests<'_> {
             };
             let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r) || record.as_ref().is_some_and(&mut walked));
             // What the ELP's tape read: from its record, or its tape.
-            let materials = match (&record, old, stored.as_ref()) {
-                (Some(r), Some(_), _) => Some((r.materials.clone(), r.queries)),
-                (None, Some(_), Some(s)) => {
-                    let tape = &tapes_of(s)?[k];
+            let materials = match (&record, old) {
+                (Some(r), Some(_)) => Some((r.materials.clone(), r.queries)),
+                (None, Some(_)) => {
+                    let tape = tape_of(k)?;
                     Some((self.materials_read(tape), tape.queries()))
                 }
                 _ => None,
@@ -776,8 +791,8 @@ impl Digests<'_> {
                     result
                 }
                 None => {
-                    let old_tape = match stored.as_ref() {
-                        Some(s) => Some(&tapes_of(s)?[k]),
+                    let old_tape = match stored {
+                        Some(_) => Some(tape_of(k)?),
                         None => None,
                     };
                     let mut memo = Memo::new(&cx, old_tape, record.as_ref().map(|r| Recorded::new(&r.paths, &previous)), elp.position);
@@ -831,20 +846,13 @@ impl Digests<'_> {
                 (head, None, s.triangles.to_vec())
             }
             None => {
-                let tapes: Vec<Tape> = match stored.as_ref() {
-                    // The head names the current lights: the stored tapes kept are renumbered.
-                    Some(s) => {
-                        let old = tapes_of(s)?;
-                        new_tapes.into_iter().zip(old).map(|(new, old)| new.unwrap_or_else(|| old.renumbered(&s.head.lights, current_keys))).collect()
-                    }
-                    None => new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect(),
+                let (slots, elps) = match stored.as_ref() {
+                    Some(s) => self.rewritten_tape(s, &cell_tape, &tape_of, new_tapes)?,
+                    None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect()),
                 };
-                let mut triangles: Vec<u32> = tapes.iter().flat_map(|t| t.validity.iter().chain(&t.normals).chain(t.vertices.iter().map(|v| &v.hit))).filter_map(|&a| a).collect();
-                triangles.sort_unstable();
-                triangles.dedup();
-                let bytes = store::encode_tapes(&tapes, |t| triangles.binary_search(&t).expect("every hit is listed") as u32);
-                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: triangles.clone(), lights: current_keys.clone(), elps: results };
-                (head, Some(bytes), triangles)
+                let bytes = store::tape_bytes(&elps.iter().map(|e| e.as_ref()).collect::<Vec<_>>());
+                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
+                (head, Some(bytes), slots)
             }
         };
         // The digest of what was just read, with the hit triangles' current indices.
@@ -853,6 +861,68 @@ impl Digests<'_> {
         let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements.clone(), keys: current_keys.clone(), elps: kept });
         Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, retouched_elps: retouched, walks, paths, ..outcome })
     }
+}
+
+impl Digests<'_> {
+    /// A replayed cell's tape, rewritten: `new_tapes[k]` for the ELPs that ran, the stored ones
+    /// for the rest. Where the stored tape names the lights as they are and few of its slots
+    /// emptied, the slots keep their places (a triangle that left empties its slot, new ones
+    /// are appended) and the stored ELPs' encoded tapes are copied as they are; otherwise every
+    /// ELP's is encoded afresh ([`fresh_tape`]). `None` if a stored tape turns out damaged.
+    fn rewritten_tape<'t>(
+        &self,
+        s: &Stored,
+        cell_tape: &dyn Fn() -> Option<&'t store::CellTape<'t>>,
+        tape_of: &dyn Fn(usize) -> Option<&'t Tape>,
+        new_tapes: Vec<Option<Tape>>,
+    ) -> Option<(Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>)> {
+        let same_lights = s.head.lights.len() == self.keys.len() && s.head.lights.iter().zip(&self.keys).all(|(a, b)| a.same(b));
+        let empty = s.triangles.iter().filter(|&&t| t == GONE || t == store::EMPTY_SLOT).count();
+        if !same_lights || empty * 4 > s.triangles.len() {
+            // The head names the current lights: the stored tapes kept are renumbered.
+            let mut tapes = Vec::with_capacity(new_tapes.len());
+            for (k, new) in new_tapes.into_iter().enumerate() {
+                tapes.push(match new {
+                    Some(tape) => tape,
+                    None => tape_of(k)?.renumbered(&s.head.lights, &self.keys),
+                });
+            }
+            return Some(fresh_tape(tapes));
+        }
+        let mut slots: Vec<u32> = s.triangles.iter().map(|&t| if t == GONE { store::EMPTY_SLOT } else { t }).collect();
+        let mut slot_of: HashMap<u32, u32> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
+        let stored = cell_tape()?;
+        let mut elps = Vec::with_capacity(new_tapes.len());
+        for (k, new) in new_tapes.iter().enumerate() {
+            elps.push(match new {
+                Some(tape) => {
+                    for t in tape_hits(tape) {
+                        slot_of.entry(t).or_insert_with(|| {
+                            slots.push(t);
+                            slots.len() as u32 - 1
+                        });
+                    }
+                    std::borrow::Cow::Owned(store::encode_tape(tape, |t| slot_of[&t]))
+                }
+                None => std::borrow::Cow::Borrowed(stored.bytes(k)),
+            });
+        }
+        Some((slots, elps))
+    }
+}
+
+/// Every triangle a tape's answers name.
+fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
+    tape.validity.iter().chain(&tape.normals).chain(tape.vertices.iter().map(|v| &v.hit)).filter_map(|&a| a)
+}
+
+/// A cell's tape from all its ELPs' tapes: the triangles they name, ascending, as the slots.
+fn fresh_tape<'t>(tapes: Vec<Tape>) -> (Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>) {
+    let mut slots: Vec<u32> = tapes.iter().flat_map(tape_hits).collect();
+    slots.sort_unstable();
+    slots.dedup();
+    let elps = tapes.iter().map(|t| std::borrow::Cow::Owned(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
+    (slots, elps)
 }
 
 /// The materials a tape's hits read (index, and whether the triangle was closed, which only

@@ -22,8 +22,9 @@
 //! flags         u8     bit 0: a path left the level
 //! shading box   6 × f32  bounds of the points where lights were evaluated (local frame)
 //! queries       u64    ray queries of the cell (what a bake without a cache casts)
-//! triangles     varint n, n × varint (gap to the previous index): the tape's hit triangles,
-//!               ascending indices into its tape table
+//! triangles     varint n, n × varint: the slots the tape's answers name, each `0` (an empty
+//!               slot: its triangle left, kept so the others keep their places) or `zigzag(gap
+//!               to the previous slot's index) + 1`, indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
 //!               (coefficient-major); 16 B digest of its shading's other inputs; u8 flags
@@ -34,10 +35,11 @@
 //! checksum      16 B
 //! ```
 //!
-//! A tape holds, per ELP in canonical order: `varint n` validity answers, `varint n` normal
+//! A tape is `varint n` then n × `varint` each ELP's byte length, then each ELP's queries in
+//! canonical order, so an ELP's may be copied into a rewritten tape without decoding: `varint n` validity answers, `varint n` normal
 //! answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
 //! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 1 |
-//! 1)`, the triangle its position in the head's triangle list (where on it, and how far, follow
+//! 1)`, the triangle its slot in the head's triangle list (where on it, and how far, follow
 //! from the ray); a shadow is `varint (light << 1 | blocked)`.
 //!
 //! Crash safety is redb's: a commit is durable and atomic, so `kill -9` leaves the last
@@ -53,7 +55,11 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 5;
+pub const SCHEMA: u32 = 6;
+
+/// A slot of a head's triangle list that names no triangle: one a tape named left the scene,
+/// and the slot stays so that the other slots, which the kept ELPs' tapes name, stay in place.
+pub const EMPTY_SLOT: u32 = u32::MAX - 1;
 
 const HEADS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("heads");
 const TAPES: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("tapes");
@@ -415,8 +421,13 @@ impl Head {
         write_varint(self.triangles.len() as u32, &mut out);
         let mut previous = 0;
         for &t in &self.triangles {
-            write_varint(t - previous, &mut out);
-            previous = t;
+            if t == EMPTY_SLOT {
+                out.push(0);
+            } else {
+                let gap = i64::from(t) - i64::from(previous);
+                write_varint64(((gap << 1) ^ (gap >> 63)) as u64 + 1, &mut out);
+                previous = t;
+            }
         }
         write_varint(self.lights.len() as u32, &mut out);
         for l in &self.lights {
@@ -473,8 +484,15 @@ impl Head {
         let mut triangles = Vec::with_capacity(n);
         let mut previous = 0u32;
         for _ in 0..n {
-            previous = previous.checked_add(r.varint()?)?;
-            triangles.push(previous);
+            match r.varint64()? {
+                0 => triangles.push(EMPTY_SLOT),
+                v => {
+                    let zigzag = v - 1;
+                    let gap = (zigzag >> 1) as i64 ^ -((zigzag & 1) as i64);
+                    previous = u32::try_from(i64::from(previous) + gap).ok().filter(|&t| t < EMPTY_SLOT)?;
+                    triangles.push(previous);
+                }
+            }
         }
         let n = r.count()?;
         let lights = (0..n).map(|_| Some(LightKey { directional: r.u8()? != 0, vector: r.vec3()? })).collect::<Option<Vec<_>>>()?;
@@ -526,63 +544,94 @@ pub fn checksum(bytes: &[u8]) -> [u8; 16] {
     blake3::hash(bytes).as_bytes()[..16].try_into().expect("16 of 32 bytes")
 }
 
-/// Encodes a cell's tapes; `position(t)` gives a hit triangle's place in the head's list.
-pub fn encode_tapes(tapes: &[Tape], position: impl Fn(u32) -> u32) -> Vec<u8> {
+/// Encodes one ELP's tape; `slot(t)` gives a hit triangle's slot in the head's list.
+pub fn encode_tape(tape: &Tape, slot: impl Fn(u32) -> u32) -> Vec<u8> {
     let mut out = Vec::new();
     let answer = |a: &Answer, out: &mut Vec<u8>| match a {
         None => out.push(0),
-        Some(t) => write_varint(position(*t) << 1 | 1, out),
+        Some(t) => write_varint(slot(*t) << 1 | 1, out),
     };
     let shadows = |s: &[Shadow], out: &mut Vec<u8>| {
         write_varint(s.len() as u32, out);
         s.iter().for_each(|s| write_varint(u32::from(s.light) << 1 | u32::from(s.blocked), out));
     };
-    for tape in tapes {
-        for answers in [&tape.validity, &tape.normals] {
-            write_varint(answers.len() as u32, &mut out);
-            answers.iter().for_each(|a| answer(a, &mut out));
-        }
-        shadows(&tape.direct, &mut out);
-        write_varint(tape.paths.len() as u32, &mut out);
-        for i in 0..tape.paths.len() {
-            let path = tape.path(i);
-            write_varint(path.len() as u32, &mut out);
-            for k in path {
-                answer(&tape.vertices[k].hit, &mut out);
-                shadows(tape.vertex_shadows(k), &mut out);
-            }
+    for answers in [&tape.validity, &tape.normals] {
+        write_varint(answers.len() as u32, &mut out);
+        answers.iter().for_each(|a| answer(a, &mut out));
+    }
+    shadows(&tape.direct, &mut out);
+    write_varint(tape.paths.len() as u32, &mut out);
+    for i in 0..tape.paths.len() {
+        let path = tape.path(i);
+        write_varint(path.len() as u32, &mut out);
+        for k in path {
+            answer(&tape.vertices[k].hit, &mut out);
+            shadows(tape.vertex_shadows(k), &mut out);
         }
     }
     out
 }
 
-/// Decodes `n` tapes; `triangles[p]` is the current index of the head's `p`-th triangle (or
-/// [`GONE`](super::geometry::GONE)). `None` unless the bytes are whole, hash to `id` and name only listed triangles and
-/// lights.
-pub fn decode_tapes(bytes: &[u8], id: [u8; 16], n: usize, triangles: &[u32], n_lights: usize) -> Option<Vec<Tape>> {
-    if checksum(bytes) != id {
-        return None;
+/// A cell's tape from its ELPs' encoded tapes, in canonical order.
+pub fn tape_bytes(elps: &[&[u8]]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(elps.iter().map(|e| e.len() + 3).sum::<usize>() + 5);
+    write_varint(elps.len() as u32, &mut out);
+    elps.iter().for_each(|e| write_varint(e.len() as u32, &mut out));
+    elps.iter().for_each(|e| out.extend_from_slice(e));
+    out
+}
+
+/// A stored cell tape, checked whole and split per ELP; each ELP's decoded on demand.
+pub struct CellTape<'a> {
+    elps: Vec<&'a [u8]>,
+}
+
+impl<'a> CellTape<'a> {
+    /// `None` unless `bytes` hash to `id` and hold the tapes of `n` ELPs.
+    pub fn parse(bytes: &'a [u8], id: [u8; 16], n: usize) -> Option<CellTape<'a>> {
+        if checksum(bytes) != id {
+            return None;
+        }
+        let mut r = Reader(bytes);
+        (r.count()? == n).then_some(())?;
+        let lengths = (0..n).map(|_| r.varint().map(|l| l as usize)).collect::<Option<Vec<_>>>()?;
+        let mut rest = r.0;
+        let mut elps = Vec::with_capacity(n);
+        for len in lengths {
+            let (elp, tail) = rest.split_at_checked(len)?;
+            elps.push(elp);
+            rest = tail;
+        }
+        rest.is_empty().then_some(CellTape { elps })
     }
-    let mut r = Reader(bytes);
-    let answer = |r: &mut Reader| -> Option<Answer> {
-        let tag = r.varint()?;
-        match tag {
-            0 => Some(None),
-            _ if tag & 1 == 1 => Some(Some(*triangles.get((tag >> 1) as usize)?)),
-            _ => None,
-        }
-    };
-    let shadows = |r: &mut Reader, out: &mut Vec<Shadow>| -> Option<()> {
-        for _ in 0..r.count()? {
-            let s = r.varint()?;
-            let light = (s >> 1) as usize;
-            (light < n_lights).then_some(())?;
-            out.push(Shadow { light: light as u16, blocked: s & 1 != 0 });
-        }
-        Some(())
-    };
-    let mut tapes = Vec::with_capacity(n);
-    for _ in 0..n {
+
+    /// ELP `k`'s encoded tape.
+    pub fn bytes(&self, k: usize) -> &'a [u8] {
+        self.elps[k]
+    }
+
+    /// ELP `k`'s tape; `slots[p]` is the current index of the triangle in the head's slot `p`
+    /// (or [`GONE`](super::geometry::GONE)). `None` unless it is whole and names only filled
+    /// slots and listed lights.
+    pub fn decode(&self, k: usize, slots: &[u32], n_lights: usize) -> Option<Tape> {
+        let mut r = Reader(self.elps[k]);
+        let answer = |r: &mut Reader| -> Option<Answer> {
+            let tag = r.varint()?;
+            match tag {
+                0 => Some(None),
+                _ if tag & 1 == 1 => Some(Some(*slots.get((tag >> 1) as usize).filter(|&&t| t != EMPTY_SLOT)?)),
+                _ => None,
+            }
+        };
+        let shadows = |r: &mut Reader, out: &mut Vec<Shadow>| -> Option<()> {
+            for _ in 0..r.count()? {
+                let s = r.varint()?;
+                let light = (s >> 1) as usize;
+                (light < n_lights).then_some(())?;
+                out.push(Shadow { light: light as u16, blocked: s & 1 != 0 });
+            }
+            Some(())
+        };
         let mut tape = Tape::default();
         for k in 0..2 {
             let answers = (0..r.count()?).map(|_| answer(&mut r)).collect::<Option<Vec<_>>>()?;
@@ -597,9 +646,8 @@ pub fn decode_tapes(bytes: &[u8], id: [u8; 16], n: usize, triangles: &[u32], n_l
                 shadows(&mut r, &mut tape.shadows)?;
             }
         }
-        tapes.push(tape);
+        r.0.is_empty().then_some(tape)
     }
-    r.0.is_empty().then_some(tapes)
 }
 
 /// ELPs of the lattice range `lo..=hi`, in canonical order.
@@ -693,7 +741,7 @@ mod tests {
             escaped: true,
             shading_box: (Vec3::new(-1.0, 0.0, 2.0), Vec3::new(3.0, 4.5, 6.0)),
             queries: 99,
-            triangles: vec![0, 3, 200, 70_000],
+            triangles: vec![0, 3, 200, 70_000, EMPTY_SLOT, 5],
             lights: vec![LightKey { directional: true, vector: Vec3::NEG_Y }, LightKey { directional: false, vector: Vec3::new(1.0, 2.0, 3.0) }],
             elps: vec![
                 StoredElp {
@@ -740,19 +788,23 @@ mod tests {
         }
 
         let tapes = tapes();
-        let encoded = encode_tapes(&tapes, |t| h.triangles.binary_search(&t).unwrap() as u32);
+        let elps: Vec<Vec<u8>> = tapes.iter().map(|t| encode_tape(t, |t| h.triangles.iter().position(|&s| s == t).unwrap() as u32)).collect();
+        let encoded = tape_bytes(&elps.iter().map(Vec::as_slice).collect::<Vec<_>>());
         let id = checksum(&encoded);
-        let decoded = decode_tapes(&encoded, id, 2, &h.triangles, 2).unwrap();
-        assert_eq!(decoded.len(), 2);
-        for (a, b) in decoded.iter().zip(&tapes) {
+        let cell = CellTape::parse(&encoded, id, 2).unwrap();
+        for (k, b) in tapes.iter().enumerate() {
+            let a = cell.decode(k, &h.triangles, 2).unwrap();
             assert!(a.same_as(b, &h.lights, &h.lights), "{a:?} vs {b:?}");
+            assert_eq!(cell.bytes(k), elps[k]);
         }
-        assert!(decode_tapes(&encoded, [0; 16], 2, &h.triangles, 2).is_none(), "another tape's id");
-        assert!(decode_tapes(&encoded, id, 2, &h.triangles, 1).is_none(), "a light past the list");
-        assert!(decode_tapes(&encoded, id, 3, &h.triangles, 2).is_none(), "too few tapes");
+        assert!(CellTape::parse(&encoded, [0; 16], 2).is_none(), "another tape's id");
+        assert!(cell.decode(0, &h.triangles, 1).is_none(), "a light past the list");
+        assert!(CellTape::parse(&encoded, id, 3).is_none(), "too few tapes");
+        assert!(cell.decode(0, &h.triangles[..2], 2).is_none(), "a slot past the list");
+        assert!(cell.decode(0, &[0, EMPTY_SLOT, 200, 70_000], 2).is_none(), "an empty slot named");
         // Resolved through a remap, a gone triangle stays gone.
-        let remapped = decode_tapes(&encoded, id, 2, &[5, GONE_FOR_TEST, 6, 7], 2).unwrap();
-        assert_eq!(remapped[0].validity[0], Some(GONE_FOR_TEST));
+        let remapped = cell.decode(0, &[5, GONE_FOR_TEST, 6, 7], 2).unwrap();
+        assert_eq!(remapped.validity[0], Some(GONE_FOR_TEST));
     }
 
     const GONE_FOR_TEST: u32 = super::super::geometry::GONE;
