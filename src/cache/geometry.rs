@@ -258,6 +258,16 @@ impl Dirty {
         self.groups.iter().any(|g| overlap(g.bounds, b) && g.boxes.iter().any(|&c| overlap(c, b)))
     }
 
+    /// [`Dirty::touches`] for the segment from `a` to `b`, most of which lie away from every
+    /// change as the box of `a` and `b` shows (the end `a + (b − a)` computed is within a few ulps
+    /// of `b`, far less than the bounds' slack).
+    pub fn touches_segment(&self, a: Vec3, b: Vec3) -> bool {
+        if !(a.min(b).cmple(self.bounds.1).all() && self.bounds.0.cmple(a.max(b)).all()) {
+            return false;
+        }
+        self.touches(&Ray::from_surface(a, b - a), 1.0)
+    }
+
     /// Whether the segment `ray.origin + t·ray.dir`, `t ∈ [0, t_end]`, touches a changed
     /// triangle's widened box: if not, no changed triangle can decide a query along it.
     pub fn touches(&self, ray: &Ray, t_end: f32) -> bool {

@@ -189,13 +189,13 @@ pub fn bake(
         })
         .collect();
     // Read before the parallel part, in one read transaction, except where the cell's kept
-    // records should make its tape unneeded (no triangle changed): those are read if an ELP
-    // turns out to need its tape after all.
+    // records may make its tape unneeded (no ELP runs again, or none whose record is missing):
+    // those are read when an ELP turns out to need its tape.
     let records_stand = |cell: IVec3, head: &Head| kept_cells.get(&cell).is_some_and(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.iter().all(Option::is_some));
     let prefetched: Vec<IVec3> = cells
         .iter()
         .zip(&decisions)
-        .filter(|((cell, ..), d)| matches!(d, Decision::Replay { change, .. } if !change.dirty.is_empty() || !records_stand(*cell, &heads[cell])))
+        .filter(|((cell, ..), d)| matches!(d, Decision::Replay { .. } if !records_stand(*cell, &heads[cell])))
         .map(|(c, _)| c.0)
         .collect();
     let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &prefetched) {
@@ -711,7 +711,7 @@ impl Digests<'_> {
         let shadows_clear = |dirty: &Dirty, lights: &[&Light], point: Vec3, slack: f32| {
             lights.iter().filter(|light| transport::paths::may_cast(light, point, slack)).all(|light| match light.kind {
                 LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
-                _ => !dirty.touches(&Ray::from_surface(point, light.position - point), 1.0),
+                _ => !dirty.touches_segment(point, light.position),
             })
         };
         // The walk tests segments from the hit points a record holds, against boxes widened by
@@ -737,7 +737,7 @@ impl Digests<'_> {
                 if !r.reach.misses(dirty) || !shadows_clear(dirty, elp_lights, elp.position, 0.0) {
                     return false;
                 }
-                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches(&Ray::from_surface(a, b - a), 1.0), |p| shadows_clear(near, near_lights, p, transport::SURFACE_OFFSET));
+                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches_segment(a, b), |p| shadows_clear(near, near_lights, p, transport::SURFACE_OFFSET));
                 let clear = paths.is_empty();
                 walks.1 += usize::from(clear);
                 touched = Some(paths).filter(|_| !clear);
@@ -890,19 +890,22 @@ impl Digests<'_> {
             return Some(fresh_tape(tapes));
         }
         let mut slots: Vec<u32> = s.triangles.iter().map(|&t| if t == GONE { store::EMPTY_SLOT } else { t }).collect();
-        let mut slot_of: HashMap<u32, u32> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
+        // Each filled slot by triangle, sorted for lookups; slots appended go in the same list.
+        let mut slot_of: Vec<(u32, u32)> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
+        slot_of.sort_unstable();
         let stored = cell_tape()?;
         let mut elps = Vec::with_capacity(new_tapes.len());
         for (k, new) in new_tapes.iter().enumerate() {
             elps.push(match new {
                 Some(tape) => {
                     for t in tape_hits(tape) {
-                        slot_of.entry(t).or_insert_with(|| {
+                        if let Err(at) = slot_of.binary_search_by_key(&t, |&(t, _)| t) {
+                            slot_of.insert(at, (t, slots.len() as u32));
                             slots.push(t);
-                            slots.len() as u32 - 1
-                        });
+                        }
                     }
-                    std::borrow::Cow::Owned(store::encode_tape(tape, |t| slot_of[&t]))
+                    let slot = |t: u32| slot_of[slot_of.binary_search_by_key(&t, |&(t, _)| t).expect("every hit has a slot")].1;
+                    std::borrow::Cow::Owned(store::encode_tape(tape, slot))
                 }
                 None => std::borrow::Cow::Borrowed(stored.bytes(k)),
             });
