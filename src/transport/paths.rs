@@ -278,11 +278,23 @@ impl Transport<'_> {
             Some(t) => t.light & BLOCKED != 0,
             None => occluded(ray),
         };
+        // Most vertices lie out of reach of every light that moved: where the lights kept their
+        // numbers, their terms are the old ones less those of lights no longer placed so.
+        let fresh: Vec<&Light> = self.lights.iter().filter(|&&li| kept(li).is_none()).map(|&li| &self.scene.lights[li]).collect();
+        let same_numbers = self.lights.iter().all(|&li| kept(li).is_none_or(|j| j == li));
+        let mut old_kept = vec![false; previous.iter().flatten().map(|&j| j as usize + 1).max().unwrap_or(0)];
+        self.lights.iter().filter_map(|&li| kept(li)).for_each(|j| old_kept[j] = true);
         let mut start = 0;
         for k in 0..paths.vertices.len() {
             let end = paths.term_ends[k] as usize;
             if paths.vertices[k] & LIT != 0 {
                 let old = &old_terms[start..end];
+                if same_numbers && fresh.iter().all(|light| !may_cast(light, paths.points[k], SURFACE_OFFSET)) {
+                    paths.terms.extend(old.iter().filter(|t| old_kept.get(t.light()).copied().unwrap_or(false)));
+                    start = end;
+                    paths.term_ends[k] = paths.terms.len() as u32;
+                    continue;
+                }
                 let mut shading_point = None;
                 for &li in &self.lights {
                     let term = match kept(li) {
