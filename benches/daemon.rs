@@ -330,15 +330,23 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
         ("light moved back", rig.clone()),
         ("crate move", Rig { crate_x: 4.0, ..rig.clone() }),
     ];
+    let probe_file = lpnn::output::default_path(&dir.join("zdm2_rig.glb"));
+    let modified = || std::fs::metadata(&probe_file).and_then(|m| m.modified()).ok();
     for (what, edited) in saves {
+        let before = modified();
         let t = Instant::now();
         edited.write(level, dir);
+        // The probe file is renamed into place before the store is written: watch for it.
+        while modified() == before {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let to_file = t.elapsed().as_secs_f64();
         let event = placed(Duration::from_secs(600)).expect("a placement after the save");
         let split = event["timings_ms"].as_object().unwrap().iter().map(|(k, v)| format!("{k} {:.0}", v.as_f64().unwrap())).collect::<Vec<_>>().join(", ");
         println!(
-            "  daemon, {what}: save → probe file {:.2} s (debounce 150 ms included) = {:.1} % of a full bake; traced {} of {} rays [ms: {split}]",
+            "  daemon, {what}: save → probe file {to_file:.2} s (debounce 150 ms included) = {:.1} % of a full bake, → placed event {:.2} s; traced {} of {} rays [ms: {split}]",
+            100.0 * to_file / full,
             t.elapsed().as_secs_f64(),
-            100.0 * t.elapsed().as_secs_f64() / full,
             event["rays_traced"],
             event["rays"]
         );

@@ -179,9 +179,124 @@ pub struct Run {
 
 impl ProbeFile {
     pub fn to_json(&self) -> Vec<u8> {
-        let mut bytes = serde_json::to_vec_pretty(self).expect("probe files serialize");
+        let mut bytes = Vec::new();
+        let mut writer = serde_json::Serializer::with_formatter(&mut bytes, LineFormatter::default());
+        self.serialize(&mut writer).expect("probe files serialize");
         bytes.push(b'\n');
         bytes
+    }
+}
+
+/// Indented JSON, but an array of plain values on one line (a probe's position and SH, a
+/// tetrahedron's corners): under half the bytes of fully indented JSON, which a hot reload
+/// reads and a save writes, and still one probe or tetrahedron to a few lines in a diff.
+#[derive(Default)]
+struct LineFormatter {
+    indent: usize,
+    /// Per open array: whether an element is pending (`Some(first)`), and whether its elements
+    /// went on lines of their own (it holds objects or arrays).
+    arrays: Vec<(Option<bool>, bool)>,
+    /// Whether the innermost open object has a member yet.
+    members: Vec<bool>,
+}
+
+impl LineFormatter {
+    fn newline<W: ?Sized + Write>(&self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b"\n")?;
+        (0..self.indent).try_for_each(|_| w.write_all(b"  "))
+    }
+
+    /// Before a value: an array element's separator, inline for a plain value, on a line of
+    /// its own for an object or an array.
+    fn value<W: ?Sized + Write>(&mut self, w: &mut W, container: bool) -> std::io::Result<()> {
+        let Some((pending, lines)) = self.arrays.last_mut() else { return Ok(()) };
+        let Some(first) = pending.take() else { return Ok(()) };
+        if container {
+            *lines = true;
+            w.write_all(if first { b"" } else { b"," })?;
+            self.newline(w)
+        } else {
+            w.write_all(if first { b"" } else { b", " })
+        }
+    }
+}
+
+macro_rules! plain_values {
+    ($($name:ident: $ty:ty),*) => {$(
+        fn $name<W: ?Sized + Write>(&mut self, w: &mut W, value: $ty) -> std::io::Result<()> {
+            self.value(w, false)?;
+            serde_json::ser::CompactFormatter.$name(w, value)
+        }
+    )*};
+}
+
+impl serde_json::ser::Formatter for LineFormatter {
+    plain_values!(write_bool: bool, write_i8: i8, write_i16: i16, write_i32: i32, write_i64: i64, write_i128: i128, write_u8: u8, write_u16: u16, write_u32: u32, write_u64: u64, write_u128: u128, write_f32: f32, write_f64: f64, write_number_str: &str);
+
+    fn write_null<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.value(w, false)?;
+        w.write_all(b"null")
+    }
+
+    fn begin_string<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.value(w, false)?;
+        w.write_all(b"\"")
+    }
+
+    fn begin_array<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.value(w, true)?;
+        self.indent += 1;
+        self.arrays.push((None, false));
+        w.write_all(b"[")
+    }
+
+    fn begin_array_value<W: ?Sized + Write>(&mut self, _: &mut W, first: bool) -> std::io::Result<()> {
+        if let Some((pending, _)) = self.arrays.last_mut() {
+            *pending = Some(first);
+        }
+        Ok(())
+    }
+
+    fn end_array<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.indent -= 1;
+        if self.arrays.pop().is_some_and(|(_, lines)| lines) {
+            self.newline(w)?;
+        }
+        w.write_all(b"]")
+    }
+
+    fn begin_object<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.value(w, true)?;
+        self.indent += 1;
+        self.members.push(false);
+        // An object's members are not array elements.
+        self.arrays.push((None, true));
+        w.write_all(b"{")
+    }
+
+    fn begin_object_key<W: ?Sized + Write>(&mut self, w: &mut W, first: bool) -> std::io::Result<()> {
+        w.write_all(if first { b"" } else { b"," })?;
+        self.newline(w)
+    }
+
+    fn begin_object_value<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        w.write_all(b": ")
+    }
+
+    fn end_object_value<W: ?Sized + Write>(&mut self, _: &mut W) -> std::io::Result<()> {
+        if let Some(has) = self.members.last_mut() {
+            *has = true;
+        }
+        Ok(())
+    }
+
+    fn end_object<W: ?Sized + Write>(&mut self, w: &mut W) -> std::io::Result<()> {
+        self.indent -= 1;
+        self.arrays.pop();
+        if self.members.pop().unwrap_or(false) {
+            self.newline(w)?;
+        }
+        w.write_all(b"}")
     }
 }
 
@@ -228,6 +343,24 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn arrays_of_plain_values_go_on_one_line_and_the_json_is_the_same() {
+        let value = serde_json::json!({
+            "probes": [{"position": [1.5, -2.0, 3.0], "sh": [0.25, 1e-7], "score": null}, {"position": [], "empty": {}}],
+            "cells": [[0, 1, 2, 3], [4, 5, 6, 7]],
+            "names": ["a", "b\"c"],
+            "nested": {"deep": {"flag": true, "n": -4}},
+        });
+        let mut bytes = Vec::new();
+        value.serialize(&mut serde_json::Serializer::with_formatter(&mut bytes, LineFormatter::default())).unwrap();
+        let text = String::from_utf8(bytes).unwrap();
+        assert_eq!(serde_json::from_str::<serde_json::Value>(&text).unwrap(), value);
+        for line in ["\"position\": [1.5, -2.0, 3.0]", "\"sh\": [0.25, 1e-7]", "[0, 1, 2, 3]", "\"names\": [\"a\", \"b\\\"c\"]", "\"position\": []", "\"empty\": {}"] {
+            assert!(text.lines().any(|l| l.trim().trim_end_matches(',') == line), "{line} not on a line of its own in\n{text}");
+        }
+        assert!(text.lines().any(|l| l == "      \"flag\": true,"), "objects are indented two spaces a level:\n{text}");
+    }
 
     #[test]
     fn atomic_writes_replace_the_file_and_leave_no_temp() {

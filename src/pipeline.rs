@@ -101,6 +101,12 @@ pub struct Kept {
 }
 
 impl Kept {
+    /// A `Kept` whose bakes leave their store writes for [`KeptPaths::flush`], so that the
+    /// caller (the daemon) writes the probe file first.
+    pub fn deferring_store_writes() -> Kept {
+        Kept { paths: KeptPaths::deferring_writes(), ..Kept::default() }
+    }
+
     /// Forgets what is kept of the scene at `path` (it is gone).
     pub fn forget(&self, path: &Path) {
         self.tracers.forget(path);
@@ -342,6 +348,7 @@ pub fn warm(scene_path: &Path, config: &Config, progress: &dyn Progress, cache: 
     let tracer = kept.tracers.lazy(scene_path, &scene.triangles);
     let (grid, plan) = grid_and_plan(scene_path, &scene, config)?;
     crate::cache::bake(cache, Some(&kept.paths), &scene, &tracer, &grid, config, &plan, &|| (), &|| progress.cancelled()).ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?;
+    kept.paths.flush(cache, scene_path).iter().for_each(|e| tracing::warn!("{e}"));
     kept.tracers.keep(scene_path, &tracer);
     Ok(())
 }

@@ -464,6 +464,32 @@ fn a_moved_box_re_traces_only_the_paths_that_meet_it() {
     assert!(with_spot.elps_replayed > 0 && with_spot.elps_retouched == 0, "{with_spot:?}");
 }
 
+/// The daemon's bakes leave their store write until it has written the probe file
+/// (`KeptPaths::flush`); a bake that finds one still pending makes it first, so it reads what the
+/// last one computed.
+#[test]
+fn a_deferred_store_write_is_made_by_flush_or_by_the_next_bake() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = dir.path().join("room.glb");
+    let store_path = dir.path().join(".lpnn/cache.redb");
+    let kept = Kept::deferring_store_writes();
+    let world = World::new();
+    let heads = || Store::open(&store_path).unwrap().heads(lpnn::cache::SceneKey::of(&scene)).unwrap().len();
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    assert_eq!(heads(), 0, "the write waits");
+    kept.paths.flush(&Store::open(&store_path).unwrap(), &scene);
+    let stored = heads();
+    assert!(stored > 0);
+
+    let mut recoloured = world.clone();
+    recoloured.colours[2].0 = [0.2, 0.6, 0.9];
+    place_checked(&recoloured, &scene, &store_path, Some(&kept));
+    // Not flushed: the next bake writes it before it reads, and finds every cell as stored.
+    let again = place_checked(&recoloured, &scene, &store_path, Some(&kept));
+    assert_eq!((again.cells_reused, again.rays_traced), (again.cells, 0), "{again:?}");
+    assert_eq!(heads(), stored);
+}
+
 /// Re-lights leave an ELP's stored tape as it was, its shadows numbered as the lights were
 /// then; when a later edit rewrites its cell's tape (another ELP of it ran again), the kept
 /// tapes are renumbered for the current lights. The sequence a random run found.

@@ -129,6 +129,10 @@ pub fn bake(
         store_errors.lock().unwrap_or_else(|p| p.into_inner()).push(message);
     };
     let warn_read = |e: StoreError| store_error(format!("cannot read the cache ({e}); tracing what it held"));
+    // A write deferred by the last bake goes first: what this one reads must include it.
+    if let Some(kept) = kept {
+        kept.flush_key(store, key).into_iter().for_each(&store_error);
+    }
     let stored_heads = store.heads(key).map_err(warn_read).unwrap_or_default();
     let n_stored = stored_heads.len();
     let heads: HashMap<IVec3, Head> = stored_heads.into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
@@ -330,11 +334,16 @@ pub fn bake(
     }
     stats.read_ms = read_ms;
     let writing = std::time::Instant::now();
-    if !writes.is_empty() {
-        stats.bytes_written = writes.bytes() as u64;
-        match store.write(key, &writes, &table, &keep) {
-            Ok(()) => store.compact_if_grown(),
-            Err(e) => store_error(format!("cannot write the cache ({e}); the placement is unaffected")),
+    stats.bytes_written = writes.bytes() as u64;
+    let write = PendingWrite { writes, table, keep };
+    match kept.filter(|k| k.defer_writes) {
+        Some(kept) => {
+            kept.pending.lock().unwrap_or_else(|p| p.into_inner()).insert(key, write);
+        }
+        None => {
+            if let Err(e) = write.write(store, key) {
+                store_error(e);
+            }
         }
     }
     stats.store_errors = store_errors.into_inner().unwrap_or_else(|p| p.into_inner());
@@ -383,6 +392,10 @@ impl Stored<'_> {
 #[derive(Default)]
 pub struct KeptPaths {
     scenes: Mutex<HashMap<SceneKey, HashMap<IVec3, CellPaths>>>,
+    /// With `defer_writes`, each scene's last bake's store write, made by [`KeptPaths::flush`]
+    /// (the daemon's, once the probe file is written) or before the scene's next bake.
+    pending: Mutex<HashMap<SceneKey, PendingWrite>>,
+    defer_writes: bool,
     /// Per scene, how the older tables its heads name map to the table it had last
     /// (`geometry::change` of 60k triangles is tens of milliseconds).
     changes: Mutex<HashMap<SceneKey, ([u8; 16], TableChanges)>>,
@@ -392,6 +405,11 @@ pub struct KeptPaths {
 type TableChanges = HashMap<[u8; 16], Arc<Change>>;
 
 impl KeptPaths {
+    /// Records whose bakes leave their store writes for [`KeptPaths::flush`].
+    pub fn deferring_writes() -> KeptPaths {
+        KeptPaths { defer_writes: true, ..KeptPaths::default() }
+    }
+
     /// The kept matches of older tables to `table`, if `table` is the one they were made for.
     fn take_changes(&self, scene: SceneKey, table: [u8; 16]) -> TableChanges {
         let mut changes = self.changes.lock().unwrap_or_else(|p| p.into_inner());
@@ -416,12 +434,46 @@ impl KeptPaths {
         let key = SceneKey::of(path);
         self.take(key);
         self.changes.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
+        self.pending.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
+    }
+
+    /// Makes the store write the last bake of the scene at `path` deferred, if one is pending:
+    /// what went wrong, as warnings (the placement is unaffected).
+    pub fn flush(&self, store: &Store, path: &std::path::Path) -> Vec<String> {
+        self.flush_key(store, SceneKey::of(path))
+    }
+
+    fn flush_key(&self, store: &Store, key: SceneKey) -> Vec<String> {
+        let pending = self.pending.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
+        pending.and_then(|w| w.write(store, key).err()).into_iter().collect()
     }
 
     /// Bytes the records hold.
     pub fn heap_bytes(&self) -> usize {
         let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
         scenes.values().flat_map(|cells| cells.values()).map(CellPaths::heap_bytes).sum()
+    }
+}
+
+/// A bake's store write: its cells' heads and tapes, its triangle table and the tables still named.
+struct PendingWrite {
+    writes: Writes,
+    table: Table,
+    keep: Vec<[u8; 16]>,
+}
+
+impl PendingWrite {
+    fn write(self, store: &Store, key: SceneKey) -> Result<(), String> {
+        if self.writes.is_empty() {
+            return Ok(());
+        }
+        match store.write(key, &self.writes, &self.table, &self.keep) {
+            Ok(()) => {
+                store.compact_if_grown();
+                Ok(())
+            }
+            Err(e) => Err(format!("cannot write the cache ({e}); the placement is unaffected")),
+        }
     }
 }
 

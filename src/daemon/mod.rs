@@ -327,7 +327,7 @@ struct Scheduler {
 
 impl Scheduler {
     fn new(options: Arc<Options>, watcher: watch::Watcher) -> Scheduler {
-        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), warming: BTreeSet::new(), written: HashMap::new(), kept: Arc::default(), watcher }
+        Scheduler { options, scenes: BTreeMap::new(), users: HashMap::new(), running: BTreeMap::new(), warming: BTreeSet::new(), written: HashMap::new(), kept: Arc::new(crate::pipeline::Kept::deferring_store_writes()), watcher }
     }
 
     /// Finds every scene under the folder and removes temporary files a killed run left behind.

@@ -65,12 +65,22 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipe
     if cancel.load(std::sync::atomic::Ordering::Relaxed) || !scene.exists() {
         return Outcome::Cancelled;
     }
+    let writing = Instant::now();
     let bytes = placement.file.to_json();
     if let Err(e) = output::write_atomic(&path, &bytes) {
         return Outcome::WriteFailed(format!("cannot write {}: {e}", path.display()));
     }
     let stats = placement.cache.clone().unwrap_or_default();
     let mut timings_ms: std::collections::BTreeMap<String, f64> = placement.file.run.timings_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+    timings_ms.insert("write".into(), writing.elapsed().as_secs_f64() * 1e3);
+    // The bake's store write waits for the probe file: the file is what a save waits for.
+    if let Some(store) = store {
+        let writing = Instant::now();
+        for error in kept.paths.flush(store, scene) {
+            options.events.emit(Event::CacheError { scene: scene.display().to_string(), error });
+        }
+        timings_ms.insert("cache_write".into(), writing.elapsed().as_secs_f64() * 1e3);
+    }
     timings_ms.insert("total".into(), t.elapsed().as_secs_f64() * 1e3);
     let written = *blake3::hash(&bytes).as_bytes();
     Outcome::Placed(Event::Placed {
