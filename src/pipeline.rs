@@ -96,8 +96,9 @@ pub struct Kept {
     pub paths: KeptPaths,
     meshes: Mutex<HashMap<PathBuf, ([u8; 32], output::Tetrahedra)>>,
     /// Each level's glTF as last loaded (before the side-car's lights), with the key of the bytes
-    /// it was loaded from: a side-car edit (a light moved) parses nothing.
-    loaded: Mutex<HashMap<PathBuf, ([u8; 32], Arc<Scene>)>>,
+    /// it was loaded from (a side-car edit, a light moved, parses nothing) and its geometry (a
+    /// recolour reads only the materials).
+    loaded: Mutex<HashMap<PathBuf, ([u8; 32], Arc<Scene>, Arc<scene::gltf::Geometry>)>>,
 }
 
 impl Kept {
@@ -116,17 +117,18 @@ impl Kept {
     }
 
     /// [`scene::load`], from the glTF kept of `path` if its files hold the bytes it was loaded
-    /// from. A load is kept only if the files were the same before and after it (no save
-    /// meanwhile), so a kept scene is always the one its key names.
+    /// from, or with its geometry if only materials changed. A load is kept only if the files
+    /// were the same before and after it (no save meanwhile), so a kept scene is always the one
+    /// its key names.
     fn load(&self, path: &Path, config: &Config) -> Result<Scene, SceneError> {
         let key = source_key(path, config.unit_scale);
-        let kept = self.loaded.lock().unwrap_or_else(|p| p.into_inner()).get(path).filter(|(k, _)| Some(*k) == key).map(|(_, s)| s.clone());
+        let kept = self.loaded.lock().unwrap_or_else(|p| p.into_inner()).get(path).cloned();
         let mut scene = match kept {
-            Some(scene) => Scene::clone(&scene),
-            None => {
-                let scene = scene::gltf::load(path, config.unit_scale)?;
+            Some((k, scene, _)) if Some(k) == key => Scene::clone(&scene),
+            kept => {
+                let (scene, geometry) = scene::gltf::load_reusing(path, config.unit_scale, kept.as_ref().map(|(_, _, g)| &**g))?;
                 if let Some(key) = key.filter(|&k| source_key(path, config.unit_scale) == Some(k)) {
-                    self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone())));
+                    self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone()), Arc::new(geometry)));
                 }
                 scene
             }

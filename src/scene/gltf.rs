@@ -68,6 +68,30 @@ pub fn referenced_files(path: &Path) -> Vec<PathBuf> {
 /// Loads the default scene (or scene 0) of a `.gltf` or `.glb` file, with positions converted to
 /// metres by `unit_scale` and moved into a local [`Frame`].
 pub fn load(path: &Path, unit_scale: f64) -> Result<Scene, SceneError> {
+    load_reusing(path, unit_scale, None).map(|(scene, _)| scene)
+}
+
+/// What a loaded scene's triangles, lights and frame were made of, and those: a later load of a
+/// file whose geometry is the same (only materials, textures or images changed: a recolour)
+/// takes them as they are and reads only the materials.
+pub struct Geometry {
+    /// Of the document less its materials, textures, images and samplers, with their count
+    /// (the default material's index follows it), the buffers' bytes and the unit scale.
+    key: [u8; 32],
+    frame: Frame,
+    triangles: Vec<Triangle>,
+    closed: Vec<bool>,
+    lights: Vec<Light>,
+    bounds: super::Aabb,
+    /// Whether the glTF's default material was added (some primitive has none).
+    default_material: bool,
+    /// The warnings of loading the geometry (skipped primitives, a missing scene).
+    warnings: Vec<String>,
+}
+
+/// [`load`], taking the triangles, lights and frame from `previous` if the file's geometry is
+/// the same as it was; with the geometry, for the next load.
+pub fn load_reusing(path: &Path, unit_scale: f64, previous: Option<&Geometry>) -> Result<(Scene, Geometry), SceneError> {
     let err = |kind, message: String| SceneError { path: path.to_path_buf(), kind, message, hint: None };
     let bytes = std::fs::read(path).map_err(|e| err(SceneErrorKind::Io, format!("cannot read file: {e}")))?;
     if bytes.is_empty() {
@@ -92,9 +116,9 @@ pub fn load(path: &Path, unit_scale: f64) -> Result<Scene, SceneError> {
         .map_err(|e| err(SceneErrorKind::Invalid, format!("invalid glTF: {e}")))?;
     let folder = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let mut loader = Loader { path, folder, doc: &gltf.document, warnings: Vec::new() };
-    let mut scene = loader.load(gltf.blob.as_deref(), unit_scale).map_err(|(kind, message)| err(kind, message))?;
+    let (mut scene, geometry) = loader.load(gltf.blob.as_deref(), unit_scale, previous).map_err(|(kind, message)| err(kind, message))?;
     scene.source_hash = blake3::hash(&bytes).to_hex().to_string();
-    Ok(scene)
+    Ok((scene, geometry))
 }
 
 type Problem = (SceneErrorKind, String);
@@ -174,12 +198,58 @@ struct WorldLight {
 }
 
 impl Loader<'_> {
-    fn load(&mut self, blob: Option<&[u8]>, unit_scale: f64) -> Result<Scene, Problem> {
+    fn load(&mut self, blob: Option<&[u8]>, unit_scale: f64, previous: Option<&Geometry>) -> Result<(Scene, Geometry), Problem> {
         let buffers = self.load_buffers(blob)?;
         self.check_views(&buffers)?;
         let mut materials = self.load_materials(&buffers)?;
-        let default_material = materials.len() as u32;
+        let key = self.geometry_key(&buffers, unit_scale);
+        let geometry = match previous.filter(|g| g.key == key) {
+            Some(kept) => Geometry { key, frame: kept.frame, triangles: kept.triangles.clone(), closed: kept.closed.clone(), lights: kept.lights.clone(), bounds: kept.bounds, default_material: kept.default_material, warnings: kept.warnings.clone() },
+            None => {
+                let from = self.warnings.len();
+                let mut geometry = self.load_geometry(&buffers, unit_scale, key, materials.len() as u32)?;
+                geometry.warnings = self.warnings.split_off(from);
+                geometry
+            }
+        };
+        if geometry.default_material {
+            materials.push(Material::gltf_default());
+        }
+        let mut warnings = std::mem::take(&mut self.warnings);
+        warnings.extend(geometry.warnings.iter().cloned());
+        let scene = Scene {
+            source: self.path.to_path_buf(),
+            source_hash: String::new(),
+            frame: geometry.frame,
+            triangles: geometry.triangles.clone(),
+            closed: geometry.closed.clone(),
+            materials,
+            lights: geometry.lights.clone(),
+            bounds: geometry.bounds,
+            warnings,
+        };
+        Ok((scene, geometry))
+    }
 
+    /// [`Geometry::key`] of this document.
+    fn geometry_key(&self, buffers: &[Vec<u8>], unit_scale: f64) -> [u8; 32] {
+        let mut root = self.doc.as_json().clone();
+        let n_materials = root.materials.len() as u64;
+        (root.materials, root.textures, root.images, root.samplers) = Default::default();
+        let mut h = blake3::Hasher::new();
+        h.update(&serde_json::to_vec(&root).expect("a glTF document serializes"));
+        h.update(&n_materials.to_le_bytes());
+        h.update(&unit_scale.to_le_bytes());
+        for buffer in buffers {
+            h.update(&(buffer.len() as u64).to_le_bytes());
+            h.update(buffer);
+        }
+        *h.finalize().as_bytes()
+    }
+
+    /// The triangles and lights of the default scene; `default_material` is the index primitives
+    /// without a material get.
+    fn load_geometry(&mut self, buffers: &[Vec<u8>], unit_scale: f64, key: [u8; 32], default_material: u32) -> Result<Geometry, Problem> {
         let mut triangles = Vec::new();
         let mut lights = Vec::new();
         let mut n_skipped_primitives = 0usize;
@@ -197,9 +267,7 @@ impl Loader<'_> {
                 "skipped {n_skipped_primitives} point/line primitive(s): only triangles take part in lighting"
             ));
         }
-        if triangles.iter().any(|t| t.material == default_material) {
-            materials.push(Material::gltf_default());
-        }
+        let uses_default = triangles.iter().any(|t| t.material == default_material);
 
         let (mut min, mut max) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
         for t in &triangles {
@@ -227,17 +295,7 @@ impl Loader<'_> {
                 ..wl.light
             })
             .collect();
-        Ok(Scene {
-            source: self.path.to_path_buf(),
-            source_hash: String::new(),
-            frame,
-            triangles,
-            closed,
-            materials,
-            lights,
-            bounds,
-            warnings: std::mem::take(&mut self.warnings),
-        })
+        Ok(Geometry { key, frame, triangles, closed, lights, bounds, default_material: uses_default, warnings: Vec::new() })
     }
 
     fn load_buffers(&self, blob: Option<&[u8]>) -> Result<Vec<Vec<u8>>, Problem> {
@@ -563,7 +621,9 @@ fn is_watertight(triangles: &[WorldTriangle]) -> bool {
         return false;
     }
     let key = |p: DVec3| p.to_array().map(f64::to_bits);
-    let mut edges: HashMap<([u64; 3], [u64; 3]), u32> = HashMap::with_capacity(triangles.len() * 3);
+    // Hundreds of thousands of edges in a large level: a fast hash, not a DoS-resistant one.
+    let mut edges: rustc_hash::FxHashMap<([u64; 3], [u64; 3]), u32> = rustc_hash::FxHashMap::default();
+    edges.reserve(triangles.len() * 3);
     for t in triangles {
         for k in 0..3 {
             let (a, b) = (key(t.v[k]), key(t.v[(k + 1) % 3]));
@@ -615,6 +675,52 @@ pub fn percent_decode(uri: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A load given the last one's geometry takes it where only materials changed (a doctored
+    /// geometry with the same key shows it was taken), and then gives a fresh load's scene;
+    /// after a node moved, a primitive's material or the material count changed, or at another
+    /// unit scale, it loads the geometry afresh.
+    #[test]
+    fn a_load_reuses_the_last_geometry_only_where_it_is_the_same() {
+        use crate::scene::export::{GltfBuilder, MaterialDesc};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("level.gltf");
+        let mut b = GltfBuilder::new();
+        let grey = b.material(&MaterialDesc::diffuse("grey", [0.5; 3]));
+        let red = b.material(&MaterialDesc::diffuse("red", [0.8, 0.1, 0.1]));
+        b.add_box("floor", [0.0, -0.1, 0.0], [4.0, 0.0, 4.0], Some(grey));
+        b.add_box("crate", [1.0, 0.0, 1.0], [1.5, 0.5, 1.5], Some(red));
+        b.add_box("plain", [2.0, 0.0, 2.0], [2.5, 0.5, 2.5], None);
+        b.write_gltf_with_bin(&path).unwrap();
+        let (_, geometry) = load_reusing(&path, 1.0, None).unwrap();
+        assert!(geometry.default_material);
+        let doctored = Geometry { triangles: Vec::new(), closed: Vec::new(), lights: geometry.lights.clone(), warnings: Vec::new(), ..geometry };
+        let edit = |change: &dyn Fn(&mut serde_json::Value)| {
+            let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+            change(&mut doc);
+            std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+        };
+        let fresh = || format!("{:?}", load(&path, 1.0).unwrap());
+
+        edit(&|doc| doc["materials"][1]["pbrMetallicRoughness"]["baseColorFactor"] = serde_json::json!([0.1, 0.3, 0.9, 1.0]));
+        assert!(load_reusing(&path, 1.0, Some(&doctored)).unwrap().0.triangles.is_empty(), "a recolour keeps the geometry");
+        let (_, geometry) = load_reusing(&path, 1.0, None).unwrap();
+        assert_eq!(format!("{:?}", load_reusing(&path, 1.0, Some(&geometry)).unwrap().0), fresh());
+        assert!(!load_reusing(&path, 2.0, Some(&doctored)).unwrap().0.triangles.is_empty(), "another unit scale");
+
+        let geometry_edits: [&dyn Fn(&mut serde_json::Value); 3] = [
+            &|doc| doc["nodes"][1]["translation"] = serde_json::json!([0.3, 0.0, 0.0]),
+            &|doc| doc["meshes"][1]["primitives"][0]["material"] = serde_json::json!(0),
+            &|doc| doc["materials"].as_array_mut().unwrap().push(serde_json::json!({ "name": "unused" })),
+        ];
+        for change in geometry_edits {
+            let (_, before) = load_reusing(&path, 1.0, None).unwrap();
+            let doctored = Geometry { triangles: Vec::new(), closed: Vec::new(), lights: before.lights.clone(), warnings: Vec::new(), ..before };
+            edit(change);
+            let (scene, _) = load_reusing(&path, 1.0, Some(&doctored)).unwrap();
+            assert_eq!(format!("{scene:?}"), fresh());
+        }
+    }
 
     #[test]
     fn srgb_mean_is_linear() {
