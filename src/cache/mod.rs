@@ -202,7 +202,7 @@ pub fn bake(
         .filter(|((cell, ..), d)| matches!(d, Decision::Replay { .. } if !records_stand(*cell, &heads[cell])))
         .map(|(c, _)| c.0)
         .collect();
-    let mut tape_bytes: HashMap<IVec3, Vec<Vec<u8>>> = match store.tapes(key, &prefetched) {
+    let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &prefetched) {
         Ok(tapes) => prefetched.iter().zip(tapes).filter_map(|(&c, t)| Some((c, t?))).collect(),
         Err(e) => {
             warn_read(e);
@@ -230,7 +230,7 @@ pub fn bake(
     let damaged_tapes = std::sync::atomic::AtomicUsize::new(0);
     // Each cell's kept records, moved into its task.
     let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
-    let cell_tapes: Vec<std::cell::OnceCell<Option<Vec<Vec<u8>>>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
+    let cell_tapes: Vec<std::cell::OnceCell<Option<Vec<u8>>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
     let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
         .zip(&decisions)
@@ -369,8 +369,8 @@ struct Stored<'a> {
     head: &'a Head,
     /// The cell's tape bytes, decoded only if an ELP needs its tape; read by `read_tape` when
     /// first needed if they were not read with the heads.
-    tape_bytes: std::cell::OnceCell<Option<Vec<Vec<u8>>>>,
-    read_tape: &'a dyn Fn() -> Option<Vec<Vec<u8>>>,
+    tape_bytes: std::cell::OnceCell<Option<Vec<u8>>>,
+    read_tape: &'a dyn Fn() -> Option<Vec<u8>>,
     triangles: &'a [u32],
     change: &'a Change,
     /// The records kept of the cell, if they were made from this tape (taken by the replay).
@@ -378,7 +378,7 @@ struct Stored<'a> {
 }
 
 impl Stored<'_> {
-    fn tape_bytes(&self) -> Option<&[Vec<u8>]> {
+    fn tape_bytes(&self) -> Option<&[u8]> {
         self.tape_bytes.get_or_init(self.read_tape).as_deref()
     }
 }
@@ -525,7 +525,7 @@ struct Outcome {
     counts: Counts,
     /// The new head's bytes and the table its tape refers to.
     head: Option<(Vec<u8>, [u8; 16])>,
-    tape: Option<store::TapeWrite>,
+    tape: Option<Vec<u8>>,
     /// ELPs re-shaded (0 for a cell reused as stored), of those run through transport, and of
     /// those only in their touched paths.
     reshaded: usize,
@@ -705,7 +705,7 @@ impl Digests<'_> {
             stored_tape
                 .get_or_init(|| {
                     let s = stored.as_ref()?;
-                    store::CellTape::parse(s.tape_bytes()?, &s.head.elps)
+                    store::CellTape::parse(s.tape_bytes()?, s.head.tape_id, s.head.elps.len())
                 })
                 .as_ref()
         };
@@ -876,7 +876,7 @@ impl Digests<'_> {
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
                     let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
-                    let result = StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach, tape: [0; 16] };
+                    let result = StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach };
                     new_tapes.push(Some(memo.new));
                     record = made;
                     result
@@ -891,30 +891,20 @@ impl Digests<'_> {
             }
         }
         let tape_digest = self.tape_digest(lo, hi);
-        let mut results = results;
         let (head, tape, current) = match stored.as_ref().filter(|_| unchanged) {
             Some(s) => {
                 let old = s.head;
-                results.iter_mut().zip(&old.elps).for_each(|(r, o)| r.tape = o.tape);
                 let head = Head { tape_id: old.tape_id, tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
                 (head, None, s.triangles.to_vec())
             }
             None => {
-                let (slots, written) = match stored.as_ref() {
-                    Some(s) => self.rewritten_tape(s, &tape_of, new_tapes)?,
+                let (slots, elps) = match stored.as_ref() {
+                    Some(s) => self.rewritten_tape(s, &cell_tape, &tape_of, new_tapes)?,
                     None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect()),
                 };
-                // Each ELP's tape checksum: of the one rewritten, or as stored.
-                for (k, (result, tape)) in results.iter_mut().zip(&written).enumerate() {
-                    result.tape = match tape {
-                        Some(bytes) => store::checksum(bytes),
-                        None => stored.as_ref().expect("only a stored tape keeps ELPs' tapes").head.elps[k].tape,
-                    };
-                }
-                let whole = written.iter().all(Option::is_some);
-                let tape = store::TapeWrite { elps: written.into_iter().enumerate().filter_map(|(k, t)| Some((k as u32, t?))).collect(), whole };
-                let head = Head { tape_id: store::tape_id(results.iter().map(|e| e.tape)), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
-                (head, Some(tape), slots)
+                let bytes = store::tape_bytes(&elps.iter().map(|e| e.as_ref()).collect::<Vec<_>>());
+                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
+                (head, Some(bytes), slots)
             }
         };
         // The digest of what was just read, with the hit triangles' current indices.
@@ -926,13 +916,18 @@ impl Digests<'_> {
 }
 
 impl Digests<'_> {
-    /// A replayed cell's tape, rewritten: its triangle slots, and each ELP's encoded tape where
-    /// it is to be written. Where the stored tape names the lights as they are and few of its
-    /// slots emptied, the slots keep their places (a triangle that left empties its slot, new
-    /// ones are appended), so the stored tapes of the ELPs that did not run stay as they are and
-    /// only `new_tapes[k]`, of those that ran, are written; otherwise every ELP's is encoded
-    /// afresh ([`fresh_tape`]). `None` if a stored tape turns out damaged.
-    fn rewritten_tape<'t>(&self, s: &Stored, tape_of: &dyn Fn(usize) -> Option<&'t Tape>, new_tapes: Vec<Option<Tape>>) -> Option<(Vec<u32>, Vec<Option<Vec<u8>>>)> {
+    /// A replayed cell's tape, rewritten: `new_tapes[k]` for the ELPs that ran, the stored ones
+    /// for the rest. Where the stored tape names the lights as they are and few of its slots
+    /// emptied, the slots keep their places (a triangle that left empties its slot, new ones
+    /// are appended) and the stored ELPs' encoded tapes are copied as they are; otherwise every
+    /// ELP's is encoded afresh ([`fresh_tape`]). `None` if a stored tape turns out damaged.
+    fn rewritten_tape<'t>(
+        &self,
+        s: &Stored,
+        cell_tape: &dyn Fn() -> Option<&'t store::CellTape<'t>>,
+        tape_of: &dyn Fn(usize) -> Option<&'t Tape>,
+        new_tapes: Vec<Option<Tape>>,
+    ) -> Option<(Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>)> {
         let same_lights = s.head.lights.len() == self.keys.len() && s.head.lights.iter().zip(&self.keys).all(|(a, b)| a.same(b));
         let empty = s.triangles.iter().filter(|&&t| t == GONE || t == store::EMPTY_SLOT).count();
         if !same_lights || empty * 4 > s.triangles.len() {
@@ -950,8 +945,9 @@ impl Digests<'_> {
         // Each filled slot by triangle, sorted for lookups; slots appended go in the same list.
         let mut slot_of: Vec<(u32, u32)> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
         slot_of.sort_unstable();
+        let stored = cell_tape()?;
         let mut elps = Vec::with_capacity(new_tapes.len());
-        for new in &new_tapes {
+        for (k, new) in new_tapes.iter().enumerate() {
             elps.push(match new {
                 Some(tape) => {
                     for t in tape_hits(tape) {
@@ -961,9 +957,9 @@ impl Digests<'_> {
                         }
                     }
                     let slot = |t: u32| slot_of[slot_of.binary_search_by_key(&t, |&(t, _)| t).expect("every hit has a slot")].1;
-                    Some(store::encode_tape(tape, slot))
+                    std::borrow::Cow::Owned(store::encode_tape(tape, slot))
                 }
-                None => None,
+                None => std::borrow::Cow::Borrowed(stored.bytes(k)),
             });
         }
         Some((slots, elps))
@@ -976,11 +972,11 @@ fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
 }
 
 /// A cell's tape from all its ELPs' tapes: the triangles they name, ascending, as the slots.
-fn fresh_tape(tapes: Vec<Tape>) -> (Vec<u32>, Vec<Option<Vec<u8>>>) {
+fn fresh_tape<'t>(tapes: Vec<Tape>) -> (Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>) {
     let mut slots: Vec<u32> = tapes.iter().flat_map(tape_hits).collect();
     slots.sort_unstable();
     slots.dedup();
-    let elps = tapes.iter().map(|t| Some(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
+    let elps = tapes.iter().map(|t| std::borrow::Cow::Owned(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
     (slots, elps)
 }
 

@@ -2,22 +2,21 @@
 //!
 //! - `meta` (`&str → &str`): `"schema"` → [`schema_tag`], the cache schema and the lpnnd version
 //!   that wrote it. Any other value, or a file redb cannot open, is rebuilt with a warning.
-//! - `heads` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the scene's
-//!   canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign bit
-//!   flipped, so one scene's cells are one contiguous range); value: a [`Head`] (the cell's
-//!   results and what they were computed from, small, rewritten whenever they change).
-//! - `tapes` (`[u8; 32] → &[u8]`): key = a cell's key then its ELP's place in canonical order
-//!   (big-endian u32); value: that ELP's tape (every ray query of its bake with its answer,
-//!   large, rewritten only when one of its answers changed).
+//! - `heads` and `tapes` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the
+//!   scene's canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign
+//!   bit flipped, so one scene's cells are one contiguous range); values: a [`Head`] (the cell's
+//!   results and what they were computed from, small, rewritten whenever they change) and its
+//!   tape (every ray query of the cell's ELPs with its answer, large, rewritten only when an
+//!   answer changed).
 //! - `tables` (`[u8; 32] → &[u8]`): scene key then a table id → the scene's triangles as they
 //!   were when a tape was written or proven valid ([`Table`]); kept while a head names it.
 //!
 //! Every value proves its integrity: a head ends with 16 bytes of blake3 of what precedes it,
-//! an ELP's tape hashes to the checksum its head names, a table's to its id. A value that fails
+//! a tape's bytes hash to the `tape_id` its head names, a table's to its id. A value that fails
 //! is a miss (traced again), never used. A head, little-endian throughout:
 //!
 //! ```text
-//! tape id, tape table, valid table   3 × 16 B   (the tape id: of the ELPs' tape checksums)
+//! tape id, tape table, valid table   3 × 16 B
 //! tape digest, shade digest          2 × 32 B   (see cache/mod.rs)
 //! elps lo, hi   6 × i32  the lattice range of the cell's ELPs
 //! flags         u8     bit 0: a path left the level
@@ -28,8 +27,7 @@
 //!               to the previous slot's index) + 1`, indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
-//!               (coefficient-major); 16 B digest of its shading's other inputs; 16 B
-//!               checksum of its tape; u8 flags
+//!               (coefficient-major); 16 B digest of its shading's other inputs; u8 flags
 //!               (bit 0: a path escaped, bit 1: every segment was bounded); 6 × f32 the box of
 //!               its shading points; if bit 1, 6 × f32 the box of its segments; its work:
 //!               6 varints (validity, primary, bounce rays, spot-cone tests, emission, sky
@@ -37,7 +35,8 @@
 //! checksum      16 B
 //! ```
 //!
-//! An ELP's tape: `varint n` validity answers, `varint n` normal
+//! A tape is `varint n` then n × `varint` each ELP's byte length, then each ELP's queries in
+//! canonical order, so an ELP's may be copied into a rewritten tape without decoding: `varint n` validity answers, `varint n` normal
 //! answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
 //! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 1 |
 //! 1)`, the triangle its slot in the head's triangle list (where on it, and how far, follow
@@ -56,14 +55,14 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 7;
+pub const SCHEMA: u32 = 6;
 
 /// A slot of a head's triangle list that names no triangle: one a tape named left the scene,
 /// and the slot stays so that the other slots, which the kept ELPs' tapes name, stay in place.
 pub const EMPTY_SLOT: u32 = u32::MAX - 1;
 
 const HEADS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("heads");
-const TAPES: TableDefinition<[u8; 32], &[u8]> = TableDefinition::new("tapes");
+const TAPES: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("tapes");
 const TABLES: TableDefinition<[u8; 32], &[u8]> = TableDefinition::new("tables");
 const META: TableDefinition<&str, &str> = TableDefinition::new("meta");
 /// What `meta.schema` holds for stores this build can read.
@@ -119,14 +118,6 @@ impl SceneKey {
         for (axis, c) in cell.to_array().into_iter().enumerate() {
             key[16 + 4 * axis..20 + 4 * axis].copy_from_slice(&((c as u32) ^ 0x8000_0000).to_be_bytes());
         }
-        key
-    }
-
-    /// The key of ELP `k` (canonical order) of `cell`'s tapes.
-    fn elp_key(&self, cell: IVec3, k: u32) -> [u8; 32] {
-        let mut key = [0u8; 32];
-        key[..28].copy_from_slice(&self.key(cell));
-        key[28..].copy_from_slice(&k.to_be_bytes());
         key
     }
 
@@ -232,25 +223,12 @@ impl Store {
         })
     }
 
-    /// The tapes of `cells` of `scene`, per cell its ELPs' in canonical order (undecoded);
-    /// `None` where a cell has none, or not every one from the first.
-    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<Vec<u8>>>>, StoreError> {
+    /// The tapes of `cells` of `scene` (undecoded), `None` where there is none.
+    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<u8>>>, StoreError> {
         self.guarded(|db| {
             let txn = db.begin_read()?;
             let table = txn.open_table(TAPES)?;
-            let mut out = Vec::with_capacity(cells.len());
-            for &cell in cells {
-                let mut elps = Vec::new();
-                for entry in table.range(scene.elp_key(cell, 0)..=scene.elp_key(cell, u32::MAX))? {
-                    let (key, value) = entry?;
-                    if u32::from_be_bytes(key.value()[28..].try_into().expect("4 bytes")) as usize != elps.len() {
-                        break;
-                    }
-                    elps.push(value.value().to_vec());
-                }
-                out.push(Some(elps).filter(|e| !e.is_empty()));
-            }
-            Ok(out)
+            cells.iter().map(|&c| Ok(table.get(scene.key(c))?.map(|v| v.value().to_vec()))).collect()
         })
     }
 
@@ -275,17 +253,12 @@ impl Store {
                     heads.insert(scene.key(*cell), bytes.as_slice())?;
                 }
                 let mut tapes = txn.open_table(TAPES)?;
-                let mut remove_tapes = |cell: IVec3| tapes.retain_in(scene.elp_key(cell, 0)..=scene.elp_key(cell, u32::MAX), |_, _| false);
-                for cell in writes.tapes.iter().filter(|(_, t)| t.whole).map(|(c, _)| *c).chain(writes.removes.iter().copied()) {
-                    remove_tapes(cell)?;
-                }
-                for (cell, tape) in &writes.tapes {
-                    for (k, bytes) in &tape.elps {
-                        tapes.insert(scene.elp_key(*cell, *k), bytes.as_slice())?;
-                    }
+                for (cell, bytes) in &writes.tapes {
+                    tapes.insert(scene.key(*cell), bytes.as_slice())?;
                 }
                 for cell in &writes.removes {
                     heads.remove(scene.key(*cell))?;
+                    tapes.remove(scene.key(*cell))?;
                 }
                 let mut tables = txn.open_table(TABLES)?;
                 if keep_tables.contains(&table.id) && tables.get(scene.table_key(table.id))?.is_none() {
@@ -361,8 +334,9 @@ fn open_db(path: &Path) -> Result<Database, OpenFailure> {
                 meta.insert("schema", schema_tag().as_str()).map_err(|e| unusable(e.into()))?;
             }
         }
-        txn.open_table(HEADS).map_err(|e| unusable(e.into()))?;
-        txn.open_table(TAPES).map_err(|e| unusable(e.into()))?;
+        for table in [HEADS, TAPES] {
+            txn.open_table(table).map_err(|e| unusable(e.into()))?;
+        }
         txn.open_table(TABLES).map_err(|e| unusable(e.into()))?;
     }
     txn.commit().map_err(|e| unusable(e.into()))?;
@@ -373,15 +347,8 @@ fn open_db(path: &Path) -> Result<Database, OpenFailure> {
 #[derive(Default)]
 pub struct Writes {
     pub heads: Vec<(IVec3, Vec<u8>)>,
-    pub tapes: Vec<(IVec3, TapeWrite)>,
+    pub tapes: Vec<(IVec3, Vec<u8>)>,
     pub removes: Vec<IVec3>,
-}
-
-/// The ELP tapes of a cell to store: those that changed, or `whole`, every one (the cell's
-/// others are dropped).
-pub struct TapeWrite {
-    pub elps: Vec<(u32, Vec<u8>)>,
-    pub whole: bool,
 }
 
 impl Writes {
@@ -390,14 +357,14 @@ impl Writes {
     }
 
     pub fn bytes(&self) -> usize {
-        self.heads.iter().map(|(_, b)| b.len()).chain(self.tapes.iter().flat_map(|(_, t)| t.elps.iter().map(|(_, b)| b.len()))).sum()
+        self.heads.iter().chain(&self.tapes).map(|(_, b)| b.len()).sum()
     }
 }
 
 /// One cell's results and what they were computed from (the layout is in the module doc).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Head {
-    /// Of its ELPs' tape checksums in order: the cell's tape as a whole.
+    /// blake3 of the cell's tape bytes (first 16).
     pub tape_id: [u8; 16],
     /// The table the tape's triangle indices refer to.
     pub tape_table: [u8; 16],
@@ -433,8 +400,6 @@ pub struct StoredElp {
     /// Bounds of every segment its queries looked along, if all were bounded: no changed
     /// triangle outside them can change an answer.
     pub reach: Option<(Vec3, Vec3)>,
-    /// The checksum of its stored tape.
-    pub tape: [u8; 16],
 }
 
 impl Head {
@@ -480,7 +445,6 @@ impl Head {
                 }
             }
             out.extend(elp.digest);
-            out.extend(elp.tape);
             out.push(u8::from(elp.escaped) | u8::from(elp.reach.is_some()) << 1);
             for b in [Some(elp.shading_box), elp.reach].into_iter().flatten() {
                 for c in b.0.to_array().into_iter().chain(b.1.to_array()) {
@@ -551,7 +515,6 @@ impl Head {
                 false => ElpLight::INSIDE_GEOMETRY,
             };
             let digest = r.take::<16>()?;
-            let tape = r.take::<16>()?;
             let flags = r.u8()?;
             let escaped = flags & 1 != 0;
             let shading_box = (r.vec3()?, r.vec3()?);
@@ -570,7 +533,7 @@ impl Head {
                 }
                 work.shadow_rays[i] = n;
             }
-            elps.push(StoredElp { light, work, digest, shading_box, escaped, reach, tape });
+            elps.push(StoredElp { light, work, digest, shading_box, escaped, reach });
         }
         r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
     }
@@ -609,27 +572,42 @@ pub fn encode_tape(tape: &Tape, slot: impl Fn(u32) -> u32) -> Vec<u8> {
     out
 }
 
-/// The checksum that names a cell's tape: of its ELPs' tape checksums, in order.
-pub fn tape_id(elps: impl Iterator<Item = [u8; 16]>) -> [u8; 16] {
-    let mut h = blake3::Hasher::new();
-    elps.for_each(|id| {
-        h.update(&id);
-    });
-    h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
+/// A cell's tape from its ELPs' encoded tapes, in canonical order.
+pub fn tape_bytes(elps: &[&[u8]]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(elps.iter().map(|e| e.len() + 3).sum::<usize>() + 5);
+    write_varint(elps.len() as u32, &mut out);
+    elps.iter().for_each(|e| write_varint(e.len() as u32, &mut out));
+    elps.iter().for_each(|e| out.extend_from_slice(e));
+    out
 }
 
-/// A stored cell tape, each ELP's checked against the checksum its head names and decoded on
-/// demand.
+/// A stored cell tape, checked whole and split per ELP; each ELP's decoded on demand.
 pub struct CellTape<'a> {
     elps: Vec<&'a [u8]>,
 }
 
 impl<'a> CellTape<'a> {
-    /// `None` unless there is a tape for each of `elps` and each hashes to what it names.
-    pub fn parse(tapes: &'a [Vec<u8>], elps: &[StoredElp]) -> Option<CellTape<'a>> {
-        (tapes.len() == elps.len()).then_some(())?;
-        tapes.iter().zip(elps).all(|(t, e)| checksum(t) == e.tape).then_some(())?;
-        Some(CellTape { elps: tapes.iter().map(Vec::as_slice).collect() })
+    /// `None` unless `bytes` hash to `id` and hold the tapes of `n` ELPs.
+    pub fn parse(bytes: &'a [u8], id: [u8; 16], n: usize) -> Option<CellTape<'a>> {
+        if checksum(bytes) != id {
+            return None;
+        }
+        let mut r = Reader(bytes);
+        (r.count()? == n).then_some(())?;
+        let lengths = (0..n).map(|_| r.varint().map(|l| l as usize)).collect::<Option<Vec<_>>>()?;
+        let mut rest = r.0;
+        let mut elps = Vec::with_capacity(n);
+        for len in lengths {
+            let (elp, tail) = rest.split_at_checked(len)?;
+            elps.push(elp);
+            rest = tail;
+        }
+        rest.is_empty().then_some(CellTape { elps })
+    }
+
+    /// ELP `k`'s encoded tape.
+    pub fn bytes(&self, k: usize) -> &'a [u8] {
+        self.elps[k]
     }
 
     /// ELP `k`'s tape; `slots[p]` is the current index of the triangle in the head's slot `p`
@@ -770,12 +748,11 @@ mod tests {
                     light: ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 },
                     work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 300, shadow_rays: vec![0, 5, 0, 1 << 40], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
                     digest: [6; 16],
-                    tape: [8; 16],
                     shading_box: (Vec3::splat(-1.0), Vec3::splat(2.5)),
                     escaped: true,
                     reach: None,
                 },
-                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false, reach: Some((Vec3::NEG_ONE, Vec3::ONE)), tape: [9; 16] },
+                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false, reach: Some((Vec3::NEG_ONE, Vec3::ONE)) },
             ],
         }
     }
@@ -812,16 +789,17 @@ mod tests {
 
         let tapes = tapes();
         let elps: Vec<Vec<u8>> = tapes.iter().map(|t| encode_tape(t, |t| h.triangles.iter().position(|&s| s == t).unwrap() as u32)).collect();
-        let mut named = h.elps.clone();
-        named.iter_mut().zip(&elps).for_each(|(e, t)| e.tape = checksum(t));
-        let cell = CellTape::parse(&elps, &named).unwrap();
+        let encoded = tape_bytes(&elps.iter().map(Vec::as_slice).collect::<Vec<_>>());
+        let id = checksum(&encoded);
+        let cell = CellTape::parse(&encoded, id, 2).unwrap();
         for (k, b) in tapes.iter().enumerate() {
             let a = cell.decode(k, &h.triangles, 2).unwrap();
             assert!(a.same_as(b, &h.lights, &h.lights), "{a:?} vs {b:?}");
+            assert_eq!(cell.bytes(k), elps[k]);
         }
-        assert!(CellTape::parse(&elps, &h.elps).is_none(), "other tapes' checksums");
+        assert!(CellTape::parse(&encoded, [0; 16], 2).is_none(), "another tape's id");
         assert!(cell.decode(0, &h.triangles, 1).is_none(), "a light past the list");
-        assert!(CellTape::parse(&elps[..1], &named).is_none(), "too few tapes");
+        assert!(CellTape::parse(&encoded, id, 3).is_none(), "too few tapes");
         assert!(cell.decode(0, &h.triangles[..2], 2).is_none(), "a slot past the list");
         assert!(cell.decode(0, &[0, EMPTY_SLOT, 200, 70_000], 2).is_none(), "an empty slot named");
         // Resolved through a remap, a gone triangle stays gone.
@@ -847,8 +825,7 @@ mod tests {
         let scene = SceneKey([2; 16]);
         let entry = |v| super::super::geometry::Entry { v, material: 0, closed: false };
         let (t1, t2) = (Table::new(vec![entry([Vec3::ZERO, Vec3::X, Vec3::Y])]), Table::new(vec![entry([Vec3::ZERO, Vec3::Y, Vec3::Z])]));
-        let tape = |elps: &[(u32, u8)], whole| TapeWrite { elps: elps.iter().map(|&(k, b)| (k, vec![b])).collect(), whole };
-        let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, tape(&[(0, 4), (1, 5), (2, 6)], true))], removes: vec![] };
+        let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, vec![4])], removes: vec![] };
         {
             let store = Store::open(&path).unwrap();
             assert!(store.rebuilt.is_none());
@@ -857,16 +834,10 @@ mod tests {
         }
         let store = Store::open(&path).unwrap();
         assert_eq!(store.heads(scene).unwrap(), vec![(IVec3::ONE, vec![1, 2, 3])], "survives a reopen");
-        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![Some(vec![vec![4], vec![5], vec![6]]), None]);
-        // One ELP's tape rewritten leaves the others; a whole cell written drops those past it.
-        store.write(scene, &Writes { tapes: vec![(IVec3::ONE, tape(&[(1, 7)], false))], ..Writes::default() }, &t1, &[t1.id]).unwrap();
-        assert_eq!(store.tapes(scene, &[IVec3::ONE]).unwrap(), vec![Some(vec![vec![4], vec![7], vec![6]])]);
-        store.write(scene, &Writes { tapes: vec![(IVec3::ONE, tape(&[(0, 8), (1, 9)], true))], ..Writes::default() }, &t1, &[t1.id]).unwrap();
-        assert_eq!(store.tapes(scene, &[IVec3::ONE]).unwrap(), vec![Some(vec![vec![8], vec![9]])]);
+        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![Some(vec![4]), None]);
         assert_eq!(store.table(scene, t1.id).unwrap(), Some(t1.clone()));
         store.write(scene, &Writes { removes: vec![IVec3::ONE], ..Writes::default() }, &t2, &[t1.id, t2.id]).unwrap();
         assert!(store.heads(scene).unwrap().is_empty());
-        assert_eq!(store.tapes(scene, &[IVec3::ONE]).unwrap(), vec![None]);
         assert_eq!(store.table(scene, t2.id).unwrap(), Some(t2.clone()));
         store.write(scene, &Writes::default(), &t2, &[t2.id]).unwrap();
         assert_eq!(store.table(scene, t1.id).unwrap(), None, "a table no head names is dropped");
