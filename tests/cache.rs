@@ -179,6 +179,13 @@ impl World {
     }
 }
 
+/// A folder for the room, and where its scene and the daemon's store go in it.
+fn room_files() -> (tempfile::TempDir, std::path::PathBuf, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let (scene, store) = (dir.path().join("room.glb"), dir.path().join(".lpnn/cache.redb"));
+    (dir, scene, store)
+}
+
 /// The probe file of a placement, without its `run` section.
 fn without_run(mut file: lpnn::output::ProbeFile) -> Vec<u8> {
     file.run = Run::default();
@@ -219,9 +226,7 @@ proptest! {
     /// one-shot `place --cache` for odd ones.
     #[test]
     fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 3usize..9) {
-        let dir = tempfile::tempdir().unwrap();
-        let scene = dir.path().join("room.glb");
-        let store_path = dir.path().join(".lpnn/cache.redb");
+        let (_dir, scene, store_path) = room_files();
         let kept = (seed % 2 == 0).then(Kept::default);
         let mut world = World::new();
         let mut rng = HashRng::new(glam::IVec3::ZERO, seed, 0);
@@ -240,9 +245,7 @@ proptest! {
 
 #[test]
 fn edits_re_trace_only_the_cells_they_can_reach() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
+    let (_dir, scene, store_path) = room_files();
     let mut world = World::new();
     // Two rooms sealed from each other by a full partition at x = 4, lit only by a short-range
     // lamp in the first: whatever happens there cannot reach the second room's cells.
@@ -334,9 +337,7 @@ fn colour_edits_re_shade_from_the_kept_records() {
 }
 
 fn edits_cost(kept: Option<&Kept>) {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
+    let (_dir, scene, store_path) = room_files();
     let mut world = World::new();
     world.lights.push(Lamp { position: [6.0, 2.0, 6.0], colour: [1.0; 3], intensity: 10.0, range: None });
     world.rays = 64;
@@ -404,9 +405,7 @@ fn edits_cost(kept: Option<&Kept>) {
 #[test]
 fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
     for sun in [true, false] {
-        let dir = tempfile::tempdir().unwrap();
-        let scene = dir.path().join("room.glb");
-        let store_path = dir.path().join(".lpnn/cache.redb");
+        let (_dir, scene, store_path) = room_files();
         let kept = Kept::default();
         let mut world = World::new();
         world.rays = 64;
@@ -427,14 +426,12 @@ fn a_box_only_rays_to_the_sky_and_sun_meet_is_seen_through_the_kept_records() {
 /// per path); then the whole ELP runs again. Each placement equals a fresh one.
 #[test]
 fn a_moved_box_re_traces_only_the_paths_that_meet_it() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
+    let (_dir, scene, store_path) = room_files();
     let kept = Kept::default();
     let mut world = World::new();
     world.rays = 64;
     place_checked(&world, &scene, &store_path, Some(&kept));
-    let mut shift = |world: &mut World, d: f32| {
+    let shift = |world: &mut World, d: f32| {
         world.boxes[7].0[0] += d;
         world.boxes[7].1[0] += d;
     };
@@ -469,9 +466,7 @@ fn a_moved_box_re_traces_only_the_paths_that_meet_it() {
 /// last one computed.
 #[test]
 fn a_deferred_store_write_is_made_by_flush_or_by_the_next_bake() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
+    let (_dir, scene, store_path) = room_files();
     let kept = Kept::deferring_store_writes();
     let world = World::new();
     let heads = || Store::open(&store_path).unwrap().heads(lpnn::cache::SceneKey::of(&scene)).unwrap().len();
@@ -495,9 +490,7 @@ fn a_deferred_store_write_is_made_by_flush_or_by_the_next_bake() {
 /// tapes are renumbered for the current lights. The sequence a random run found.
 #[test]
 fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = dir.path().join("room.glb");
-    let store_path = dir.path().join(".lpnn/cache.redb");
+    let (_dir, scene, store_path) = room_files();
     let kept = Kept::default();
     let mut world = World::new();
     place_checked(&world, &scene, &store_path, Some(&kept));
@@ -522,7 +515,7 @@ fn a_widened_range_traces_only_toward_the_points_it_newly_reaches() {
     let (with, without) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let kept = Kept::default();
     let mut world = World::new();
-    let mut run = |world: &World| {
+    let run = |world: &World| {
         let traced: Vec<CacheStats> = [(&with, Some(&kept)), (&without, None)]
             .into_iter()
             .map(|(dir, kept)| place_checked(world, &dir.path().join("room.glb"), &dir.path().join(".lpnn/cache.redb"), kept))
