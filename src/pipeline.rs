@@ -98,8 +98,11 @@ pub struct Kept {
     /// Each level's glTF as last loaded (before the side-car's lights), with the key of the bytes
     /// it was loaded from (a side-car edit, a light moved, parses nothing) and its geometry (a
     /// recolour reads only the materials).
-    loaded: Mutex<HashMap<PathBuf, ([u8; 32], Arc<Scene>, Arc<scene::gltf::Geometry>)>>,
+    loaded: Mutex<HashMap<PathBuf, KeptLoad>>,
 }
+
+/// A glTF as loaded: the key of its files' bytes, the scene, its geometry.
+type KeptLoad = ([u8; 32], Arc<Scene>, Arc<scene::gltf::Geometry>);
 
 impl Kept {
     /// A `Kept` whose bakes leave their store writes for [`KeptPaths::flush`], so that the

@@ -69,7 +69,7 @@ impl Table {
 
     /// `None` unless `bytes` is a whole table whose hash is `id`.
     pub fn decode(id: [u8; 16], bytes: &[u8]) -> Option<Table> {
-        if bytes.len() % ENTRY_BYTES != 0 || super::store::checksum(bytes) != id {
+        if !bytes.len().is_multiple_of(ENTRY_BYTES) || super::store::checksum(bytes) != id {
             return None;
         }
         let f = |c: &[u8]| f32::from_le_bytes(c.try_into().expect("4 bytes"));
@@ -202,15 +202,15 @@ impl Dirty {
     /// Boxes of `triangles` (those with a non-finite vertex can never be hit and are left out).
     pub fn new<'t>(triangles: impl Iterator<Item = &'t [Vec3; 3]>, margin: f32) -> Dirty {
         let margin = DVec3::splat(margin as f64);
-        let mut boxes: Vec<((i64, i64, i64), (DVec3, DVec3))> = triangles
+        let mut boxes: Vec<([i64; 3], (DVec3, DVec3))> = triangles
             .filter(|v| v.iter().all(|p| p.is_finite()))
             .map(|v| {
                 let (lo, hi) = v.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p.as_dvec3()), hi.max(p.as_dvec3())));
                 let c = ((lo + hi) * 0.5 / GROUP_M).floor();
-                ((c.x as i64, c.y as i64, c.z as i64), (lo - margin, hi + margin))
+                ([c.x as i64, c.y as i64, c.z as i64], (lo - margin, hi + margin))
             })
             .collect();
-        boxes.sort_by(|a, b| a.0.cmp(&b.0));
+        boxes.sort_by_key(|b| b.0);
         let mut groups: Vec<Group> = Vec::new();
         let mut last = None;
         for (key, b) in boxes {

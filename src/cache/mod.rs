@@ -927,7 +927,7 @@ impl Digests<'_> {
         cell_tape: &dyn Fn() -> Option<&'t store::CellTape<'t>>,
         tape_of: &dyn Fn(usize) -> Option<&'t Tape>,
         new_tapes: Vec<Option<Tape>>,
-    ) -> Option<(Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>)> {
+    ) -> Option<CellTapeBytes<'t>> {
         let same_lights = s.head.lights.len() == self.keys.len() && s.head.lights.iter().zip(&self.keys).all(|(a, b)| a.same(b));
         let empty = s.triangles.iter().filter(|&&t| t == GONE || t == store::EMPTY_SLOT).count();
         if !same_lights || empty * 4 > s.triangles.len() {
@@ -966,13 +966,16 @@ impl Digests<'_> {
     }
 }
 
+/// A cell's tape as written: its triangle slots and each ELP's encoded tape.
+type CellTapeBytes<'t> = (Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>);
+
 /// Every triangle a tape's answers name.
 fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
     tape.validity.iter().chain(&tape.normals).chain(tape.vertices.iter().map(|v| &v.hit)).filter_map(|&a| a)
 }
 
 /// A cell's tape from all its ELPs' tapes: the triangles they name, ascending, as the slots.
-fn fresh_tape<'t>(tapes: Vec<Tape>) -> (Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>) {
+fn fresh_tape<'t>(tapes: Vec<Tape>) -> CellTapeBytes<'t> {
     let mut slots: Vec<u32> = tapes.iter().flat_map(tape_hits).collect();
     slots.sort_unstable();
     slots.dedup();

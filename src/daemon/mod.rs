@@ -87,7 +87,8 @@ pub enum Msg {
     /// Paths written, each with when it last was.
     Changed(Vec<(PathBuf, Instant)>),
     WatchError(String),
-    Done { scene: PathBuf, resources: Vec<PathBuf>, outcome: Outcome },
+    /// A worker's result (boxed: a placement's event is large beside a list of paths).
+    Done { scene: PathBuf, resources: Vec<PathBuf>, outcome: Box<Outcome> },
 }
 
 /// Runs until a message arrives on `stop` (or it is closed).
@@ -154,7 +155,7 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                         Err(_) => place(),
                     };
                     let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p, &options.dir)).collect();
-                    if done.send(Msg::Done { scene, resources, outcome }).is_err() {
+                    if done.send(Msg::Done { scene, resources, outcome: Box::new(outcome) }).is_err() {
                         break;
                     }
                 }
@@ -387,6 +388,7 @@ impl Scheduler {
             }
             Msg::WatchError(error) => self.options.events.emit(Event::Error { scene: None, error: format!("file watcher: {error}") }),
             Msg::Done { scene, resources, outcome } => {
+                let outcome = *outcome;
                 self.running.remove(&scene);
                 if self.warming.remove(&scene) {
                     // Given up (a save, a stop, a worker wanted) or not possible: quietly.

@@ -257,7 +257,7 @@ impl Loader<'_> {
         match &scene {
             Some(scene) => {
                 for node in scene.nodes() {
-                    self.visit(node, DMat4::IDENTITY, 0, &buffers, default_material, &mut triangles, &mut lights, &mut n_skipped_primitives)?;
+                    self.visit(node, DMat4::IDENTITY, 0, buffers, default_material, &mut triangles, &mut lights, &mut n_skipped_primitives)?;
                 }
             }
             None => self.warnings.push("the file defines no scene; it is loaded as empty".into()),

@@ -35,7 +35,8 @@ const WIDEST_UPDATE: f32 = 3.0;
 /// broken model) are the caller's to reject.
 pub fn normalise(scores: &[f32]) -> Vec<f32> {
     let (lo, hi) = scores.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &s| (lo.min(s), hi.max(s)));
-    if !(hi > lo) {
+    // No spread (or no scores): every candidate scores the same.
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return vec![1.0; scores.len()];
     }
     scores.iter().map(|&s| ((s - lo) / (hi - lo)).clamp(0.0, 1.0)).collect()
