@@ -129,9 +129,9 @@ impl Kept {
         let mut scene = match kept {
             Some((k, scene, _)) if Some(k) == key => Scene::clone(&scene),
             kept => {
-                let (scene, geometry) = scene::gltf::load_reusing(path, config.unit_scale, kept.as_ref().map(|(_, _, g)| &**g))?;
+                let (scene, geometry) = scene::gltf::load_reusing(path, config.unit_scale, kept.as_ref().map(|(_, _, g)| g))?;
                 if let Some(key) = key.filter(|&k| source_key(path, config.unit_scale) == Some(k)) {
-                    self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone()), Arc::new(geometry)));
+                    self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone()), geometry));
                 }
                 scene
             }

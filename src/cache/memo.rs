@@ -34,6 +34,13 @@ pub struct Shadow {
     pub blocked: bool,
 }
 
+impl Shadow {
+    /// A shadow query of a record ([`Paths::vertex_shadows`]): light, blocked.
+    fn of((light, blocked): (usize, bool)) -> Shadow {
+        Shadow { light: light as u16, blocked }
+    }
+}
+
 /// A path vertex: the answer of the ray that found it, and where its shadow rays start in
 /// [`Tape::shadows`] (they run to the next vertex's start).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -309,7 +316,7 @@ impl Oracle for Memo<'_> {
         for k in vertices {
             let (triangle, point) = record.hit(k);
             self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: self.new.shadows.len() as u32 });
-            self.new.shadows.extend(record.vertex_shadows(k).map(|(light, blocked)| Shadow { light: light as u16, blocked }));
+            self.new.shadows.extend(record.vertex_shadows(k).map(Shadow::of));
             self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
         }
         if record.escaped(path) {
@@ -373,7 +380,7 @@ impl Memo<'_> {
     pub fn standing_queries(&mut self, old: &Tape, record: &Paths) {
         self.new.validity.clone_from(&old.validity);
         self.new.normals.clone_from(&old.normals);
-        self.new.direct = record.elp_shadows().map(|(light, blocked)| Shadow { light: light as u16, blocked }).collect();
+        self.new.direct = record.elp_shadows().map(Shadow::of).collect();
     }
 }
 

@@ -12,6 +12,7 @@ use gltf::mesh::Mode;
 use std::collections::HashMap;
 use std::fmt;
 use std::path::{Component, Path, PathBuf};
+use std::sync::Arc;
 
 /// Why a scene could not be loaded. Callers branch on the kind (the daemon retries `Io` and
 /// `Malformed`, which a half-written save produces); the message says what to fix.
@@ -68,12 +69,13 @@ pub fn referenced_files(path: &Path) -> Vec<PathBuf> {
 /// Loads the default scene (or scene 0) of a `.gltf` or `.glb` file, with positions converted to
 /// metres by `unit_scale` and moved into a local [`Frame`].
 pub fn load(path: &Path, unit_scale: f64) -> Result<Scene, SceneError> {
-    load_reusing(path, unit_scale, None).map(|(scene, _)| scene)
+    load_with(path, unit_scale, None, false).map(|(scene, _)| scene)
 }
 
 /// What a loaded scene's triangles, lights and frame were made of, and those: a later load of a
 /// file whose geometry is the same (only materials, textures or images changed: a recolour)
 /// takes them as they are and reads only the materials.
+#[derive(Clone)]
 pub struct Geometry {
     /// Of the document less its materials, textures, images and samplers, with their count
     /// (the default material's index follows it), the buffers' bytes and the unit scale.
@@ -91,7 +93,13 @@ pub struct Geometry {
 
 /// [`load`], taking the triangles, lights and frame from `previous` if the file's geometry is
 /// the same as it was; with the geometry, for the next load.
-pub fn load_reusing(path: &Path, unit_scale: f64, previous: Option<&Geometry>) -> Result<(Scene, Geometry), SceneError> {
+pub fn load_reusing(path: &Path, unit_scale: f64, previous: Option<&Arc<Geometry>>) -> Result<(Scene, Arc<Geometry>), SceneError> {
+    let (scene, geometry) = load_with(path, unit_scale, previous, true)?;
+    Ok((scene, geometry.expect("asked for")))
+}
+
+/// [`load_reusing`]; the geometry only if `keep` (a one-shot load neither keys nor copies it).
+fn load_with(path: &Path, unit_scale: f64, previous: Option<&Arc<Geometry>>, keep: bool) -> Result<(Scene, Option<Arc<Geometry>>), SceneError> {
     let err = |kind, message: String| SceneError { path: path.to_path_buf(), kind, message, hint: None };
     let bytes = std::fs::read(path).map_err(|e| err(SceneErrorKind::Io, format!("cannot read file: {e}")))?;
     if bytes.is_empty() {
@@ -116,7 +124,7 @@ pub fn load_reusing(path: &Path, unit_scale: f64, previous: Option<&Geometry>) -
         .map_err(|e| err(SceneErrorKind::Invalid, format!("invalid glTF: {e}")))?;
     let folder = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let mut loader = Loader { path, folder, doc: &gltf.document, warnings: Vec::new() };
-    let (mut scene, geometry) = loader.load(gltf.blob.as_deref(), unit_scale, previous).map_err(|(kind, message)| err(kind, message))?;
+    let (mut scene, geometry) = loader.load(gltf.blob.as_deref(), unit_scale, previous, keep).map_err(|(kind, message)| err(kind, message))?;
     scene.source_hash = blake3::hash(&bytes).to_hex().to_string();
     Ok((scene, geometry))
 }
@@ -198,37 +206,45 @@ struct WorldLight {
 }
 
 impl Loader<'_> {
-    fn load(&mut self, blob: Option<&[u8]>, unit_scale: f64, previous: Option<&Geometry>) -> Result<(Scene, Geometry), Problem> {
+    fn load(&mut self, blob: Option<&[u8]>, unit_scale: f64, previous: Option<&Arc<Geometry>>, keep: bool) -> Result<(Scene, Option<Arc<Geometry>>), Problem> {
         let buffers = self.load_buffers(blob)?;
         self.check_views(&buffers)?;
-        let mut materials = self.load_materials(&buffers)?;
-        let key = self.geometry_key(&buffers, unit_scale);
-        let geometry = match previous.filter(|g| g.key == key) {
-            Some(kept) => Geometry { key, frame: kept.frame, triangles: kept.triangles.clone(), closed: kept.closed.clone(), lights: kept.lights.clone(), bounds: kept.bounds, default_material: kept.default_material, warnings: kept.warnings.clone() },
-            None => {
-                let from = self.warnings.len();
-                let mut geometry = self.load_geometry(&buffers, unit_scale, key, materials.len() as u32)?;
-                geometry.warnings = self.warnings.split_off(from);
-                geometry
+        let materials = self.load_materials(&buffers)?;
+        let key = (keep || previous.is_some()).then(|| self.geometry_key(&buffers, unit_scale));
+        if let Some(kept) = previous.filter(|g| Some(g.key) == key) {
+            return Ok((self.scene(materials, Geometry::clone(kept)), Some(kept.clone())));
+        }
+        let from = self.warnings.len();
+        let mut geometry = self.load_geometry(&buffers, unit_scale, key.unwrap_or_default(), materials.len() as u32)?;
+        geometry.warnings = self.warnings.split_off(from);
+        Ok(match keep {
+            true => {
+                let geometry = Arc::new(geometry);
+                (self.scene(materials, Geometry::clone(&geometry)), Some(geometry))
             }
-        };
+            false => (self.scene(materials, geometry), None),
+        })
+    }
+
+    /// The scene of `geometry` with `materials` (and the glTF default one where a primitive has
+    /// none), the materials' warnings before the geometry's.
+    fn scene(&mut self, mut materials: Vec<Material>, geometry: Geometry) -> Scene {
         if geometry.default_material {
             materials.push(Material::gltf_default());
         }
         let mut warnings = std::mem::take(&mut self.warnings);
-        warnings.extend(geometry.warnings.iter().cloned());
-        let scene = Scene {
+        warnings.extend(geometry.warnings);
+        Scene {
             source: self.path.to_path_buf(),
             source_hash: String::new(),
             frame: geometry.frame,
-            triangles: geometry.triangles.clone(),
-            closed: geometry.closed.clone(),
+            triangles: geometry.triangles,
+            closed: geometry.closed,
             materials,
-            lights: geometry.lights.clone(),
+            lights: geometry.lights,
             bounds: geometry.bounds,
             warnings,
-        };
-        Ok((scene, geometry))
+        }
     }
 
     /// [`Geometry::key`] of this document.
@@ -694,7 +710,7 @@ mod tests {
         b.write_gltf_with_bin(&path).unwrap();
         let (_, geometry) = load_reusing(&path, 1.0, None).unwrap();
         assert!(geometry.default_material);
-        let doctored = Geometry { triangles: Vec::new(), closed: Vec::new(), lights: geometry.lights.clone(), warnings: Vec::new(), ..geometry };
+        let doctored = Arc::new(Geometry { triangles: Vec::new(), closed: Vec::new(), ..Geometry::clone(&geometry) });
         let edit = |change: &dyn Fn(&mut serde_json::Value)| {
             let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
             change(&mut doc);
@@ -715,7 +731,7 @@ mod tests {
         ];
         for change in geometry_edits {
             let (_, before) = load_reusing(&path, 1.0, None).unwrap();
-            let doctored = Geometry { triangles: Vec::new(), closed: Vec::new(), lights: before.lights.clone(), warnings: Vec::new(), ..before };
+            let doctored = Arc::new(Geometry { triangles: Vec::new(), closed: Vec::new(), ..Geometry::clone(&before) });
             edit(change);
             let (scene, _) = load_reusing(&path, 1.0, Some(&doctored)).unwrap();
             assert_eq!(format!("{scene:?}"), fresh());

@@ -305,17 +305,32 @@ impl<'a> Transport<'a> {
     fn trace_paths<O: Oracle>(&self, elp: &Elp, work: &mut Work, oracle: &mut O, paths: &mut Paths) -> f32 {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut n_near = 0u32;
-        for (i, &d) in self.directions.iter().enumerate() {
-            let dir = (rotation * d).normalize();
-            let mut rng = HashRng::new(elp.id, self.seed, i as u64);
-            n_near += u32::from(self.trace_path(i as u32, Ray::new(elp.position, dir), &mut rng, work, oracle, paths));
+        for i in 0..self.directions.len() {
+            n_near += u32::from(self.trace_path_of(elp, &rotation, i, work, oracle, paths));
         }
         if self.plan.probe_direct_light.enabled {
             for &li in &self.lights {
                 self.light_at_elp(li, elp.position, oracle, paths);
             }
         }
+        self.occlusion(n_near)
+    }
+
+    /// The occlusion feature of an ELP `n_near` of whose paths hit geometry near it first.
+    fn occlusion(&self, n_near: u32) -> f32 {
         n_near as f32 / self.directions.len().max(1) as f32
+    }
+
+    /// Path `i` of `elp`, whose directions are turned by `rotation`: its primary ray and random
+    /// numbers are functions of the ELP, the seed and `i` alone.
+    fn trace_path_of<O: Oracle>(&self, elp: &Elp, rotation: &glam::Mat3, i: usize, work: &mut Work, oracle: &mut O, paths: &mut Paths) -> bool {
+        let mut rng = HashRng::new(elp.id, self.seed, i as u64);
+        self.trace_path(i as u32, Ray::new(elp.position, self.primary_direction(rotation, i)), &mut rng, work, oracle, paths)
+    }
+
+    /// The direction of path `i` from an ELP whose directions are turned by `rotation`.
+    fn primary_direction(&self, rotation: &glam::Mat3, i: usize) -> Vec3 {
+        (*rotation * self.directions[i]).normalize()
     }
 
     /// Path `index` from an ELP, into `paths`; returns whether its first hit is near.

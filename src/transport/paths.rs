@@ -13,7 +13,7 @@
 use super::lights::{incident, LightTests};
 use super::{shadow_ray, ElpLight, Oracle, Radiance, Transport, Work, SURFACE_OFFSET};
 use crate::grid::Elp;
-use crate::sampling::{probe_rotation, HashRng};
+use crate::sampling::probe_rotation;
 use crate::scene::{Light, LightKind, Scene, Triangle};
 use crate::sh::{ShAccumulator, Sh9Rgb};
 use crate::trace::Ray;
@@ -342,11 +342,9 @@ impl Transport<'_> {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut touched = touched.iter().copied().peekable();
         let (mut start, mut n_near) = (0, 0u32);
-        for (i, (&d, n)) in self.directions.iter().zip(record.path_lengths()).enumerate() {
+        for (i, n) in record.path_lengths().enumerate() {
             let near = if touched.next_if_eq(&(i as u32)).is_some() {
-                let dir = (rotation * d).normalize();
-                let mut rng = HashRng::new(elp.id, self.seed, i as u64);
-                self.trace_path(i as u32, Ray::new(elp.position, dir), &mut rng, &mut work, oracle, paths)
+                self.trace_path_of(elp, &rotation, i, &mut work, oracle, paths)
             } else {
                 oracle.copied(record, i, start..start + n);
                 paths.copy_path(record, i, start..start + n);
@@ -359,8 +357,7 @@ impl Transport<'_> {
         paths.at_elp.clone_from(&record.at_elp);
         (work.shadow_rays, work.spot_cone_tests) = paths.light_work();
         let sh = self.shade(elp, paths);
-        let occlusion = n_near as f32 / self.directions.len().max(1) as f32;
-        (ElpLight { sh, valid: true, occlusion, normal_variance: stored.normal_variance }, work)
+        (ElpLight { sh, valid: true, occlusion: self.occlusion(n_near), normal_variance: stored.normal_variance }, work)
     }
 
     /// Whether the plan evaluates a spot light.
@@ -420,12 +417,11 @@ impl Transport<'_> {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut sh = ShAccumulator::new();
         let mut first = 0;
-        for (&d, &end) in self.directions.iter().zip(&paths.ends) {
-            let dir = (rotation * d).normalize();
+        for (i, &end) in paths.ends.iter().enumerate() {
             let n = usize::from(end >> 2);
             let radiance = self.shade_path::<L>(paths, first..first + n, end & ESCAPED != 0);
             first += n;
-            sh.add_sample(dir, radiance.to_rgb(), 1.0);
+            sh.add_sample(self.primary_direction(&rotation, i), radiance.to_rgb(), 1.0);
         }
         for (term, to_light) in paths.at_elp.iter().filter(|(t, _)| t.visible()) {
             sh.add_delta(*to_light, self.radiant[term.light()] * term.attenuation);
