@@ -15,7 +15,7 @@
 
 use crate::scene::Scene;
 use crate::trace::{tie_key, Ray};
-use glam::{DVec3, Vec3};
+use glam::{DVec3, Vec3, Vec4};
 use std::collections::HashMap;
 
 /// Marks a triangle of an old table that has no counterpart in the current scene.
@@ -100,6 +100,9 @@ fn encode(entries: &[Entry]) -> Vec<u8> {
 pub struct Change {
     /// Old index → current index, or [`GONE`].
     pub remap: Vec<u32>,
+    /// Every triangle that stayed kept its index (a node moved in place, say): the remap changes
+    /// only what names a triangle that left.
+    pub kept_places: bool,
     /// The boxes of every triangle that left (old position) or came (new position).
     pub dirty: Dirty,
 }
@@ -107,7 +110,7 @@ pub struct Change {
 impl Change {
     /// Nothing changed: every triangle is itself.
     pub fn none(table: &Table) -> Change {
-        Change { remap: (0..table.entries.len() as u32).collect(), dirty: Dirty::default() }
+        Change { remap: (0..table.entries.len() as u32).collect(), kept_places: true, dirty: Dirty::default() }
     }
 }
 
@@ -152,7 +155,8 @@ pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
     let left = (0..old.entries.len()).filter(|&i| remap[i] == GONE).map(|i| &old.entries[i].v);
     let came = (0..new.entries.len()).filter(|&j| !in_new[j]).map(|j| &new.entries[j].v);
     let dirty = Dirty::new(left.chain(came), margin);
-    Change { remap, dirty }
+    let kept_places = remap.iter().enumerate().all(|(i, &j)| j == GONE || j == i as u32);
+    Change { remap, kept_places, dirty }
 }
 
 /// Positions (into `seq`) of a longest strictly increasing subsequence (patience sorting).
@@ -281,7 +285,7 @@ impl Dirty {
             true => !(ray.origin.min(end).cmple(self.bounds.1).all() && self.bounds.0.cmple(ray.origin.max(end)).all()),
             false => (0..3).any(|a| (ray.dir[a] >= 0.0 && ray.origin[a] > self.bounds.1[a]) || (ray.dir[a] <= 0.0 && ray.origin[a] < self.bounds.0[a])),
         };
-        if away {
+        if away || !slab_f32(ray.origin, ray.dir, ray.dir.recip(), t_end, self.bounds) {
             return false;
         }
         let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);
@@ -292,6 +296,124 @@ impl Dirty {
         let meets = |b: &(DVec3, DVec3)| overlap(ends, *b) && slab(o, d, t_end, *b);
         self.groups.iter().any(|g| meets(&g.bounds) && g.boxes.iter().any(meets))
     }
+}
+
+/// [`Dirty::touches`] for the shadow rays toward one light from the many points of a walk: what
+/// does not depend on the point is worked out once, and the points whose ray leads away from
+/// every change (most) are told apart inline by a box.
+pub struct ShadowTest<'d> {
+    dirty: &'d Dirty,
+    toward: Toward,
+    /// The points the first test of [`Dirty::touches`] lets through (toward the sun: on an axis
+    /// the ray climbs, those not above the changes' bounds, on one it descends those not below;
+    /// toward a point light: those whose segment's box can overlap the bounds).
+    points: (Vec3, Vec3),
+}
+
+enum Toward {
+    /// Unbounded rays in this direction, and its reciprocal.
+    Sun(Vec3, Vec3),
+    /// Segments to this point.
+    Point(Vec3),
+}
+
+impl Dirty {
+    /// The test of rays from a point in direction `dir`, without end.
+    pub fn rays_toward_sun(&self, dir: Vec3) -> ShadowTest<'_> {
+        let (lo, hi) = self.bounds;
+        let points = (Vec3::select(dir.cmple(Vec3::ZERO), lo, Vec3::NEG_INFINITY), Vec3::select(dir.cmpge(Vec3::ZERO), hi, Vec3::INFINITY));
+        ShadowTest { dirty: self, toward: Toward::Sun(dir, dir.recip()), points }
+    }
+
+    /// The test of segments from a point to `light`.
+    pub fn segments_to(&self, light: Vec3) -> ShadowTest<'_> {
+        let (lo, hi) = self.bounds;
+        let points = (Vec3::select(light.cmpge(lo), Vec3::NEG_INFINITY, lo), Vec3::select(light.cmple(hi), Vec3::INFINITY, hi));
+        ShadowTest { dirty: self, toward: Toward::Point(light), points }
+    }
+}
+
+impl ShadowTest<'_> {
+    /// Whether the ray from `point`, a point inside `self.points`, touches a changed box: the
+    /// same answer as [`Dirty::touches`] on it, or [`Dirty::touches_segment`].
+    fn touches_past_box(&self, point: Vec3) -> bool {
+        match self.toward {
+            Toward::Sun(dir, inv) => slab_f32(point, dir, inv, f32::INFINITY, self.dirty.bounds) && self.dirty.touches(&Ray::from_surface(point, dir), f32::INFINITY),
+            Toward::Point(light) => self.dirty.touches_segment(point, light),
+        }
+    }
+}
+
+/// The shadow tests of a walk's lights, their point boxes four to a vector: a point outside
+/// every box (most) is told apart with a few compares.
+pub struct ShadowTests<'d> {
+    tests: Vec<ShadowTest<'d>>,
+    /// Per four tests: the boxes' low x, y, z and high x, y, z (lanes past the end hold empty boxes).
+    lanes: Vec<[Vec4; 6]>,
+}
+
+impl<'d> ShadowTests<'d> {
+    pub fn new(tests: Vec<ShadowTest<'d>>) -> ShadowTests<'d> {
+        let lanes = tests
+            .chunks(4)
+            .map(|four| {
+                let lane = |f: &dyn Fn(&ShadowTest) -> f32, empty: f32| Vec4::from_array(std::array::from_fn(|i| four.get(i).map_or(empty, f)));
+                [
+                    lane(&|t| t.points.0.x, f32::INFINITY),
+                    lane(&|t| t.points.0.y, f32::INFINITY),
+                    lane(&|t| t.points.0.z, f32::INFINITY),
+                    lane(&|t| t.points.1.x, f32::NEG_INFINITY),
+                    lane(&|t| t.points.1.y, f32::NEG_INFINITY),
+                    lane(&|t| t.points.1.z, f32::NEG_INFINITY),
+                ]
+            })
+            .collect();
+        ShadowTests { tests, lanes }
+    }
+
+    /// Whether the ray from `point` of some test `i` that `admits(i)` touches a changed box:
+    /// the answer of [`Dirty::touches`] on it, or of [`Dirty::touches_segment`].
+    #[inline]
+    pub fn any_touches(&self, point: Vec3, admits: impl Fn(usize) -> bool) -> bool {
+        let (x, y, z) = (Vec4::splat(point.x), Vec4::splat(point.y), Vec4::splat(point.z));
+        self.lanes.iter().enumerate().any(|(c, l)| {
+            let inside = x.cmpge(l[0]) & y.cmpge(l[1]) & z.cmpge(l[2]) & x.cmple(l[3]) & y.cmple(l[4]) & z.cmple(l[5]);
+            let mut mask = inside.bitmask();
+            while mask != 0 {
+                let i = 4 * c + mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                if admits(i) && self.tests[i].touches_past_box(point) {
+                    return true;
+                }
+            }
+            false
+        })
+    }
+}
+
+/// [`slab`] in f32 against the bounds of every change, which most segments whose ends' box
+/// overlaps them still miss (long segments across the level). Conservative: each distance along
+/// the segment is off by a few ulps of itself, a point at it by far less than the bounds' slack,
+/// and the far distances are stretched past that besides.
+#[inline]
+fn slab_f32(o: Vec3, d: Vec3, inv: Vec3, t_end: f32, (lo, hi): (Vec3, Vec3)) -> bool {
+    const STRETCH: f32 = 1.0 + 1e-5;
+    let (mut t0, mut t1) = (0.0f32, t_end * STRETCH);
+    for a in 0..3 {
+        if d[a] == 0.0 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return false;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[a] - o[a]) * inv[a], (hi[a] - o[a]) * inv[a]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb) * STRETCH);
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
 }
 
 /// Whether two closed boxes share a point.
@@ -323,6 +445,49 @@ fn slab(o: DVec3, d: DVec3, t_end: f64, (lo, hi): (DVec3, DVec3)) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The f32 tests in front of the exact one only ever drop segments that miss every box
+        /// (segments toward and grazing a small changed box at up to a kilometre, and rays
+        /// without an end), and the walk's shadow tests, four lights at a time, answer as the
+        /// tests they stand for.
+        #[test]
+        fn a_segment_that_meets_a_changed_box_is_never_dropped_and_the_walk_s_tests_agree(
+            centre in prop::array::uniform3(-1000.0f32..1000.0), size in 0.01f32..2.0,
+            from in prop::array::uniform3(-1.0f32..1.0), reach in 0.0f32..50.0,
+            towards in prop::array::uniform3(0.0f32..1.0), face in 0usize..6,
+            past in prop_oneof![Just(1.0f32), 0.999f32..1.001, 0.5f32..1.5], unbounded: bool,
+        ) {
+            let c = Vec3::from(centre);
+            let v = [c, c + Vec3::new(size, 0.0, 0.0), c + Vec3::new(0.0, size, size)];
+            let dirty = Dirty::new(std::iter::once(&v), 0.0);
+            let a = c + Vec3::from(from).normalize_or(Vec3::X) * reach * size * 20.0;
+            // Toward a point on a face of the triangle's box, stopping at it, just short of it
+            // or past it.
+            let mut on = Vec3::from(towards);
+            on[face % 3] = (face / 3) as f32;
+            let target = c + on * size;
+            let b = a + (target - a) * past;
+            let ray = Ray::from_surface(a, b - a);
+            let t_end = if unbounded { f32::INFINITY } else { 1.0 };
+            let (o, d) = (ray.origin.as_dvec3(), ray.dir.as_dvec3());
+            let end = o + d * t_end as f64;
+            let ends = if end.is_finite() { (o.min(end), o.max(end)) } else { (DVec3::NEG_INFINITY, DVec3::INFINITY) };
+            let exact = dirty.groups.iter().flat_map(|g| &g.boxes).any(|b| overlap(ends, *b) && slab(o, d, t_end as f64, *b));
+            prop_assert!(!exact || dirty.touches(&ray, t_end));
+            if !unbounded {
+                prop_assert!(!exact || dirty.touches_segment(a, b));
+            }
+            // The walk's shadow tests answer as those they stand for, a light before and past
+            // the box, the sun in the segment's direction.
+            let sun = (b - a).normalize_or(Vec3::Y);
+            let tests = ShadowTests::new(vec![dirty.segments_to(b), dirty.segments_to(a), dirty.rays_toward_sun(sun), dirty.segments_to(b), dirty.rays_toward_sun(-sun)]);
+            let answers: Vec<bool> = (0..5).map(|k| tests.any_touches(a, |i| i == k)).collect();
+            let direct = [dirty.touches_segment(a, b), dirty.touches_segment(a, a), dirty.touches(&Ray::from_surface(a, sun), f32::INFINITY), dirty.touches_segment(a, b), dirty.touches(&Ray::from_surface(a, -sun), f32::INFINITY)];
+            prop_assert_eq!(answers, direct.to_vec());
+        }
+    }
 
     fn tri(x: f32) -> Entry {
         Entry { v: [Vec3::new(x, 0.0, 0.0), Vec3::new(x + 1.0, 0.0, 0.0), Vec3::new(x, 1.0, 0.0)], material: 0, closed: false }

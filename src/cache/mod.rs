@@ -679,6 +679,26 @@ impl Digests<'_> {
     /// lights moved, tracing shadow rays toward those only); the rest run through transport with
     /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's
     /// records. `None` if a tape it needed turned out damaged (run the cell afresh).
+    /// The enabled lights toward which a shadow ray from within `slack` of a point could meet a
+    /// box of `dirty` (a bounded light's rays lie in the ball of its range), each with its test:
+    /// the sun's worked out for its direction once.
+    fn shadow_tests<'d>(&'d self, dirty: &'d Dirty, slack: f32) -> (Vec<&'d Light>, geometry::ShadowTests<'d>) {
+        let meets = |light: &Light| match (light.kind, light.range) {
+            (LightKind::Directional, _) | (_, None) => true,
+            (_, Some(range)) => dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4),
+        };
+        let lights = self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && meets(light));
+        let lights: Vec<&Light> = lights.map(|(light, _)| light).collect();
+        let tests = lights
+            .iter()
+            .map(|light| match light.kind {
+                LightKind::Directional => dirty.rays_toward_sun(-light.direction),
+                _ => dirty.segments_to(light.position),
+            })
+            .collect();
+        (lights, geometry::ShadowTests::new(tests))
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -735,7 +755,15 @@ impl Digests<'_> {
             .collect();
         let relight = kept_lights != *placements;
         let spots = transport.has_spot_lights();
-        let remap = stored.as_ref().map(|s| &s.change.remap).filter(|_| kept_table != table);
+        let remap = stored.as_ref().map(|s| &s.change).filter(|_| kept_table != table);
+        // Where every triangle that stayed kept its index, only a record naming one that left
+        // changes, and only a record that runs again can: the others are renumbered on use.
+        let renumber = |r: &mut ElpPaths| {
+            if let Some(change) = remap {
+                r.paths.renumber(|t| change.remap[t as usize]);
+            }
+        };
+        let renumber_on_use = remap.is_some_and(|c| c.kept_places);
 
         let mut results = Vec::with_capacity(points.len());
         let mut counts = Counts::default();
@@ -749,31 +777,18 @@ impl Digests<'_> {
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
-        // The enabled lights toward which a shadow ray from within `slack` of a point could meet
-        // a box of `dirty`: a bounded light's rays lie in the ball of its range.
-        let shadow_lights = |dirty: &Dirty, slack: f32| -> Vec<&Light> {
-            let meets = |light: &Light| match (light.kind, light.range) {
-                (LightKind::Directional, _) | (_, None) => true,
-                (_, Some(range)) => dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4),
-            };
-            self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && meets(light)).map(|(light, _)| light).collect()
-        };
         // Whether no box of `dirty` can lie on a shadow ray from within `slack` of `point` toward
         // one of `lights`.
-        let shadows_clear = |dirty: &Dirty, lights: &[&Light], point: Vec3, slack: f32| {
-            lights.iter().filter(|light| transport::paths::may_cast(light, point, slack)).all(|light| match light.kind {
-                LightKind::Directional => !dirty.touches(&Ray::from_surface(point, -light.direction), f32::INFINITY),
-                _ => !dirty.touches_segment(point, light.position),
-            })
-        };
+        let shadows_clear = |(lights, tests): &(Vec<&Light>, geometry::ShadowTests), point: Vec3, slack: f32| !tests.any_touches(point, |i| transport::paths::may_cast(lights[i], point, slack));
         // The walk tests segments from the hit points a record holds, against boxes widened by
         // the shading points' lift off them, so it needs no surface normal; shadow rays from
         // the ELP against the boxes themselves.
-        let walk_sets: std::cell::OnceCell<(Vec<&Light>, Vec<&Light>, Dirty)> = std::cell::OnceCell::new();
+        let near_set: std::cell::OnceCell<Dirty> = std::cell::OnceCell::new();
+        let walk_sets: std::cell::OnceCell<_> = std::cell::OnceCell::new();
         for (k, elp) in points.iter().enumerate() {
             let mut record = cell_records.get_mut(k).and_then(Option::take).map(|mut r| {
-                if let Some(remap) = remap {
-                    r.paths.renumber(|t| remap[t as usize]);
+                if !renumber_on_use {
+                    renumber(&mut r);
                 }
                 r
             });
@@ -782,14 +797,12 @@ impl Digests<'_> {
             let mut touched = None;
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
-                let (elp_lights, near_lights, near) = walk_sets.get_or_init(|| {
-                    let near = dirty.widened(transport::SURFACE_OFFSET);
-                    (shadow_lights(dirty, 0.0), shadow_lights(&near, transport::SURFACE_OFFSET), near)
-                });
-                if !r.reach.misses(dirty) || !shadows_clear(dirty, elp_lights, elp.position, 0.0) {
+                let near = near_set.get_or_init(|| dirty.widened(transport::SURFACE_OFFSET));
+                let (elp_lights, near_lights) = walk_sets.get_or_init(|| (self.shadow_tests(dirty, 0.0), self.shadow_tests(near, transport::SURFACE_OFFSET)));
+                if !r.reach.misses(dirty) || !shadows_clear(elp_lights, elp.position, 0.0) {
                     return false;
                 }
-                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches_segment(a, b), |p| shadows_clear(near, near_lights, p, transport::SURFACE_OFFSET));
+                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches_segment(a, b), |p| shadows_clear(near_lights, p, transport::SURFACE_OFFSET));
                 let clear = paths.is_empty();
                 walks.1 += usize::from(clear);
                 touched = Some(paths).filter(|_| !clear);
@@ -843,6 +856,9 @@ impl Digests<'_> {
                     result
                 }
                 None => {
+                    if let Some(r) = record.as_mut().filter(|_| renumber_on_use) {
+                        renumber(r);
+                    }
                     let old_tape = match stored {
                         Some(_) => Some(tape_of(k)?),
                         None => None,
@@ -942,22 +958,20 @@ impl Digests<'_> {
             return Some(fresh_tape(tapes));
         }
         let mut slots: Vec<u32> = s.triangles.iter().map(|&t| if t == GONE { store::EMPTY_SLOT } else { t }).collect();
-        // Each filled slot by triangle, sorted for lookups; slots appended go in the same list.
-        let mut slot_of: Vec<(u32, u32)> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
-        slot_of.sort_unstable();
+        // Each filled slot by triangle; slots appended, in the order the tapes name them.
+        let mut slot_of: rustc_hash::FxHashMap<u32, u32> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
         let stored = cell_tape()?;
         let mut elps = Vec::with_capacity(new_tapes.len());
         for (k, new) in new_tapes.iter().enumerate() {
             elps.push(match new {
                 Some(tape) => {
                     for t in tape_hits(tape) {
-                        if let Err(at) = slot_of.binary_search_by_key(&t, |&(t, _)| t) {
-                            slot_of.insert(at, (t, slots.len() as u32));
+                        slot_of.entry(t).or_insert_with(|| {
                             slots.push(t);
-                        }
+                            slots.len() as u32 - 1
+                        });
                     }
-                    let slot = |t: u32| slot_of[slot_of.binary_search_by_key(&t, |&(t, _)| t).expect("every hit has a slot")].1;
-                    std::borrow::Cow::Owned(store::encode_tape(tape, slot))
+                    std::borrow::Cow::Owned(store::encode_tape(tape, |t| slot_of[&t]))
                 }
                 None => std::borrow::Cow::Borrowed(stored.bytes(k)),
             });
