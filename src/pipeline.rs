@@ -88,8 +88,10 @@ pub fn place_cached(scene_path: &Path, config: &Config, method: Method, progress
 /// What the daemon keeps in memory of each level's last placement to make the next one faster:
 /// its loaded glTF (reused while its files hold the same bytes), its BVH (reused while the
 /// triangles are the same, edited where a few changed), its ELPs' shading records (an edit of
-/// colours or lights re-shades from them) and its probes' tetrahedralization (reused while the
-/// probes are where they were). None changes a result.
+/// colours or lights re-shades from them), the objective greedy and rounds decimate against
+/// (reused while the scene's files and every setting but selection's and output's are the same:
+/// a new budget traces nothing) and its probes' tetrahedralization (reused while the probes are
+/// where they were). None changes a result.
 #[derive(Default)]
 pub struct Kept {
     pub tracers: Tracers,
@@ -99,6 +101,8 @@ pub struct Kept {
     /// it was loaded from (a side-car edit, a light moved, parses nothing) and its geometry (a
     /// recolour reads only the materials).
     loaded: Mutex<HashMap<PathBuf, KeptLoad>>,
+    /// Each level's last objective, with the key of what made it ([`objective_key`]).
+    objectives: Mutex<HashMap<PathBuf, ([u8; 32], EvalSet)>>,
 }
 
 /// A glTF as loaded: the key of its files' bytes, the scene, its geometry.
@@ -117,27 +121,44 @@ impl Kept {
         self.paths.forget(path);
         self.meshes.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
         self.loaded.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
+        self.objectives.lock().unwrap_or_else(|p| p.into_inner()).remove(path);
     }
 
     /// [`scene::load`], from the glTF kept of `path` if its files hold the bytes it was loaded
     /// from, or with its geometry if only materials changed. A load is kept only if the files
     /// were the same before and after it (no save meanwhile), so a kept scene is always the one
-    /// its key names.
-    fn load(&self, path: &Path, config: &Config) -> Result<Scene, SceneError> {
+    /// its key names. Also returns that key, if the files held the same bytes throughout.
+    fn load(&self, path: &Path, config: &Config) -> Result<(Scene, Option<[u8; 32]>), SceneError> {
         let key = source_key(path, config.unit_scale);
         let kept = self.loaded.lock().unwrap_or_else(|p| p.into_inner()).get(path).cloned();
-        let mut scene = match kept {
-            Some((k, scene, _)) if Some(k) == key => Scene::clone(&scene),
+        let (mut scene, key) = match kept {
+            Some((k, scene, _)) if Some(k) == key => (Scene::clone(&scene), key),
             kept => {
                 let (scene, geometry) = scene::gltf::load_reusing(path, config.unit_scale, kept.as_ref().map(|(_, _, g)| g))?;
-                if let Some(key) = key.filter(|&k| source_key(path, config.unit_scale) == Some(k)) {
+                let key = key.filter(|&k| source_key(path, config.unit_scale) == Some(k));
+                if let Some(key) = key {
                     self.loaded.lock().unwrap_or_else(|p| p.into_inner()).insert(path.to_path_buf(), (key, Arc::new(scene.clone()), geometry));
                 }
-                scene
+                (scene, key)
             }
         };
         scene.add_config_lights(&config.lights);
-        Ok(scene)
+        Ok((scene, key))
+    }
+
+    /// The objective kept for `path` if it was made from the same files (`source`, their key) and
+    /// settings, or else `make`'s, kept.
+    fn objective(&self, path: &Path, source: Option<[u8; 32]>, config: &Config, make: impl FnOnce() -> Option<EvalSet>) -> Option<EvalSet> {
+        let key = source.map(|source| objective_key(source, config));
+        let objectives = || self.objectives.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, set)) = objectives().get(path).filter(|(k, _)| Some(*k) == key) {
+            return Some(set.clone());
+        }
+        let set = make()?;
+        if let Some(key) = key {
+            objectives().insert(path.to_path_buf(), (key, set.clone()));
+        }
+        Some(set)
     }
 
     /// The tetrahedralization of `positions` if it is the one kept for `scene` (the mesh is a
@@ -165,6 +186,20 @@ fn source_key(path: &Path, unit_scale: f64) -> Option<[u8; 32]> {
     Some(*h.finalize().as_bytes())
 }
 
+/// What an objective is made of: the scene's files (`source`, their key) and every setting but
+/// those only selection and output read.
+fn objective_key(source: [u8; 32], config: &Config) -> [u8; 32] {
+    let mut settings = serde_json::to_value(config).expect("settings serialise");
+    if let Some(sections) = settings.as_object_mut() {
+        sections.remove("select");
+        sections.remove("output");
+    }
+    let mut h = blake3::Hasher::new();
+    h.update(&source);
+    h.update(settings.to_string().as_bytes());
+    *h.finalize().as_bytes()
+}
+
 /// Every position's bits, in order.
 fn positions_key(positions: &[glam::Vec3]) -> [u8; 32] {
     let mut h = blake3::Hasher::new();
@@ -184,9 +219,9 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     };
 
     let t = Instant::now();
-    let scene = match kept {
+    let (scene, source) = match kept {
         Some(kept) => kept.load(scene_path, config)?,
-        None => scene::load(scene_path, config)?,
+        None => (scene::load(scene_path, config)?, None),
     };
     for warning in &scene.warnings {
         tracing::warn!("{}: {warning}", scene_path.display());
@@ -237,10 +272,22 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     let scene_name = || scene_path.display().to_string();
     let eval = match method.needs_eval() {
         true => {
-            let t = Instant::now();
-            let eval = objective_set(&scene, tracer.get(), config, &plan).ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?;
-            stage("eval_points", ms_since(t) - bvh_built_now(&tracer));
-            Some(eval)
+            // Timed only where it is made (a kept one costs nothing).
+            let mut made_ms = None;
+            let mut make = || {
+                let t = Instant::now();
+                let set = objective_set(&scene, tracer.get(), config, &plan);
+                made_ms = Some(ms_since(t));
+                set
+            };
+            let eval = match kept {
+                Some(kept) => kept.objective(scene_path, source, config, make),
+                None => make(),
+            };
+            if let Some(ms) = made_ms {
+                stage("eval_points", ms - bvh_built_now(&tracer));
+            }
+            Some(eval.ok_or_else(|| PlaceError::NoVolume { scene: scene_name() })?)
         }
         false => None,
     };
@@ -349,7 +396,7 @@ fn grid_and_plan(scene_path: &Path, scene: &Scene, config: &Config) -> Result<(G
 /// the bake traces) from the cache, without placing it: the daemon warms each level whose probe
 /// file was up to date at start, so that the first edit costs what later ones do.
 pub fn warm(scene_path: &Path, config: &Config, progress: &dyn Progress, cache: &Store, kept: &Kept) -> Result<(), PlaceError> {
-    let scene = kept.load(scene_path, config)?;
+    let (scene, _) = kept.load(scene_path, config)?;
     let tracer = kept.tracers.lazy(scene_path, &scene.triangles);
     let (grid, plan) = grid_and_plan(scene_path, &scene, config)?;
     crate::cache::bake(cache, Some(&kept.paths), &scene, &tracer, &grid, config, &plan, &|| (), &|| progress.cancelled()).ok_or_else(|| PlaceError::Cancelled { scene: scene_path.display().to_string() })?;

@@ -594,3 +594,41 @@ fn a_damaged_store_never_gives_a_wrong_placement() {
     assert!(wrong.is_empty(), "{wrong:?}");
     assert!(unopened < tries, "most damaged stores open (rebuilt or partly usable)");
 }
+
+/// The daemon keeps the objective greedy decimates against while the scene's files and every
+/// setting it reads are the same: a new budget traces no evaluation point; another point count,
+/// a light's colour or a moved box makes it again. Each placement equals a fresh one.
+#[test]
+fn a_new_budget_reuses_the_kept_objective() {
+    let (_dir, scene, _) = room_files();
+    let kept = Kept::default();
+    let mut world = World::new();
+    world.rays = 32;
+    let settings = |world: &World, points: u32| {
+        world.write(&scene);
+        let mut config = world.config();
+        config.eval.points = points;
+        config.eval.reference_rays = 32;
+        config
+    };
+    let greedy = |budget| Method::Greedy { stop: lpnn::select::Stop::at_budget(budget) };
+    // Whether the placement made its objective, after checking it against a fresh placement.
+    let made = |config: &Config, budget: usize| {
+        let placement = place_reusing(&scene, config, greedy(budget), &Silent, None, Some(&kept)).unwrap();
+        let fresh = place_reusing(&scene, config, greedy(budget), &Silent, None, None).unwrap();
+        assert!(fresh.file.run.timings_ms.contains_key("eval_points"));
+        let made = placement.file.run.timings_ms.contains_key("eval_points");
+        assert!(without_run(placement.file) == without_run(fresh.file), "budget {budget}: the placement differs from a fresh one");
+        made
+    };
+    let config = settings(&world, 100);
+    assert!(made(&config, 20));
+    assert!(!made(&config, 12), "a new budget");
+    assert!(made(&settings(&world, 90), 12), "another point count");
+    world.lights[0].colour = [0.2, 0.9, 0.4];
+    assert!(made(&settings(&world, 90), 12), "a light's colour");
+    assert!(!made(&settings(&world, 90), 30));
+    world.boxes[7].0[0] += 0.3;
+    world.boxes[7].1[0] += 0.3;
+    assert!(made(&settings(&world, 90), 30), "a moved box");
+}
