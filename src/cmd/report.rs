@@ -53,6 +53,10 @@ pub struct ModelsArgs {
     /// `--method rounds` at these round fractions (comma-separated; none: no rounds columns).
     #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.05,0.1,0.2,0.3")]
     pub rounds: Vec<f64>,
+    /// Greedy from a pool of F × the probes (comma-separated; none: no such columns), the pool
+    /// chosen by the built-in model and by uniform.
+    #[arg(long, value_name = "F", value_delimiter = ',')]
+    pub pools: Vec<f64>,
     /// More models to compare, as NAME=FILE (the built-in model is always the first, "model").
     #[arg(long = "compare", value_name = "NAME=FILE")]
     pub compare: Vec<String>,
@@ -109,6 +113,9 @@ fn run_models(args: ModelsArgs) -> Result<()> {
             anyhow::bail!("{flag} takes fractions within (0, 1], found {bad}");
         }
     }
+    if let Some(bad) = args.pools.iter().find(|f| !(**f >= 1.0 && f.is_finite())) {
+        anyhow::bail!("--pools takes factors of at least 1, found {bad}");
+    }
     let mut contenders = vec![Contender { name: "model".into(), path: None }];
     for spec in &args.compare {
         let (name, path) = spec.split_once('=').with_context(|| format!("--compare {spec}: expected NAME=FILE"))?;
@@ -119,7 +126,7 @@ fn run_models(args: ModelsArgs) -> Result<()> {
         let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         let rig = args.rigs.as_ref().map(|dir| dir.join(format!("{stem}.toml"))).filter(|rig| rig.is_file());
         let (config, _) = lpnn::config::for_scene(scene, rig.as_deref(), None)?;
-        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders)? {
+        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders, &args.pools)? {
             eprintln!("lpnnd: {}: {} probes of {} valid ELPs measured", scene.display(), row.probes, row.valid);
             rows.push(row);
         }

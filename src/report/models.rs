@@ -3,8 +3,8 @@
 //!
 //! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
 //! the bench's decimation set), greedy in rounds (the same set), the model's selection rule fed
-//! greedy's own ranks, and each model choose that many; every selection is measured on the
-//! held-out set. Times are the placement stage alone (for a model: inference and selection, not
+//! greedy's own ranks, and each model choose that many; optionally greedy from a larger pool that
+//! the built-in model or uniform chose; every selection is measured on the held-out set. Times are the placement stage alone (for a model: inference and selection, not
 //! loading it), on the same bake, the fastest of three runs.
 
 use super::Bench;
@@ -43,7 +43,8 @@ pub struct Row {
     /// The held-out reference against a second one with other rays: the floor of the floor.
     pub reference_noise: Errors,
     /// Uniform, greedy, rounds at each round fraction, rounds at the first of them against the
-    /// dense set's light, greedy's ranks through the model's rule, then the contenders in order.
+    /// dense set's light, greedy's ranks through the model's rule, the contenders in order, then
+    /// greedy from each pool (the model's, uniform's).
     pub entries: Vec<Entry>,
 }
 
@@ -70,7 +71,9 @@ const TIMED_RUNS: usize = 3;
 
 /// Measures every method at each of `fractions` of the valid ELPs of `scene_path` (one bake), with
 /// `--method rounds` at each of `round_fractions`: one row per fraction.
-pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender]) -> Result<Vec<Row>, CompareError> {
+/// With each of `pools`, greedy from a pool of that many times the probes, chosen by the built-in
+/// model and by uniform.
+pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender], pools: &[f64]) -> Result<Vec<Row>, CompareError> {
     let bench = Bench::new(scene_path, config)?;
     let p = &bench.dense;
     let candidates = &p.selection.candidates;
@@ -84,6 +87,14 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
     let baseline = |method: Method| super::fastest(TIMED_RUNS, || select_timed(method, None));
     let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    // A model's scores of the candidates and the inference's time; opened afresh each run, so
+    // each pays a one-shot placement's first inference.
+    let infer = |path: Option<&Path>| -> Result<(Vec<f32>, f64), CompareError> {
+        let mut model = Model::open(path)?;
+        let t = Instant::now();
+        let scores = model.score(&features)?;
+        Ok((scores, t.elapsed().as_secs_f64() * 1e3))
+    };
     let positions: Vec<_> = candidates.iter().map(|&i| p.grid.elps[i].position).collect();
     let sh: Vec<_> = candidates.iter().map(|&i| p.bake.elps[i].sh).collect();
     let dense_objective = crate::eval::EvalSet::interpolated(bench.eval.points.clone(), &positions, &sh).map_err(|e| select_error(e.into()))?;
@@ -108,16 +119,39 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
         }
         entries.push(entry(TEACHER_RANKS, teacher));
         for contender in contenders {
-            // Opened afresh each run, so each pays a one-shot placement's first inference.
             let timed = super::fastest(TIMED_RUNS, || {
-                let mut model = Model::open(contender.path.as_deref())?;
-                let t = Instant::now();
-                let scores = model.score(&features)?;
-                let inference_ms = t.elapsed().as_secs_f64() * 1e3;
+                let (scores, inference_ms) = infer(contender.path.as_deref())?;
                 let (selection, selection_ms) = select_timed(method, Some(&scores))?;
                 Ok::<_, CompareError>((selection, inference_ms + selection_ms))
             })?;
             entries.push(entry(&contender.name, timed));
+        }
+        // The insurance: a pool of `factor` × the probes from a fast method, then greedy
+        // down to the count (the pool's time counted with greedy's).
+        for &factor in pools {
+            let pool = ((probes as f64 * factor).round() as usize).clamp(probes, candidates.len());
+            let greedy_on = |kept: &[usize]| {
+                let mut elps = p.bake.elps.clone();
+                let mut in_pool = vec![false; elps.len()];
+                kept.iter().for_each(|&i| in_pool[i] = true);
+                elps.iter_mut().zip(&in_pool).filter(|(_, &inside)| !inside).for_each(|(e, _)| e.valid = false);
+                let t = Instant::now();
+                let selection = select::select(&p.grid, &elps, Method::Greedy { stop: Stop::at_budget(probes) }, Some(&bench.eval), None, &Silent).map_err(select_error)?;
+                Ok::<_, CompareError>((selection, t.elapsed().as_secs_f64() * 1e3))
+            };
+            let from_model = super::fastest(TIMED_RUNS, || {
+                let (scores, inference_ms) = infer(None)?;
+                let (pooled, pool_ms) = select_timed(Method::Model { rule: ModelRule::Budget(pool), spread: config.select.spread() }, Some(&scores))?;
+                let (selection, greedy_ms) = greedy_on(&pooled.kept)?;
+                Ok::<_, CompareError>((selection, inference_ms + pool_ms + greedy_ms))
+            })?;
+            entries.push(entry(&format!("model pool ×{factor}, greedy"), from_model));
+            let from_uniform = super::fastest(TIMED_RUNS, || {
+                let (pooled, pool_ms) = select_timed(Method::Uniform { budget: pool }, None)?;
+                let (selection, greedy_ms) = greedy_on(&pooled.kept)?;
+                Ok::<_, CompareError>((selection, pool_ms + greedy_ms))
+            })?;
+            entries.push(entry(&format!("uniform pool ×{factor}, greedy"), from_uniform));
         }
         let reference_noise = bench.held_out.reference_noise;
         rows.push(Row { scene: scene_path.display().to_string(), elps: p.grid.elps.len(), valid: candidates.len(), probes, dense: bench.error(candidates), reference_noise, entries });
