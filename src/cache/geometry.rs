@@ -119,7 +119,7 @@ impl Change {
 pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
     // Equal entries pair up in scene order: the first of `new` for the first of `old`, ...
     // (`first` holds the next unpaired one, `next` chains the rest).
-    let mut first: HashMap<[u32; 11], u32> = HashMap::with_capacity(new.entries.len());
+    let mut first: rustc_hash::FxHashMap<[u32; 11], u32> = rustc_hash::FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
     let mut next = vec![GONE; new.entries.len()];
     for (i, e) in new.entries.iter().enumerate().rev() {
         if let Some(previous) = first.insert(e.bits(), i as u32) {
@@ -136,11 +136,10 @@ pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
         .collect();
     let mut keys: Vec<u64> = new.entries.iter().map(|e| tie_key(&e.v)).collect();
     keys.sort_unstable();
-    let shared = |v: &[Vec3; 3]| {
-        let k = tie_key(v);
-        let at = keys.partition_point(|&x| x < k);
-        keys.get(at + 1) == Some(&k)
-    };
+    // The tie keys two or more of `new`'s triangles share: few, mostly none.
+    let mut twice: Vec<u64> = keys.windows(2).filter(|w| w[0] == w[1]).map(|w| w[0]).collect();
+    twice.dedup();
+    let shared = |v: &[Vec3; 3]| !twice.is_empty() && twice.binary_search(&tie_key(v)).is_ok();
     let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.entries[i].v)).collect();
     let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
     let mut kept = vec![false; matched.len()];
