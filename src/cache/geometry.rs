@@ -16,7 +16,7 @@
 use crate::scene::Scene;
 use crate::trace::{tie_key, Ray};
 use glam::{DVec3, Vec3, Vec4};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap;
 
 /// Marks a triangle of an old table that has no counterpart in the current scene.
 pub const GONE: u32 = u32::MAX;
@@ -119,7 +119,7 @@ impl Change {
 pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
     // Equal entries pair up in scene order: the first of `new` for the first of `old`, ...
     // (`first` holds the next unpaired one, `next` chains the rest).
-    let mut first: rustc_hash::FxHashMap<[u32; 11], u32> = rustc_hash::FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
+    let mut first: FxHashMap<[u32; 11], u32> = FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
     let mut next = vec![GONE; new.entries.len()];
     for (i, e) in new.entries.iter().enumerate().rev() {
         if let Some(previous) = first.insert(e.bits(), i as u32) {
