@@ -48,7 +48,7 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
 fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points() {
     use lpnn::report::models::{compare, rounds_name, to_markdown, Contender, TEACHER_RANKS};
     let (scene, config) = small_example();
-    let rows = compare(&scene, &config, &[0.1, 0.2], &[0.2], &[Contender { name: "built-in".into(), path: None }], &[2.0], &[]).unwrap();
+    let rows = compare(&scene, &config, &[0.1, 0.2], &[0.2], &[Contender { name: "built-in".into(), path: None }], &[2.0]).unwrap();
     assert_eq!(rows.len(), 2, "a row per fraction");
     for (row, fraction) in rows.iter().zip([0.1, 0.2]) {
         let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();

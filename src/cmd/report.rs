@@ -57,9 +57,6 @@ pub struct ModelsArgs {
     /// chosen by the built-in model and by uniform.
     #[arg(long, value_name = "F", value_delimiter = ',')]
     pub pools: Vec<f64>,
-    /// Rounds with a local removal cost (`select::local`) at these round fractions (comma-separated).
-    #[arg(long, value_name = "F", value_delimiter = ',')]
-    pub local: Vec<f64>,
     /// More models to compare, as NAME=FILE (the built-in model is always the first, "model").
     #[arg(long = "compare", value_name = "NAME=FILE")]
     pub compare: Vec<String>,
@@ -111,7 +108,7 @@ pub fn run(args: ReportArgs) -> Result<()> {
 }
 
 fn run_models(args: ModelsArgs) -> Result<()> {
-    for (flag, values) in [("--fraction", &args.fraction), ("--rounds", &args.rounds), ("--local", &args.local)] {
+    for (flag, values) in [("--fraction", &args.fraction), ("--rounds", &args.rounds)] {
         if let Some(bad) = values.iter().find(|f| !(**f > 0.0 && **f <= 1.0)) {
             anyhow::bail!("{flag} takes fractions within (0, 1], found {bad}");
         }
@@ -129,7 +126,7 @@ fn run_models(args: ModelsArgs) -> Result<()> {
         let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         let rig = args.rigs.as_ref().map(|dir| dir.join(format!("{stem}.toml"))).filter(|rig| rig.is_file());
         let (config, _) = lpnn::config::for_scene(scene, rig.as_deref(), None)?;
-        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders, &args.pools, &args.local)? {
+        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders, &args.pools)? {
             eprintln!("lpnnd: {}: {} probes of {} valid ELPs measured", scene.display(), row.probes, row.valid);
             rows.push(row);
         }

@@ -73,7 +73,7 @@ const TIMED_RUNS: usize = 3;
 /// `--method rounds` at each of `round_fractions`: one row per fraction.
 /// With each of `pools`, greedy from a pool of that many times the probes, chosen by the built-in
 /// model and by uniform.
-pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender], pools: &[f64], local_fractions: &[f64]) -> Result<Vec<Row>, CompareError> {
+pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender], pools: &[f64]) -> Result<Vec<Row>, CompareError> {
     let bench = Bench::new(scene_path, config)?;
     let p = &bench.dense;
     let candidates = &p.selection.candidates;
@@ -125,15 +125,6 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
                 Ok::<_, CompareError>((selection, inference_ms + selection_ms))
             })?;
             entries.push(entry(&contender.name, timed));
-        }
-        for &fraction in local_fractions {
-            let anchors = select::hull_anchors(&p.grid, candidates);
-            let local = super::fastest(TIMED_RUNS, || {
-                let t = Instant::now();
-                let kept = select::local::select(&p.grid, &p.bake.elps, candidates, &anchors, probes, fraction);
-                Ok::<_, CompareError>((kept, t.elapsed().as_secs_f64() * 1e3))
-            })?;
-            entries.push(Entry { method: format!("local rounds {fraction}"), errors: bench.error(&local.0), milliseconds: local.1 });
         }
         // The insurance: a pool of `factor` × the probes from a fast method, then greedy
         // down to the count (the pool's time counted with greedy's).

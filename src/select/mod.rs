@@ -22,7 +22,6 @@ pub mod decimation;
 mod error_driven_tests;
 pub mod greedy;
 pub mod learned;
-pub mod local;
 pub mod lumiprobes;
 pub mod objective;
 
