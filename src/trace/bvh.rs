@@ -14,7 +14,9 @@
 //!
 //! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
-//! scenes); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
+//! scenes); within it, a reinsertion batch ratio of 0.25 instead of 1 halves the build (zdm2
+//! 118 → 61 ms, Littlest Tokyo 360 → 170 ms) for 2–3 % slower closest hits, and 0.05 reaches
+//! 41 / 113 ms for 4–7 % (a bake of zdm2 at 1 m traces for 7 s, so the full ratio stays); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
 //! an unguarded box test and 3D triple products, the price of never missing a shared edge,
 //! vertex or box edge. Prefetching children, a 48-byte triangle and smaller leaves gave nothing
 //! measurable.
