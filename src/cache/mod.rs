@@ -672,13 +672,6 @@ impl Digests<'_> {
         h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
     }
 
-    /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
-    /// answer changed. Where no triangle changed (or only away from all of an ELP's segments),
-    /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
-    /// kept record's path digest matches is shaded from it (its lights evaluated again first if
-    /// lights moved, tracing shadow rays toward those only); the rest run through transport with
-    /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's
-    /// records. `None` if a tape it needed turned out damaged (run the cell afresh).
     /// The enabled lights toward which a shadow ray from within `slack` of a point could meet a
     /// box of `dirty` (a bounded light's rays lie in the ball of its range), each with its test:
     /// the sun's worked out for its direction once.
@@ -699,6 +692,13 @@ impl Digests<'_> {
         (lights, geometry::ShadowTests::new(tests))
     }
 
+    /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
+    /// answer changed. Where no triangle changed (or only away from all of an ELP's segments),
+    /// an ELP whose inputs are all as they were keeps its stored result, unshaded; one whose
+    /// kept record's path digest matches is shaded from it (its lights evaluated again first if
+    /// lights moved, tracing shadow rays toward those only); the rest run through transport with
+    /// their tapes as the oracle. Unless `records` is `Skip`, the outcome carries the cell's
+    /// records. `None` if a tape it needed turned out damaged (run the cell afresh).
     #[allow(clippy::too_many_arguments)]
     fn replay(
         &self,
@@ -777,8 +777,8 @@ impl Digests<'_> {
         let mut paths = Paths::default();
         // Where triangles changed, only an ELP whose segments all lie away from them.
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
-        // Whether no box of `dirty` can lie on a shadow ray from within `slack` of `point` toward
-        // one of `lights`.
+        // Whether no changed box can lie on a shadow ray from within `slack` of `point` toward
+        // one of the lights of a `shadow_tests` pair.
         let shadows_clear = |(lights, tests): &(Vec<&Light>, geometry::ShadowTests), point: Vec3, slack: f32| !tests.any_touches(point, |i| transport::paths::may_cast(lights[i], point, slack));
         // The walk tests segments from the hit points a record holds, against boxes widened by
         // the shading points' lift off them, so it needs no surface normal; shadow rays from
