@@ -4,8 +4,9 @@
 //! Per scene: one [`Bench`]; the count is a fraction of the valid ELPs; uniform, greedy (against
 //! the bench's decimation set), greedy in rounds (the same set), the model's selection rule fed
 //! greedy's own ranks, and each model choose that many; optionally greedy from a larger pool that
-//! the built-in model or uniform chose; every selection is measured on the held-out set. Times are the placement stage alone (for a model: inference and selection, not
-//! loading it), on the same bake, the fastest of three runs.
+//! the built-in model or uniform chose; every selection is measured on the held-out set. Times
+//! are the placement stage alone (for a model: inference and selection, not loading it), on the
+//! same bake, the fastest of three runs.
 
 use super::Bench;
 use crate::config::Config;
