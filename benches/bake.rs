@@ -49,6 +49,10 @@ fn main() {
         let w = &p.bake.work;
         let rays = w.rays();
         let trace_s = p.file.run.timings_ms["trace"] / 1e3;
+        // Made on demand (only the model's selection needs them): timed here.
+        let t = std::time::Instant::now();
+        p.features();
+        let features_s = t.elapsed().as_secs_f64();
         println!(
             "{name:<42} {:>8} {:>8} {:>9.2} {:>9.0} {:>10.1} {:>9.2} {:>9.2}",
             p.file.elps.total,
@@ -57,7 +61,7 @@ fn main() {
             p.file.elps.total as f64 / trace_s,
             rays as f64 / 1e6,
             rays as f64 / 1e6 / trace_s,
-            p.file.run.timings_ms["features"] / 1e3
+            features_s
         );
         println!("    plan: {}", p.plan.summary().join(" | "));
     }

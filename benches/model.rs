@@ -46,7 +46,7 @@ fn main() {
     let fast = Layer { origin: "bench".into(), table: "[trace]\nrays = 64\nbounces = 1".parse().expect("valid TOML") };
     let (config, _) = config::for_scene(&scene, None, Some(fast)).expect("example settings");
     let baked = place(&scene, &config, Method::All).expect("the example bakes");
-    let features: Vec<_> = baked.selection.kept.iter().map(|&i| baked.features[i]).collect();
+    let features: Vec<_> = baked.selection.kept.iter().map(|&i| baked.features()[i]).collect();
     let (load_ms, mut model) = best_of(1, || Model::open(None).expect("the built-in model loads"));
     println!("model: {} ({} features), loaded in {load_ms:.1} ms; {} threads", model.layout, lpnn::features::FEATURE_COUNT, rayon::current_num_threads());
     println!("| ELPs | inference ms (best of {REPEATS}) | µs per ELP | selection at 10 % ms | of which hull anchors ms |");

@@ -44,6 +44,7 @@ pub fn samples(scene_path: &Path, config: &Config) -> Result<SceneSamples, Datas
     // Budget 0: decimate until only the hull anchors are left, recording the whole order.
     let teacher = Method::Greedy { stop: Stop::at_budget(0) };
     let placement = pipeline::place(scene_path, config, teacher)?;
+    let features = placement.features().to_vec();
     let selection = placement.selection;
     let decimation = selection.decimation.expect("greedy records its decimation");
     let n = selection.candidates.len();
@@ -57,7 +58,7 @@ pub fn samples(scene_path: &Path, config: &Config) -> Result<SceneSamples, Datas
         })
         .collect();
     Ok(SceneSamples {
-        features: selection.candidates.iter().map(|&i| placement.features[i]).collect(),
+        features: selection.candidates.iter().map(|&i| features[i]).collect(),
         ids: selection.candidates.iter().map(|&i| placement.grid.elps[i].id.to_array()).collect(),
         rank: decimation.rank,
         kept,

@@ -41,7 +41,11 @@ pub struct Placement {
     pub grid: Grid,
     pub plan: EffectsPlan,
     pub bake: Bake,
-    pub features: Vec<FeatureVector>,
+    /// Every ELP's features ([`Placement::features`]), made when first asked for: of the
+    /// methods, only the model's reads them.
+    features: std::sync::OnceLock<Vec<FeatureVector>>,
+    /// The settings the bake was made with (what the features read).
+    config: Config,
     /// The evaluation points, for the methods that measure candidates against them.
     pub eval: Option<EvalSet>,
     /// The probes kept (indices into `grid.elps`) and what the method knows about them.
@@ -49,6 +53,14 @@ pub struct Placement {
     pub file: ProbeFile,
     /// What the cache reused and re-traced, when the bake used one.
     pub cache: Option<CacheStats>,
+}
+
+impl Placement {
+    /// Every ELP's `lpnn-42` features, in grid order (made on the first call where the method
+    /// did not need them).
+    pub fn features(&self) -> &[FeatureVector] {
+        self.features.get_or_init(|| features::extract(&self.scene, &self.grid, &self.bake, &self.config))
+    }
 }
 
 /// Told how far a long stage has got (a progress bar on a terminal, events in the daemon).
@@ -265,9 +277,12 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     };
     stage("trace", ms_since(t) - bvh_built_now(&tracer) - store_ms);
 
-    let t = Instant::now();
-    let features = features::extract(&scene, &grid, &bake, config);
-    stage("features", ms_since(t));
+    let features = std::sync::OnceLock::new();
+    if matches!(method, Method::Model { .. }) {
+        let t = Instant::now();
+        features.get_or_init(|| features::extract(&scene, &grid, &bake, config));
+        stage("features", ms_since(t));
+    }
 
     let scene_name = || scene_path.display().to_string();
     let eval = match method.needs_eval() {
@@ -305,7 +320,10 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     // Timed alone (inference included), so methods compare side by side on the same bake.
     let t = Instant::now();
     let scores = match &mut model {
-        Some(model) => Some(model.score(&select::candidates(&bake.elps).iter().map(|&i| features[i]).collect::<Vec<_>>())?),
+        Some(model) => {
+            let features = features.get().expect("made for the model above");
+            Some(model.score(&select::candidates(&bake.elps).iter().map(|&i| features[i]).collect::<Vec<_>>())?)
+        }
         None => None,
     };
     let selection = select::select(&grid, &bake.elps, method, eval.as_ref(), scores.as_deref(), progress).map_err(|source| PlaceError::Select { scene: scene_name(), source })?;
@@ -382,7 +400,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         kept.tracers.keep(scene_path, &tracer);
     }
     drop(tracer);
-    Ok(Placement { scene, grid, plan, bake, features, eval, selection, file, cache: cache_stats })
+    Ok(Placement { scene, grid, plan, bake, features, config: config.clone(), eval, selection, file, cache: cache_stats })
 }
 
 /// The ELP lattice over `scene` and the effects it calls for.

@@ -205,7 +205,7 @@ fn place_both_on(scene: &Path, config: &Config, store: &Store, kept: Option<&Kep
     let cached = pool.install(|| place_reusing(scene, config, Method::All, &Silent, Some(store), kept)).unwrap();
     let stats = cached.cache.clone().expect("the cache was used");
     let fresh = place_cached(scene, config, Method::All, &Silent, None).unwrap();
-    (cached.features == fresh.features && without_run(cached.file) == without_run(fresh.file), stats)
+    (cached.features() == fresh.features() && without_run(cached.file) == without_run(fresh.file), stats)
 }
 
 /// Writes `world`, places it with the store reopened, checks the result against a fresh
@@ -298,8 +298,8 @@ fn a_placement_with_every_cell_reused_builds_no_bvh_and_has_the_same_features() 
     assert!(!second.file.run.timings_ms.contains_key("bvh"), "{:?}", second.file.run.timings_ms);
     // Features are not in a `--method all` file, so compare them directly (normal variance comes
     // from the store now).
-    assert!(fresh.features.iter().any(|f| f[25] > 0.0), "the room has ELPs near differently facing surfaces");
-    assert!(second.features == fresh.features, "features from reused cells differ");
+    assert!(fresh.features().iter().any(|f| f[25] > 0.0), "the room has ELPs near differently facing surfaces");
+    assert!(second.features() == fresh.features(), "features from reused cells differ");
     assert!(without_run(second.file) == without_run(fresh.file));
 }
 

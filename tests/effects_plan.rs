@@ -55,7 +55,7 @@ fn check(effect: &str, expect: Expect) {
         for (a, b) in planned.bake.elps.iter().zip(&forced.bake.elps) {
             assert_eq!(a, b, "{effect}: a skipped effect must add exactly zero");
         }
-        assert_eq!(planned.features, forced.features, "{effect}: features");
+        assert_eq!(planned.features(), forced.features(), "{effect}: features");
     } else {
         assert!(difference <= expect.tolerance, "{effect}: {difference:e} > {:e}", expect.tolerance);
     }

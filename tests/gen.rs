@@ -16,6 +16,6 @@ fn generated_levels_load_bake_and_have_inside_and_outside() {
         let p = place(&path, &config, Method::All).unwrap();
         assert!(p.file.elps.valid > 0 && p.file.elps.inside_geometry > 0, "{}: {:?}", path.display(), (p.file.elps.valid, p.file.elps.inside_geometry));
         assert!(p.scene.closed.iter().all(|&c| c), "{}: every generated solid is watertight", path.display());
-        assert!(p.features.iter().flatten().all(|f| f.is_finite()));
+        assert!(p.features().iter().flatten().all(|f| f.is_finite()));
     }
 }

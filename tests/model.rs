@@ -120,7 +120,7 @@ fn the_published_lpnn_model_scores_lpnnd_features() {
     let fast = Layer { origin: "test".into(), table: "[trace]\nrays = 32\nbounces = 1".parse().unwrap() };
     let (config, _) = config::for_scene(&scene, None, Some(fast)).unwrap();
     let p = place(&scene, &config, Method::All).unwrap();
-    let features: Vec<_> = p.selection.kept.iter().map(|&i| p.features[i]).collect();
+    let features: Vec<_> = p.selection.kept.iter().map(|&i| p.features()[i]).collect();
     let scores = model.score(&features).unwrap();
     assert_eq!(scores.len(), features.len());
     assert!(scores.iter().all(|s| s.is_finite() && (0.0..=1.0).contains(s)), "sigmoid outputs");
@@ -226,7 +226,7 @@ fn the_shipped_model_gives_finite_scores_at_the_edges_of_its_inputs() {
 fn a_global_exposure_factor_leaves_the_models_selection_unchanged() {
     let (scene, config) = two_rooms_fast();
     let p = place(&scene, &config, Method::All).unwrap();
-    let features: Vec<_> = p.selection.candidates.iter().map(|&i| p.features[i]).collect();
+    let features: Vec<_> = p.selection.candidates.iter().map(|&i| p.features()[i]).collect();
     let mut model = Model::open(None).unwrap();
     let method = Method::Model { rule: lpnn::select::ModelRule::Budget(features.len() / 10), spread: config.select.spread() };
     let kept = |scores: &[f32]| lpnn::select::select(&p.grid, &p.bake.elps, method, None, Some(scores), &lpnn::pipeline::Silent).unwrap().kept;

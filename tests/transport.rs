@@ -164,7 +164,7 @@ fn output_is_identical_for_one_and_two_threads() {
     assert_eq!(one.file.run.threads, 1);
     assert_eq!(two.file.run.threads, 2);
     assert!(result_json(&one) == result_json(&two), "probe files differ between 1 and 2 threads");
-    assert_eq!(one.features, two.features);
+    assert_eq!(one.features(), two.features());
     assert_eq!(one.file.probes.len(), 200);
 }
 
@@ -207,7 +207,7 @@ fn skipped_effects_cost_nothing_and_change_nothing() {
     for (a, b) in planned.bake.elps.iter().zip(&forced.bake.elps) {
         assert_eq!(a.sh, b.sh);
     }
-    assert_eq!(planned.features, forced.features);
+    assert_eq!(planned.features(), forced.features());
 }
 
 #[test]
@@ -222,12 +222,12 @@ fn a_scene_without_light_is_black_and_finite() {
     assert!(p.plan.shading.reason.contains("nothing emits light"));
     assert_eq!(p.bake.work.bounce_rays + p.bake.work.shadow_rays.iter().sum::<u64>(), 0);
     assert!(p.file.elps.valid > 0);
-    for (light, f) in p.bake.elps.iter().zip(&p.features) {
+    for (light, f) in p.bake.elps.iter().zip(p.features()) {
         assert!(light.sh.to_array().iter().all(|&c| c == 0.0));
         assert!(f.iter().all(|v| v.is_finite()), "{f:?}");
     }
     // Occlusion still works in the dark: from inside the 4 m room everything is within 10 m.
-    let interior = p.grid.elps.iter().zip(&p.features).filter(|(e, _)| e.position.abs().max_element() < 1.9);
+    let interior = p.grid.elps.iter().zip(p.features()).filter(|(e, _)| e.position.abs().max_element() < 1.9);
     assert!(interior.clone().count() > 100);
     assert!(interior.into_iter().all(|(_, f)| f[26] == 1.0));
 }

@@ -87,7 +87,7 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
     let select_timed = |method: Method, scores: Option<&[f32]>| select_against(method, &bench.eval, scores);
     let entry = |name: &str, (selection, milliseconds): (Selection, f64)| Entry { method: name.to_string(), errors: bench.error(&selection.kept), milliseconds };
     let baseline = |method: Method| super::fastest(TIMED_RUNS, || select_timed(method, None));
-    let features: Vec<_> = candidates.iter().map(|&i| p.features[i]).collect();
+    let features: Vec<_> = candidates.iter().map(|&i| p.features()[i]).collect();
     // A model's scores of the candidates and the inference's time; opened afresh each run, so
     // each pays a one-shot placement's first inference.
     let infer = |path: Option<&Path>| -> Result<(Vec<f32>, f64), CompareError> {

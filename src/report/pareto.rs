@@ -104,7 +104,8 @@ pub fn pareto(scene_path: &Path, config: &Config, settings: &ParetoSettings) -> 
         let seconds = t.elapsed().as_secs_f64();
         points.push(Point { method: "uniform", candidates: candidates.len(), probes: count, errors: error(&kept), seconds });
     }
-    let features: Vec<_> = candidates.iter().map(|&i| bench.dense.features[i]).collect();
+    let all = bench.dense.features();
+    let features: Vec<_> = candidates.iter().map(|&i| all[i]).collect();
     // The scores do not depend on the count: inferred once, their time added to every count's.
     let mut model = crate::model::Model::open(config.select.model_path())?;
     let t = Instant::now();

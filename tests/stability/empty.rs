@@ -68,7 +68,7 @@ fn zero_valid_elps_give_no_probes_and_say_why() {
     for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY] {
         let p = place(&solid, &config, method).unwrap();
         assert_eq!((p.file.probes.len(), p.file.elps.valid, p.file.elps.inside_geometry), (0, 0, 27), "{method:?}");
-        assert!(p.features.iter().all(|f| f.iter().all(|&v| v == 0.0)), "ELPs inside geometry have zero features");
+        assert!(p.features().iter().all(|f| f.iter().all(|&v| v == 0.0)), "ELPs inside geometry have zero features");
         assert_eq!(p.file.tetrahedra_error.as_deref(), Some("tetrahedralization needs at least 4 distinct probes, got 0"));
     }
     let message = error_of(place(&solid, &config, Method::LumiProbes { budget: 5 }));

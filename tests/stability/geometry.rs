@@ -24,7 +24,7 @@ fn assert_same_light(a: &Placement, b: &Placement, what: &str) {
     for (i, (x, y)) in a.bake.elps.iter().zip(&b.bake.elps).enumerate() {
         assert_eq!(x, y, "{what}: ELP {}", a.grid.elps[i].id);
     }
-    for (i, (x, y)) in a.features.iter().zip(&b.features).enumerate() {
+    for (i, (x, y)) in a.features().iter().zip(b.features()).enumerate() {
         if let Some(k) = (0..x.len()).find(|&k| x[k] != y[k]) {
             panic!("{what}: ELP {} feature {k}: {} vs {}", a.grid.elps[i].id, x[k], y[k]);
         }

@@ -39,7 +39,7 @@ fn lit_room(dir: &Path, lamp_cd: f32) -> Placement {
 fn light_from_1e_minus_6_to_1e9_candela_scales_sh_and_features_in_proportion() {
     let dir = tempfile::tempdir().unwrap();
     let reference = lit_room(dir.path(), REFERENCE_CD);
-    let peaks = feature_peaks(&reference.features);
+    let peaks = feature_peaks(reference.features());
     for cd in INTENSITIES {
         let p = lit_room(dir.path(), cd);
         assert_finite(&p);
@@ -52,7 +52,7 @@ fn light_from_1e_minus_6_to_1e9_candela_scales_sh_and_features_in_proportion() {
             }
         }
         let mut worst_context = 0.0f64;
-        for (a, b) in p.features.iter().zip(&reference.features) {
+        for (a, b) in p.features().iter().zip(reference.features()) {
             for (i, (x, y)) in normalised(a, exposure).into_iter().zip(normalised(b, 1.0)).enumerate() {
                 if i < lpnn::features::PAPER_COUNT {
                     worst_feature = worst_feature.max((x - y).abs() / peaks[i]);
@@ -140,7 +140,7 @@ fn a_1e9_lamp_beside_a_1e_minus_6_lamp_leaves_the_dim_room_exact() {
         // The bright lamp's shadow rays from the dim room are all blocked and add nothing, so the
         // dim room's light is the same to the bit, not swamped by a sum 1e15 times larger.
         assert_eq!(a.sh, b.sh, "ELP {} in the dim room", elp.id);
-        assert_eq!(mixed.features[i], dim_only.features[i], "ELP {} in the dim room", elp.id);
+        assert_eq!(mixed.features()[i], dim_only.features()[i], "ELP {} in the dim room", elp.id);
         assert!(a.sh.coeffs[0].x > 0.0, "the dim room is lit");
     }
     assert!(n_dim > 100, "{n_dim} valid ELPs in the dim room");

@@ -113,7 +113,7 @@ fn assert_finite(p: &lpnn::pipeline::Placement) {
     for probe in &p.file.probes {
         assert!(probe.sh.iter().all(|c| c.is_finite()), "{:?}", probe.sh);
     }
-    for f in &p.features {
+    for f in p.features() {
         assert!(f.iter().all(|v| v.is_finite()), "{f:?}");
     }
 }
