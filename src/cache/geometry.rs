@@ -284,9 +284,11 @@ impl Dirty {
             true => !(ray.origin.min(end).cmple(self.bounds.1).all() && self.bounds.0.cmple(ray.origin.max(end)).all()),
             false => (0..3).any(|a| (ray.dir[a] >= 0.0 && ray.origin[a] > self.bounds.1[a]) || (ray.dir[a] <= 0.0 && ray.origin[a] < self.bounds.0[a])),
         };
-        if away || !slab_f32(ray.origin, ray.dir, ray.dir.recip(), t_end, self.bounds) {
-            return false;
-        }
+        !away && slab_f32(ray.origin, ray.dir, ray.dir.recip(), t_end, self.bounds) && self.meets_exactly(ray, t_end)
+    }
+
+    /// [`Dirty::touches`] past its f32 filters: the segment against each changed box in f64.
+    fn meets_exactly(&self, ray: &Ray, t_end: f32) -> bool {
         let (o, d, t_end) = (ray.origin.as_dvec3(), ray.dir.as_dvec3(), t_end as f64);
         // A bounded segment lies in the box of its ends: most miss a changed box by that alone,
         // without the slab test's divisions.
@@ -336,9 +338,10 @@ impl ShadowTest<'_> {
     /// Whether the ray from `point`, a point inside `self.points`, touches a changed box: the
     /// same answer as [`Dirty::touches`] on it, or [`Dirty::touches_segment`].
     fn touches_past_box(&self, point: Vec3) -> bool {
+        // The box is the first filter of each (the sign test, or the box of the segment's ends).
         match self.toward {
-            Toward::Sun(dir, inv) => slab_f32(point, dir, inv, f32::INFINITY, self.dirty.bounds) && self.dirty.touches(&Ray::from_surface(point, dir), f32::INFINITY),
-            Toward::Point(light) => self.dirty.touches_segment(point, light),
+            Toward::Sun(dir, inv) => slab_f32(point, dir, inv, f32::INFINITY, self.dirty.bounds) && self.dirty.meets_exactly(&Ray::from_surface(point, dir), f32::INFINITY),
+            Toward::Point(light) => self.dirty.touches(&Ray::from_surface(point, light - point), 1.0),
         }
     }
 }
