@@ -180,7 +180,7 @@ fn main() {
         return;
     }
     // `-- reshade`: only re-shades from a warm cache (for a profiler); `-- relight` moves a light,
-    // `-- crate` the crate.
+    // `-- crate` the crate; `-- large` bakes 100k ELPs alone.
     if std::env::args().skip(1).any(|a| a == "reshade") {
         reshade();
         return;
@@ -195,24 +195,18 @@ fn main() {
     }
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     let Some(level) = zdm2_level(&zdm2) else { return };
+    if std::env::args().skip(1).any(|a| a == "large") {
+        let work = tempfile::tempdir().unwrap();
+        large(&level, lit_rig(&level, work.path()).0);
+        return;
+    }
     println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", (level.ground.len() + level.walls.len()) / 3, rayon::current_num_threads());
 
     let work = tempfile::tempdir().unwrap();
-    let mut base = Rig::base();
+    println!("~10k ELPs:");
+    let (base, moved_lamp) = lit_rig(&level, work.path());
     let scene = base.write(&level, work.path());
     let store_path = work.path().join(".lpnn/cache.redb");
-
-    println!("~10k ELPs:");
-    // Lights go where the first bake found free space (valid ELPs; 1 m spacing, origin 0).
-    let valid: std::collections::HashSet<glam::IVec3> = bake(&scene).into_iter().filter(|(_, l)| l.valid).map(|(id, _)| id).collect();
-    let free = |want: [f64; 3], not: Option<[f64; 3]>| {
-        let candidates = valid.iter().map(|id| id.as_dvec3()).filter(|p| Some(p.to_array()) != not);
-        let distance = |p: &glam::DVec3| (p.distance(glam::DVec3::from(want)) * 1e3) as i64;
-        candidates.min_by_key(|p| (distance(p), p.x as i64, p.y as i64, p.z as i64)).expect("free space").to_array()
-    };
-    base.lamps = base.lamps.map(|p| free(p, None));
-    let moved_lamp = free([base.lamps[0][0] + 1.0, base.lamps[0][1], base.lamps[0][2]], Some(base.lamps[0]));
-    base.write(&level, work.path());
     let (full, _, file) = place(&scene, None, None);
     println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
     let store = Store::open(&store_path).unwrap();
@@ -261,10 +255,31 @@ fn main() {
     daemon_burst(&level, work.path(), &sun, full);
     indoor();
 
+    large(&level, base);
+}
+
+/// The base rig with its lights where a first bake in `dir` found free space (valid ELPs; 1 m
+/// spacing, origin 0), and a free place about 1 m from the first light, to move it to.
+fn lit_rig(level: &Level, dir: &Path) -> (Rig, [f64; 3]) {
+    let mut rig = Rig::base();
+    let scene = rig.write(level, dir);
+    let valid: std::collections::HashSet<glam::IVec3> = bake(&scene).into_iter().filter(|(_, l)| l.valid).map(|(id, _)| id).collect();
+    let free = |want: [f64; 3], not: Option<[f64; 3]>| {
+        let candidates = valid.iter().map(|id| id.as_dvec3()).filter(|p| Some(p.to_array()) != not);
+        let distance = |p: &glam::DVec3| (p.distance(glam::DVec3::from(want)) * 1e3) as i64;
+        candidates.min_by_key(|p| (distance(p), p.x as i64, p.y as i64, p.z as i64)).expect("free space").to_array()
+    };
+    rig.lamps = rig.lamps.map(|p| free(p, None));
+    let moved_lamp = free([rig.lamps[0][0] + 1.0, rig.lamps[0][1], rig.lamps[0][2]], Some(rig.lamps[0]));
+    (rig, moved_lamp)
+}
+
+/// The cold cached bake of ~100k ELPs (`-- large` alone: its peak RSS is then its own).
+fn large(level: &Level, base: Rig) {
     println!("~100k ELPs:");
     let big = Rig { volume: ([-30.0, -10.0, -28.0], [40.0, 14.0, 30.0]), ..base };
     let big_dir = tempfile::tempdir().unwrap();
-    let scene = big.write(&level, big_dir.path());
+    let scene = big.write(level, big_dir.path());
     let store = Store::open(&big_dir.path().join(".lpnn/cache.redb")).unwrap();
     let kept = Kept::default();
     let (seconds, stats, file) = place(&scene, Some(&store), Some(&kept));
@@ -474,7 +489,7 @@ fn repeat_edit(edit: &dyn Fn(usize, &Rig) -> (Rig, &'static str, bool)) {
     let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
     let kept = Kept::default();
     let (full, _, _) = place(&scene, Some(&store), Some(&kept));
-    for k in 0..6 {
+    for k in 0..std::env::var("EDITS").map_or(6, |v| v.parse().unwrap()) {
         let (edited, what, keep) = edit(k, &rig);
         edited.write(&level, work.path());
         report_edit(what, full, &place(&scene, Some(&store), keep.then_some(&kept)), None);

@@ -58,7 +58,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
-use store::{Head, StoredElp, Writes};
+use store::{ElpTapes, Head, StoredElp, TapeWrite, Writes};
 
 /// What the cache did for one bake.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
@@ -195,15 +195,15 @@ pub fn bake(
     // Read before the parallel part, in one read transaction, except where the cell's kept
     // records may make its tape unneeded (no ELP runs again, or none whose record is missing):
     // those are read when an ELP turns out to need its tape.
-    let records_stand = |cell: IVec3, head: &Head| kept_cells.get(&cell).is_some_and(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.iter().all(Option::is_some));
+    let records_stand = |cell: IVec3, head: &Head| kept_cells.get(&cell).is_some_and(|p| (p.tape_id, p.table) == (head.tape_id(), head.valid_table) && p.elps.iter().all(Option::is_some));
     let prefetched: Vec<IVec3> = cells
         .iter()
         .zip(&decisions)
         .filter(|((cell, ..), d)| matches!(d, Decision::Replay { .. } if !records_stand(*cell, &heads[cell])))
         .map(|(c, _)| c.0)
         .collect();
-    let mut tape_bytes: HashMap<IVec3, Vec<u8>> = match store.tapes(key, &prefetched) {
-        Ok(tapes) => prefetched.iter().zip(tapes).filter_map(|(&c, t)| Some((c, t?))).collect(),
+    let mut tape_bytes: HashMap<IVec3, ElpTapes> = match store.tapes(key, &prefetched) {
+        Ok(tapes) => prefetched.iter().copied().zip(tapes).collect(),
         Err(e) => {
             warn_read(e);
             HashMap::new()
@@ -211,7 +211,7 @@ pub fn bake(
     };
     let prefetched: std::collections::HashSet<IVec3> = prefetched.into_iter().collect();
     let read_tape = |cell: IVec3| match store.tapes(key, &[cell]) {
-        Ok(mut tapes) => tapes.pop().flatten(),
+        Ok(mut tapes) => tapes.pop(),
         Err(e) => {
             warn_read(e);
             None
@@ -230,7 +230,7 @@ pub fn bake(
     let damaged_tapes = std::sync::atomic::AtomicUsize::new(0);
     // Each cell's kept records, moved into its task.
     let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
-    let cell_tapes: Vec<std::cell::OnceCell<Option<Vec<u8>>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
+    let cell_tapes: Vec<std::cell::OnceCell<Option<ElpTapes>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
     let outcomes: Vec<Option<Outcome>> = cells
         .par_iter()
         .zip(&decisions)
@@ -250,7 +250,7 @@ pub fn bake(
                 Decision::Replay { triangles, change } => {
                     let head = head.expect("replayed cells have a head");
                     // Records made from this tape, their indices those of the table it was last proven for.
-                    let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id, head.valid_table) && p.elps.len() == head.elps.len());
+                    let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id(), head.valid_table) && p.elps.len() == head.elps.len());
                     let stored = Stored { head, tape_bytes, read_tape: &|| read_tape(cell), triangles, change, paths: std::cell::Cell::new(paths) };
                     let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, records, elp_done);
                     if outcome.is_none() {
@@ -367,10 +367,10 @@ enum Decision<'a> {
 /// records kept of it with how their triangles map to the current ones.
 struct Stored<'a> {
     head: &'a Head,
-    /// The cell's tape bytes, decoded only if an ELP needs its tape; read by `read_tape` when
+    /// The cell's ELP tapes, each decoded only if its ELP needs it; read by `read_tape` when
     /// first needed if they were not read with the heads.
-    tape_bytes: std::cell::OnceCell<Option<Vec<u8>>>,
-    read_tape: &'a dyn Fn() -> Option<Vec<u8>>,
+    tape_bytes: std::cell::OnceCell<Option<ElpTapes>>,
+    read_tape: &'a dyn Fn() -> Option<ElpTapes>,
     triangles: &'a [u32],
     change: &'a Change,
     /// The records kept of the cell, if they were made from this tape (taken by the replay).
@@ -378,7 +378,7 @@ struct Stored<'a> {
 }
 
 impl Stored<'_> {
-    fn tape_bytes(&self) -> Option<&[u8]> {
+    fn tape_bytes(&self) -> Option<&[Option<Vec<u8>>]> {
         self.tape_bytes.get_or_init(self.read_tape).as_deref()
     }
 }
@@ -525,7 +525,7 @@ struct Outcome {
     counts: Counts,
     /// The new head's bytes and the table its tape refers to.
     head: Option<(Vec<u8>, [u8; 16])>,
-    tape: Option<Vec<u8>>,
+    tape: Option<TapeWrite>,
     /// ELPs re-shaded (0 for a cell reused as stored), of those run through transport, and of
     /// those only in their touched paths.
     reshaded: usize,
@@ -725,7 +725,7 @@ impl Digests<'_> {
             stored_tape
                 .get_or_init(|| {
                     let s = stored.as_ref()?;
-                    store::CellTape::parse(s.tape_bytes()?, s.head.tape_id, s.head.elps.len())
+                    Some(store::CellTape::new(s.tape_bytes()?, s.head))
                 })
                 .as_ref()
         };
@@ -767,8 +767,8 @@ impl Digests<'_> {
 
         let mut results = Vec::with_capacity(points.len());
         let mut counts = Counts::default();
-        // New tapes, where an ELP ran through transport.
-        let mut new_tapes: Vec<Option<Tape>> = Vec::with_capacity(points.len());
+        // New tapes, where an ELP ran through transport, and whether each is the stored one.
+        let mut new_tapes: Vec<Option<(Tape, bool)>> = Vec::with_capacity(points.len());
         let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
         let mut unchanged = stored.is_some();
         let (mut reshaded, mut replayed, mut retouched) = (0, 0, 0);
@@ -888,12 +888,14 @@ impl Digests<'_> {
                     reshaded += 1;
                     replayed += 1;
                     counts.add(&memo.counts);
-                    unchanged &= old_tape.is_some_and(|t| memo.new.same_as(t, current_keys, stored_lights));
+                    let same = old_tape.is_some_and(|t| memo.new.same_as(t, current_keys, stored_lights));
+                    unchanged &= same;
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
                     let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
-                    let result = StoredElp { light, work, digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach };
-                    new_tapes.push(Some(memo.new));
+                    // Its tape's id is known once the cell's tape is made.
+                    let result = StoredElp { light, work, tape: [0; 16], digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach };
+                    new_tapes.push(Some((memo.new, same)));
                     record = made;
                     result
                 }
@@ -910,40 +912,50 @@ impl Digests<'_> {
         let (head, tape, current) = match stored.as_ref().filter(|_| unchanged) {
             Some(s) => {
                 let old = s.head;
-                let head = Head { tape_id: old.tape_id, tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
+                results.iter_mut().zip(&old.elps).for_each(|(r, o)| r.tape = o.tape);
+                let head = Head { tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
                 (head, None, s.triangles.to_vec())
             }
             None => {
                 let (slots, elps) = match stored.as_ref() {
-                    Some(s) => self.rewritten_tape(s, &cell_tape, &tape_of, new_tapes)?,
-                    None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran")).collect()),
+                    Some(s) => self.rewritten_tape(s, &tape_of, new_tapes)?,
+                    None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran").0).collect()),
                 };
-                let bytes = store::tape_bytes(&elps.iter().map(|e| e.as_ref()).collect::<Vec<_>>());
-                let head = Head { tape_id: store::checksum(&bytes), tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
-                (head, Some(bytes), slots)
+                // Only the tapes that differ from the stored ones are written.
+                let mut write = TapeWrite { whole: stored.is_none(), elps: Vec::new() };
+                for (k, (result, bytes)) in results.iter_mut().zip(elps).enumerate() {
+                    let old = stored.as_ref().map(|s| s.head.elps[k].tape);
+                    result.tape = match bytes {
+                        Some(bytes) => {
+                            let id = store::checksum(&bytes);
+                            if old != Some(id) {
+                                write.elps.push((k as u32, bytes));
+                            }
+                            id
+                        }
+                        None => old.expect("only a stored tape is kept"),
+                    };
+                }
+                let head = Head { tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
+                (head, Some(write), slots)
             }
         };
         // The digest of what was just read, with the hit triangles' current indices.
         let head = Head { shade_digest: self.shade_digest(&current, shading_box, escaped), ..head };
         let outcome = Outcome::from_head(&head, counts, reshaded);
-        let paths = keep.then(|| CellPaths { tape_id: head.tape_id, table, lights: placements.clone(), keys: current_keys.clone(), elps: kept });
+        let paths = keep.then(|| CellPaths { tape_id: head.tape_id(), table, lights: placements.clone(), keys: current_keys.clone(), elps: kept });
         Some(Outcome { head: Some((head.encode(), head.tape_table)), tape, replayed: true, replayed_elps: replayed, retouched_elps: retouched, walks, paths, ..outcome })
     }
 }
 
 impl Digests<'_> {
-    /// A replayed cell's tape, rewritten: `new_tapes[k]` for the ELPs that ran, the stored ones
-    /// for the rest. Where the stored tape names the lights as they are and few of its slots
-    /// emptied, the slots keep their places (a triangle that left empties its slot, new ones
-    /// are appended) and the stored ELPs' encoded tapes are copied as they are; otherwise every
-    /// ELP's is encoded afresh ([`fresh_tape`]). `None` if a stored tape turns out damaged.
-    fn rewritten_tape<'t>(
-        &self,
-        s: &Stored,
-        cell_tape: &dyn Fn() -> Option<&'t store::CellTape<'t>>,
-        tape_of: &dyn Fn(usize) -> Option<&'t Tape>,
-        new_tapes: Vec<Option<Tape>>,
-    ) -> Option<CellTapeBytes<'t>> {
+    /// A replayed cell's tape, rewritten: each ELP's encoded tape, `None` where the stored one
+    /// stands (it did not run, or ran to the same tape). Where the stored tape names the lights
+    /// as they are and few of its slots emptied, the slots keep their places (a triangle that
+    /// left empties its slot, new ones are appended), so the stored tapes still name the right
+    /// triangles; otherwise every ELP's is encoded afresh ([`fresh_tape`]). `None` if a stored
+    /// tape turns out damaged.
+    fn rewritten_tape<'t>(&self, s: &Stored, tape_of: &dyn Fn(usize) -> Option<&'t Tape>, new_tapes: Vec<Option<(Tape, bool)>>) -> Option<CellTapes> {
         let same_lights = s.head.lights.len() == self.keys.len() && s.head.lights.iter().zip(&self.keys).all(|(a, b)| a.same(b));
         let empty = s.triangles.iter().filter(|&&t| t == GONE || t == store::EMPTY_SLOT).count();
         if !same_lights || empty * 4 > s.triangles.len() {
@@ -951,7 +963,7 @@ impl Digests<'_> {
             let mut tapes = Vec::with_capacity(new_tapes.len());
             for (k, new) in new_tapes.into_iter().enumerate() {
                 tapes.push(match new {
-                    Some(tape) => tape,
+                    Some((tape, _)) => tape,
                     None => tape_of(k)?.renumbered(&s.head.lights, &self.keys),
                 });
             }
@@ -960,28 +972,28 @@ impl Digests<'_> {
         let mut slots: Vec<u32> = s.triangles.iter().map(|&t| if t == GONE { store::EMPTY_SLOT } else { t }).collect();
         // Each filled slot by triangle; slots appended, in the order the tapes name them.
         let mut slot_of: rustc_hash::FxHashMap<u32, u32> = slots.iter().enumerate().filter(|(_, &t)| t != store::EMPTY_SLOT).map(|(p, &t)| (t, p as u32)).collect();
-        let stored = cell_tape()?;
         let mut elps = Vec::with_capacity(new_tapes.len());
-        for (k, new) in new_tapes.iter().enumerate() {
+        for new in &new_tapes {
             elps.push(match new {
-                Some(tape) => {
+                Some((tape, false)) => {
                     for t in tape_hits(tape) {
                         slot_of.entry(t).or_insert_with(|| {
                             slots.push(t);
                             slots.len() as u32 - 1
                         });
                     }
-                    std::borrow::Cow::Owned(store::encode_tape(tape, |t| slot_of[&t]))
+                    Some(store::encode_tape(tape, |t| slot_of[&t]))
                 }
-                None => std::borrow::Cow::Borrowed(stored.bytes(k)),
+                _ => None,
             });
         }
         Some((slots, elps))
     }
 }
 
-/// A cell's tape as written: its triangle slots and each ELP's encoded tape.
-type CellTapeBytes<'t> = (Vec<u32>, Vec<std::borrow::Cow<'t, [u8]>>);
+/// A cell's tape as written: its triangle slots and each ELP's encoded tape (`None`: the stored
+/// one stands).
+type CellTapes = (Vec<u32>, Vec<Option<Vec<u8>>>);
 
 /// Every triangle a tape's answers name.
 fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
@@ -989,11 +1001,11 @@ fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
 }
 
 /// A cell's tape from all its ELPs' tapes: the triangles they name, ascending, as the slots.
-fn fresh_tape<'t>(tapes: Vec<Tape>) -> CellTapeBytes<'t> {
+fn fresh_tape(tapes: Vec<Tape>) -> CellTapes {
     let mut slots: Vec<u32> = tapes.iter().flat_map(tape_hits).collect();
     slots.sort_unstable();
     slots.dedup();
-    let elps = tapes.iter().map(|t| std::borrow::Cow::Owned(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
+    let elps = tapes.iter().map(|t| Some(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
     (slots, elps)
 }
 

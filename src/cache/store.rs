@@ -2,21 +2,23 @@
 //!
 //! - `meta` (`&str → &str`): `"schema"` → [`schema_tag`], the cache schema and the lpnnd version
 //!   that wrote it. Any other value, or a file redb cannot open, is rebuilt with a warning.
-//! - `heads` and `tapes` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the
-//!   scene's canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign
-//!   bit flipped, so one scene's cells are one contiguous range); values: a [`Head`] (the cell's
-//!   results and what they were computed from, small, rewritten whenever they change) and its
-//!   tape (every ray query of the cell's ELPs with its answer, large, rewritten only when an
-//!   answer changed).
+//! - `heads` (`[u8; 28] → &[u8]`): key = the scene key (16 bytes, blake3 of the scene's
+//!   canonical path) then the cell's coordinates x, y, z (big-endian i32 with the sign bit
+//!   flipped, so one scene's cells are one contiguous range); value: a [`Head`], the cell's
+//!   results and what they were computed from (small, rewritten whenever they change).
+//! - `tapes` (`[u8; 32] → &[u8]`): key = a cell's key then the ELP's place in the cell's
+//!   canonical order (big-endian u32); value: the ELP's tape, every ray query its bake asked
+//!   with the answer (large; one per ELP, so an edit rewrites the tapes of the ELPs whose
+//!   answers changed, not of every ELP beside them in the cell).
 //! - `tables` (`[u8; 32] → &[u8]`): scene key then a table id → the scene's triangles as they
 //!   were when a tape was written or proven valid ([`Table`]); kept while a head names it.
 //!
 //! Every value proves its integrity: a head ends with 16 bytes of blake3 of what precedes it,
-//! a tape's bytes hash to the `tape_id` its head names, a table's to its id. A value that fails
+//! an ELP's tape hashes to the tape id its head names for that ELP, a table's to its id. A value that fails
 //! is a miss (traced again), never used. A head, little-endian throughout:
 //!
 //! ```text
-//! tape id, tape table, valid table   3 × 16 B
+//! tape table, valid table   2 × 16 B
 //! tape digest, shade digest          2 × 32 B   (see cache/mod.rs)
 //! elps lo, hi   6 × i32  the lattice range of the cell's ELPs
 //! flags         u8     bit 0: a path left the level
@@ -27,7 +29,8 @@
 //!               to the previous slot's index) + 1`, indices into its tape table
 //! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
-//!               (coefficient-major); 16 B digest of its shading's other inputs; u8 flags
+//!               (coefficient-major); 16 B its tape's id (blake3 of its tape's bytes); 16 B
+//!               digest of its shading's other inputs; u8 flags
 //!               (bit 0: a path escaped, bit 1: every segment was bounded); 6 × f32 the box of
 //!               its shading points; if bit 1, 6 × f32 the box of its segments; its work:
 //!               6 varints (validity, primary, bounce rays, spot-cone tests, emission, sky
@@ -35,9 +38,7 @@
 //! checksum      16 B
 //! ```
 //!
-//! A tape is `varint n` then n × `varint` each ELP's byte length, then each ELP's queries in
-//! canonical order, so an ELP's may be copied into a rewritten tape without decoding: `varint n` validity answers, `varint n` normal
-//! answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
+//! An ELP's tape: `varint n` validity answers, `varint n` normal answers, `varint n` direct shadows, `varint n` paths each `varint n` vertices, a vertex an
 //! answer then `varint n` shadows. An answer is `varint 0` (a miss) or `varint (triangle << 1 |
 //! 1)`, the triangle its slot in the head's triangle list (where on it, and how far, follow
 //! from the ray); a shadow is `varint (light << 1 | blocked)`.
@@ -55,14 +56,14 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 6;
+pub const SCHEMA: u32 = 7;
 
 /// A slot of a head's triangle list that names no triangle: one a tape named left the scene,
 /// and the slot stays so that the other slots, which the kept ELPs' tapes name, stay in place.
 pub const EMPTY_SLOT: u32 = u32::MAX - 1;
 
 const HEADS: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("heads");
-const TAPES: TableDefinition<[u8; 28], &[u8]> = TableDefinition::new("tapes");
+const TAPES: TableDefinition<[u8; 32], &[u8]> = TableDefinition::new("tapes");
 const TABLES: TableDefinition<[u8; 32], &[u8]> = TableDefinition::new("tables");
 const META: TableDefinition<&str, &str> = TableDefinition::new("meta");
 /// What `meta.schema` holds for stores this build can read.
@@ -118,6 +119,14 @@ impl SceneKey {
         for (axis, c) in cell.to_array().into_iter().enumerate() {
             key[16 + 4 * axis..20 + 4 * axis].copy_from_slice(&((c as u32) ^ 0x8000_0000).to_be_bytes());
         }
+        key
+    }
+
+    /// The key of ELP `k` of `cell`'s tape; `k = u32::MAX` ends the cell's range.
+    fn tape_key(&self, cell: IVec3, k: u32) -> [u8; 32] {
+        let mut key = [0u8; 32];
+        key[..28].copy_from_slice(&self.key(cell));
+        key[28..].copy_from_slice(&k.to_be_bytes());
         key
     }
 
@@ -223,12 +232,25 @@ impl Store {
         })
     }
 
-    /// The tapes of `cells` of `scene` (undecoded), `None` where there is none.
-    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<Option<Vec<u8>>>, StoreError> {
+    /// The ELPs' tapes of each of `cells` of `scene` (undecoded), by their place in the cell.
+    pub fn tapes(&self, scene: SceneKey, cells: &[IVec3]) -> Result<Vec<ElpTapes>, StoreError> {
         self.guarded(|db| {
             let txn = db.begin_read()?;
             let table = txn.open_table(TAPES)?;
-            cells.iter().map(|&c| Ok(table.get(scene.key(c))?.map(|v| v.value().to_vec()))).collect()
+            let mut out = Vec::with_capacity(cells.len());
+            for &c in cells {
+                let mut tapes = ElpTapes::new();
+                for entry in table.range(scene.tape_key(c, 0)..=scene.tape_key(c, u32::MAX))? {
+                    let (key, value) = entry?;
+                    let k = u32::from_be_bytes(key.value()[28..].try_into().expect("4 bytes")) as usize;
+                    if k >= tapes.len() {
+                        tapes.resize(k + 1, None);
+                    }
+                    tapes[k] = Some(value.value().to_vec());
+                }
+                out.push(tapes);
+            }
+            Ok(out)
         })
     }
 
@@ -253,12 +275,18 @@ impl Store {
                     heads.insert(scene.key(*cell), bytes.as_slice())?;
                 }
                 let mut tapes = txn.open_table(TAPES)?;
-                for (cell, bytes) in &writes.tapes {
-                    tapes.insert(scene.key(*cell), bytes.as_slice())?;
+                let cell_range = |cell: IVec3| scene.tape_key(cell, 0)..=scene.tape_key(cell, u32::MAX);
+                for (cell, write) in &writes.tapes {
+                    if write.whole {
+                        tapes.retain_in(cell_range(*cell), |_, _| false)?;
+                    }
+                    for (k, bytes) in &write.elps {
+                        tapes.insert(scene.tape_key(*cell, *k), bytes.as_slice())?;
+                    }
                 }
                 for cell in &writes.removes {
                     heads.remove(scene.key(*cell))?;
-                    tapes.remove(scene.key(*cell))?;
+                    tapes.retain_in(cell_range(*cell), |_, _| false)?;
                 }
                 let mut tables = txn.open_table(TABLES)?;
                 if keep_tables.contains(&table.id) && tables.get(scene.table_key(table.id))?.is_none() {
@@ -334,10 +362,10 @@ fn open_db(path: &Path) -> Result<Database, OpenFailure> {
                 meta.insert("schema", schema_tag().as_str()).map_err(|e| unusable(e.into()))?;
             }
         }
-        for table in [HEADS, TAPES] {
+        txn.open_table(HEADS).map_err(|e| unusable(e.into()))?;
+        for table in [TAPES, TABLES] {
             txn.open_table(table).map_err(|e| unusable(e.into()))?;
         }
-        txn.open_table(TABLES).map_err(|e| unusable(e.into()))?;
     }
     txn.commit().map_err(|e| unusable(e.into()))?;
     Ok(db)
@@ -347,9 +375,21 @@ fn open_db(path: &Path) -> Result<Database, OpenFailure> {
 #[derive(Default)]
 pub struct Writes {
     pub heads: Vec<(IVec3, Vec<u8>)>,
-    pub tapes: Vec<(IVec3, Vec<u8>)>,
+    pub tapes: Vec<(IVec3, TapeWrite)>,
     pub removes: Vec<IVec3>,
 }
+
+/// The ELP tapes of one cell to write.
+#[derive(Default)]
+pub struct TapeWrite {
+    /// The cell's tapes are all in `elps`: any other stored for it goes.
+    pub whole: bool,
+    /// ELPs' places in the cell and their encoded tapes.
+    pub elps: Vec<(u32, Vec<u8>)>,
+}
+
+/// A cell's stored ELP tapes, by place in the cell (`None`: none stored).
+pub type ElpTapes = Vec<Option<Vec<u8>>>;
 
 impl Writes {
     pub fn is_empty(&self) -> bool {
@@ -357,15 +397,14 @@ impl Writes {
     }
 
     pub fn bytes(&self) -> usize {
-        self.heads.iter().chain(&self.tapes).map(|(_, b)| b.len()).sum()
+        let tapes = self.tapes.iter().flat_map(|(_, w)| &w.elps).map(|(_, b)| b.len());
+        self.heads.iter().map(|(_, b)| b.len()).chain(tapes).sum()
     }
 }
 
 /// One cell's results and what they were computed from (the layout is in the module doc).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Head {
-    /// blake3 of the cell's tape bytes (first 16).
-    pub tape_id: [u8; 16],
     /// The table the tape's triangle indices refer to.
     pub tape_table: [u8; 16],
     /// The latest table the tape's answers were proven to hold for.
@@ -392,6 +431,8 @@ pub struct StoredElp {
     pub light: ElpLight,
     /// `channels` left at 0 (it is the plan's).
     pub work: Work,
+    /// blake3 of its encoded tape (first 16).
+    pub tape: [u8; 16],
     /// Of what its shading read besides its tape (see cache/mod.rs).
     pub digest: [u8; 16],
     /// Bounds of its shading points, and whether a path escaped: where lights and sky reach it.
@@ -403,9 +444,17 @@ pub struct StoredElp {
 }
 
 impl Head {
+    /// The identity of the cell's tape: of its ELPs' tape ids.
+    pub fn tape_id(&self) -> [u8; 16] {
+        let mut h = blake3::Hasher::new();
+        self.elps.iter().for_each(|e| {
+            h.update(&e.tape);
+        });
+        h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
+    }
+
     pub fn encode(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(256 + 3 * self.triangles.len() + 113 * self.elps.len());
-        out.extend(self.tape_id);
+        let mut out = Vec::with_capacity(256 + 3 * self.triangles.len() + 129 * self.elps.len());
         out.extend(self.tape_table);
         out.extend(self.valid_table);
         out.extend(self.tape_digest);
@@ -444,6 +493,7 @@ impl Head {
                     out.extend(c.to_le_bytes());
                 }
             }
+            out.extend(elp.tape);
             out.extend(elp.digest);
             out.push(u8::from(elp.escaped) | u8::from(elp.reach.is_some()) << 1);
             for b in [Some(elp.shading_box), elp.reach].into_iter().flatten() {
@@ -474,7 +524,7 @@ impl Head {
             return None;
         }
         let mut r = Reader(body);
-        let (tape_id, tape_table, valid_table) = (r.take::<16>()?, r.take::<16>()?, r.take::<16>()?);
+        let (tape_table, valid_table) = (r.take::<16>()?, r.take::<16>()?);
         let (tape_digest, shade_digest) = (r.take::<32>()?, r.take::<32>()?);
         let (elps_lo, elps_hi) = (r.ivec3()?, r.ivec3()?);
         let escaped = r.u8()? & 1 != 0;
@@ -514,7 +564,7 @@ impl Head {
                 }
                 false => ElpLight::INSIDE_GEOMETRY,
             };
-            let digest = r.take::<16>()?;
+            let (tape, digest) = (r.take::<16>()?, r.take::<16>()?);
             let flags = r.u8()?;
             let escaped = flags & 1 != 0;
             let shading_box = (r.vec3()?, r.vec3()?);
@@ -533,9 +583,9 @@ impl Head {
                 }
                 work.shadow_rays[i] = n;
             }
-            elps.push(StoredElp { light, work, digest, shading_box, escaped, reach });
+            elps.push(StoredElp { light, work, tape, digest, shading_box, escaped, reach });
         }
-        r.0.is_empty().then_some(Head { tape_id, tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
+        r.0.is_empty().then_some(Head { tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
     }
 }
 
@@ -572,49 +622,24 @@ pub fn encode_tape(tape: &Tape, slot: impl Fn(u32) -> u32) -> Vec<u8> {
     out
 }
 
-/// A cell's tape from its ELPs' encoded tapes, in canonical order.
-pub fn tape_bytes(elps: &[&[u8]]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(elps.iter().map(|e| e.len() + 3).sum::<usize>() + 5);
-    write_varint(elps.len() as u32, &mut out);
-    elps.iter().for_each(|e| write_varint(e.len() as u32, &mut out));
-    elps.iter().for_each(|e| out.extend_from_slice(e));
-    out
-}
-
-/// A stored cell tape, checked whole and split per ELP; each ELP's decoded on demand.
+/// A stored cell's ELP tapes, each checked against its head's id when first read.
 pub struct CellTape<'a> {
-    elps: Vec<&'a [u8]>,
+    elps: &'a [Option<Vec<u8>>],
+    ids: Vec<[u8; 16]>,
 }
 
 impl<'a> CellTape<'a> {
-    /// `None` unless `bytes` hash to `id` and hold the tapes of `n` ELPs.
-    pub fn parse(bytes: &'a [u8], id: [u8; 16], n: usize) -> Option<CellTape<'a>> {
-        if checksum(bytes) != id {
-            return None;
-        }
-        let mut r = Reader(bytes);
-        (r.count()? == n).then_some(())?;
-        let lengths = (0..n).map(|_| r.varint().map(|l| l as usize)).collect::<Option<Vec<_>>>()?;
-        let mut rest = r.0;
-        let mut elps = Vec::with_capacity(n);
-        for len in lengths {
-            let (elp, tail) = rest.split_at_checked(len)?;
-            elps.push(elp);
-            rest = tail;
-        }
-        rest.is_empty().then_some(CellTape { elps })
-    }
-
-    /// ELP `k`'s encoded tape.
-    pub fn bytes(&self, k: usize) -> &'a [u8] {
-        self.elps[k]
+    /// The tapes `elps` of the cell `head` names.
+    pub fn new(elps: &'a [Option<Vec<u8>>], head: &Head) -> CellTape<'a> {
+        CellTape { elps, ids: head.elps.iter().map(|e| e.tape).collect() }
     }
 
     /// ELP `k`'s tape; `slots[p]` is the current index of the triangle in the head's slot `p`
     /// (or [`GONE`](super::geometry::GONE)). `None` unless it is whole and names only filled
     /// slots and listed lights.
     pub fn decode(&self, k: usize, slots: &[u32], n_lights: usize) -> Option<Tape> {
-        let mut r = Reader(self.elps[k]);
+        let bytes = self.elps.get(k)?.as_deref().filter(|b| checksum(b) == self.ids[k])?;
+        let mut r = Reader(bytes);
         let answer = |r: &mut Reader| -> Option<Answer> {
             let tag = r.varint()?;
             match tag {
@@ -731,7 +756,6 @@ mod tests {
         let mut sh = [0f32; 27];
         sh.iter_mut().enumerate().for_each(|(i, c)| *c = i as f32 * 0.5 - 3.0);
         Head {
-            tape_id: [1; 16],
             tape_table: [2; 16],
             valid_table: [3; 16],
             tape_digest: [4; 32],
@@ -747,12 +771,13 @@ mod tests {
                 StoredElp {
                     light: ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 },
                     work: Work { validity_rays: 1, primary_rays: 2, bounce_rays: 300, shadow_rays: vec![0, 5, 0, 1 << 40], spot_cone_tests: 4, emission_terms: 6, sky_terms: 7, channels: 0 },
+                    tape: [1; 16],
                     digest: [6; 16],
                     shading_box: (Vec3::splat(-1.0), Vec3::splat(2.5)),
                     escaped: true,
                     reach: None,
                 },
-                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false, reach: Some((Vec3::NEG_ONE, Vec3::ONE)) },
+                StoredElp { light: ElpLight::INSIDE_GEOMETRY, work: Work { validity_rays: 9, ..Work::default() }, tape: [8; 16], digest: [7; 16], shading_box: (Vec3::ZERO, Vec3::ZERO), escaped: false, reach: Some((Vec3::NEG_ONE, Vec3::ONE)) },
             ],
         }
     }
@@ -789,17 +814,18 @@ mod tests {
 
         let tapes = tapes();
         let elps: Vec<Vec<u8>> = tapes.iter().map(|t| encode_tape(t, |t| h.triangles.iter().position(|&s| s == t).unwrap() as u32)).collect();
-        let encoded = tape_bytes(&elps.iter().map(Vec::as_slice).collect::<Vec<_>>());
-        let id = checksum(&encoded);
-        let cell = CellTape::parse(&encoded, id, 2).unwrap();
+        let stored: ElpTapes = elps.iter().cloned().map(Some).collect();
+        let mut h = h;
+        h.elps.iter_mut().zip(&elps).for_each(|(e, bytes)| e.tape = checksum(bytes));
+        let cell = CellTape::new(&stored, &h);
         for (k, b) in tapes.iter().enumerate() {
             let a = cell.decode(k, &h.triangles, 2).unwrap();
             assert!(a.same_as(b, &h.lights, &h.lights), "{a:?} vs {b:?}");
-            assert_eq!(cell.bytes(k), elps[k]);
         }
-        assert!(CellTape::parse(&encoded, [0; 16], 2).is_none(), "another tape's id");
+        let swapped: ElpTapes = stored.iter().rev().cloned().collect();
+        assert!(CellTape::new(&swapped, &h).decode(0, &h.triangles, 2).is_none(), "another ELP's tape");
         assert!(cell.decode(0, &h.triangles, 1).is_none(), "a light past the list");
-        assert!(CellTape::parse(&encoded, id, 3).is_none(), "too few tapes");
+        assert!(CellTape::new(&stored[..1], &h).decode(1, &h.triangles, 2).is_none(), "a tape not stored");
         assert!(cell.decode(0, &h.triangles[..2], 2).is_none(), "a slot past the list");
         assert!(cell.decode(0, &[0, EMPTY_SLOT, 200, 70_000], 2).is_none(), "an empty slot named");
         // Resolved through a remap, a gone triangle stays gone.
@@ -825,7 +851,8 @@ mod tests {
         let scene = SceneKey([2; 16]);
         let entry = |v| super::super::geometry::Entry { v, material: 0, closed: false };
         let (t1, t2) = (Table::new(vec![entry([Vec3::ZERO, Vec3::X, Vec3::Y])]), Table::new(vec![entry([Vec3::ZERO, Vec3::Y, Vec3::Z])]));
-        let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, vec![4])], removes: vec![] };
+        let tapes = |whole, elps: &[(u32, u8)]| TapeWrite { whole, elps: elps.iter().map(|&(k, b)| (k, vec![b])).collect() };
+        let writes = Writes { heads: vec![(IVec3::ONE, vec![1, 2, 3])], tapes: vec![(IVec3::ONE, tapes(true, &[(0, 4), (2, 5)])), (IVec3::ZERO, tapes(true, &[(1, 6)]))], removes: vec![] };
         {
             let store = Store::open(&path).unwrap();
             assert!(store.rebuilt.is_none());
@@ -834,10 +861,15 @@ mod tests {
         }
         let store = Store::open(&path).unwrap();
         assert_eq!(store.heads(scene).unwrap(), vec![(IVec3::ONE, vec![1, 2, 3])], "survives a reopen");
-        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![Some(vec![4]), None]);
+        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::NEG_ONE]).unwrap(), vec![vec![Some(vec![4]), None, Some(vec![5])], vec![]]);
+        // Only the ELPs written change, unless the cell is written whole.
+        let edits = Writes { tapes: vec![(IVec3::ONE, tapes(false, &[(1, 7)])), (IVec3::ZERO, tapes(true, &[(0, 8)]))], ..Writes::default() };
+        store.write(scene, &edits, &t1, &[t1.id]).unwrap();
+        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![vec![Some(vec![4]), Some(vec![7]), Some(vec![5])], vec![Some(vec![8])]]);
         assert_eq!(store.table(scene, t1.id).unwrap(), Some(t1.clone()));
         store.write(scene, &Writes { removes: vec![IVec3::ONE], ..Writes::default() }, &t2, &[t1.id, t2.id]).unwrap();
         assert!(store.heads(scene).unwrap().is_empty());
+        assert_eq!(store.tapes(scene, &[IVec3::ONE, IVec3::ZERO]).unwrap(), vec![vec![], vec![Some(vec![8])]], "a removed cell's tapes go");
         assert_eq!(store.table(scene, t2.id).unwrap(), Some(t2.clone()));
         store.write(scene, &Writes::default(), &t2, &[t2.id]).unwrap();
         assert_eq!(store.table(scene, t1.id).unwrap(), None, "a table no head names is dropped");
