@@ -162,6 +162,8 @@ pub fn bake(
         shade_global: shade_global(config, plan),
         placements: scene.lights.iter().zip(&plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect(),
         keys: scene.lights.iter().map(LightKey::of).collect(),
+        light_bytes: scene.lights.iter().map(light_bytes).collect(),
+        material_bytes: scene.materials.iter().map(material_bytes).collect(),
     };
     let kept_cells = kept.and_then(|k| k.take(key));
     // The first placement of a scene with records kept makes one for every ELP, so that the
@@ -576,6 +578,9 @@ struct Digests<'a> {
     /// disabled it), and where its shadow rays go.
     placements: Vec<Option<Vec<u8>>>,
     keys: Vec<LightKey>,
+    /// What each ELP's digest hashes of each light and material, made once.
+    light_bytes: Vec<Vec<u8>>,
+    material_bytes: Vec<Vec<u8>>,
 }
 
 impl Digests<'_> {
@@ -605,7 +610,7 @@ impl Digests<'_> {
         h.update(&[u8::from(materials.gone)]);
         for &(m, closed) in &materials.read {
             h.update(&m.to_le_bytes());
-            h.update(&material_bytes(&self.scene.materials[m as usize]));
+            h.update(&self.material_bytes[m as usize]);
             h.update(&[u8::from(closed)]);
         }
         self.hash_lights_and_sky(h, shading_box, escaped);
@@ -617,7 +622,7 @@ impl Digests<'_> {
         h.update(b"lights");
         for i in self.lights_reaching(shading_box) {
             h.update(&(i as u32).to_le_bytes());
-            h.update(&light_bytes(&self.scene.lights[i]));
+            h.update(&self.light_bytes[i]);
         }
         if escaped {
             h.update(b"sky");

@@ -596,7 +596,8 @@ pub fn checksum(bytes: &[u8]) -> [u8; 16] {
 
 /// Encodes one ELP's tape; `slot(t)` gives a hit triangle's slot in the head's list.
 pub fn encode_tape(tape: &Tape, slot: impl Fn(u32) -> u32) -> Vec<u8> {
-    let mut out = Vec::new();
+    // About two bytes an answer and one a shadow.
+    let mut out = Vec::with_capacity(8 + 2 * (tape.validity.len() + tape.normals.len() + tape.paths.len() + 2 * tape.vertices.len()) + tape.shadows.len() + tape.direct.len());
     let answer = |a: &Answer, out: &mut Vec<u8>| match a {
         None => out.push(0),
         Some(t) => write_varint(slot(*t) << 1 | 1, out),
@@ -657,13 +658,17 @@ impl<'a> CellTape<'a> {
             }
             Some(())
         };
-        let mut tape = Tape::default();
+        // Sized for the bytes (a vertex takes at least two, a shadow one): growing the vectors
+        // one push at a time was a tenth of a mesh edit's replays.
+        let mut tape = Tape { vertices: Vec::with_capacity(bytes.len() / 2), shadows: Vec::with_capacity(bytes.len()), ..Tape::default() };
         for k in 0..2 {
             let answers = (0..r.count()?).map(|_| answer(&mut r)).collect::<Option<Vec<_>>>()?;
             if k == 0 { tape.validity = answers } else { tape.normals = answers }
         }
         shadows(&mut r, &mut tape.direct)?;
-        for _ in 0..r.count()? {
+        let n_paths = r.count()?;
+        tape.paths.reserve_exact(n_paths);
+        for _ in 0..n_paths {
             tape.paths.push(tape.vertices.len() as u32);
             for _ in 0..r.count()? {
                 let hit = answer(&mut r)?;
@@ -724,6 +729,11 @@ impl Reader<'_> {
         Some(Vec3::new(self.f32()?, self.f32()?, self.f32()?))
     }
     fn varint64(&mut self) -> Option<u64> {
+        // Most of a tape's varints are one byte.
+        if let Some((&byte, rest)) = self.0.split_first().filter(|(&b, _)| b < 0x80) {
+            self.0 = rest;
+            return Some(u64::from(byte));
+        }
         let mut n = 0u64;
         for shift in (0..70).step_by(7) {
             let byte = self.u8()?;

@@ -636,19 +636,25 @@ fn is_watertight(triangles: &[WorldTriangle]) -> bool {
     if triangles.is_empty() {
         return false;
     }
-    let key = |p: DVec3| p.to_array().map(f64::to_bits);
-    // Hundreds of thousands of edges in a large level: a fast hash, not a DoS-resistant one.
-    let mut edges: rustc_hash::FxHashMap<([u64; 3], [u64; 3]), u32> = rustc_hash::FxHashMap::default();
-    edges.reserve(triangles.len() * 3);
+    // Hundreds of thousands of edges in a large level: each distinct corner numbered once (a
+    // fast hash, not a DoS-resistant one), then the edges as pairs of numbers, sorted.
+    let mut corners: rustc_hash::FxHashMap<[u64; 3], u32> = rustc_hash::FxHashMap::default();
+    corners.reserve(triangles.len());
+    let mut edges: Vec<u64> = Vec::with_capacity(3 * triangles.len());
     for t in triangles {
+        let ids = t.v.map(|p| {
+            let next = corners.len() as u32;
+            *corners.entry(p.to_array().map(f64::to_bits)).or_insert(next)
+        });
         for k in 0..3 {
-            let (a, b) = (key(t.v[k]), key(t.v[(k + 1) % 3]));
+            let (a, b) = (ids[k], ids[(k + 1) % 3]);
             if a != b {
-                *edges.entry(if a < b { (a, b) } else { (b, a) }).or_default() += 1;
+                edges.push(u64::from(a.min(b)) << 32 | u64::from(a.max(b)));
             }
         }
     }
-    edges.values().all(|&n| n % 2 == 0)
+    edges.sort_unstable();
+    edges.chunk_by(|a, b| a == b).all(|run| run.len() % 2 == 0)
 }
 
 /// Mean of sRGB-encoded RGB8 pixels, in linear light.
