@@ -135,7 +135,7 @@ pub fn bake(
     }
     let stored_heads = store.heads(key).map_err(warn_read).unwrap_or_default();
     let n_stored = stored_heads.len();
-    let heads: HashMap<IVec3, Head> = stored_heads.into_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
+    let heads: HashMap<IVec3, Head> = stored_heads.into_par_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
     // A record that fails its checksum is a miss, counted, never used.
     let mut damaged = n_stored - heads.len();
     let table = Table::of(scene);
