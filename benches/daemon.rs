@@ -484,7 +484,8 @@ fn repeat_edit(edit: &dyn Fn(usize, &Rig) -> (Rig, &'static str, bool)) {
     let zdm2 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes/godot_zdm2/zdm2.glb");
     let Some(level) = zdm2_level(&zdm2) else { return };
     let work = tempfile::tempdir().unwrap();
-    let rig = Rig::base();
+    // Lit as the main bench's rig is.
+    let rig = lit_rig(&level, work.path()).0;
     let scene = rig.write(&level, work.path());
     let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
     let kept = Kept::default();
