@@ -113,9 +113,21 @@ pub struct Kept {
     /// it was loaded from (a side-car edit, a light moved, parses nothing) and its geometry (a
     /// recolour reads only the materials).
     loaded: Mutex<HashMap<PathBuf, KeptLoad>>,
-    /// Each level's last objective, with the key of what made it ([`objective_key`]).
-    objectives: Mutex<HashMap<PathBuf, ([u8; 32], EvalSet)>>,
+    /// Each level's last objective, with the key of what made it ([`objective_key`]) and its
+    /// points' shading records (`None` past `cache.kept_records_mb`).
+    objectives: Mutex<HashMap<PathBuf, KeptObjective>>,
+    /// How many objectives were shaded from kept records instead of traced.
+    objectives_reshaded: std::sync::atomic::AtomicUsize,
 }
+
+struct KeptObjective {
+    key: [u8; 32],
+    set: EvalSet,
+    records: Option<crate::cache::points::PointRecords>,
+}
+
+/// Makes an objective, given the records kept of the last one.
+type ObjectiveMaker<'a> = &'a mut dyn FnMut(Option<crate::cache::points::PointRecords>) -> Option<(EvalSet, crate::cache::points::PointRecords, crate::cache::points::Made)>;
 
 /// A glTF as loaded: the key of its files' bytes, the scene, its geometry.
 type KeptLoad = ([u8; 32], Arc<Scene>, Arc<scene::gltf::Geometry>);
@@ -159,18 +171,37 @@ impl Kept {
     }
 
     /// The objective kept for `path` if it was made from the same files (`source`, their key) and
-    /// settings, or else `make`'s, kept.
-    fn objective(&self, path: &Path, source: Option<[u8; 32]>, config: &Config, make: impl FnOnce() -> Option<EvalSet>) -> Option<EvalSet> {
+    /// settings, or else `make`'s, given the records kept of the last one; kept with its records.
+    fn objective(&self, path: &Path, source: Option<[u8; 32]>, config: &Config, make: ObjectiveMaker) -> Option<EvalSet> {
         let key = source.map(|source| objective_key(source, config));
         let objectives = || self.objectives.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((_, set)) = objectives().get(path).filter(|(k, _)| Some(*k) == key) {
-            return Some(set.clone());
+        let kept = objectives().remove(path);
+        let records = match kept {
+            Some(kept) if Some(kept.key) == key => {
+                let set = kept.set.clone();
+                objectives().insert(path.to_path_buf(), kept);
+                return Some(set);
+            }
+            kept => kept.and_then(|k| k.records),
+        };
+        let (set, records, made) = make(records)?;
+        if made != crate::cache::points::Made::Traced {
+            self.objectives_reshaded.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
-        let set = make()?;
         if let Some(key) = key {
-            objectives().insert(path.to_path_buf(), (key, set.clone()));
+            // Within what `cache.kept_records_mb` leaves of the level's ELP records.
+            let bytes = records.heap_bytes();
+            let budget = (config.cache.kept_records_mb as usize * (1 << 20)).saturating_sub(self.paths.scene_bytes(path));
+            tracing::debug!("{}: the objective's shading records hold {:.0} MB, {}", path.display(), bytes as f64 / 1e6, if bytes <= budget { "kept" } else { "past the budget: dropped" });
+            let records = Some(records).filter(|_| bytes <= budget);
+            objectives().insert(path.to_path_buf(), KeptObjective { key, set: set.clone(), records });
         }
         Some(set)
+    }
+
+    /// How many objectives were shaded from the records kept of the last one instead of traced.
+    pub fn objectives_reshaded(&self) -> usize {
+        self.objectives_reshaded.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The tetrahedralization of `positions` if it is the one kept for `scene` (the mesh is a
@@ -289,15 +320,26 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         true => {
             // Timed only where it is made (a kept one costs nothing).
             let mut made_ms = None;
-            let mut make = || {
-                let t = Instant::now();
-                let set = objective_set(&scene, tracer.get(), config, &plan);
-                made_ms = Some(ms_since(t));
-                set
-            };
             let eval = match kept {
-                Some(kept) => kept.objective(scene_path, source, config, make),
-                None => make(),
+                // With the points' records, so that an edit of colours or lights re-shades them.
+                Some(kept) => kept.objective(scene_path, source, config, &mut |records| {
+                    let t = Instant::now();
+                    let mut made = None;
+                    let set = evaluation(&scene, config, |volume| {
+                        let (points, eps, reference_config) = crate::eval::objective_inputs(&scene, tracer.get(), volume, config);
+                        let (reference, records, how) = crate::cache::points::light_at(&scene, tracer.get(), &eps, &reference_config, &plan, records);
+                        made = Some((records, how));
+                        EvalSet { points, reference, reference_noise: Default::default() }
+                    });
+                    made_ms = Some(ms_since(t));
+                    set.zip(made).map(|(set, (records, how))| (set, records, how))
+                }),
+                None => {
+                    let t = Instant::now();
+                    let set = objective_set(&scene, tracer.get(), config, &plan);
+                    made_ms = Some(ms_since(t));
+                    set
+                }
             };
             if let Some(ms) = made_ms {
                 stage("eval_points", ms - bvh_built_now(&tracer));

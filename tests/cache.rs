@@ -604,6 +604,7 @@ fn a_new_budget_reuses_the_kept_objective() {
     let kept = Kept::default();
     let mut world = World::new();
     world.rays = 32;
+    world.sky = Some(([0.3, 0.4, 0.6], 1.0));
     let settings = |world: &World, points: u32| {
         world.write(&scene);
         let mut config = world.config();
@@ -612,23 +613,41 @@ fn a_new_budget_reuses_the_kept_objective() {
         config
     };
     let greedy = |budget| Method::Greedy { stop: lpnn::select::Stop::at_budget(budget) };
-    // Whether the placement made its objective, after checking it against a fresh placement.
+    // How the placement came by its objective, after checking it against a fresh placement.
+    #[derive(Debug, PartialEq)]
+    enum Objective {
+        Kept,
+        Reshaded,
+        Traced,
+    }
     let made = |config: &Config, budget: usize| {
+        let reshaded = kept.objectives_reshaded();
         let placement = place_reusing(&scene, config, greedy(budget), &Silent, None, Some(&kept)).unwrap();
         let fresh = place_reusing(&scene, config, greedy(budget), &Silent, None, None).unwrap();
         assert!(fresh.file.run.timings_ms.contains_key("eval_points"));
         let made = placement.file.run.timings_ms.contains_key("eval_points");
         assert!(without_run(placement.file) == without_run(fresh.file), "budget {budget}: the placement differs from a fresh one");
-        made
+        match (made, kept.objectives_reshaded() > reshaded) {
+            (false, _) => Objective::Kept,
+            (true, true) => Objective::Reshaded,
+            (true, false) => Objective::Traced,
+        }
     };
     let config = settings(&world, 100);
-    assert!(made(&config, 20));
-    assert!(!made(&config, 12), "a new budget");
-    assert!(made(&settings(&world, 90), 12), "another point count");
+    assert_eq!(made(&config, 20), Objective::Traced);
+    assert_eq!(made(&config, 12), Objective::Kept, "a new budget");
+    assert_eq!(made(&settings(&world, 90), 12), Objective::Traced, "another point count");
     world.lights[0].colour = [0.2, 0.9, 0.4];
-    assert!(made(&settings(&world, 90), 12), "a light's colour");
-    assert!(!made(&settings(&world, 90), 30));
+    assert_eq!(made(&settings(&world, 90), 12), Objective::Reshaded, "a light's colour");
+    assert_eq!(made(&settings(&world, 90), 30), Objective::Kept);
+    world.lights[0].position[0] += 0.7;
+    assert_eq!(made(&settings(&world, 90), 30), Objective::Reshaded, "a moved light");
+    world.colours[1].0 = [0.2, 0.6, 0.3];
+    world.sky = Some(([0.6, 0.4, 0.3], 2.0));
+    assert_eq!(made(&settings(&world, 90), 30), Objective::Reshaded, "a recolour and the sky");
+    world.colours[2].0 = [0.0; 3];
+    assert_eq!(made(&settings(&world, 90), 30), Objective::Traced, "a material turned black (paths stop there)");
     world.boxes[7].0[0] += 0.3;
     world.boxes[7].1[0] += 0.3;
-    assert!(made(&settings(&world, 90), 30), "a moved box");
+    assert_eq!(made(&settings(&world, 90), 30), Objective::Traced, "a moved box");
 }

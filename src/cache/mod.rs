@@ -42,6 +42,7 @@
 
 mod geometry;
 mod memo;
+pub mod points;
 mod store;
 
 pub use store::{schema_tag, SceneKey, Store, StoreError, SCHEMA};
@@ -160,7 +161,7 @@ pub fn bake(
         config,
         tape_global: tape_global(config, scene),
         shade_global: shade_global(config, plan),
-        placements: scene.lights.iter().zip(&plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect(),
+        placements: placements(scene, plan),
         keys: scene.lights.iter().map(LightKey::of).collect(),
         light_bytes: scene.lights.iter().map(light_bytes).collect(),
         material_bytes: scene.materials.iter().map(material_bytes).collect(),
@@ -455,6 +456,12 @@ impl KeptPaths {
         let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
         scenes.values().flat_map(|cells| cells.values()).map(CellPaths::heap_bytes).sum()
     }
+
+    /// Bytes the records of the scene at `path` hold.
+    pub fn scene_bytes(&self, path: &std::path::Path) -> usize {
+        let scenes = self.scenes.lock().unwrap_or_else(|p| p.into_inner());
+        scenes.get(&SceneKey::of(path)).map_or(0, |cells| cells.values().map(CellPaths::heap_bytes).sum())
+    }
 }
 
 /// A bake's store write: its cells' heads and tapes, its triangle table and the tables still named.
@@ -546,6 +553,28 @@ impl Outcome {
         head.elps.iter().for_each(|e| work.add(&e.work));
         Outcome { elps: head.elps.iter().map(|e| e.light.clone()).collect(), work, queries: head.queries, counts, head: None, tape: None, reshaded, replayed_elps: 0, retouched_elps: 0, walks: (0, 0), replayed: false, paths: None }
     }
+}
+
+/// For each light (`placements` and `keys` as [`Digests`] has them), the index it had among the
+/// lights a record was made with (`then`, `then_keys`) if one was placed as it is, and if one's
+/// shadow rays went where its go (only a range or cone changed): what [`Transport::relight`]
+/// keeps of the record.
+fn lights_then(placements: &[Option<Vec<u8>>], keys: &[LightKey], then: &[Option<Vec<u8>>], then_keys: &[LightKey]) -> (Vec<Option<u32>>, Vec<Option<u32>>) {
+    let previous = placements.iter().map(|p| p.as_ref().and_then(|p| then.iter().position(|k| k.as_ref() == Some(p)).map(|j| j as u32))).collect();
+    let same_rays = placements
+        .iter()
+        .zip(keys)
+        .map(|(placement, key)| {
+            placement.as_ref()?;
+            then_keys.iter().zip(then).position(|(k, then)| then.is_some() && k.same(key)).map(|j| j as u32)
+        })
+        .collect();
+    (previous, same_rays)
+}
+
+/// What tracing reads of each light of `scene` (`None` where the plan disabled it).
+fn placements(scene: &Scene, plan: &EffectsPlan) -> Vec<Option<Vec<u8>>> {
+    scene.lights.iter().zip(&plan.lights).map(|(light, plan)| plan.enabled.then(|| light_placement_bytes(light))).collect()
 }
 
 /// The ELP cells of `grid` in canonical order: cell coordinates and the lattice range of its
@@ -747,17 +776,7 @@ impl Digests<'_> {
             Some(cell) => (cell.table, cell.lights, cell.keys, cell.elps),
             None => (table, Vec::new(), Vec::new(), Vec::new()),
         };
-        // Each enabled light's index when the records were made, if one was placed as it is, and
-        // if one's shadow rays went where its go.
-        let previous: Vec<Option<u32>> = placements.iter().map(|p| p.as_ref().and_then(|p| kept_lights.iter().position(|k| k.as_ref() == Some(p)).map(|j| j as u32))).collect();
-        let same_rays: Vec<Option<u32>> = placements
-            .iter()
-            .zip(current_keys)
-            .map(|(placement, key)| {
-                placement.as_ref()?;
-                kept_keys.iter().zip(&kept_lights).position(|(k, then)| then.is_some() && k.same(key)).map(|j| j as u32)
-            })
-            .collect();
+        let (previous, same_rays) = lights_then(placements, current_keys, &kept_lights, &kept_keys);
         let relight = kept_lights != *placements;
         let spots = transport.has_spot_lights();
         let remap = stored.as_ref().map(|s| &s.change).filter(|_| kept_table != table);

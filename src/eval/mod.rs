@@ -69,8 +69,8 @@ impl EvalSet {
     /// The same points and reference without the second reference (half the rays), for what
     /// only decimates against them; its `reference_noise` is zero, not measured.
     pub fn objective(scene: &Scene, tracer: &Tracer, volume: Aabb, config: &Config, plan: &EffectsPlan) -> EvalSet {
-        let points = points::evaluation_points(scene, tracer, volume, config);
-        let reference = trace_reference(scene, tracer, &points, config, plan, REFERENCE_SEED_SALT);
+        let (points, eps, reference_config) = objective_inputs(scene, tracer, volume, config);
+        let reference = transport::bake_points(scene, tracer, &eps, &reference_config, plan, &|| ()).elps.into_iter().map(|e| e.sh).collect();
         EvalSet { points, reference, reference_noise: Errors::default() }
     }
 
@@ -100,11 +100,26 @@ impl EvalSet {
 }
 
 fn trace_reference(scene: &Scene, tracer: &Tracer, points: &[Vec3], config: &Config, plan: &EffectsPlan, salt: u64) -> Vec<Sh9Rgb> {
+    let (eps, reference_config) = reference_inputs(points, config, salt);
+    transport::bake_points(scene, tracer, &eps, &reference_config, plan, &|| ()).elps.into_iter().map(|e| e.sh).collect()
+}
+
+/// The EPs as transport sees them, and the settings a reference at them is traced with.
+fn reference_inputs(points: &[Vec3], config: &Config, salt: u64) -> (Vec<Elp>, Config) {
     let mut reference_config = config.clone();
     reference_config.trace.rays = config.eval.reference_rays;
     reference_config.trace.seed = config.trace.seed ^ salt;
     let eps: Vec<Elp> = points.iter().enumerate().map(|(i, &position)| Elp { id: points::point_id(i), position }).collect();
-    transport::bake_points(scene, tracer, &eps, &reference_config, plan, &|| ()).elps.into_iter().map(|e| e.sh).collect()
+    (eps, reference_config)
+}
+
+/// The objective's points in `volume` as transport sees them, and the settings their reference
+/// is traced with: what [`EvalSet::objective`] traces, for a caller that keeps its records
+/// ([`crate::cache::points`]).
+pub fn objective_inputs(scene: &Scene, tracer: &Tracer, volume: Aabb, config: &Config) -> (Vec<Vec3>, Vec<Elp>, Config) {
+    let points = points::evaluation_points(scene, tracer, volume, config);
+    let (eps, reference_config) = reference_inputs(&points, config, REFERENCE_SEED_SALT);
+    (points, eps, reference_config)
 }
 
 /// The SH an engine would use at each of `points`: tetrahedral interpolation of the probes' `sh`
