@@ -175,14 +175,9 @@ impl Kept {
     fn objective(&self, path: &Path, source: Option<[u8; 32]>, config: &Config, make: ObjectiveMaker) -> Option<EvalSet> {
         let key = source.map(|source| objective_key(source, config));
         let objectives = || self.objectives.lock().unwrap_or_else(|p| p.into_inner());
-        let kept = objectives().remove(path);
-        let records = match kept {
-            Some(kept) if Some(kept.key) == key => {
-                let set = kept.set.clone();
-                objectives().insert(path.to_path_buf(), kept);
-                return Some(set);
-            }
-            kept => kept.and_then(|k| k.records),
+        let records = match objectives().get_mut(path) {
+            Some(kept) if Some(kept.key) == key => return Some(kept.set.clone()),
+            kept => kept.and_then(|k| k.records.take()),
         };
         let (set, records, made) = make(records)?;
         if made != crate::cache::points::Made::Traced {
@@ -192,7 +187,7 @@ impl Kept {
             // Within what `cache.kept_records_mb` leaves of the level's ELP records.
             let bytes = records.heap_bytes();
             let budget = (config.cache.kept_records_mb as usize * (1 << 20)).saturating_sub(self.paths.scene_bytes(path));
-            tracing::debug!("{}: the objective's shading records hold {:.0} MB, {}", path.display(), bytes as f64 / 1e6, if bytes <= budget { "kept" } else { "past the budget: dropped" });
+            tracing::debug!("{}: the objective {made:?}; its shading records hold {:.0} MB, {}", path.display(), bytes as f64 / 1e6, if bytes <= budget { "kept" } else { "past the budget: dropped" });
             let records = Some(records).filter(|_| bytes <= budget);
             objectives().insert(path.to_path_buf(), KeptObjective { key, set: set.clone(), records });
         }

@@ -626,20 +626,20 @@ pub fn encode_tape(tape: &Tape, slot: impl Fn(u32) -> u32) -> Vec<u8> {
 /// A stored cell's ELP tapes, each checked against its head's id when first read.
 pub struct CellTape<'a> {
     elps: &'a [Option<Vec<u8>>],
-    ids: Vec<[u8; 16]>,
+    head: &'a Head,
 }
 
 impl<'a> CellTape<'a> {
     /// The tapes `elps` of the cell `head` names.
-    pub fn new(elps: &'a [Option<Vec<u8>>], head: &Head) -> CellTape<'a> {
-        CellTape { elps, ids: head.elps.iter().map(|e| e.tape).collect() }
+    pub fn new(elps: &'a [Option<Vec<u8>>], head: &'a Head) -> CellTape<'a> {
+        CellTape { elps, head }
     }
 
     /// ELP `k`'s tape; `slots[p]` is the current index of the triangle in the head's slot `p`
     /// (or [`GONE`](super::geometry::GONE)). `None` unless it is whole and names only filled
     /// slots and listed lights.
     pub fn decode(&self, k: usize, slots: &[u32], n_lights: usize) -> Option<Tape> {
-        let bytes = self.elps.get(k)?.as_deref().filter(|b| checksum(b) == self.ids[k])?;
+        let bytes = self.elps.get(k)?.as_deref().filter(|b| checksum(b) == self.head.elps[k].tape)?;
         let mut r = Reader(bytes);
         let answer = |r: &mut Reader| -> Option<Answer> {
             let tag = r.varint()?;
