@@ -147,7 +147,7 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
     let s = stats.as_ref().expect("the cache was used");
     let truly = truly_changed.map(|[cells, elps, moved]| format!("\n      results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %")).unwrap_or_default();
     println!(
-        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
+        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested; {} shadow rays answered by a triangle that blocked one near them), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
         s.rays_traced,
         s.rays,
         100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
@@ -155,6 +155,7 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
         s.segments_extended,
         s.shadow_rays_traced,
         s.segments_tested,
+        s.shadow_rays_hinted,
         s.elps_reshaded,
         s.elps_replayed,
         s.elps_retouched,

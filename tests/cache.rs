@@ -526,7 +526,8 @@ fn a_widened_range_traces_only_toward_the_points_it_newly_reaches() {
     world.lights[0].range = Some(4.5);
     let (relit, replayed) = run(&world);
     assert!(relit.shadow_rays_traced > 0 && relit.elps_replayed == 0, "{relit:?}");
-    assert_eq!(relit.shadow_rays_traced, replayed.shadow_rays_traced, "{relit:?}\n{replayed:?}");
+    // The same rays are cast; a re-light answers some by the triangle that blocked one nearby.
+    assert_eq!(relit.shadow_rays_traced + relit.shadow_rays_hinted, replayed.shadow_rays_traced, "{relit:?}\n{replayed:?}");
 }
 
 /// `cache.kept_records_mb` bounds the records a level keeps: with 0 the daemon keeps none, and a

@@ -16,9 +16,9 @@
 //!   order the match kept, so ties break the same way).
 
 use super::geometry::{Dirty, GONE};
-use crate::scene::{Light, LightKind, Scene};
-use crate::trace::{self, LazyTracer, Ray};
-use crate::transport::{Oracle, Paths, Query, ShadowFrom, SurfaceHit};
+use crate::scene::{Light, LightKind, Scene, Triangle};
+use crate::trace::{self, LazyTracer, Ray, Tracer};
+use crate::transport::{Occlusion, Oracle, Paths, Query, ShadowFrom, SurfaceHit};
 use glam::Vec3;
 
 /// One query's stored answer: the hit triangle (a current scene index, or [`GONE`]), or a miss.
@@ -131,6 +131,9 @@ pub struct Counts {
     /// Paths that left their tape at a vertex whose answer changed.
     pub suffixes: u64,
     pub shadow_rays: u64,
+    /// Shadow rays of a re-light answered by a triangle that blocked a ray cast near them
+    /// ([`relit_occlusion`]): one triangle test each, not traced.
+    pub shadow_hints: u64,
 }
 
 impl Counts {
@@ -145,7 +148,20 @@ impl Counts {
         self.extended += o.extended;
         self.suffixes += o.suffixes;
         self.shadow_rays += o.shadow_rays;
+        self.shadow_hints += o.shadow_hints;
     }
+}
+
+/// A re-lit shadow ray's answer ([`crate::transport::Transport::relight`]): blocked by the first
+/// of `hints` that meets it, which takes one triangle test and proves what the tracer would
+/// answer (any triangle of the scene in its way blocks it), else traced.
+pub fn relit_occlusion<'t>(triangles: &[Triangle], tracer: impl FnOnce() -> &'t Tracer, ray: &Ray, hints: &[u32], counts: &mut Counts) -> Occlusion {
+    if let Some(&b) = hints.iter().find(|&&b| crate::trace::blocks(triangles, b, ray)) {
+        counts.shadow_hints += 1;
+        return Occlusion::Blocked(Some(b));
+    }
+    counts.shadow_rays += 1;
+    Occlusion::traced(tracer(), ray)
 }
 
 /// The oracle of one ELP: answers from `old` where they stand, traces the rest, and writes
@@ -325,7 +341,7 @@ impl Oracle for Memo<'_> {
         }
     }
 
-    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool {
+    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> Occlusion {
         self.counts.queries += 1;
         let old = self.old;
         let key = self.cx.stored_light[light];
@@ -334,7 +350,7 @@ impl Oracle for Memo<'_> {
                 ShadowFrom::Elp => old.map(|t| t.direct.as_slice()),
                 ShadowFrom::Vertex => self.old_vertex.map(|k| old.expect("following a stored path").vertex_shadows(k)),
             };
-            list?.iter().find(|s| s.light == key).map(|s| s.blocked)
+            list?.iter().find(|s| s.light == key).map(|s| Occlusion::of(s.blocked))
         });
         // The record was made from the same tape: where the path still follows it, its vertex is
         // the record's, and so is the ray toward a light placed as one was then.
@@ -351,7 +367,7 @@ impl Oracle for Memo<'_> {
             }
         });
         let tested = !self.cx.dirty.is_empty();
-        let blocked = match stored {
+        let occlusion = match stored {
             Some(b) if !tested || !self.cx.dirty.touches(ray, ray.tmax) => {
                 self.counts.tested += u64::from(tested);
                 b
@@ -359,17 +375,17 @@ impl Oracle for Memo<'_> {
             _ => {
                 self.counts.tested += u64::from(stored.is_some() && tested);
                 self.counts.shadow_rays += 1;
-                self.cx.tracer.get().occluded(ray)
+                Occlusion::traced(self.cx.tracer.get(), ray)
             }
         };
         // A blocked ray's answer rests on a blocker somewhere along it: all of it counts.
         self.reached(ray, ray.tmax);
-        let shadow = Shadow { light: light as u16, blocked };
+        let shadow = Shadow { light: light as u16, blocked: occlusion.blocked() };
         match from {
             ShadowFrom::Elp => self.new.direct.push(shadow),
             ShadowFrom::Vertex => self.new.shadows.push(shadow),
         }
-        blocked
+        occlusion
     }
 }
 

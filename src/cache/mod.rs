@@ -93,6 +93,9 @@ pub struct CacheStats {
     pub segments_extended: u64,
     pub suffixes: u64,
     pub shadow_rays_traced: u64,
+    /// Shadow rays of re-lit records answered by a triangle that blocked a ray cast near them
+    /// (one triangle test, not a traced ray: not in `rays_traced`).
+    pub shadow_rays_hinted: u64,
     /// Stored records that failed their integrity check (or had no tape): traced again.
     pub records_damaged: usize,
     /// Bytes written to the store, and of the store file after the bake.
@@ -319,6 +322,7 @@ pub fn bake(
     stats.segments_extended = counts.extended;
     stats.suffixes = counts.suffixes;
     stats.shadow_rays_traced = counts.shadow_rays;
+    stats.shadow_rays_hinted = counts.shadow_hints;
 
     let current: std::collections::HashSet<IVec3> = cells.iter().map(|c| c.0).collect();
     if complete {
@@ -857,10 +861,9 @@ impl Digests<'_> {
                 }
                 if relight {
                     let mut reach = result.reach;
-                    let mut occluded = |ray: &Ray| {
-                        counts.shadow_rays += 1;
+                    let mut occluded = |ray: &Ray, hints: &[u32]| {
                         reach = memo::grown(reach, ray, ray.tmax);
-                        tracer.get().occluded(ray)
+                        memo::relit_occlusion(&self.scene.triangles, || tracer.get(), ray, hints, &mut counts)
                     };
                     // The stored tape keeps its answers, for the lights where they were: a
                     // replay of it traces those toward lights that moved since (see the module

@@ -8,7 +8,7 @@
 //! same bits as a trace's.
 
 use super::geometry::Table;
-use super::memo::LightKey;
+use super::memo::{relit_occlusion, Counts, LightKey};
 use super::{lights_then, placements, shade_global};
 use crate::config::Config;
 use crate::grid::Elp;
@@ -64,10 +64,9 @@ pub fn light_at(scene: &Scene, tracer: &Tracer, points: &[Elp], config: &Config,
                 None => ElpLight::INSIDE_GEOMETRY.sh,
                 Some(paths) => {
                     if relight {
-                        transport.relight(point, paths, &previous, &same_rays, &mut |ray| {
-                            shadow_rays.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            tracer.occluded(ray)
-                        });
+                        let mut counts = Counts::default();
+                        transport.relight(point, paths, &previous, &same_rays, &mut |ray, hints| relit_occlusion(&scene.triangles, || tracer, ray, hints, &mut counts));
+                        shadow_rays.fetch_add(counts.shadow_rays, std::sync::atomic::Ordering::Relaxed);
                     }
                     transport.shade(point, paths)
                 }

@@ -126,20 +126,23 @@ impl Bvh {
         }
     }
 
-    /// The `t` of the first hit the traversal finds in `[tmin, tmax]`, not necessarily the closest.
+    /// The `t` and triangle index of the first hit the traversal finds in `[tmin, tmax]`, not
+    /// necessarily the closest.
     #[cfg(test)]
-    pub(super) fn blocker(&self, ray: &Ray) -> Option<f32> {
+    pub(super) fn blocker(&self, ray: &Ray) -> Option<(f32, u32)> {
         self.blocker_with(None, ray)
     }
 
     /// The same over this BVH's triangles and those of `added`.
-    pub(super) fn blocker_with(&self, added: Option<&Bvh>, ray: &Ray) -> Option<f32> {
+    pub(super) fn blocker_with(&self, added: Option<&Bvh>, ray: &Ray) -> Option<(f32, u32)> {
         let r = to_obvhs(ray);
         let shear = Shear::new(&r);
-        self.first_hit(&r, &shear).or_else(|| added?.first_hit(&r, &shear))
+        let first = |bvh: &Bvh| bvh.first_hit(&r, &shear).map(|(t, slot)| (t, bvh.index[slot]));
+        first(self).or_else(|| first(added?))
     }
 
-    fn first_hit(&self, r: &obvhs::ray::Ray, shear: &Shear) -> Option<f32> {
+    /// The `t` and leaf slot of the first hit found.
+    fn first_hit(&self, r: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         match self.kernel {
             // SAFETY: as in `nearest`.
             #[cfg(target_arch = "x86_64")]
@@ -181,15 +184,16 @@ impl Bvh {
         ray: &obvhs::ray::Ray,
         shear: &Shear,
         node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
-    ) -> Option<f32> {
+    ) -> Option<(f32, usize)> {
         let mut state = self.cwbvh.new_traversal(ray.direction);
         let mut node;
         // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
         'found: {
             obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                let t = self.tris[state.primitive_id as usize].intersect(ray, shear);
+                let slot = state.primitive_id as usize;
+                let t = self.tris[slot].intersect(ray, shear);
                 if t <= ray.tmax {
-                    break 'found Some(t);
+                    break 'found Some((t, slot));
                 }
             });
             None
@@ -205,7 +209,7 @@ impl Bvh {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<f32> {
+    unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         self.any_hit(ray, shear, |node, r, oct| node_avx2(node, r, oct))
     }
 
@@ -358,6 +362,13 @@ pub(super) fn hit_on(triangle: &Triangle, index: u32, ray: &Ray) -> Option<Hit> 
         let (u, v) = tri.barycentrics(&shear);
         Hit { t, triangle: index, u, v, front: tri.n.dot(r.direction) < 0.0 }
     })
+}
+
+/// Whether `ray` meets `triangle` in `[tmin, tmax]`: the test [`Bvh::blocker_with`] runs on
+/// each triangle it visits, on the same inputs.
+pub(super) fn meets(triangle: &Triangle, ray: &Ray) -> bool {
+    let r = to_obvhs(ray);
+    Tri::new(triangle).intersect(&r, &Shear::new(&r)) <= r.tmax
 }
 
 /// How far a slab distance computed by the child-box tests may be from the exact one, per axis.
@@ -638,13 +649,18 @@ mod tests {
             let key = |h: Option<Hit>| {
                 h.map(|h| (h.t.to_bits(), h.triangle, h.u.to_bits(), h.v.to_bits(), h.front))
             };
-            let first = (key(bvhs[0].closest_hit(&ray)), bvhs[0].blocker(&ray).map(f32::to_bits));
+            let blocker = |bvh: &Bvh| bvh.blocker(&ray).map(|(t, i)| (t.to_bits(), i));
+            let first = (key(bvhs[0].closest_hit(&ray)), blocker(&bvhs[0]));
             for bvh in &bvhs[1..] {
-                assert_eq!((key(bvh.closest_hit(&ray)), bvh.blocker(&ray).map(f32::to_bits)), first, "{ray:?}");
+                assert_eq!((key(bvh.closest_hit(&ray)), blocker(bvh)), first, "{ray:?}");
             }
-            // Any hit exists exactly when a closest one does, and lies at or beyond it.
+            // Any hit exists exactly when a closest one does, and lies at or beyond it, on a
+            // triangle that the ray meets on its own.
             match (bvhs[0].closest_hit(&ray), bvhs[0].blocker(&ray)) {
-                (Some(hit), Some(t)) => assert!(hit.t <= t && t <= ray.tmax, "{ray:?}: closest {} blocker {t}", hit.t),
+                (Some(hit), Some((t, i))) => {
+                    assert!(hit.t <= t && t <= ray.tmax, "{ray:?}: closest {} blocker {t}", hit.t);
+                    assert!(meets(&tris[i as usize], &ray), "{ray:?}: blocker {i}");
+                }
                 (None, None) => {}
                 other => panic!("{ray:?}: {other:?}"),
             }

@@ -177,10 +177,11 @@ impl Tracer {
         self.blocker(ray).is_some()
     }
 
-    /// The distance to some hit in `[tmin, tmax]`, the first the traversal finds (at or beyond
-    /// the closest), if there is one: what answers [`occluded`](Self::occluded).
-    pub fn blocker(&self, ray: &Ray) -> Option<f32> {
-        self.bvh.blocker_with(self.added.as_ref(), ray)
+    /// Some triangle hit in `[tmin, tmax]`, the first the traversal finds (not necessarily the
+    /// closest), if there is one: what answers [`occluded`](Self::occluded). Which one it is
+    /// depends on the BVH; that there is one does not.
+    pub fn blocker(&self, ray: &Ray) -> Option<u32> {
+        self.bvh.blocker_with(self.added.as_ref(), ray).map(|(_, triangle)| triangle)
     }
 
     /// [`closest_hit`](Self::closest_hit) for every ray, in parallel; `out[i]` is the answer for
@@ -241,6 +242,15 @@ pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
     bvh::hit_on(triangles.get(index as usize)?, index, ray)
 }
 
+/// Whether `ray` meets `triangles[index]` in `[tmin, tmax]`, by the test the tracer runs on each
+/// triangle it visits: where it does, [`Tracer::occluded`] is true for `ray` over `triangles`
+/// (the tracer holds every triangle but the degenerate ones, which this refuses too). No BVH
+/// needed, so a triangle that blocked a ray cast nearby answers a new one at the cost of one
+/// test. Any index is accepted (one out of range blocks nothing).
+pub fn blocks(triangles: &[Triangle], index: u32, ray: &Ray) -> bool {
+    triangles.get(index as usize).is_some_and(|t| !is_degenerate(t) && bvh::meets(t, ray))
+}
+
 /// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
 /// nothing, and the BVH build is half of such a run. It may start with a tracer kept from an
 /// earlier placement of the same triangles, or be made from one kept of other triangles
@@ -257,6 +267,11 @@ pub struct LazyTracer<'a> {
 impl<'a> LazyTracer<'a> {
     pub fn new(triangles: &'a [Triangle]) -> LazyTracer<'a> {
         LazyTracer { triangles, kept: None, edit_of: None, built: std::sync::OnceLock::new() }
+    }
+
+    /// [`blocks`] on its triangles.
+    pub fn blocks(&self, index: u32, ray: &Ray) -> bool {
+        blocks(self.triangles, index, ray)
     }
 
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
@@ -436,6 +451,38 @@ mod tests {
         }
         assert!(checked > 300, "{checked}");
         assert!(hit_on(&tris, 99, &down(0.5, 0.5)).is_none());
+    }
+
+    /// A triangle that `blocks` a ray proves the tracer occluded (shadow rays of a re-light
+    /// lean on it), the tracer's own blocker is one, and a degenerate triangle never is.
+    #[test]
+    fn a_blocking_triangle_proves_occlusion() {
+        let mut tris = square(1.0).to_vec();
+        tris.extend(square(2.0));
+        tris.push(tri(Vec3::new(-5.0, -5.0, 0.3), Vec3::new(5.0, -5.0, 0.4), Vec3::new(0.0, 5.0, 0.2)));
+        let flat = tris.len() as u32;
+        tris.push(tri(vec3(0., 0., 1.5), vec3(1., 1., 1.5), vec3(0.5, 0.5, 1.5)));
+        let tracer = Tracer::build(&tris);
+        let (mut blocked, mut refused) = (0, 0);
+        for i in 0..400 {
+            let (x, y) = ((i % 20) as f32 * 0.061 - 0.1, (i / 20) as f32 * 0.057 - 0.1);
+            let dir = Vec3::new(0.05 * x - 0.02, 0.03, -1.0).normalize();
+            // Segments of several lengths: some stop short of every surface.
+            let ray = Ray { tmax: 0.5 + (i % 7) as f32 * 0.6, ..Ray::new(Vec3::new(x, y, 3.0), dir) };
+            for index in 0..tris.len() as u32 + 1 {
+                if blocks(&tris, index, &ray) {
+                    assert!(tracer.occluded(&ray), "{ray:?} blocked by {index}");
+                    assert_ne!(index, flat, "a degenerate triangle blocks nothing");
+                    blocked += 1;
+                } else if tracer.occluded(&ray) {
+                    refused += 1;
+                }
+            }
+            if let Some(b) = tracer.blocker(&ray) {
+                assert!(blocks(&tris, b, &ray), "{ray:?}: the tracer's blocker {b}");
+            }
+        }
+        assert!(blocked > 300 && refused > 300, "{blocked} {refused}");
     }
 
     #[test]

@@ -161,6 +161,38 @@ pub enum ShadowFrom {
     Elp,
 }
 
+/// A shadow ray's answer: the light is in sight, or something is in the way, with the triangle
+/// found there where the answer came from the tracer (a stored answer keeps only the bit). The
+/// triangle is a hint, not part of the answer: a ray cast later from near there tests it
+/// first ([`crate::trace::blocks`]), and which triangle the tracer finds depends on its BVH.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Occlusion {
+    Clear,
+    Blocked(Option<u32>),
+}
+
+impl Occlusion {
+    /// The tracer's answer for `ray`.
+    pub fn traced(tracer: &Tracer, ray: &Ray) -> Occlusion {
+        match tracer.blocker(ray) {
+            Some(triangle) => Occlusion::Blocked(Some(triangle)),
+            None => Occlusion::Clear,
+        }
+    }
+
+    pub fn of(blocked: bool) -> Occlusion {
+        if blocked {
+            Occlusion::Blocked(None)
+        } else {
+            Occlusion::Clear
+        }
+    }
+
+    pub fn blocked(self) -> bool {
+        self != Occlusion::Clear
+    }
+}
+
 /// A surface a query's ray hit: what transport reads of a [`Hit`](crate::trace::Hit).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SurfaceHit {
@@ -179,7 +211,7 @@ pub struct SurfaceHit {
 pub trait Oracle {
     fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit>;
     /// Whether `ray`, toward scene light `light`, is blocked.
-    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> bool;
+    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> Occlusion;
     /// Path `path`, vertices `vertices` of `record`, was copied from the record instead of
     /// asked ([`Transport::elp_retouched`]).
     fn copied(&mut self, _record: &Paths, _path: usize, _vertices: std::ops::Range<usize>) {}
@@ -215,8 +247,8 @@ impl Oracle for Traced<'_> {
         self.tracer.closest_hit(ray).map(|h| SurfaceHit::new(&h, self.near))
     }
 
-    fn occluded(&mut self, ray: &Ray, _: ShadowFrom, _: usize) -> bool {
-        self.tracer.occluded(ray)
+    fn occluded(&mut self, ray: &Ray, _: ShadowFrom, _: usize) -> Occlusion {
+        Occlusion::traced(self.tracer, ray)
     }
 }
 

@@ -11,7 +11,7 @@
 //! ([`Transport::relight`]).
 
 use super::lights::{incident, LightTests};
-use super::{shadow_ray, ElpLight, Oracle, Radiance, Transport, Work, SURFACE_OFFSET};
+use super::{shadow_ray, ElpLight, Occlusion, Oracle, Radiance, Transport, Work, SURFACE_OFFSET};
 use crate::grid::Elp;
 use crate::sampling::probe_rotation;
 use crate::scene::{Light, LightKind, Scene, Triangle};
@@ -49,9 +49,14 @@ pub struct Paths {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct Term {
     light: u32,
-    cos: f32,
+    /// Where the ray reached the light, the cosine's bits; where it was blocked (and shading
+    /// reads no cosine), the triangle found in its way ([`Occlusion::Blocked`]) or
+    /// [`NO_BLOCKER`]: a record's terms are most of its bytes, so the two share a field.
+    seen: u32,
     attenuation: f64,
 }
+
+const NO_BLOCKER: u32 = u32::MAX;
 
 const BACK: u32 = 1 << 31;
 const LIT: u32 = 1 << 30;
@@ -67,6 +72,37 @@ impl Term {
 
     fn visible(&self) -> bool {
         self.light & BLOCKED == 0
+    }
+
+    fn new(light: usize, occlusion: Occlusion, cos: f32, attenuation: f64) -> Term {
+        let (blocked, seen) = match occlusion {
+            Occlusion::Clear => (0, cos.to_bits()),
+            Occlusion::Blocked(by) => (BLOCKED, by.unwrap_or(NO_BLOCKER)),
+        };
+        Term { light: light as u32 | blocked, seen, attenuation }
+    }
+
+    fn cos(&self) -> f32 {
+        debug_assert!(self.visible(), "a blocked ray's term has no cosine");
+        f32::from_bits(self.seen)
+    }
+
+    /// The triangle found in the way of a blocked ray, if known.
+    fn blocker(&self) -> Option<u32> {
+        (!self.visible() && self.seen != NO_BLOCKER).then_some(self.seen)
+    }
+
+    fn occlusion(&self) -> Occlusion {
+        if self.visible() {
+            Occlusion::Clear
+        } else {
+            Occlusion::Blocked(self.blocker())
+        }
+    }
+
+    /// The same query for light `light`, as numbered now.
+    fn renamed(&self, light: usize) -> Term {
+        Term { light: light as u32 | (self.light & BLOCKED), ..*self }
     }
 }
 
@@ -183,14 +219,14 @@ impl Paths {
     /// Whether the shadow ray toward light `light` (numbered as when the record was made) from
     /// vertex `depth` of path `path`, which starts at vertex `start`, was blocked, if it was
     /// cast.
-    pub fn shadow_answer(&self, path: usize, start: u32, depth: u32, light: u32) -> Option<bool> {
+    pub fn shadow_answer(&self, path: usize, start: u32, depth: u32, light: u32) -> Option<Occlusion> {
         (depth < u32::from(*self.ends.get(path)? >> 2)).then_some(())?;
-        self.terms_of((start + depth) as usize).iter().find(|t| t.light() == light as usize).map(|t| !t.visible())
+        self.terms_of((start + depth) as usize).iter().find(|t| t.light() == light as usize).map(Term::occlusion)
     }
 
     /// The same from the ELP.
-    pub fn elp_shadow_answer(&self, light: u32) -> Option<bool> {
-        self.at_elp.iter().find(|(t, _)| t.light() == light as usize).map(|(t, _)| !t.visible())
+    pub fn elp_shadow_answer(&self, light: u32) -> Option<Occlusion> {
+        self.at_elp.iter().find(|(t, _)| t.light() == light as usize).map(|(t, _)| t.occlusion())
     }
 
     /// Shadow rays per scene light and spot-cone tests: the light work of the record.
@@ -237,6 +273,13 @@ impl Paths {
         for v in &mut self.vertices {
             *v = current(*v & TRIANGLE) | (*v & !TRIANGLE);
         }
+        // A blocker is only a hint (any triangle of the scene that meets a ray blocks it), but
+        // one that kept its place should keep answering.
+        for t in self.terms.iter_mut().chain(self.at_elp.iter_mut().map(|(t, _)| t)) {
+            if let Some(b) = t.blocker() {
+                t.seen = current(b);
+            }
+        }
     }
 
     /// Bytes held, for the daemon's accounting.
@@ -260,7 +303,7 @@ impl Transport<'_> {
     /// went where this one's go (the same position, or a directional light's direction: only
     /// its range or cone changed) and that one cast the same ray, its answer stands; the other
     /// shadow rays are asked of `occluded`.
-    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], same_rays: &[Option<u32>], occluded: &mut dyn FnMut(&Ray) -> bool) {
+    pub fn relight(&self, elp: &Elp, paths: &mut Paths, previous: &[Option<u32>], same_rays: &[Option<u32>], occluded: &mut dyn FnMut(&Ray, &[u32]) -> Occlusion) {
         // As many terms again, give or take the moved lights': one allocation, not a doubling run.
         let n = paths.terms.len();
         let old_terms = std::mem::replace(&mut paths.terms, Vec::with_capacity(n + n / 4));
@@ -272,11 +315,26 @@ impl Transport<'_> {
         }
         // A light that kept its placement has the queries of the one placed so then, renamed.
         let kept = |li: usize| previous.get(li).copied().flatten().map(|j| j as usize);
-        let renamed = |t: &Term, li: usize| Term { light: li as u32 | (t.light & BLOCKED), ..*t };
-        // Whether the shadow ray `ray` toward light `li` is blocked, from `old` where it was cast.
-        let mut blocked = |li: usize, old: &[Term], ray: &Ray| match same_rays.get(li).copied().flatten().and_then(|j| old.iter().find(|t| t.light() == j as usize)) {
-            Some(t) => t.light & BLOCKED != 0,
-            None => occluded(ray),
+        // What blocked a ray cast from the same point before, or the last ray toward the same
+        // light from this ELP, likely blocks this one: `occluded` tests those first.
+        let mut last_blocker: Vec<Option<u32>> = vec![None; self.scene.lights.len()];
+        let mut hints = Vec::new();
+        // The shadow ray `ray` toward light `li`, from `old` where it was cast.
+        let mut occlusion = |li: usize, old: &[Term], ray: &Ray| {
+            if let Some(t) = same_rays.get(li).copied().flatten().and_then(|j| old.iter().find(|t| t.light() == j as usize)) {
+                return t.occlusion();
+            }
+            hints.clear();
+            for b in old.iter().filter_map(Term::blocker).chain(last_blocker[li]) {
+                if !hints.contains(&b) {
+                    hints.push(b);
+                }
+            }
+            let answer = occluded(ray, &hints);
+            if let Occlusion::Blocked(Some(b)) = answer {
+                last_blocker[li] = Some(b);
+            }
+            answer
         };
         // Most vertices lie out of reach of every light that moved: where the lights kept their
         // numbers, their terms are the old ones less those of lights no longer placed so.
@@ -298,13 +356,13 @@ impl Transport<'_> {
                 let mut shading_point = None;
                 for &li in &self.lights {
                     let term = match kept(li) {
-                        Some(j) => old.iter().find(|t| t.light() == j).map(|t| renamed(t, li)),
+                        Some(j) => old.iter().find(|t| t.light() == j).map(|t| t.renamed(li)),
                         // The shading point is within SURFACE_OFFSET of the hit: a light whose
                         // range ends short of that casts nothing there, and needs no more.
                         None if !may_cast(&self.scene.lights[li], paths.points[k], SURFACE_OFFSET) => None,
                         None => {
                             let (origin, normal) = *shading_point.get_or_insert_with(|| paths.shading_point_of(self.scene, k));
-                            self.light_query(li, origin, Some(normal), &mut paths.cone_tests[li], |ray| blocked(li, old, ray)).map(|(t, _)| t)
+                            self.light_query(li, origin, Some(normal), &mut paths.cone_tests[li], |ray| occlusion(li, old, ray)).map(|(t, _)| t)
                         }
                     };
                     paths.terms.extend(term);
@@ -318,8 +376,8 @@ impl Transport<'_> {
             let old: Vec<Term> = old_at_elp.iter().map(|(t, _)| *t).collect();
             for &li in &self.lights {
                 let query = match kept(li) {
-                    Some(j) => old_at_elp.iter().find(|(t, _)| t.light() == j).map(|(t, to_light)| (renamed(t, li), *to_light)),
-                    None => self.light_query(li, elp.position, None, &mut paths.cone_tests[li], |ray| blocked(li, &old, ray)),
+                    Some(j) => old_at_elp.iter().find(|(t, _)| t.light() == j).map(|(t, to_light)| (t.renamed(li), *to_light)),
+                    None => self.light_query(li, elp.position, None, &mut paths.cone_tests[li], |ray| occlusion(li, &old, ray)),
                 };
                 paths.at_elp.extend(query);
             }
@@ -390,7 +448,7 @@ impl Transport<'_> {
     /// the surface). `blocked` answers its shadow ray; spot-cone tests go to `cone_tests`. The
     /// one evaluation tracing and re-lighting share.
     #[inline]
-    pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, mut blocked: impl FnMut(&Ray) -> bool) -> Option<(Term, Vec3)> {
+    pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, mut occluded: impl FnMut(&Ray) -> Occlusion) -> Option<(Term, Vec3)> {
         let light = &self.scene.lights[li];
         let mut tests = LightTests::default();
         let incoming = incident(light, origin, &mut tests);
@@ -400,8 +458,8 @@ impl Transport<'_> {
             Some(normal) => Some(normal.dot(inc.to_light)).filter(|&cos| cos > 0.0)?,
             None => 1.0,
         };
-        let blocked = blocked(&shadow_ray(origin, light.kind, light.position, inc.to_light));
-        Some((Term { light: li as u32 | if blocked { BLOCKED } else { 0 }, cos, attenuation: inc.attenuation }, inc.to_light))
+        let occlusion = occluded(&shadow_ray(origin, light.kind, light.position, inc.to_light));
+        Some((Term::new(li, occlusion, cos, inc.attenuation), inc.to_light))
     }
 
     /// The radiance `paths` carry to `elp`, with the scene's materials, lights and sky as they
@@ -449,7 +507,7 @@ impl Transport<'_> {
             throughput = throughput * L::from_rgb(material.albedo.as_dvec3());
             let mut direct = L::default();
             for term in paths.terms_of(k).iter().filter(|t| t.visible()) {
-                direct += L::from_rgb(self.radiant[term.light()] * term.attenuation * term.cos as f64);
+                direct += L::from_rgb(self.radiant[term.light()] * term.attenuation * term.cos() as f64);
             }
             radiance += throughput * direct * std::f64::consts::FRAC_1_PI;
         }
