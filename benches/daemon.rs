@@ -92,12 +92,31 @@ fn settings(scene: &Path) -> Config {
     config::for_scene(scene, None, None).unwrap().0
 }
 
-/// One pipeline run: seconds and what the cache did; with `kept`, keeping what the daemon
-/// keeps in memory between placements (BVH, shading records).
+/// One pipeline run: seconds to the placement and what the cache did; with `kept`, keeping what
+/// the daemon keeps in memory between placements (BVH, shading records).
 fn place(scene: &Path, store: Option<&Store>, kept: Option<&Kept>) -> (f64, Option<CacheStats>, lpnn::output::ProbeFile) {
+    let placed = place_then_write(scene, store, kept);
+    (placed.seconds + placed.write_seconds, placed.stats, placed.file)
+}
+
+/// A placement as the daemon makes one: with `kept` (made by [`Kept::deferring_store_writes`]),
+/// the store is written once the placement is there, and timed apart.
+struct Placed {
+    seconds: f64,
+    write_seconds: f64,
+    stats: Option<CacheStats>,
+    file: lpnn::output::ProbeFile,
+}
+
+fn place_then_write(scene: &Path, store: Option<&Store>, kept: Option<&Kept>) -> Placed {
     let t = Instant::now();
     let placement = place_reusing(scene, &settings(scene), Method::All, &Silent, store, kept).unwrap();
-    (t.elapsed().as_secs_f64(), placement.cache, placement.file)
+    let seconds = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    if let (Some(store), Some(kept)) = (store, kept) {
+        assert!(kept.paths.flush(store, scene).is_empty(), "the store write failed");
+    }
+    Placed { seconds, write_seconds: t.elapsed().as_secs_f64(), stats: placement.cache, file: placement.file }
 }
 
 /// Every ELP's traced result, by lattice id (a fresh bake).
@@ -143,11 +162,12 @@ fn peak_rss_mb() -> f64 {
     kb.map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<CacheStats>, lpnn::output::ProbeFile), truly_changed: Option<[f64; 3]>) {
+fn report_edit(what: &str, full: f64, placed: &Placed, truly_changed: Option<[f64; 3]>) {
+    let Placed { seconds, write_seconds, stats, file } = placed;
     let s = stats.as_ref().expect("the cache was used");
     let truly = truly_changed.map(|[cells, elps, moved]| format!("\n      results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %")).unwrap_or_default();
     println!(
-        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested; {} shadow rays answered by a triangle that blocked one near them), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB, {:>5.2} s = {:>5.1} % of a full bake{truly}\n      [ms: {}]",
+        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested; {} shadow rays answered by a triangle that blocked one near them), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB; placed in {:>5.2} s = {:>5.1} % of a full bake, the store written after it in {:.0} ms ({:.1} % with it){truly}\n      [ms: {}]",
         s.rays_traced,
         s.rays,
         100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
@@ -166,6 +186,8 @@ fn report_edit(what: &str, full: f64, (seconds, stats, file): &(f64, Option<Cach
         s.bytes_written as f64 / 1e6,
         seconds,
         100.0 * seconds / full,
+        write_seconds * 1e3,
+        100.0 * (seconds + write_seconds) / full,
         stages(file)
     );
 }
@@ -201,6 +223,17 @@ fn main() {
         large(&level, lit_rig(&level, work.path()).0);
         return;
     }
+    // `-- daemon`: only the running daemon's edits, from a store one cached bake made.
+    if std::env::args().skip(1).any(|a| a == "daemon") {
+        let work = tempfile::tempdir().unwrap();
+        let rig = lit_rig(&level, work.path()).0;
+        let scene = rig.write(&level, work.path());
+        let (full, _, _) = place(&scene, None, None);
+        place(&scene, Some(&Store::open(&work.path().join(".lpnn/cache.redb")).unwrap()), None);
+        std::fs::remove_file(lpnn::output::default_path(&scene)).ok();
+        daemon_burst(&level, work.path(), &rig, full);
+        return;
+    }
     println!("daemon bench on zdm2 ({} triangles), sun + sky + 3 point lights, 1 m spacing, 256 rays, 2 bounces, {} threads", (level.ground.len() + level.walls.len()) / 3, rayon::current_num_threads());
 
     let work = tempfile::tempdir().unwrap();
@@ -212,7 +245,7 @@ fn main() {
     println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
     let store = Store::open(&store_path).unwrap();
     // What the daemon keeps in memory from its own first placement of the level on.
-    let kept = Kept::default();
+    let kept = Kept::deferring_store_writes();
     let cold = place(&scene, Some(&store), Some(&kept));
     let stats = cold.1.as_ref().unwrap();
     let valid = file.elps.valid as f64;
@@ -223,15 +256,15 @@ fn main() {
         stats.bytes_written as f64 / 1e6,
         stats.bytes_written as f64 / valid,
         file.elps.valid,
-        stats.store_bytes as f64 / valid
+        store.file_bytes() as f64 / valid
     );
     drop(store);
     let store = Store::open(&store_path).unwrap();
-    report_edit("warm restart, no change", full, &place(&scene, Some(&store), None), None);
+    report_edit("warm restart, no change", full, &place_then_write(&scene, Some(&store), None), None);
     let mut before = bake(&scene);
     let mut edit = |what: &str, rig: &Rig| {
         rig.write(&level, work.path());
-        let result = place(&scene, Some(&store), Some(&kept));
+        let result = place_then_write(&scene, Some(&store), Some(&kept));
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
@@ -360,11 +393,13 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
         let event = placed(Duration::from_secs(600)).expect("a placement after the save");
         let split = event["timings_ms"].as_object().unwrap().iter().map(|(k, v)| format!("{k} {:.0}", v.as_f64().unwrap())).collect::<Vec<_>>().join(", ");
         println!(
-            "  daemon, {what}: save → probe file {to_file:.2} s (debounce 150 ms included) = {:.1} % of a full bake, → placed event {:.2} s; traced {} of {} rays [ms: {split}]",
+            "  daemon, {what}: save → probe file {to_file:.2} s (debounce 150 ms included) = {:.1} % of a full bake, → placed event {:.2} s; traced {} of {} rays, re-shaded {} ELPs ({} run again) [ms: {split}]",
             100.0 * to_file / full,
             t.elapsed().as_secs_f64(),
             event["rays_traced"],
-            event["rays"]
+            event["rays"],
+            event["elps_reshaded"],
+            event["elps_replayed"]
         );
     }
     let start = Instant::now();
@@ -427,7 +462,7 @@ fn indoor() {
     println!("generated indoor level (seed 11, level {index}: {} rooms, {} lights), 0.5 m spacing, {} ELPs:", level.rooms, level.lights, file.elps.total);
     println!("  full bake, no cache            {full:>6.2} s [ms: {}]", stages(&file));
     let store = Store::open(&dir.path().join(".lpnn/cache.redb")).unwrap();
-    let kept = Kept::default();
+    let kept = Kept::deferring_store_writes();
     place(&scene, Some(&store), Some(&kept));
     let (json, bin) = split_glb(&level.glb);
     let mut before = bake(&scene);
@@ -436,7 +471,7 @@ fn indoor() {
     let mut edit = |what: &str, change: &dyn Fn(&mut serde_json::Value)| {
         change(&mut doc);
         std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
-        let result = place(&scene, Some(&store), Some(&kept));
+        let result = place_then_write(&scene, Some(&store), Some(&kept));
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
@@ -489,12 +524,12 @@ fn repeat_edit(edit: &dyn Fn(usize, &Rig) -> (Rig, &'static str, bool)) {
     let rig = lit_rig(&level, work.path()).0;
     let scene = rig.write(&level, work.path());
     let store = Store::open(&work.path().join(".lpnn/cache.redb")).unwrap();
-    let kept = Kept::default();
+    let kept = Kept::deferring_store_writes();
     let (full, _, _) = place(&scene, Some(&store), Some(&kept));
     for k in 0..std::env::var("EDITS").map_or(6, |v| v.parse().unwrap()) {
         let (edited, what, keep) = edit(k, &rig);
         edited.write(&level, work.path());
-        report_edit(what, full, &place(&scene, Some(&store), keep.then_some(&kept)), None);
+        report_edit(what, full, &place_then_write(&scene, Some(&store), keep.then_some(&kept)), None);
     }
 }
 

@@ -294,6 +294,25 @@ fn a_restart_warms_up_so_the_first_edit_re_shades_from_records() {
     assert!(seen.iter().filter(|e| e["event"] == "queued").count() == 1, "only the edit is queued: {seen:?}");
 }
 
+/// A warm-up traces nothing, so it needs no BVH; the daemon builds one once it is done, so the
+/// first edit that traces (the sun turned: shadow rays over the same triangles) builds none.
+#[test]
+fn the_first_edit_that_traces_after_a_warm_up_finds_the_bvh_built() {
+    let (dir, scene) = setup();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.placed(&scene);
+    assert!(daemon.interrupt().success());
+
+    let mut daemon = Daemon::start(dir.path());
+    daemon.wait("warmed", |e| e["event"] == "warmed");
+    std::fs::write(dir.path().join("lpnn.toml"), SETTINGS.replace("direction = [-0.3, -1.0, -0.5]", "direction = [0.4, -1.0, -0.2]")).unwrap();
+    let placed = daemon.placed(&scene);
+    assert!(placed["rays_traced"].as_u64().unwrap() > 0, "{placed}");
+    assert_eq!(placed["elps_replayed"], 0, "{placed}");
+    assert!(placed["timings_ms"].get("bvh").is_none(), "the edit built a BVH: {placed}");
+    assert_matches_fresh(&scene);
+}
+
 #[test]
 fn kill_9_at_any_moment_leaves_files_the_next_run_uses_correctly() {
     let (dir, scene) = setup();

@@ -155,8 +155,17 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                         Err(_) => place(),
                     };
                     let resources = crate::scene::gltf::referenced_files(&scene).iter().map(|p| normalise(p, &options.dir)).collect();
-                    if done.send(Msg::Done { scene, resources, outcome: Box::new(outcome) }).is_err() {
+                    let succeeded = matches!(outcome, worker::Outcome::Placed(..) | worker::Outcome::Warmed(..));
+                    if done.send(Msg::Done { scene: scene.clone(), resources, outcome: Box::new(outcome) }).is_err() {
                         break;
+                    }
+                    // While it waits for the next save, not before its event is out.
+                    if succeeded {
+                        let keep = || worker::keep_tracer(&scene, &options, &kept);
+                        match &pool {
+                            Ok(pool) => pool.install(keep),
+                            Err(_) => keep(),
+                        }
                     }
                 }
             })

@@ -100,6 +100,16 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipe
     }, written)
 }
 
+/// After a placement or warm-up of `scene`: its BVH built and kept ([`pipeline::keep_tracer`]).
+/// Nothing to report where that fails (the next save will, loading the scene itself).
+pub fn keep_tracer(scene: &Path, options: &Options, kept: &pipeline::Kept) {
+    if let Ok((config, _)) = config::for_scene(scene, options.extra_config.as_deref(), None) {
+        if let Err(e) = pipeline::keep_tracer(scene, &config, kept) {
+            tracing::debug!("{}: no BVH kept: {e}", scene.display());
+        }
+    }
+}
+
 /// Makes what the daemon keeps in memory of `scene` from the cache, writing nothing (its probe
 /// file is up to date); `Cancelled` where it was cancelled, or there is no cache or nothing to
 /// gain (a failure here is the next save's to report).
