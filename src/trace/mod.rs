@@ -303,12 +303,34 @@ impl<'a> LazyTracer<'a> {
 #[derive(Default)]
 pub struct Tracers {
     kept: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, std::sync::Arc<Tracer>>>,
+    /// Per scene, held while [`Tracers::build`] makes its tracer: a placement of the scene
+    /// waits for that rather than building another.
+    building: std::sync::Mutex<std::collections::HashMap<std::path::PathBuf, std::sync::Arc<std::sync::Mutex<()>>>>,
 }
 
 impl Tracers {
     /// A lazy tracer for `scene`'s `triangles`, starting with the kept one if they are the same,
-    /// else made from it if it needs only an edit.
+    /// else made from it if it needs only an edit. Waits for a [`Tracers::build`] of the scene
+    /// under way.
     pub fn lazy<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
+        let building = self.building.lock().unwrap_or_else(|p| p.into_inner()).get(scene).cloned();
+        if let Some(building) = building {
+            drop(building.lock().unwrap_or_else(|p| p.into_inner()));
+        }
+        self.lazy_now(scene, triangles)
+    }
+
+    /// Builds and keeps the tracer of `scene`'s `triangles` unless it is kept (an idle daemon's
+    /// work, so that the scene's next placement finds it).
+    pub fn build(&self, scene: &std::path::Path, triangles: &[Triangle]) {
+        let building = self.building.lock().unwrap_or_else(|p| p.into_inner()).entry(scene.to_path_buf()).or_default().clone();
+        let _held = building.lock().unwrap_or_else(|p| p.into_inner());
+        let tracer = self.lazy_now(scene, triangles);
+        tracer.get();
+        self.keep(scene, &tracer);
+    }
+
+    fn lazy_now<'a>(&self, scene: &std::path::Path, triangles: &'a [Triangle]) -> LazyTracer<'a> {
         let kept = self.kept.lock().unwrap_or_else(|p| p.into_inner()).get(scene).cloned();
         let (kept, edit_of) = match kept {
             Some(t) if t.traces(triangles) => (Some(t), None),
@@ -327,6 +349,7 @@ impl Tracers {
     /// Forgets `scene`'s tracer (the scene is gone).
     pub fn forget(&self, scene: &std::path::Path) {
         self.kept.lock().unwrap_or_else(|p| p.into_inner()).remove(scene);
+        self.building.lock().unwrap_or_else(|p| p.into_inner()).remove(scene);
     }
 }
 
@@ -503,6 +526,10 @@ mod tests {
         tracers.forget(scene);
         let fresh = tracers.lazy(scene, &tris);
         assert!(!std::ptr::eq(fresh.get(), built) && fresh.build_ms().is_some(), "a forgotten scene builds again");
+        // Built ahead of a placement: the placement's lazy tracer is the kept one.
+        tracers.build(scene, &moved);
+        let after = tracers.lazy(scene, &moved);
+        assert!(after.build_ms().is_none() && after.get().closest_hit(&down(0.5, 0.5)).unwrap().t == 3.0);
     }
 
     fn tracer_hit(tris: &[Triangle], ray: Ray) -> u32 {
