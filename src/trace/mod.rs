@@ -269,11 +269,6 @@ impl<'a> LazyTracer<'a> {
         LazyTracer { triangles, kept: None, edit_of: None, built: std::sync::OnceLock::new() }
     }
 
-    /// [`blocks`] on its triangles.
-    pub fn blocks(&self, index: u32, ray: &Ray) -> bool {
-        blocks(self.triangles, index, ray)
-    }
-
     /// The tracer, built now if this is the first call (threads that ask meanwhile wait).
     pub fn get(&self) -> &Tracer {
         match &self.kept {
