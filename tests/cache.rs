@@ -464,6 +464,38 @@ fn a_moved_box_re_traces_only_the_paths_that_meet_it() {
 /// The daemon's bakes leave their store write until it has written the probe file
 /// (`KeptPaths::flush`); a bake that finds one still pending makes it first, so it reads what the
 /// last one computed.
+/// Cancelled after `asks` of its cells have started (a newer save in the daemon).
+struct CancelledAfter(std::sync::atomic::AtomicUsize);
+
+impl lpnn::pipeline::Progress for CancelledAfter {
+    fn start(&self, _: &'static str, _: u64) {}
+    fn advance(&self, _: u64) {}
+    fn finish(&self) {}
+    fn cancelled(&self) -> bool {
+        self.0.fetch_update(std::sync::atomic::Ordering::Relaxed, std::sync::atomic::Ordering::Relaxed, |n| n.checked_sub(1)).is_err()
+    }
+}
+
+/// A bake cancelled between cells hands back the records of the cells it left: the placement
+/// after it still re-shades every ELP from its record instead of running transport again.
+#[test]
+fn a_cancelled_bake_keeps_the_records_of_the_cells_it_left() {
+    let (_dir, scene, store_path) = room_files();
+    let mut world = World::new();
+    let kept = Kept::default();
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    for asks in [0, 3] {
+        world.lights[0].colour = [0.3, 0.5 + 0.1 * asks as f32, 0.9];
+        world.write(&scene);
+        let store = Store::open(&store_path).unwrap();
+        let cancel = CancelledAfter(asks.into());
+        assert!(place_reusing(&scene, &world.config(), Method::All, &cancel, Some(&store), Some(&kept)).is_err(), "cancelled");
+        drop(store);
+        let after = place_checked(&world, &scene, &store_path, Some(&kept));
+        assert!(after.elps_reshaded > 0 && after.elps_replayed == 0, "after a bake cancelled at cell {asks}: {after:?}");
+    }
+}
+
 #[test]
 fn a_deferred_store_write_is_made_by_flush_or_by_the_next_bake() {
     let (_dir, scene, store_path) = room_files();

@@ -54,8 +54,12 @@ struct Daemon {
 
 impl Daemon {
     fn start(dir: &Path) -> Daemon {
+        Daemon::start_with_debounce(dir, 50)
+    }
+
+    fn start_with_debounce(dir: &Path, debounce_ms: u64) -> Daemon {
         let mut child = Command::new(LPNND)
-            .args(["--watch", dir.to_str().unwrap(), "--events", "json", "--debounce-ms", "50", "--threads", "2"])
+            .args(["--watch", dir.to_str().unwrap(), "--events", "json", "--debounce-ms", &debounce_ms.to_string(), "--threads", "2"])
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
@@ -228,6 +232,38 @@ fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
     assert!(said.contains("placing without the cache") && said.contains("room.glb: not a valid glTF"), "{said}");
 
     assert!(daemon.interrupt().success(), "SIGINT stops it cleanly");
+}
+
+/// A save's run starts as soon as the watcher reports it, but its probe file is written only
+/// once the scene has been quiet for the debounce; a save meanwhile cancels it, and what is
+/// written is the last save's.
+#[test]
+fn a_run_starts_at_the_save_but_writes_only_after_the_debounce() {
+    let (dir, scene) = setup();
+    let debounce = Duration::from_millis(2000);
+    let mut daemon = Daemon::start_with_debounce(dir.path(), debounce.as_millis() as u64);
+    daemon.placed(&scene);
+
+    let saved = Instant::now();
+    save_atomic(&scene, &room(1.0).to_glb());
+    daemon.wait("started", |e| e["event"] == "started");
+    let started = saved.elapsed();
+    let placed = daemon.placed(&scene);
+    let written = saved.elapsed();
+    // The watcher reports a path after a third of the debounce of quiet.
+    assert!(started < debounce, "the run waited for the debounce to start: {started:?}");
+    assert!(written >= debounce, "the probe file was written {written:?} after the save, before the debounce passed");
+    assert!(placed["timings_ms"]["quiet_wait"].as_f64().unwrap() > 0.0, "{placed}");
+    assert_matches_fresh(&scene);
+
+    // A second save while the run of the first waits for quiet.
+    save_atomic(&scene, &room(2.0).to_glb());
+    daemon.wait("started", |e| e["event"] == "started");
+    save_atomic(&scene, &room(0.5).to_glb());
+    daemon.wait("cancelled", |e| e["event"] == "cancelled");
+    daemon.placed(&scene);
+    assert_matches_fresh(&scene);
+    assert_eq!(daemon.seen.iter().filter(|e| e["event"] == "placed").count(), 3, "the cancelled run wrote nothing: {:#?}", daemon.seen);
 }
 
 #[test]

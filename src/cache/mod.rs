@@ -237,7 +237,9 @@ pub fn bake(
     // Each cell's kept records, moved into its task.
     let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
     let cell_tapes: Vec<std::cell::OnceCell<Option<ElpTapes>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
-    let outcomes: Vec<Option<Outcome>> = cells
+    // A cell left undone (the bake was cancelled) hands its records back: they still match its
+    // stored tape, and the next bake would otherwise replay it whole.
+    let outcomes: Vec<Result<Outcome, Option<CellPaths>>> = cells
         .par_iter()
         .zip(&decisions)
         .zip(cell_paths)
@@ -250,9 +252,9 @@ pub fn bake(
                     let head = head.expect("reused cells have a head");
                     head.elps.iter().for_each(|_| elp_done());
                     // Its records still hold: the same tape, the current table.
-                    Some(Outcome { paths, ..Outcome::from_head(head, Counts::default(), 0) })
+                    Ok(Outcome { paths, ..Outcome::from_head(head, Counts::default(), 0) })
                 }
-                _ if cancelled() => None,
+                _ if cancelled() => Err(paths),
                 Decision::Replay { triangles, change } => {
                     let head = head.expect("replayed cells have a head");
                     // Records made from this tape, their indices those of the table it was last proven for.
@@ -262,14 +264,14 @@ pub fn bake(
                     if outcome.is_none() {
                         damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     }
-                    Some(outcome.unwrap_or_else(fresh))
+                    Ok(outcome.unwrap_or_else(fresh))
                 }
-                Decision::Fresh => Some(fresh()),
+                Decision::Fresh => Ok(fresh()),
             }
         })
         .collect();
     damaged += damaged_tapes.into_inner();
-    let complete = outcomes.iter().all(Option::is_some);
+    let complete = outcomes.iter().all(Result::is_ok);
 
     let mut elps = vec![ElpLight::INSIDE_GEOMETRY; grid.elps.len()];
     let mut work = Work::none(scene, plan);
@@ -282,7 +284,17 @@ pub fn bake(
     let mut kept_paths = HashMap::new();
     // Tables still named: the current one, and those of the heads a bake keeps.
     let mut keep = vec![table.id];
-    for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes).filter_map(|(c, o)| Some((c, o?))) {
+    for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes) {
+        let outcome = match outcome {
+            Ok(outcome) => outcome,
+            Err(paths) => {
+                kept_paths.extend(paths.filter(|p| p.heap_bytes() <= kept_budget).map(|p| {
+                    kept_budget -= p.heap_bytes();
+                    (cell, p)
+                }));
+                continue;
+            }
+        };
         for (id, light) in store::lattice_ids(lo, hi).zip(outcome.elps) {
             elps[grid.index(id).expect("cell ranges lie in the grid")] = light;
         }

@@ -10,8 +10,11 @@
 //! The scheduler maps each changed path to the scenes it concerns (the scene itself, a buffer or
 //! image it references, a side-car `lpnn.toml` / `<stem>.lpnn.toml`), ignores the daemon's own
 //! outputs and hidden or temporary files, and keeps one pending flag per scene: any number of saves
-//! while a scene waits or runs coalesce into one more run, started once the scene has been quiet for
-//! the debounce, so the last run always sees the last save. Among ready scenes it starts the
+//! while a scene waits or runs coalesce into one more run, so the last run always sees the last
+//! save. That run starts as soon as the watcher reports the save, but writes nothing before the
+//! scene has been quiet for the debounce: a newer save meanwhile cancels it, so what it writes is
+//! what a run started after the debounce would have made (a pure function of the same files),
+//! only sooner, the debounce spent placing instead of waiting. Among ready scenes it starts the
 //! smallest file first, then the most recently changed. A save to a scene being placed cancels
 //! that run at its next cell (the cells done so far stay in the cache). With several workers,
 //! each with a thread pool of its own, a long bake shares the cores with a small edit elsewhere
@@ -79,8 +82,18 @@ pub enum DaemonError {
     Watched { dir: String, watched: String, pid: String },
 }
 
-/// A scene to place (or, `true`, only to warm up), with the flag that cancels it.
-type Job = (PathBuf, Arc<AtomicBool>, bool);
+/// A scene to place or warm up, with the flag that cancels it.
+type Job = (PathBuf, Arc<AtomicBool>, Run);
+
+/// What a job does.
+#[derive(Clone, Copy)]
+enum Run {
+    /// Place the scene; write its probe file once the scene has been quiet for the debounce,
+    /// at `quiet_at` (see the module doc).
+    Place { quiet_at: Instant },
+    /// Make what the daemon keeps of an up-to-date scene.
+    Warm,
+}
 
 /// What reaches the scheduler.
 pub enum Msg {
@@ -145,10 +158,10 @@ pub fn run(mut options: Options, stop: Receiver<()>) -> Result<(), DaemonError> 
                 // A pool of its own (as many threads as the global one), so a small scene's run
                 // shares the cores with a long bake instead of queueing behind its tasks.
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(rayon::current_num_threads()).build();
-                for (scene, cancel, warm) in jobs {
-                    let place = || match warm {
-                        true => worker::warm(&scene, &options, store.get().as_deref(), &kept, &cancel),
-                        false => worker::place(&scene, &options, store.get().as_deref(), &kept, &cancel),
+                for (scene, cancel, run) in jobs {
+                    let place = || match run {
+                        Run::Warm => worker::warm(&scene, &options, store.get().as_deref(), &kept, &cancel),
+                        Run::Place { quiet_at } => worker::place(&scene, &options, store.get().as_deref(), &kept, &cancel, quiet_at),
                     };
                     let outcome = match &pool {
                         Ok(pool) => pool.install(place),
@@ -306,6 +319,8 @@ struct SceneState {
     /// Changed since its last run started: run again once `ready_at` has passed.
     pending: bool,
     ready_at: Option<Instant>,
+    /// When it will have been quiet for the debounce: its run writes nothing before.
+    quiet_at: Option<Instant>,
     last_change: Option<Instant>,
     /// Failed loads in a row.
     attempts: u32,
@@ -428,6 +443,7 @@ impl Scheduler {
                         if !state.pending {
                             state.pending = true;
                             state.ready_at = Some(Instant::now() + debounce);
+                            state.quiet_at = state.ready_at;
                         }
                     }
                     Outcome::WriteFailed(error) => {
@@ -438,6 +454,7 @@ impl Scheduler {
                         if !state.pending {
                             state.pending = true;
                             state.ready_at = Some(Instant::now() + wait);
+                            state.quiet_at = state.ready_at;
                         }
                     }
                     Outcome::Warmed(_) => unreachable!("only warm-ups warm"),
@@ -450,9 +467,9 @@ impl Scheduler {
         }
     }
 
-    /// Marks `scene`, last written at `changed_at`, as needing a run once it has been quiet for
-    /// the debounce (the watcher's own quiet wait counts toward it); a run of it in progress is
-    /// cancelled, its result would be out of date.
+    /// Marks `scene`, last written at `changed_at`, as needing a run, started now and written
+    /// once the scene has been quiet for the debounce (the watcher's own quiet wait counts toward
+    /// it); a run of it in progress is cancelled, its result would be out of date.
     fn mark(&mut self, scene: &Path, reason: &str, changed_at: Instant) {
         if let Some(cancel) = self.running.get(scene) {
             cancel.store(true, Ordering::Relaxed);
@@ -467,7 +484,8 @@ impl Scheduler {
         }
         state.size = std::fs::metadata(scene).map_or(0, |m| m.len());
         state.last_change = Some(changed_at.min(now));
-        state.ready_at = Some((changed_at + self.options.debounce).max(now));
+        state.ready_at = Some(now);
+        state.quiet_at = Some((changed_at + self.options.debounce).max(now));
         if !state.pending {
             state.pending = true;
             self.options.events.emit(Event::Queued { scene: scene.display().to_string(), reason: reason.into() });
@@ -499,6 +517,7 @@ impl Scheduler {
             let Some(scene) = next else { return self.warm_up(jobs) };
             let state = self.scenes.get_mut(&scene).expect("picked from the map");
             state.pending = false;
+            let quiet_at = state.quiet_at.unwrap_or(now);
             if let Some(other) = self.output_conflict(&scene) {
                 let output = crate::output::default_path(&scene);
                 let error = format!("{} and {} would both write {}; rename one of them (its last probe file is kept)", scene.display(), other.display(), output.display());
@@ -508,7 +527,7 @@ impl Scheduler {
             let cancel = Arc::new(AtomicBool::new(false));
             self.running.insert(scene.clone(), cancel.clone());
             self.options.events.emit(Event::Started { scene: scene.display().to_string() });
-            if jobs.send((scene, cancel, false)).is_err() {
+            if jobs.send((scene, cancel, Run::Place { quiet_at })).is_err() {
                 return;
             }
         }
@@ -524,7 +543,7 @@ impl Scheduler {
             let cancel = Arc::new(AtomicBool::new(false));
             self.running.insert(scene.clone(), cancel.clone());
             self.warming.insert(scene.clone());
-            if jobs.send((scene, cancel, true)).is_err() {
+            if jobs.send((scene, cancel, Run::Warm)).is_err() {
                 return;
             }
         }

@@ -40,8 +40,32 @@ impl Progress for Cancellable<'_> {
     }
 }
 
-/// Places `scene` and writes `<stem>.probes.json` beside it, unless `cancel` is set first.
-pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipeline::Kept, cancel: &AtomicBool) -> Outcome {
+/// Places `scene` and writes `<stem>.probes.json` beside it once the scene has been quiet until
+/// `quiet_at`, unless `cancel` is set first (a newer save). A run started before then that could
+/// not load or place the scene (a save still being written?) tries again at `quiet_at`, as a run
+/// started then would have.
+pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipeline::Kept, cancel: &AtomicBool, quiet_at: Instant) -> Outcome {
+    match place_once(scene, options, store, kept, cancel, quiet_at) {
+        Outcome::Retry(_) | Outcome::Failed(_) if Instant::now() < quiet_at => match wait_until(quiet_at, cancel) {
+            true => place_once(scene, options, store, kept, cancel, quiet_at),
+            false => Outcome::Cancelled,
+        },
+        outcome => outcome,
+    }
+}
+
+/// Sleeps until `at`; false if `cancel` is set first.
+fn wait_until(at: Instant, cancel: &AtomicBool) -> bool {
+    while let Some(left) = at.checked_duration_since(Instant::now()).filter(|d| !d.is_zero()) {
+        if cancel.load(Ordering::Relaxed) {
+            return false;
+        }
+        std::thread::sleep(left.min(std::time::Duration::from_millis(2)));
+    }
+    !cancel.load(Ordering::Relaxed)
+}
+
+fn place_once(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipeline::Kept, cancel: &AtomicBool, quiet_at: Instant) -> Outcome {
     let t = Instant::now();
     let config = match config::for_scene(scene, options.extra_config.as_deref(), None) {
         Ok((config, _)) => config,
@@ -61,10 +85,13 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipe
         options.events.emit(Event::CacheError { scene: scene.display().to_string(), error: error.clone() });
     }
     let path: PathBuf = output::default_path(scene);
-    // Deleted while it was placed: its probe file is left as it is.
-    if cancel.load(std::sync::atomic::Ordering::Relaxed) || !scene.exists() {
+    let waiting = Instant::now();
+    // Saved again before the debounce passed (or stopped): the placement is out of date. Deleted
+    // while it was placed: its probe file is left as it is.
+    if !wait_until(quiet_at, cancel) || !scene.exists() {
         return Outcome::Cancelled;
     }
+    let waited = waiting.elapsed().as_secs_f64() * 1e3;
     let writing = Instant::now();
     let bytes = placement.file.to_json();
     if let Err(e) = output::write_atomic(&path, &bytes) {
@@ -73,6 +100,8 @@ pub fn place(scene: &Path, options: &Options, store: Option<&Store>, kept: &pipe
     let stats = placement.cache.clone().unwrap_or_default();
     let mut timings_ms: std::collections::BTreeMap<String, f64> = placement.file.run.timings_ms.iter().map(|(k, v)| (k.to_string(), *v)).collect();
     timings_ms.insert("write".into(), writing.elapsed().as_secs_f64() * 1e3);
+    // Placed before the scene had been quiet for the debounce: how long the result waited.
+    timings_ms.insert("quiet_wait".into(), waited);
     // The bake's store write waits for the probe file: the file is what a save waits for.
     if let Some(store) = store {
         let writing = Instant::now();
