@@ -851,20 +851,24 @@ impl Digests<'_> {
             let old = stored.as_ref().map(|s| &s.head.elps[k]).filter(|r| untouched(r) || record.as_ref().is_some_and(&mut walked));
             // What the ELP's tape read: from its record, or its tape.
             let materials = match (&record, old) {
-                (Some(r), Some(_)) => Some((r.materials.clone(), r.queries)),
+                (Some(r), Some(_)) => Some((std::borrow::Cow::Borrowed(&r.materials), r.queries)),
                 (None, Some(_)) => {
                     let tape = tape_of(k)?;
-                    Some((self.materials_read(tape), tape.queries()))
+                    Some((std::borrow::Cow::Owned(self.materials_read(tape)), tape.queries()))
                 }
                 _ => None,
             };
-            let standing = old.zip(materials).and_then(|(result, (materials, queries))| {
+            // Its digests, the path digest only where the other changed.
+            let digests = old.zip(materials).map(|(result, (materials, queries))| {
                 let digest = self.elp_digest(&materials, result.shading_box, result.escaped);
+                (result, digest, (digest != result.digest).then(|| self.path_digest(&materials, result.escaped)), queries)
+            });
+            let standing = digests.and_then(|(result, digest, path_digest, queries)| {
                 if digest == result.digest && (record.is_some() || records != Records::Make) {
                     // Nothing it reads changed.
                     return Some((result.clone(), queries));
                 }
-                let r = record.as_mut().filter(|r| r.path_digest == self.path_digest(&materials, result.escaped))?;
+                let r = record.as_mut().filter(|r| Some(r.path_digest) == path_digest)?;
                 // Only what shading weighs by changed, or where lights are.
                 reshaded += 1;
                 let mut result = StoredElp { digest, ..result.clone() };

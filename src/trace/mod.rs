@@ -248,7 +248,8 @@ pub fn hit_on(triangles: &[Triangle], index: u32, ray: &Ray) -> Option<Hit> {
 /// needed, so a triangle that blocked a ray cast nearby answers a new one at the cost of one
 /// test. Any index is accepted (one out of range blocks nothing).
 pub fn blocks(triangles: &[Triangle], index: u32, ray: &Ray) -> bool {
-    triangles.get(index as usize).is_some_and(|t| !is_degenerate(t) && bvh::meets(t, ray))
+    // The cheap test first: most hints miss.
+    triangles.get(index as usize).is_some_and(|t| bvh::meets(t, ray) && !is_degenerate(t))
 }
 
 /// A [`Tracer`] built on first use: a placement whose every cell comes from the cache traces
