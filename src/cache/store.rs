@@ -311,19 +311,12 @@ impl Store {
     /// Gives the file back the pages transactions freed once it has doubled since it was last
     /// compacted (redb keeps them for reuse; a file rewritten edit after edit would settle at
     /// about three times its data), so the cost comes once per doubling, not with every edit.
-    /// A store that was nearly empty when opened takes its size after its first fill as that
-    /// mark instead: a fresh write frees nothing to give back (on zdm2's first bake compaction
-    /// took 90 ms of the 0.34 s write and left the file as large). Best effort: a failure is
-    /// only a larger file. Whether it compacted.
-    pub fn compact_if_grown(&self) -> bool {
+    /// Best effort: a failure is only a larger file.
+    pub fn compact_if_grown(&self) {
         let size = self.file_bytes();
         let last = self.compacted_bytes.load(std::sync::atomic::Ordering::Relaxed);
-        if last < 1 << 20 {
-            self.compacted_bytes.store(size.max(1 << 20), std::sync::atomic::Ordering::Relaxed);
-            return false;
-        }
-        if size < 2 * last {
-            return false;
+        if size < (2 * last).max(1 << 20) {
+            return;
         }
         let mut db = self.db.write().unwrap_or_else(|p| p.into_inner());
         if let Some(db) = db.as_mut() {
@@ -333,7 +326,6 @@ impl Store {
             }
         }
         self.compacted_bytes.store(self.file_bytes(), std::sync::atomic::Ordering::Relaxed);
-        true
     }
 
     /// Bytes of the store file on disk.
@@ -860,40 +852,6 @@ mod tests {
             assert_eq!(SceneKey::cell(&k.key(c)), c);
         }
         assert!(k.key(IVec3::new(-1, 0, 0)) < k.key(IVec3::new(0, 0, 0)));
-    }
-
-    /// A fresh store's first fill is not compacted (nothing is freed to give back); one that
-    /// has doubled since, by rewrites, is.
-    #[test]
-    fn a_store_is_compacted_once_it_doubles_but_not_after_its_first_fill() {
-        let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(&dir.path().join("cache.redb")).unwrap();
-        let scene = SceneKey([3; 16]);
-        let table = Table::new(vec![super::super::geometry::Entry { v: [Vec3::ZERO, Vec3::X, Vec3::Y], material: 0, closed: false }]);
-        // Cells `cells` with every ELP's tape of `byte`s.
-        let fill = |cells: std::ops::Range<i32>, byte: u8| Writes {
-            tapes: cells.map(|c| (IVec3::new(c, 0, 0), TapeWrite { whole: true, elps: (0..16).map(|k| (k, vec![byte.wrapping_add(k as u8); 4096])).collect() })).collect(),
-            ..Writes::default()
-        };
-        let mark = || store.compacted_bytes.load(std::sync::atomic::Ordering::Relaxed);
-        store.write(scene, &fill(0..64, 0), &table, &[table.id]).unwrap();
-        let filled = store.file_bytes();
-        assert!(filled > 4 << 20, "{filled} bytes");
-        assert!(!store.compact_if_grown(), "the first fill is not compacted");
-        assert_eq!((store.file_bytes(), mark()), (filled, filled), "the first fill is the mark");
-        // Each edit rewrites the first cells (freeing their old pages) and adds new ones.
-        let mut rewrites = 0;
-        while store.file_bytes() < 2 * filled {
-            rewrites += 1;
-            assert!(rewrites < 50, "the file never doubled");
-            let mut edit = fill(0..64, rewrites);
-            edit.tapes.extend(fill(64 * rewrites as i32..64 * rewrites as i32 + 16, 0).tapes);
-            store.write(scene, &edit, &table, &[table.id]).unwrap();
-        }
-        let grown = store.file_bytes();
-        assert!(store.compact_if_grown(), "a doubled file is compacted");
-        assert!(store.file_bytes() < grown && mark() == store.file_bytes(), "compacted: {grown} → {} bytes", store.file_bytes());
-        assert_eq!(store.tapes(scene, &[IVec3::ZERO]).unwrap()[0][1], Some(vec![rewrites.wrapping_add(1); 4096]), "the last write survives");
     }
 
     #[test]
