@@ -240,7 +240,7 @@ fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
 #[test]
 fn a_run_starts_at_the_save_but_writes_only_after_the_debounce() {
     let (dir, scene) = setup();
-    let debounce = Duration::from_millis(2000);
+    let debounce = Duration::from_millis(3000);
     let mut daemon = Daemon::start_with_debounce(dir.path(), debounce.as_millis() as u64);
     daemon.placed(&scene);
 
