@@ -2,8 +2,8 @@
 //! lights at 1 m spacing: per edit (moving a small object, recolouring it and the ground, moving
 //! and recolouring a point light, recolouring the sky, turning the sun) the rays traced and
 //! their share of the bake's, the ELPs re-shaded, the bytes written and the time against a full
-//! bake; a warm restart; a light move and a crate move saved through the running daemon, with
-//! the stage split, and a burst of 200 saves; store bytes per valid ELP and peak RSS at about 10k
+//! bake; a light moved and back three times and a crate move saved through the running daemon,
+//! with the stage split and the light moves' median, and a burst of 200 saves; store bytes per valid ELP and peak RSS at about 10k
 //! and 100k ELPs. The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
@@ -373,12 +373,10 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     placed(Duration::from_secs(600)).expect("the first placement");
     let mut lamp_moved = rig.lamps;
     lamp_moved[0][0] += 1.0;
-    // The second light move finds the BVH the first one built (the triangles are the same).
-    let saves = [
-        ("light move", Rig { lamps: lamp_moved, ..rig.clone() }),
-        ("light moved back", rig.clone()),
-        ("crate move", Rig { crate_x: 4.0, ..rig.clone() }),
-    ];
+    // The light moved and back three times (one save is one noisy sample), then the crate.
+    let light_moves = (0..3).flat_map(|_| [("light move", Rig { lamps: lamp_moved, ..rig.clone() }), ("light moved back", rig.clone())]);
+    let saves: Vec<(&str, Rig)> = light_moves.chain([("crate move", Rig { crate_x: 4.0, ..rig.clone() })]).collect();
+    let mut light_move_seconds = Vec::new();
     let probe_file = lpnn::output::default_path(&dir.join("zdm2_rig.glb"));
     let modified = || std::fs::metadata(&probe_file).and_then(|m| m.modified()).ok();
     for (what, edited) in saves {
@@ -391,6 +389,9 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
         }
         let to_file = t.elapsed().as_secs_f64();
         let event = placed(Duration::from_secs(600)).expect("a placement after the save");
+        if what.starts_with("light") {
+            light_move_seconds.push((to_file, t.elapsed().as_secs_f64()));
+        }
         let split = event["timings_ms"].as_object().unwrap().iter().map(|(k, v)| format!("{k} {:.0}", v.as_f64().unwrap())).collect::<Vec<_>>().join(", ");
         println!(
             "  daemon, {what}: save → probe file {to_file:.2} s (debounce 150 ms included) = {:.1} % of a full bake, → placed event {:.2} s; traced {} of {} rays, re-shaded {} ELPs ({} run again) [ms: {split}]",
@@ -402,6 +403,15 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
             event["elps_replayed"]
         );
     }
+    light_move_seconds.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (n, median) = (light_move_seconds.len(), light_move_seconds[light_move_seconds.len() / 2]);
+    println!(
+        "  daemon, {n} light moves: save → probe file median {:.2} s ({:.2}–{:.2}), → placed event median {:.2} s",
+        median.0,
+        light_move_seconds[0].0,
+        light_move_seconds[n - 1].0,
+        median.1
+    );
     let start = Instant::now();
     for i in 0..200 {
         Rig { crate_x: 2.0 + 0.01 * i as f32, ..rig.clone() }.write(level, dir);
