@@ -169,6 +169,11 @@ pub fn bake(
         light_bytes: scene.lights.iter().map(light_bytes).collect(),
         material_bytes: scene.materials.iter().map(material_bytes).collect(),
     };
+    // A newer save (the daemon starts a run as soon as a save is reported, and a save in two
+    // files is reported twice): give up before deciding anything.
+    if cancelled() {
+        return None;
+    }
     let kept_cells = kept.and_then(|k| k.take(key));
     // The first placement of a scene with records kept makes one for every ELP, so that the
     // edits after it find them (it costs a replay of the level).
