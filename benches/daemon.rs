@@ -3,8 +3,8 @@
 //! and recolouring a point light, recolouring the sky, turning the sun) the rays traced and
 //! their share of the bake's, the ELPs re-shaded, the bytes written and the time against a full
 //! bake; a light moved and back three times and a crate move saved through the running daemon,
-//! with the stage split and the light moves' median, and a burst of 200 saves; store bytes per valid ELP and peak RSS at about 10k
-//! and 100k ELPs. The placements keep what the daemon keeps in memory between them (BVH, shading
+//! with the stage split and the light moves' median, and a burst of 200 saves; store bytes per
+//! valid ELP and peak RSS at about 10k and 100k ELPs. The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
 //!

@@ -163,6 +163,15 @@ fn setup() -> (tempfile::TempDir, PathBuf) {
     (dir, scene)
 }
 
+/// [`setup`], its scene placed by a daemon that was then stopped: the folder a restart finds.
+fn placed_once() -> (tempfile::TempDir, PathBuf) {
+    let (dir, scene) = setup();
+    let mut daemon = Daemon::start(dir.path());
+    daemon.placed(&scene);
+    assert!(daemon.interrupt().success());
+    (dir, scene)
+}
+
 #[test]
 fn the_daemon_follows_every_kind_of_save_and_matches_fresh_placements() {
     let (dir, scene) = setup();
@@ -268,10 +277,7 @@ fn a_run_starts_at_the_save_but_writes_only_after_the_debounce() {
 
 #[test]
 fn a_restart_skips_up_to_date_scenes_and_re_traces_nothing() {
-    let (dir, scene) = setup();
-    let mut daemon = Daemon::start(dir.path());
-    daemon.placed(&scene);
-    assert!(daemon.interrupt().success());
+    let (dir, scene) = placed_once();
 
     // Up to date: nothing is queued at start.
     let mut daemon = Daemon::start(dir.path());
@@ -309,10 +315,7 @@ fn a_restart_skips_up_to_date_scenes_and_re_traces_nothing() {
 /// instead of replaying the level.
 #[test]
 fn a_restart_warms_up_so_the_first_edit_re_shades_from_records() {
-    let (dir, scene) = setup();
-    let mut daemon = Daemon::start(dir.path());
-    daemon.placed(&scene);
-    assert!(daemon.interrupt().success());
+    let (dir, scene) = placed_once();
     let probe_file = lpnn::output::default_path(&scene);
     let written = std::fs::read(&probe_file).unwrap();
 
@@ -334,10 +337,7 @@ fn a_restart_warms_up_so_the_first_edit_re_shades_from_records() {
 /// first edit that traces (the sun turned: shadow rays over the same triangles) builds none.
 #[test]
 fn the_first_edit_that_traces_after_a_warm_up_finds_the_bvh_built() {
-    let (dir, scene) = setup();
-    let mut daemon = Daemon::start(dir.path());
-    daemon.placed(&scene);
-    assert!(daemon.interrupt().success());
+    let (dir, scene) = placed_once();
 
     let mut daemon = Daemon::start(dir.path());
     daemon.wait("warmed", |e| e["event"] == "warmed");

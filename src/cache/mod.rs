@@ -290,29 +290,27 @@ pub fn bake(
     // Tables still named: the current one, and those of the heads a bake keeps.
     let mut keep = vec![table.id];
     for (&(cell, lo, hi), outcome) in cells.iter().zip(outcomes) {
-        let outcome = match outcome {
-            Ok(outcome) => outcome,
-            Err(paths) => {
-                kept_paths.extend(paths.filter(|p| p.heap_bytes() <= kept_budget).map(|p| {
-                    kept_budget -= p.heap_bytes();
-                    (cell, p)
-                }));
-                continue;
+        let (outcome, paths) = match outcome {
+            Ok(mut outcome) => {
+                let paths = outcome.paths.take();
+                (Some(outcome), paths)
             }
+            Err(paths) => (None, paths),
         };
-        for (id, light) in store::lattice_ids(lo, hi).zip(outcome.elps) {
-            elps[grid.index(id).expect("cell ranges lie in the grid")] = light;
-        }
-        work.add(&outcome.work);
-        stats.rays += outcome.queries;
         // Cells in canonical order, while the level's records fit `cache.kept_records_mb`.
-        if let Some(paths) = outcome.paths {
+        if let Some(paths) = paths {
             let bytes = paths.heap_bytes();
             if bytes <= kept_budget {
                 kept_budget -= bytes;
                 kept_paths.insert(cell, paths);
             }
         }
+        let Some(outcome) = outcome else { continue };
+        for (id, light) in store::lattice_ids(lo, hi).zip(outcome.elps) {
+            elps[grid.index(id).expect("cell ranges lie in the grid")] = light;
+        }
+        work.add(&outcome.work);
+        stats.rays += outcome.queries;
         if outcome.replayed {
             stats.cells_replayed += 1;
             stats.elps_reshaded += outcome.reshaded;

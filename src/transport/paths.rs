@@ -445,7 +445,7 @@ impl Transport<'_> {
     /// The shadow query toward light `li` from `origin`, on a surface facing `normal` or at the
     /// ELP (`None`: no cosine, the light is a delta there), with the direction toward the light;
     /// `None` where the light sends nothing there (beyond its range, outside its cone, behind
-    /// the surface). `blocked` answers its shadow ray; spot-cone tests go to `cone_tests`. The
+    /// the surface). `occluded` answers its shadow ray; spot-cone tests go to `cone_tests`. The
     /// one evaluation tracing and re-lighting share.
     #[inline]
     pub(super) fn light_query(&self, li: usize, origin: Vec3, normal: Option<Vec3>, cone_tests: &mut u64, mut occluded: impl FnMut(&Ray) -> Occlusion) -> Option<(Term, Vec3)> {
