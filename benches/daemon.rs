@@ -4,7 +4,10 @@
 //! their share of the bake's, the ELPs re-shaded, the bytes written and the time against a full
 //! bake; a light moved and back three times and a crate move saved through the running daemon,
 //! with the stage split and the light moves' median, and a burst of 200 saves; store bytes per
-//! valid ELP and peak RSS at about 10k and 100k ELPs. The placements keep what the daemon keeps in memory between them (BVH, shading
+//! valid ELP and peak RSS at about 10k and 100k ELPs. A full bake's time, the denominator of
+//! every share, is the median of three plain bakes; three cold cached bakes alternate with them,
+//! each against the plain bake before it; the crate and light moves are made, undone and made
+//! again, and their medians printed (one run varies by ±15 % on a shared machine). The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
 //!
@@ -192,6 +195,17 @@ fn report_edit(what: &str, full: f64, placed: &Placed, truly_changed: Option<[f6
     );
 }
 
+fn median(values: &[f64]) -> f64 {
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// "a, b, c" with `unit` after the last.
+fn listed(values: &[f64], unit: &str) -> String {
+    format!("{}{unit}", values.iter().map(|v| format!("{v:.2}")).collect::<Vec<_>>().join(", "))
+}
+
 fn without_run(text: &str) -> &str {
     &text[..text.rfind(",\n  \"run\":").expect("a run section")]
 }
@@ -241,18 +255,34 @@ fn main() {
     let (base, moved_lamp) = lit_rig(&level, work.path());
     let scene = base.write(&level, work.path());
     let store_path = work.path().join(".lpnn/cache.redb");
-    let (full, _, file) = place(&scene, None, None);
-    println!("  full bake, no cache            {full:>6.2} s ({} ELPs) [ms: {}]", file.elps.total, stages(&file));
-    let store = Store::open(&store_path).unwrap();
-    // What the daemon keeps in memory from its own first placement of the level on.
-    let kept = Kept::deferring_store_writes();
-    let cold = place(&scene, Some(&store), Some(&kept));
-    let stats = cold.1.as_ref().unwrap();
+    // Plain and cold cached bakes alternate, three of each: one bake varies by ±15 % on a
+    // shared machine, so the shares below are of the plain bakes' median, and the cold bake's
+    // cost is the median of its ratios to the plain bake before it. The last cold bake's store
+    // and records serve the edits.
+    let (mut plain, mut ratios, mut last) = (Vec::new(), Vec::new(), None);
+    for _ in 0..3 {
+        let (seconds, _, file) = place(&scene, None, None);
+        // The last run's store and records go first: the peak RSS is the daemon's.
+        drop(last.take());
+        std::fs::remove_file(&store_path).ok();
+        let store = Store::open(&store_path).unwrap();
+        // What the daemon keeps in memory from its own first placement of the level on.
+        let kept = Kept::deferring_store_writes();
+        let cold = place_then_write(&scene, Some(&store), Some(&kept));
+        plain.push(seconds);
+        ratios.push((cold.seconds + cold.write_seconds) / seconds);
+        last = Some((file, cold, store, kept));
+    }
+    let (full, ratio) = (median(&plain), median(&ratios));
+    let (file, cold, store, kept) = last.unwrap();
+    println!("  full bake, no cache            {full:>6.2} s, the median of {} ({} ELPs) [ms: {}]", listed(&plain, " s"), file.elps.total, stages(&file));
+    let stats = cold.stats.as_ref().unwrap();
     let valid = file.elps.valid as f64;
     println!(
-        "  cold cache (records the tapes)  {:>5.2} s = {:.2}× the plain bake; wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
-        cold.0,
-        cold.0 / full,
+        "  cold cache (records the tapes)  {ratio:.2}× the plain bake before it, the median of {} (the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
+        listed(&ratios, "×"),
+        cold.seconds,
+        cold.write_seconds,
         stats.bytes_written as f64 / 1e6,
         stats.bytes_written as f64 / valid,
         file.elps.valid,
@@ -262,21 +292,39 @@ fn main() {
     let store = Store::open(&store_path).unwrap();
     report_edit("warm restart, no change", full, &place_then_write(&scene, Some(&store), None), None);
     let mut before = bake(&scene);
+    // An edit, with how much it changed the bake; its share of a full bake's time, to the
+    // placement and with the store write.
     let mut edit = |what: &str, rig: &Rig| {
         rig.write(&level, work.path());
         let result = place_then_write(&scene, Some(&store), Some(&kept));
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
+        (result.seconds / full, (result.seconds + result.write_seconds) / full)
+    };
+    // An edit undone and made again (the bake's changes as the first's), and the three's median.
+    let again = |what: &str, undone: &Rig, done: &Rig, first: (f64, f64)| {
+        let mut shares = vec![first];
+        for (how, rig) in [("undone", undone), ("again", done)] {
+            rig.write(&level, work.path());
+            let result = place_then_write(&scene, Some(&store), Some(&kept));
+            report_edit(&format!("{what} ({how})"), full, &result, None);
+            shares.push((result.seconds / full, (result.seconds + result.write_seconds) / full));
+        }
+        let percent = |f: fn(&(f64, f64)) -> f64| shares.iter().map(|s| 100.0 * f(s)).collect::<Vec<f64>>();
+        let (placed, written) = (percent(|s| s.0), percent(|s| s.1));
+        println!("  {what}, 3 times: placed in a median {:.1} % of a full bake ({}), {:.1} % with the store write", median(&placed), listed(&placed, " %"), median(&written));
     };
     let moved = Rig { crate_x: 3.0, ..base.clone() };
-    edit("move the crate by 1 m", &moved);
+    let first = edit("move the crate by 1 m", &moved);
+    again("move the crate", &base, &moved, first);
     let recoloured = Rig { crate_colour: [0.1, 0.3, 0.8], ..moved.clone() };
     edit("recolour the crate", &recoloured);
     let ground = Rig { ground_colour: [0.45, 0.4, 0.35], ..recoloured.clone() };
     edit("recolour the ground", &ground);
     let lamp = Rig { lamps: [moved_lamp, ground.lamps[1], ground.lamps[2]], ..ground.clone() };
-    edit("move a point light by ~1 m", &lamp);
+    let first = edit("move a point light by ~1 m", &lamp);
+    again("move a point light", &ground, &lamp, first);
     let lamp_colour = Rig { lamp_colour: [1.0, 0.6, 0.3], ..lamp.clone() };
     edit("recolour a point light", &lamp_colour);
     let sky = Rig { sky_colour: [0.7, 0.6, 0.5], ..lamp_colour.clone() };

@@ -270,9 +270,14 @@ impl Store {
         self.guarded(|db| {
             let txn = db.begin_write()?;
             {
+                // Inserted in key order, not the order cells finished in: the B-trees' pages
+                // fill as they split, and the daemon bench's first store came out 10 % smaller
+                // (5.2 against 5.8 KB per valid ELP, compacted).
                 let mut heads = txn.open_table(HEADS)?;
-                for (cell, bytes) in &writes.heads {
-                    heads.insert(scene.key(*cell), bytes.as_slice())?;
+                let mut sorted: Vec<_> = writes.heads.iter().map(|(cell, bytes)| (scene.key(*cell), bytes)).collect();
+                sorted.sort_unstable_by(|a, b| a.0.cmp(&b.0));
+                for (key, bytes) in sorted {
+                    heads.insert(key, bytes.as_slice())?;
                 }
                 let mut tapes = txn.open_table(TAPES)?;
                 let cell_range = |cell: IVec3| scene.tape_key(cell, 0)..=scene.tape_key(cell, u32::MAX);
@@ -280,9 +285,11 @@ impl Store {
                     if write.whole {
                         tapes.retain_in(cell_range(*cell), |_, _| false)?;
                     }
-                    for (k, bytes) in &write.elps {
-                        tapes.insert(scene.tape_key(*cell, *k), bytes.as_slice())?;
-                    }
+                }
+                let mut sorted: Vec<_> = writes.tapes.iter().flat_map(|(cell, write)| write.elps.iter().map(|(k, bytes)| (scene.tape_key(*cell, *k), bytes))).collect();
+                sorted.sort_unstable_by(|a, b| a.0.cmp(&b.0));
+                for (key, bytes) in sorted {
+                    tapes.insert(key, bytes.as_slice())?;
                 }
                 for cell in &writes.removes {
                     heads.remove(scene.key(*cell))?;
