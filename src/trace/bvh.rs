@@ -18,8 +18,11 @@
 //! 118 → 61 ms, Littlest Tokyo 360 → 170 ms) for 2–3 % slower closest hits, and 0.05 reaches
 //! 41 / 113 ms for 4–7 % (a bake of zdm2 at 1 m traces for 7 s, so the full ratio stays); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
 //! an unguarded box test and 3D triple products, the price of never missing a shared edge,
-//! vertex or box edge. Prefetching children, a 48-byte triangle and smaller leaves gave nothing
-//! measurable.
+//! vertex or box edge. Combining the hit children's traversal bits in lanes too, instead of one
+//! child at a time, traced Littlest Tokyo 9–16 % faster (closest and occlusion, two runs
+//! alternating), the other scenes within noise. Prefetching children, a 48-byte triangle,
+//! smaller leaves and an eight-wide leaf test over per-coordinate arrays (twelve cache lines
+//! for a node's triangles instead of one to three) gave nothing measurable.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{Hit, Ray};
@@ -439,15 +442,14 @@ fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
     let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z, slack.z);
     let enter = _mm256_max_ps(_mm256_max_ps(nx, _mm256_max_ps(ny, nz)), _mm256_set1_ps(ray.tmin));
     let leave = _mm256_min_ps(_mm256_min_ps(fx, _mm256_min_ps(fy, fz)), _mm256_set1_ps(ray.tmax));
-    let mut hit = _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32;
+    let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave));
+    // `child_mask_bits` of every child in lanes, kept where it was hit, then or-ed together.
     let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
-    let mut mask = 0;
-    while hit != 0 {
-        let child = hit.trailing_zeros();
-        hit &= hit - 1;
-        mask |= child_mask_bits(child_bits8, bit_index8, child);
-    }
-    mask
+    let lanes = |bytes: u64| _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(bytes as i64));
+    let bits = _mm256_and_si256(_mm256_sllv_epi32(lanes(child_bits8), lanes(bit_index8)), hit);
+    let half = _mm_or_si128(_mm256_castsi256_si128(bits), _mm256_extracti128_si256::<1>(bits));
+    let quarter = _mm_or_si128(half, _mm_shuffle_epi32::<0b01_00_11_10>(half));
+    _mm_cvtsi128_si32(_mm_or_si128(quarter, _mm_shuffle_epi32::<0b10_11_00_01>(quarter))) as u32
 }
 
 /// obvhs' `Ray::new` clamps each reciprocal direction to ±1/f32::EPSILON (8.4e6) and takes the
@@ -664,6 +666,52 @@ mod tests {
                 (None, None) => {}
                 other => panic!("{ray:?}: {other:?}"),
             }
+        }
+    }
+
+    /// The AVX2 traversal against the portable one on every ray of a bake-like workload on real
+    /// scenes (`../shared/scenes`): rays from points spread through each scene in all
+    /// directions, and shadow rays between their hits, closest hit and blocker bit for bit.
+    #[test]
+    fn kernels_agree_bitwise_on_real_scenes() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
+        if Kernel::detect() == Kernel::Portable || !root.is_dir() {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "SKIP kernels_agree_bitwise_on_real_scenes: no AVX2, or {} is absent", root.display());
+            return;
+        }
+        let mut s = 3u32;
+        let mut rnd = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1 << 24) as f32
+        };
+        for scene in ["godot_zdm2/zdm2.glb", "littlest_tokyo/LittlestTokyo_untextured.glb"] {
+            let tris = crate::scene::gltf::load(&root.join(scene), 1.0).unwrap().triangles;
+            let [portable, avx2] = [Kernel::Portable, Kernel::detect()].map(|k| build(&tris, k));
+            let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
+            let mut hits = Vec::new();
+            let (mut n_rays, mut n_hits) = (0, 0);
+            let mut check = |ray: &Ray| {
+                let key = |bvh: &Bvh| (bvh.closest_hit(ray).map(|h| (h.t.to_bits(), h.triangle, h.u.to_bits(), h.v.to_bits(), h.front)), bvh.blocker(ray).map(|(t, i)| (t.to_bits(), i)));
+                let answer = key(&portable);
+                assert_eq!(key(&avx2), answer, "{scene}: {ray:?}");
+                n_rays += 1;
+                n_hits += usize::from(answer.0.is_some());
+                answer.0.map(|(t, ..)| ray.at(f32::from_bits(t)))
+            };
+            for _ in 0..500 {
+                let origin = lo + (hi - lo) * Vec3::new(rnd(), rnd(), rnd());
+                for _ in 0..40 {
+                    let dir = (Vec3::new(rnd(), rnd(), rnd()) - 0.5).normalize_or(Vec3::Y);
+                    hits.extend(check(&Ray::new(origin, dir)));
+                }
+            }
+            for pair in hits.chunks_exact(2) {
+                if let Some(ray) = Ray::segment(pair[0], pair[1], 1e-4) {
+                    check(&ray);
+                }
+            }
+            assert!(n_hits > n_rays / 4, "{scene}: {n_hits} of {n_rays} rays hit: the rays should mostly meet the scene");
         }
     }
 
