@@ -419,6 +419,9 @@ fn daemon_burst(level: &Level, dir: &Path, rig: &Rig, full: f64) {
     };
     // The folder has no probe file yet: the daemon places it from the warm cache.
     placed(Duration::from_secs(600)).expect("the first placement");
+    // As a level open in an editor: the daemon builds the level's BVH once a placement is out
+    // (0.1–0.2 s), and an edit saved meanwhile waits for it.
+    std::thread::sleep(Duration::from_secs(1));
     let mut lamp_moved = rig.lamps;
     lamp_moved[0][0] += 1.0;
     // The light moved and back three times (one save is one noisy sample), then the crate.

@@ -259,7 +259,7 @@ fn a_run_starts_at_the_save_but_writes_only_after_the_debounce() {
     let started = saved.elapsed();
     let placed = daemon.placed(&scene);
     let written = saved.elapsed();
-    // The watcher reports a path after a third of the debounce of quiet.
+    // The watcher reports a path after 10 ms of quiet.
     assert!(started < debounce, "the run waited for the debounce to start: {started:?}");
     assert!(written >= debounce, "the probe file was written {written:?} after the save, before the debounce passed");
     assert!(placed["timings_ms"]["quiet_wait"].as_f64().unwrap() > 0.0, "{placed}");

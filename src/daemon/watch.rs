@@ -41,12 +41,14 @@ impl Watcher {
 
 /// Starts watching `dir`; events arrive on `tx` until the returned watcher is dropped.
 ///
-/// A path is reported once it has been quiet for a third of `debounce` (10 ms at least): enough to
-/// fold an editor's burst of writes into one report; the scheduler's own quiet window of a whole
+/// A path is reported once it has been quiet for 10 ms (or `debounce`, if shorter): enough to
+/// fold one write's events into one report. The scheduler's own quiet window of a whole
 /// `debounce` per scene does the coalescing that matters (a gltf and its bin written one after
-/// the other), so waiting the full time here too would only add to every save's latency.
+/// the other; a report during a run cancels it), and a placement starts at the report, so any
+/// wait here adds to every save's latency: a third of the 150 ms debounce here made a light move
+/// on the daemon bench 40 ms slower.
 pub fn start(dir: &Path, debounce: Duration, tx: Sender<Msg>) -> Result<Watcher, String> {
-    let quiet = (debounce / 3).max(Duration::from_millis(10));
+    let quiet = debounce.min(Duration::from_millis(10));
     let mut debouncer = new_debouncer(quiet, None, move |result: DebounceEventResult| {
         let msg = match result {
             Ok(events) => {
