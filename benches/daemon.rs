@@ -237,6 +237,13 @@ fn main() {
         large(&level, lit_rig(&level, work.path()).0);
         return;
     }
+    // `-- cold`: only the plain and cold cached bakes.
+    if std::env::args().skip(1).any(|a| a == "cold") {
+        let work = tempfile::tempdir().unwrap();
+        let scene = lit_rig(&level, work.path()).0.write(&level, work.path());
+        plain_and_cold(&scene, &work.path().join(".lpnn/cache.redb"));
+        return;
+    }
     // `-- daemon`: only the running daemon's edits, from a store one cached bake made.
     if std::env::args().skip(1).any(|a| a == "daemon") {
         let work = tempfile::tempdir().unwrap();
@@ -255,39 +262,8 @@ fn main() {
     let (base, moved_lamp) = lit_rig(&level, work.path());
     let scene = base.write(&level, work.path());
     let store_path = work.path().join(".lpnn/cache.redb");
-    // Plain and cold cached bakes alternate, three of each: one bake varies by ±15 % on a
-    // shared machine, so the shares below are of the plain bakes' median, and the cold bake's
-    // cost is the median of its ratios to the plain bake before it. The last cold bake's store
-    // and records serve the edits.
-    let (mut plain, mut ratios, mut last) = (Vec::new(), Vec::new(), None);
-    for _ in 0..3 {
-        let (seconds, _, file) = place(&scene, None, None);
-        // The last run's store and records go first: the peak RSS is the daemon's.
-        drop(last.take());
-        std::fs::remove_file(&store_path).ok();
-        let store = Store::open(&store_path).unwrap();
-        // What the daemon keeps in memory from its own first placement of the level on.
-        let kept = Kept::deferring_store_writes();
-        let cold = place_then_write(&scene, Some(&store), Some(&kept));
-        plain.push(seconds);
-        ratios.push((cold.seconds + cold.write_seconds) / seconds);
-        last = Some((file, cold, store, kept));
-    }
-    let (full, ratio) = (median(&plain), median(&ratios));
-    let (file, cold, store, kept) = last.unwrap();
-    println!("  full bake, no cache            {full:>6.2} s, the median of {} ({} ELPs) [ms: {}]", listed(&plain, " s"), file.elps.total, stages(&file));
-    let stats = cold.stats.as_ref().unwrap();
+    let (full, file, store, kept) = plain_and_cold(&scene, &store_path);
     let valid = file.elps.valid as f64;
-    println!(
-        "  cold cache (records the tapes)  {ratio:.2}× the plain bake before it, the median of {} (the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
-        listed(&ratios, "×"),
-        cold.seconds,
-        cold.write_seconds,
-        stats.bytes_written as f64 / 1e6,
-        stats.bytes_written as f64 / valid,
-        file.elps.valid,
-        store.file_bytes() as f64 / valid
-    );
     drop(store);
     let store = Store::open(&store_path).unwrap();
     report_edit("warm restart, no change", full, &place_then_write(&scene, Some(&store), None), None);
@@ -338,6 +314,44 @@ fn main() {
     indoor();
 
     large(&level, base);
+}
+
+/// Plain and cold cached bakes of `scene`, alternating, three of each, printed: one bake varies
+/// by ±15 % on a shared machine, so a full bake's time (the shares' denominator) is the plain
+/// bakes' median, and the cold bake's cost the median of its ratios to the plain bake before it.
+/// The full bake's time and probe file, and the last cold bake's store (at `store_path`) and
+/// records.
+fn plain_and_cold(scene: &Path, store_path: &Path) -> (f64, lpnn::output::ProbeFile, Store, Kept) {
+    let (mut plain, mut ratios, mut last) = (Vec::new(), Vec::new(), None);
+    for _ in 0..3 {
+        let (seconds, _, file) = place(scene, None, None);
+        // The last run's store and records go first: the peak RSS is the daemon's.
+        drop(last.take());
+        std::fs::remove_file(store_path).ok();
+        let store = Store::open(store_path).unwrap();
+        // What the daemon keeps in memory from its own first placement of the level on.
+        let kept = Kept::deferring_store_writes();
+        let cold = place_then_write(scene, Some(&store), Some(&kept));
+        plain.push(seconds);
+        ratios.push((cold.seconds + cold.write_seconds) / seconds);
+        last = Some((file, cold, store, kept));
+    }
+    let (full, ratio) = (median(&plain), median(&ratios));
+    let (file, cold, store, kept) = last.unwrap();
+    println!("  full bake, no cache            {full:>6.2} s, the median of {} ({} ELPs) [ms: {}]", listed(&plain, " s"), file.elps.total, stages(&file));
+    let stats = cold.stats.as_ref().unwrap();
+    let valid = file.elps.valid as f64;
+    println!(
+        "  cold cache (records the tapes)  {ratio:.2}× the plain bake before it, the median of {} (the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
+        listed(&ratios, "×"),
+        cold.seconds,
+        cold.write_seconds,
+        stats.bytes_written as f64 / 1e6,
+        stats.bytes_written as f64 / valid,
+        file.elps.valid,
+        store.file_bytes() as f64 / valid
+    );
+    (full, file, store, kept)
 }
 
 /// The base rig with its lights where a first bake in `dir` found free space (valid ELPs; 1 m
