@@ -11,7 +11,8 @@
 //! Rates are given by wall-clock time and, in parentheses, by CPU time spread over the threads:
 //! on a shared machine the second is the steadier one.
 //!
-//! `cargo bench --bench trace [-- NAME...]` runs the named scenes only.
+//! `cargo bench --bench trace [-- NAME...]` runs the named scenes only; `-- presets [NAME...]`
+//! builds each with every obvhs preset instead and traces the same rays with each.
 //! `--features embree-bench` adds Embree 3 (`rtcIntersect1`/`rtcOccluded1`) on the same rays;
 //! it needs `libembree-dev` (Debian) and is never built by CI.
 
@@ -24,7 +25,7 @@ mod rng;
 use cpu::cpu_seconds;
 use glam::Vec3;
 use lpnn::scene::Triangle;
-use lpnn::trace::{Ray, Tracer};
+use lpnn::trace::{BuildPreset, Ray, Tracer};
 use rayon::prelude::*;
 use rng::Rng;
 use std::path::Path;
@@ -44,7 +45,8 @@ const REPEATS: usize = 3;
 const COLUMNS: [&str; 4] = ["random", "probe", "probe, sorted", "shadow"];
 
 fn main() {
-    let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let presets = std::env::args().any(|a| a == "presets");
+    let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-') && a != "presets").collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(THREADS).build().unwrap();
     println!(
@@ -64,7 +66,7 @@ fn main() {
             continue;
         }
         let scene = lpnn::scene::gltf::load(&path, 1.0).unwrap();
-        pool.install(|| bench_scene(name, &scene.triangles));
+        pool.install(|| if presets { bench_presets(name, &scene.triangles) } else { bench_scene(name, &scene.triangles) });
     }
 }
 
@@ -92,6 +94,22 @@ fn bench_scene(name: &str, tris: &[Triangle]) {
         let theirs = scene.closest_hits(&batches[0]);
         let same = ours.iter().zip(&theirs).filter(|(a, b)| a.map(|h| h.triangle) == **b).count();
         println!("  same triangle as ours: {:.3} %", same as f64 / ours.len() as f64 * 100.0);
+    }
+}
+
+/// Every obvhs build preset on the same rays: build time against trace speed (the shipped
+/// tracer's preset last).
+fn bench_presets(name: &str, tris: &[Triangle]) {
+    let batches = batches(&Tracer::build(tris), tris);
+    for preset in BuildPreset::ALL {
+        let (build_s, tracer) = best_of(|| Tracer::build_as(tris, preset));
+        print!("{:<8} {:>8} {:>9.1}", format!("{name} {preset:?}"), tris.len(), build_s * 1e3);
+        for rays in &batches {
+            let closest = rate(rays, &|r| drop(tracer.closest_hits(r)));
+            let occluded = rate(rays, &|r| drop(tracer.occluded_batch(r)));
+            print!(" {closest} / {occluded}");
+        }
+        println!();
     }
 }
 

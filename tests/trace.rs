@@ -13,7 +13,7 @@ mod rng;
 
 use glam::{vec3, DVec3, Mat3, Vec3};
 use lpnn::scene::Triangle;
-use lpnn::trace::{Hit, Ray, Tracer, MIN_T};
+use lpnn::trace::{BuildPreset, Hit, Ray, Tracer, MIN_T};
 use rng::Rng;
 
 fn tri(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
@@ -353,6 +353,21 @@ fn assert_same_answers(edited: &Tracer, fresh: &Tracer, rays: &[Ray], what: &str
     assert_eq!(bits(&edited.closest_hits(rays)), bits(&fresh.closest_hits(rays)), "{what}: closest hits differ");
     assert_eq!(edited.occluded_batch(rays), fresh.occluded_batch(rays), "{what}: occlusion differs");
     assert_eq!(edited.triangle_count(), fresh.triangle_count(), "{what}");
+}
+
+/// A ray's answer does not depend on the BVH's shape: every obvhs build preset answers every ray
+/// (from random points, and aimed at every vertex, edge and centre, where ties and shared edges
+/// are decided) with the same bits as the shipped one, on the generated level.
+#[test]
+fn every_build_preset_gives_the_same_answers() {
+    let tris = level();
+    let (lo, hi) = bounds(&tris);
+    let mut rays = random_rays(20_000, lo, hi, 17);
+    rays.extend(rays_at(&tris, 23));
+    let shipped = Tracer::build(&tris);
+    for preset in BuildPreset::ALL {
+        assert_same_answers(&Tracer::build_as(&tris, preset), &shipped, &rays, &format!("{preset:?}"));
+    }
 }
 
 /// What the daemon does after an edit that moved a few triangles ([`Tracer::edited`]) answers

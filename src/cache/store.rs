@@ -56,7 +56,7 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 7;
+pub const SCHEMA: u32 = 8;
 
 /// A slot of a head's triangle list that names no triangle: one a tape named left the scene,
 /// and the slot stays so that the other slots, which the kept ELPs' tapes name, stay in place.

@@ -25,7 +25,7 @@
 //! for a node's triangles instead of one to three) gave nothing measurable.
 //! The build is deterministic (`build_is_deterministic`).
 
-use super::{Hit, Ray};
+use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
 use glam::{UVec2, Vec3A};
 use obvhs::{
@@ -33,7 +33,16 @@ use obvhs::{
     BvhBuildParams,
 };
 
-const BUILD_PARAMS: BvhBuildParams = BvhBuildParams::very_slow_build();
+fn build_params(preset: BuildPreset) -> BvhBuildParams {
+    match preset {
+        BuildPreset::Fastest => BvhBuildParams::fastest_build(),
+        BuildPreset::VeryFast => BvhBuildParams::very_fast_build(),
+        BuildPreset::Fast => BvhBuildParams::fast_build(),
+        BuildPreset::Medium => BvhBuildParams::medium_build(),
+        BuildPreset::Slow => BvhBuildParams::slow_build(),
+        BuildPreset::VerySlow => BvhBuildParams::very_slow_build(),
+    }
+}
 
 pub(super) struct Bvh {
     cwbvh: CwBvh,
@@ -70,10 +79,14 @@ impl Kernel {
 impl Bvh {
     /// `kept` lists the indices into `triangles` to put in the BVH.
     pub(super) fn build(triangles: &[Triangle], kept: &[u32]) -> Bvh {
-        Bvh::build_with(triangles, kept, Kernel::detect())
+        Bvh::build_as(triangles, kept, BuildPreset::default())
     }
 
-    fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel) -> Bvh {
+    pub(super) fn build_as(triangles: &[Triangle], kept: &[u32], preset: BuildPreset) -> Bvh {
+        Bvh::build_with(triangles, kept, Kernel::detect(), preset)
+    }
+
+    fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel, preset: BuildPreset) -> Bvh {
         let input: Vec<obvhs::triangle::Triangle> = kept
             .iter()
             .map(|&i| {
@@ -81,7 +94,7 @@ impl Bvh {
                 obvhs::triangle::Triangle { v0, v1, v2 }
             })
             .collect();
-        let cwbvh = build_cwbvh_from_tris(&input, BUILD_PARAMS, &mut Default::default());
+        let cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
         let index: Vec<u32> = cwbvh.primitive_indices.iter().map(|&p| kept[p as usize]).collect();
         let tris = index.iter().map(|&i| Tri::new(&triangles[i as usize])).collect();
         let tie = index.iter().map(|&i| super::tie_key(&triangles[i as usize].v)).collect();
@@ -277,18 +290,21 @@ struct Shear {
     z: usize,
     /// d_x / d_z and d_y / d_z.
     slope: [f32; 2],
+    /// d_z.
+    dz: f32,
 }
 
 impl Shear {
     fn new(ray: &obvhs::ray::Ray) -> Shear {
         let (d, m) = (ray.direction, ray.direction.abs());
         let z = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
-        Shear { origin: ray.origin, z, slope: [d[(z + 1) % 3] / d[z], d[(z + 2) % 3] / d[z]] }
+        Shear { origin: ray.origin, z, slope: [d[(z + 1) % 3] / d[z], d[(z + 2) % 3] / d[z]], dz: d[z] }
     }
 
-    /// Where `p` appears in the plane across the ray, the ray at (0, 0).
+    /// Where `p` appears in the plane across the ray, the ray at (0, 0), and how far it lies
+    /// along the direction's largest axis.
     #[inline(always)]
-    fn project(&self, p: Vec3A) -> [f32; 2] {
+    fn project(&self, p: Vec3A) -> [f32; 3] {
         let q = p - self.origin;
         // A match, not an index, so the lanes are fixed at compile time (the branch goes the
         // same way for every triangle of a ray).
@@ -297,7 +313,7 @@ impl Shear {
             1 => (q.z, q.x, q.y),
             _ => (q.x, q.y, q.z),
         };
-        [x - self.slope[0] * z, y - self.slope[1] * z]
+        [x - self.slope[0] * z, y - self.slope[1] * z, z]
     }
 }
 
@@ -310,11 +326,12 @@ impl Tri {
         Tri { a, b, c, n: (b - a).cross(c - a) }
     }
 
-    /// The three edge tests, each proportional to the barycentric weight of the opposite vertex.
+    /// The vertices as [`Shear::project`] places them, and the three edge tests, each
+    /// proportional to the barycentric weight of the opposite vertex.
     #[inline(always)]
-    fn edges(&self, shear: &Shear) -> [f32; 3] {
+    fn edges(&self, shear: &Shear) -> ([[f32; 3]; 3], [f32; 3]) {
         let [a, b, c] = [self.a, self.b, self.c].map(|p| shear.project(p));
-        let cross = |p: [f32; 2], q: [f32; 2]| {
+        let cross = |p: [f32; 3], q: [f32; 3]| {
             let e = p[0] * q[1] - p[1] * q[0];
             if e != 0.0 {
                 e
@@ -323,16 +340,21 @@ impl Tri {
                 (f64::from(p[0]) * f64::from(q[1]) - f64::from(p[1]) * f64::from(q[0])) as f32
             }
         };
-        [cross(c, b), cross(a, c), cross(b, a)]
+        ([a, b, c], [cross(c, b), cross(a, c), cross(b, a)])
     }
 
     /// Distance of the hit in `[tmin, tmax]`, or `INFINITY`; two-sided.
     #[inline(always)]
     fn intersect(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> f32 {
-        let [u, v, w] = self.edges(shear);
+        let ([a, b, c], [u, v, w]) = self.edges(shear);
         if (u >= 0.0 && v >= 0.0 && w >= 0.0) || (u <= 0.0 && v <= 0.0 && w <= 0.0) {
-            // Parallel to the plane: t = ±∞ or NaN, rejected below since tmax is finite.
-            let t = self.n.dot(self.a - ray.origin) / self.n.dot(ray.direction);
+            // The vertices' distances along the ray blended by the edge weights (Woop et al.),
+            // not the plane's: a blend of the vertices lies within the triangle's span along
+            // the ray up to a rounding the box test's slack covers, where the plane's distance
+            // can fall short of the triangle's box by more at a grazing angle, and a BVH of
+            // another shape, culling that box against a hit just beyond, answer otherwise.
+            // In the triangle's plane (every weight zero): NaN, rejected below.
+            let t = (u * a[2] + v * b[2] + w * c[2]) / ((u + v + w) * shear.dz);
             if t >= ray.tmin && t <= ray.tmax {
                 return t;
             }
@@ -343,7 +365,7 @@ impl Tri {
     /// Weights of `b` and `c` at the point where `ray` crosses the plane; for a hit they are
     /// ≥ 0 with a sum ≤ 1 (up to rounding), since the three edge tests share a sign.
     fn barycentrics(&self, shear: &Shear) -> (f32, f32) {
-        let [u, v, w] = self.edges(shear);
+        let (_, [u, v, w]) = self.edges(shear);
         let sum = u + v + w;
         if sum == 0.0 {
             (0.0, 0.0)
@@ -493,7 +515,7 @@ mod tests {
     }
 
     fn build(tris: &[Triangle], kernel: Kernel) -> Bvh {
-        Bvh::build_with(tris, &all(tris), kernel)
+        Bvh::build_with(tris, &all(tris), kernel, BuildPreset::default())
     }
 
     /// Every kernel this CPU can run.
@@ -712,6 +734,72 @@ mod tests {
                 }
             }
             assert!(n_hits > n_rays / 4, "{scene}: {n_hits} of {n_rays} rays hit: the rays should mostly meet the scene");
+        }
+    }
+
+    /// The exact bounds of the triangles under child `c` of node `n`, and whether every quantized
+    /// child box (in f64: `p + q·2^e`) holds them.
+    fn subtree_box(bvh: &Bvh, n: usize, c: usize, bad: &mut Vec<String>) -> (glam::DVec3, glam::DVec3) {
+        let node = &bvh.cwbvh.nodes[n];
+        let (mut lo, mut hi) = (glam::DVec3::INFINITY, glam::DVec3::NEG_INFINITY);
+        if node.is_leaf(c) {
+            let (start, count) = node.child_primitives(c);
+            for slot in start..start + count {
+                let t = &bvh.tris[slot as usize];
+                for v in [t.a, t.b, t.c] {
+                    lo = lo.min(v.as_dvec3());
+                    hi = hi.max(v.as_dvec3());
+                }
+            }
+        } else {
+            let child = node.child_node_index(c) as usize;
+            for k in 0..8 {
+                if !bvh.cwbvh.nodes[child].is_child_empty(k) {
+                    let (a, b) = subtree_box(bvh, child, k, bad);
+                    lo = lo.min(a);
+                    hi = hi.max(b);
+                }
+            }
+        }
+        let e = node.compute_extent().as_dvec3();
+        let p = Vec3A::from(node.p).as_dvec3();
+        let q_lo = glam::DVec3::new(node.child_min_x[c] as f64, node.child_min_y[c] as f64, node.child_min_z[c] as f64);
+        let q_hi = glam::DVec3::new(node.child_max_x[c] as f64, node.child_max_y[c] as f64, node.child_max_z[c] as f64);
+        let (b_lo, b_hi) = (p + q_lo * e, p + q_hi * e);
+        if b_lo.cmpgt(lo).any() || b_hi.cmplt(hi).any() {
+            bad.push(format!("node {n} child {c}: box {b_lo}..{b_hi} exact {lo}..{hi}"));
+        }
+        (lo, hi)
+    }
+
+    /// obvhs rounds each child box outward to its parent's grid (`p + q·2^e`); on a heightfield
+    /// whose vertices sit on grid lines, every quantized box still holds all of its triangles
+    /// (in f64), for every preset: the box test's slack has only its own rounding to cover.
+    #[test]
+    fn quantized_boxes_hold_their_triangles() {
+        const N: usize = 60;
+        let height = |x: f32, z: f32| 1.5 * (0.31 * x).sin() * (0.23 * z).cos() + 0.4 * (1.7 * x + 0.9 * z).sin();
+        let vertex = |i: usize, j: usize| {
+            let (x, z) = (i as f32 / N as f32 * 40.0 - 20.0, j as f32 / N as f32 * 40.0 - 20.0);
+            vec3(x, height(x, z), z)
+        };
+        let mut tris = Vec::new();
+        for i in 0..N {
+            for j in 0..N {
+                let (a, b, c, d) = (vertex(i, j), vertex(i + 1, j), vertex(i + 1, j + 1), vertex(i, j + 1));
+                tris.push(Triangle { v: [a, c, b], material: 0 });
+                tris.push(Triangle { v: [a, d, c], material: 0 });
+            }
+        }
+        for preset in BuildPreset::ALL {
+            let bvh = Bvh::build_with(&tris, &all(&tris), Kernel::Portable, preset);
+            let mut bad = Vec::new();
+            for c in 0..8 {
+                if !bvh.cwbvh.nodes[0].is_child_empty(c) {
+                    subtree_box(&bvh, 0, c, &mut bad);
+                }
+            }
+            assert!(bad.is_empty(), "{preset:?}: {} boxes miss their triangles, {:?}", bad.len(), &bad[..bad.len().min(3)]);
         }
     }
 

@@ -15,7 +15,10 @@
 //! give the same bits.
 //!
 //! The triangle test is watertight: a ray through an edge or vertex shared by two triangles hits
-//! one of them, so closed meshes have no cracks for rays to leak through.
+//! one of them, so closed meshes have no cracks for rays to leak through. A hit's distance is
+//! blended from its triangle's vertices, so it lies within the box the BVH holds the triangle in
+//! (up to the box test's slack), which is what lets a closest hit not depend on the BVH's shape
+//! (`tests/trace.rs` checks every obvhs build preset against the shipped one).
 //!
 //! What the tracer does not do: it has no notion of materials, back-face culling or alpha; a hit
 //! reports which side was hit ([`Hit::front`]) and the caller decides what that means.
@@ -103,6 +106,23 @@ pub struct Hit {
     pub front: bool,
 }
 
+/// obvhs' BVH build presets, from the fastest build to the fastest traversal.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BuildPreset {
+    Fastest,
+    VeryFast,
+    Fast,
+    Medium,
+    Slow,
+    /// The one every tracer is built with: a bake traces for seconds, the build takes a tenth.
+    #[default]
+    VerySlow,
+}
+
+impl BuildPreset {
+    pub const ALL: [BuildPreset; 6] = [BuildPreset::Fastest, BuildPreset::VeryFast, BuildPreset::Fast, BuildPreset::Medium, BuildPreset::Slow, BuildPreset::VerySlow];
+}
+
 /// An immutable BVH over a triangle list.
 pub struct Tracer {
     bvh: bvh::Bvh,
@@ -123,10 +143,17 @@ impl Tracer {
     /// are left out, so they can never be hit; the others keep their index in `triangles`.
     /// An empty list gives a tracer that every ray misses.
     pub fn build(triangles: &[Triangle]) -> Tracer {
+        Tracer::build_as(triangles, BuildPreset::default())
+    }
+
+    /// [`Tracer::build`] with another of obvhs' build presets: the same answers for every ray
+    /// (they do not depend on the BVH's shape), at another build time and trace speed.
+    /// `benches/trace.rs -- presets` compares them.
+    pub fn build_as(triangles: &[Triangle], preset: BuildPreset) -> Tracer {
         let start = std::time::Instant::now();
         let kept: Vec<u32> =
             (0..triangles.len() as u32).filter(|&i| !is_degenerate(&triangles[i as usize])).collect();
-        let bvh = bvh::Bvh::build(triangles, &kept);
+        let bvh = bvh::Bvh::build_as(triangles, &kept, preset);
         tracing::debug!(
             triangles = triangles.len(),
             degenerate = triangles.len() - kept.len(),
