@@ -396,16 +396,21 @@ pub(super) fn meets(triangle: &Triangle, ray: &Ray) -> bool {
     Tri::new(triangle).intersect(&r, &Shear::new(&r)) <= r.tmax
 }
 
-/// How far a slab distance computed by the child-box tests may be from the exact one, per axis.
+/// How far the child-box tests widen each slab, per axis, so that they never cull a box holding
+/// a triangle the triangle test would hit at that distance.
 ///
-/// A child plane's distance is `q·(extent·inv) + (p − o)·inv`, with `q` ≤ 255 and the extent a
-/// power of two. At most four roundings of relative size ε/2 (`inv`, `p − o`, a product, the
-/// sum) touch either term, so the error is below 2ε·(255·extent + |p − o|)·|inv|; the slack is
-/// twice that. Without it, a ray leaving a tight box exactly through an edge (where two faces'
-/// distances are equal) can compute `enter > leave` and miss the triangle on that edge.
+/// Two roundings to cover, both bounded by `m`, the largest coordinate of the box's points
+/// relative to the origin (`|p − o| + 255·extent`, max over the axes): a child plane's distance
+/// `q·(extent·inv) + (p − o)·inv` is off by at most 2ε·m·|inv| (four roundings of relative
+/// size ε/2); and the triangle test's distance, a blend of its vertices' (all within `m` of the
+/// origin) by weights of one sign, is off by at most a few ε·m·√3 from a point of the triangle,
+/// where the ray passes within as much of it. 16ε·m·|inv| covers both with room, and |inv| ≥ 1.
+/// Without it, a ray leaving a tight box exactly through an edge (where two faces' distances
+/// are equal) can compute `enter > leave` and miss the triangle on that edge.
 #[inline(always)]
 fn slab_slack(node: &CwBvhNode, ray: &obvhs::ray::Ray) -> Vec3A {
-    (node.compute_extent() * 255.0 + (Vec3A::from(node.p) - ray.origin).abs()) * ray.inv_direction.abs() * (4.0 * f32::EPSILON)
+    let m = (node.compute_extent() * 255.0 + (Vec3A::from(node.p) - ray.origin).abs()).max_element();
+    ray.inv_direction.abs() * (m * 16.0 * f32::EPSILON)
 }
 
 /// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
