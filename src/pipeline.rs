@@ -463,7 +463,7 @@ pub fn warm(scene_path: &Path, config: &Config, progress: &dyn Progress, cache: 
 /// Builds into `kept` the BVH of the scene at `scene_path`, unless one of its triangles is kept
 /// already (or one of an earlier version, which is edited instead): the daemon does this once a
 /// placement is out, while it waits, so that the level's first edit that traces a ray does not
-/// build one (0.2–0.3 s on zdm2) after its save (an edit saved meanwhile waits for this build).
+/// build one (0.1–0.3 s on zdm2) after its save (an edit saved meanwhile waits for this build).
 pub fn keep_tracer(scene_path: &Path, config: &Config, kept: &Kept) -> Result<(), PlaceError> {
     let (scene, _) = kept.load(scene_path, config)?;
     kept.tracers.build(scene_path, &scene.triangles);

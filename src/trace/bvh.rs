@@ -16,7 +16,12 @@
 //! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
 //! scenes); within it, a reinsertion batch ratio of 0.25 instead of 1 halves the build (zdm2
 //! 118 → 61 ms, Littlest Tokyo 360 → 170 ms) for 2–3 % slower closest hits, and 0.05 reaches
-//! 41 / 113 ms for 4–7 % (a bake of zdm2 at 1 m traces for 7 s, so the full ratio stays); the box-test slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over
+//! 41 / 113 ms for 4–7 %. The shipped [`BuildPreset::Tuned`] (obvhs' `fast_build` with
+//! pre-splits and that quarter of the reinsertion) built zdm2 in 82 ms and Littlest Tokyo in
+//! 179 ms against `very_slow_build`'s 126 and 391 ms, and baked as fast (`benches/bake.rs`,
+//! three runs each alternating, trace stage: zdm2 at 1 m 10.08–10.62 against 9.64–10.76 s,
+//! Littlest Tokyo 0.46–0.55 against 0.52–0.59 s, on a slowed host). The box-test slack and the
+//! sheared edge tests cost 5–10 % (CPU time, `room`) over
 //! an unguarded box test and 3D triple products, the price of never missing a shared edge,
 //! vertex or box edge. Combining the hit children's traversal bits in lanes too, instead of one
 //! child at a time, traced Littlest Tokyo 9–16 % faster (closest and occlusion, two runs
@@ -41,6 +46,7 @@ fn build_params(preset: BuildPreset) -> BvhBuildParams {
         BuildPreset::Medium => BvhBuildParams::medium_build(),
         BuildPreset::Slow => BvhBuildParams::slow_build(),
         BuildPreset::VerySlow => BvhBuildParams::very_slow_build(),
+        BuildPreset::Tuned => BvhBuildParams { pre_split: true, reinsertion_batch_ratio: 0.25, post_collapse_reinsertion_batch_ratio_multiplier: 1.0, ..BvhBuildParams::fast_build() },
     }
 }
 

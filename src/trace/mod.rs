@@ -106,7 +106,8 @@ pub struct Hit {
     pub front: bool,
 }
 
-/// obvhs' BVH build presets, from the fastest build to the fastest traversal.
+/// How the BVH is built: obvhs' presets, from the fastest build to the fastest traversal, and
+/// the one every tracer is built with.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum BuildPreset {
     Fastest,
@@ -114,13 +115,15 @@ pub enum BuildPreset {
     Fast,
     Medium,
     Slow,
-    /// The one every tracer is built with: a bake traces for seconds, the build takes a tenth.
-    #[default]
     VerySlow,
+    /// obvhs' `Fast` with its spatial pre-splits and a quarter of `VerySlow`'s reinsertion:
+    /// `VerySlow`'s trace speed for 0.4–0.65× its build time (zdm2, Littlest Tokyo).
+    #[default]
+    Tuned,
 }
 
 impl BuildPreset {
-    pub const ALL: [BuildPreset; 6] = [BuildPreset::Fastest, BuildPreset::VeryFast, BuildPreset::Fast, BuildPreset::Medium, BuildPreset::Slow, BuildPreset::VerySlow];
+    pub const ALL: [BuildPreset; 7] = [BuildPreset::Fastest, BuildPreset::VeryFast, BuildPreset::Fast, BuildPreset::Medium, BuildPreset::Slow, BuildPreset::VerySlow, BuildPreset::Tuned];
 }
 
 /// An immutable BVH over a triangle list.
