@@ -11,6 +11,9 @@ mod util;
 #[path = "util/rng.rs"]
 mod rng;
 
+#[path = "util/heightfield.rs"]
+mod heightfield;
+
 use glam::{vec3, DVec3, Mat3, Vec3};
 use lpnn::scene::Triangle;
 use lpnn::trace::{BuildPreset, Hit, Ray, Tracer, MIN_T};
@@ -20,24 +23,10 @@ fn tri(a: Vec3, b: Vec3, c: Vec3) -> Triangle {
     Triangle { v: [a, b, c], material: 0 }
 }
 
-/// A 40 m × 40 m bumpy heightfield (an indexed grid, so neighbours share vertices exactly) with
-/// boxes on it: some rotated, some floating, some sunk into the ground, some overlapping.
+/// A 40 m × 40 m bumpy heightfield with boxes on it: some rotated, some floating, some sunk into
+/// the ground, some overlapping.
 fn level() -> Vec<Triangle> {
-    const N: usize = 60;
-    let height = |x: f32, z: f32| 1.5 * (0.31 * x).sin() * (0.23 * z).cos() + 0.4 * (1.7 * x + 0.9 * z).sin();
-    let vertex = |i: usize, j: usize| {
-        let (x, z) = (i as f32 / N as f32 * 40.0 - 20.0, j as f32 / N as f32 * 40.0 - 20.0);
-        vec3(x, height(x, z), z)
-    };
-    let mut tris = Vec::new();
-    for i in 0..N {
-        for j in 0..N {
-            let (a, b, c, d) = (vertex(i, j), vertex(i + 1, j), vertex(i + 1, j + 1), vertex(i, j + 1));
-            // Front side up (+y): CCW seen from above.
-            tris.push(tri(a, c, b));
-            tris.push(tri(a, d, c));
-        }
-    }
+    let mut tris: Vec<Triangle> = heightfield::heightfield().into_iter().map(|[a, b, c]| tri(a, b, c)).collect();
     let mut rng = Rng(42);
     for _ in 0..40 {
         let size = vec3(rng.f32(), rng.f32(), rng.f32()) * 5.0 + 0.3;

@@ -357,8 +357,8 @@ impl Tri {
             // The vertices' distances along the ray blended by the edge weights (Woop et al.),
             // not the plane's: a blend of the vertices lies within the triangle's span along
             // the ray up to a rounding the box test's slack covers, where the plane's distance
-            // can fall short of the triangle's box by more at a grazing angle, and a BVH of
-            // another shape, culling that box against a hit just beyond, answer otherwise.
+            // can fall short of the triangle's box by more at a grazing angle, so that a BVH of
+            // another shape, culling that box against a hit just beyond, would answer otherwise.
             // In the triangle's plane (every weight zero): NaN, rejected below.
             let t = (u * a[2] + v * b[2] + w * c[2]) / ((u + v + w) * shear.dz);
             if t >= ray.tmin && t <= ray.tmax {
@@ -511,6 +511,10 @@ fn to_obvhs(ray: &Ray) -> obvhs::ray::Ray {
         tmax: ray.tmax.min(f32::MAX),
     }
 }
+
+#[cfg(test)]
+#[path = "../../tests/util/heightfield.rs"]
+mod heightfield;
 
 #[cfg(test)]
 mod tests {
@@ -788,20 +792,7 @@ mod tests {
     /// (in f64), for every preset: the box test's slack has only its own rounding to cover.
     #[test]
     fn quantized_boxes_hold_their_triangles() {
-        const N: usize = 60;
-        let height = |x: f32, z: f32| 1.5 * (0.31 * x).sin() * (0.23 * z).cos() + 0.4 * (1.7 * x + 0.9 * z).sin();
-        let vertex = |i: usize, j: usize| {
-            let (x, z) = (i as f32 / N as f32 * 40.0 - 20.0, j as f32 / N as f32 * 40.0 - 20.0);
-            vec3(x, height(x, z), z)
-        };
-        let mut tris = Vec::new();
-        for i in 0..N {
-            for j in 0..N {
-                let (a, b, c, d) = (vertex(i, j), vertex(i + 1, j), vertex(i + 1, j + 1), vertex(i, j + 1));
-                tris.push(Triangle { v: [a, c, b], material: 0 });
-                tris.push(Triangle { v: [a, d, c], material: 0 });
-            }
-        }
+        let tris: Vec<Triangle> = super::heightfield::heightfield().into_iter().map(|v| Triangle { v, material: 0 }).collect();
         for preset in BuildPreset::ALL {
             let bvh = Bvh::build_with(&tris, &all(&tris), Kernel::Portable, preset);
             let mut bad = Vec::new();
