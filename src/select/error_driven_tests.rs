@@ -86,6 +86,15 @@ fn local_and_global_evaluation_remove_in_the_same_order() {
     assert_eq!(local.kept.len(), 30);
     assert_same_decimation(&local, &global);
 
+    // Fewer EPs than probes: most probes start blended by none and cost nothing.
+    let eval = eval_points(4.0, 0.3, 12, 5);
+    let (positions, objective, anchors) = inputs(&grid, &light, &eval, Metric::LumSmape);
+    let local = greedy::decimate(&positions, &objective, &anchors, stop, Schedule::Sequential, Evaluation::Local, &Silent).unwrap();
+    let global = greedy::decimate(&positions, &objective, &anchors, stop, Schedule::Sequential, Evaluation::Global, &Silent).unwrap();
+    let free = std::iter::once(local.initial_error).chain(local.removals.iter().map(|r| r.error)).collect::<Vec<_>>().windows(2).filter(|w| w[0] == w[1]).count();
+    assert!(free > 20, "{free} removals cost nothing");
+    assert_same_decimation(&local, &global);
+
     let (positions, sh, anchors) = scattered(60, 3);
     let eval = eval_points(1.0, 0.1, 200, 4);
     let objective = Objective::new(Metric::LumSmape, &sh, &eval.points, &eval.reference);

@@ -14,7 +14,8 @@
 //! of them, and then it lies in `p`'s star (or projects onto `p`'s hull faces, which lie in
 //! conv(link(p)) since the hull is unchanged), where locating it in Del(link(p)) gives its new
 //! weights exactly. So a candidate's cost is: tetrahedralize its ~15–30 neighbours, relocate the EPs
-//! that blend it, and sum their change in loss.
+//! that blend it, and sum their change in loss. A candidate no EP blends costs exactly nothing,
+//! which needs only that its neighbours can be tetrahedralized, not the tetrahedralization.
 //!
 //! # The queue
 //! A binary heap of (cost, probe), with lazy deletion: a removal changes the stars of exactly the
@@ -172,7 +173,7 @@ fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &
         .filter(|&&p| removable(p))
         .map(|&p| {
             let cost = match evaluation {
-                Evaluation::Local => state.local_removal(p).map(|r| r.cost),
+                Evaluation::Local => state.local_cost(p),
                 Evaluation::Global => state.global_removal(p).map(|r| r.cost),
             };
             (p, cost)
@@ -303,6 +304,17 @@ impl<'a> State<'a> {
         neighbours.sort_unstable();
         neighbours.dedup();
         neighbours
+    }
+
+    /// What removing `p` costs, as [`local_removal`](Self::local_removal) scores it. A probe no EP
+    /// blends costs nothing: that needs only that its neighbours span a volume, not their
+    /// tetrahedralization (while most probes have no EP, this skips most of the work).
+    fn local_cost(&self, p: usize) -> Option<f64> {
+        if self.eps_of[p].is_empty() {
+            let points: Vec<Vec3> = self.neighbours(p).iter().map(|&v| self.positions[v as usize]).collect();
+            return crate::tetra::spans_volume(&points).then_some(0.0);
+        }
+        self.local_removal(p).map(|r| r.cost)
     }
 
     /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.

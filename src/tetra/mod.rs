@@ -307,6 +307,16 @@ impl Tetrahedralization {
     }
 }
 
+/// Whether [`Tetrahedralization::new`] accepts `points` (finite and within [`MAX_COORDINATE`]):
+/// at least four distinct points, not all in one plane. Exact, and far cheaper than building.
+pub fn spans_volume(points: &[Vec3]) -> bool {
+    let point = |i: usize| points[i].as_dvec3();
+    let n = points.len();
+    let Some(b) = (1..n).find(|&i| point(i) != point(0)) else { return false };
+    let Some(c) = (b + 1..n).find(|&i| !predicates::colinear(point(0), point(b), point(i))) else { return false };
+    (c + 1..n).any(|d| predicates::orient_sign([0, b, c, d].map(point)) != std::cmp::Ordering::Equal)
+}
+
 /// Indices of `points` sorted by x, then y, then z, then index.
 fn lex_order(points: &[DVec3]) -> Vec<u32> {
     let mut order: Vec<u32> = (0..points.len() as u32).collect();

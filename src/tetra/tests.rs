@@ -655,3 +655,27 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn spans_volume_is_whether_a_tetrahedralization_exists() {
+    let e = |x: f32, y: f32, z: f32| Vec3::new(x, y, z);
+    let mut cases: Vec<Vec<Vec3>> = vec![
+        vec![],
+        vec![e(1.0, 2.0, 3.0); 5],
+        vec![e(0.0, 0.0, 0.0), e(-0.0, 0.0, 0.0), e(1.0, 0.0, 0.0), e(0.0, 1.0, 0.0), e(0.0, 0.0, 1.0)],
+        (0..6).map(|i| e(i as f32, 2.0 * i as f32, 0.5)).collect(),
+        lattice([3, 3, 1], 0.5, Vec3::ZERO),
+        vec![e(0.0, 0.0, 0.0), e(0.0, 0.0, 0.0), e(1.0, 0.0, 0.0), e(1.0, 0.0, 0.0), e(0.0, 1.0, 0.0), e(0.0, 0.0, 1e-7)],
+    ];
+    // Subsets of a small lattice, from a few points (often flat) up.
+    let mut rng = Rng(7);
+    for _ in 0..300 {
+        let mut all = lattice([3, 3, 3], 1.0, Vec3::splat(0.25));
+        rng.shuffle(&mut all);
+        all.truncate(1 + rng.below(8));
+        cases.push(all);
+    }
+    for points in cases {
+        assert_eq!(spans_volume(&points), Tetrahedralization::new(&points).is_ok(), "{points:?}");
+    }
+}
