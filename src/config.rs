@@ -86,6 +86,9 @@ pub struct ValidityConfig {
 pub struct EvalConfig {
     /// Evaluation points (where dynamic objects may be) in the probe volume's free space.
     pub points: u32,
+    /// The objective the error-driven methods decimate against has at least this many evaluation
+    /// points per valid ELP (`points` is the floor): fewer than the probes kept, and it overfits.
+    pub points_per_elp: f64,
     /// Rays traced for each evaluation point's reference SH.
     pub reference_rays: u32,
     /// Evaluation points keep at least this distance (metres) from every surface.
@@ -372,6 +375,9 @@ impl Config {
         if self.eval.points < 4 || self.eval.points > 1 << 22 || self.eval.reference_rays == 0 || self.eval.reference_rays > 1 << 20 {
             return Err("`eval.points` must be 4..=4194304 and `eval.reference_rays` 1..=1048576".into());
         }
+        if !(0.0..=4.0).contains(&self.eval.points_per_elp) {
+            return Err(format!("`eval.points_per_elp` must be within 0..=4, found {}", self.eval.points_per_elp));
+        }
         positive("features.occlusion_distance", self.features.occlusion_distance)?;
         let fraction = |key: &str, v: f64| if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("`{key}` must be within 0..=1, found {v}")) };
         fraction("select.threshold", self.select.threshold)?;
@@ -506,6 +512,7 @@ mod tests {
             ("[[lights]]\ntype = \"spot\"\nposition = [0.0, 0.0, 0.0]\nintensity = 1.0", "direction"),
             ("[[lights]]\ntype = \"spot\"\nposition = [0.0, 0.0, 0.0]\ndirection = [0.0, -1.0, 0.0]\nintensity = 1.0\ninner_cone = 0.9\nouter_cone = 0.5", "cones"),
             ("[[lights]]\ntype = \"laser\"\nintensity = 1.0", "laser"),
+            ("[eval]\npoints_per_elp = -0.5", "eval.points_per_elp"),
         ];
         for (text, needle) in cases {
             let err = merge([layer("bad.toml", text)]).unwrap_err();

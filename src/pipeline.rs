@@ -313,6 +313,8 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     let scene_name = || scene_path.display().to_string();
     let eval = match method.needs_eval() {
         true => {
+            let objective_config = crate::eval::for_objective(config, bake.elps.iter().filter(|e| e.valid).count());
+            let config = &*objective_config;
             // Timed only where it is made (a kept one costs nothing).
             let mut made_ms = None;
             let eval = match kept {

@@ -42,6 +42,18 @@ pub fn held_out(config: &Config) -> Config {
     held_out
 }
 
+/// `config` with as many evaluation points as the error-driven methods' objective needs for
+/// `candidates` valid ELPs: `eval.points`, or `eval.points_per_elp` per candidate if that is more.
+pub fn for_objective(config: &Config, candidates: usize) -> std::borrow::Cow<'_, Config> {
+    let wanted = (config.eval.points_per_elp * candidates as f64).ceil().min(f64::from(1u32 << 22)) as u32;
+    if wanted <= config.eval.points {
+        return std::borrow::Cow::Borrowed(config);
+    }
+    let mut more = config.clone();
+    more.eval.points = wanted;
+    std::borrow::Cow::Owned(more)
+}
+
 /// Queries per chunk of parallel point location: fixed, so results never depend on thread count.
 const LOCATE_CHUNK: usize = 256;
 
@@ -136,4 +148,22 @@ pub fn locate(mesh: &Tetrahedralization, points: &[Vec3]) -> Vec<Weights> {
 /// `Σ wᵢ · shᵢ` for one location.
 pub fn blend(sh: &[Sh9Rgb], w: &Weights) -> Sh9Rgb {
     Sh9Rgb::weighted_sum((0..4).filter(|&k| w.weights[k] != 0.0).map(|k| (&sh[w.indices[k] as usize], w.weights[k])))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_objective_has_points_per_elp_above_the_floor() {
+        let config = Config::default();
+        assert_eq!((config.eval.points, config.eval.points_per_elp), (2000, 0.2));
+        assert!(matches!(for_objective(&config, 10_000), std::borrow::Cow::Borrowed(_)), "0.2 × 10k is the floor itself");
+        let more = for_objective(&config, 53_008);
+        assert_eq!(more.eval.points, 10_602);
+        assert_eq!(Config { eval: config.eval.clone(), ..more.into_owned() }, config, "only the point count changes");
+        let mut off = config.clone();
+        off.eval.points_per_elp = 0.0;
+        assert_eq!(for_objective(&off, 1 << 30).eval.points, 2000);
+    }
 }

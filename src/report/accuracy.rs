@@ -131,11 +131,13 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         // The evaluation points greedy decimates against (the measuring set stays fixed).
         let mut c = base.clone();
         c.eval.points = points as u32;
+        c.eval.points_per_elp = 0.0;
         runs.push(("eval_points (greedy)", format!("{points}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
     }
     if dense.selection.candidates.len() <= LUMIPROBES_LIMIT {
         let mut c = base.clone();
         c.eval.points = 250;
+        c.eval.points_per_elp = 0.0;
         runs.push(("method", "lumiprobes".into(), c, Method::LumiProbes { budget: count }));
     }
     let mut forced = base.clone();

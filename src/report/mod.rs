@@ -65,7 +65,8 @@ impl Bench {
         let dense = pipeline::place(scene_path, config, Method::All)?;
         let tracer = Tracer::build(&dense.scene.triangles);
         let no_volume = || PlaceError::NoVolume { scene: scene_path.display().to_string() };
-        let eval = pipeline::objective_set(&dense.scene, &tracer, config, &dense.plan).ok_or_else(no_volume)?;
+        let objective_config = crate::eval::for_objective(config, dense.selection.candidates.len());
+        let eval = pipeline::objective_set(&dense.scene, &tracer, &objective_config, &dense.plan).ok_or_else(no_volume)?;
         let held_out = pipeline::eval_set(&dense.scene, &tracer, &crate::eval::held_out(config), &dense.plan).ok_or_else(no_volume)?;
         Ok(Bench { dense, eval, held_out })
     }

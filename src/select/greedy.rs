@@ -21,8 +21,9 @@
 //! A binary heap of (cost, probe), with lazy deletion: a removal changes the stars of exactly the
 //! removed probe's neighbours, whose costs are recomputed at once (in parallel) and pushed with a
 //! new version; entries of an older version are skipped when popped. The result is exactly the
-//! greedy order (ties to the lower index), as [`Evaluation::Global`], which re-tetrahedralizes
-//! everything for every candidate, confirms on small cases.
+//! greedy order (equal costs to the more crowded probe, then to the lower index: [`Cost`]), as
+//! [`Evaluation::Global`], which re-tetrahedralizes everything for every candidate, confirms on
+//! small cases.
 //!
 //! # Rounds
 //! [`Schedule::Rounds`] removes many probes between rescorings: the cheapest fraction of the
@@ -106,12 +107,13 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
         stopped |= stop.reached(count);
     }
     progress.finish();
-    Ok(Decimation::new(initial_error, removals, &queue.costs, &state.alive))
+    let next_losses: Vec<Option<f64>> = queue.costs.iter().map(|c| c.map(|c| c.loss)).collect();
+    Ok(Decimation::new(initial_error, removals, &next_losses, &state.alive))
 }
 
 /// Every removable probe's current cost, and how the next removals are drawn from them.
 struct Queue {
-    costs: Vec<Option<f64>>,
+    costs: Vec<Option<Cost>>,
     schedule: Schedule,
     /// Sequential only: (cost, probe, version), with lazy deletion by version.
     heap: BinaryHeap<Reverse<Entry>>,
@@ -123,30 +125,31 @@ impl Queue {
         Queue { costs: vec![None; probes], schedule, heap: BinaryHeap::new(), versions: vec![0; probes] }
     }
 
-    fn set(&mut self, p: usize, cost: Option<f64>) {
+    fn set(&mut self, p: usize, cost: Option<Cost>) {
         self.costs[p] = cost;
         if self.schedule == Schedule::Sequential {
             self.versions[p] += 1;
             if let Some(cost) = cost {
-                self.heap.push(Reverse(Entry { cost: Cost(cost), probe: p as u32, version: self.versions[p] }));
+                self.heap.push(Reverse(Entry { cost, probe: p as u32, version: self.versions[p] }));
             }
         }
     }
 
-    /// The next removals with their costs, cheapest first, at most `limit` (≥ 1); ties to the lower index.
+    /// The next removals with their losses, cheapest first ([`Cost`], then the lower index), at
+    /// most `limit` (≥ 1).
     fn next_round(&mut self, state: &State, limit: usize) -> Vec<(usize, f64)> {
         match self.schedule {
             Schedule::Sequential => {
                 while let Some(Reverse(Entry { cost, probe, version })) = self.heap.pop() {
                     let p = probe as usize;
                     if version == self.versions[p] && state.alive[p] {
-                        return vec![(p, cost.0)];
+                        return vec![(p, cost.loss)];
                     }
                 }
                 Vec::new()
             }
             Schedule::Rounds { fraction } => {
-                let mut order: Vec<(Cost, usize)> = self.costs.iter().enumerate().filter_map(|(p, c)| Some((Cost((*c)?), p))).collect();
+                let mut order: Vec<(Cost, usize)> = self.costs.iter().enumerate().filter_map(|(p, c)| Some(((*c)?, p))).collect();
                 order.sort_unstable();
                 let wanted = ((fraction * order.len() as f64).ceil() as usize).clamp(1, limit);
                 let mut blocked = vec![false; self.costs.len()];
@@ -156,7 +159,7 @@ impl Queue {
                         break;
                     }
                     if !blocked[p] {
-                        round.push((p, cost.0));
+                        round.push((p, cost.loss));
                         state.neighbours(p).into_iter().for_each(|q| blocked[q as usize] = true);
                     }
                 }
@@ -168,15 +171,15 @@ impl Queue {
 
 /// Recomputes the costs of the removable ones among `probes`, in parallel, and queues them.
 fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &(dyn Fn(usize) -> bool + Sync), queue: &mut Queue) {
-    let fresh: Vec<(usize, Option<f64>)> = probes
+    let fresh: Vec<(usize, Option<Cost>)> = probes
         .par_iter()
         .filter(|&&p| removable(p))
         .map(|&p| {
-            let cost = match evaluation {
+            let loss = match evaluation {
                 Evaluation::Local => state.local_cost(p),
                 Evaluation::Global => state.global_removal(p).map(|r| r.cost),
             };
-            (p, cost)
+            (p, loss.map(|loss| Cost { loss, crowding: state.crowding(p) }))
         })
         .collect();
     for (p, cost) in fresh {
@@ -184,14 +187,22 @@ fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &
     }
 }
 
+/// A removal's rank: its change in loss, then, between equal changes, the more crowded first.
+/// Equal changes are mostly probes no EP blends (all cost 0), where the objective cannot choose:
+/// removing the most crowded thins the set evenly there, as a uniform placement would, where
+/// the lower index would sweep whole rows away.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Cost(f64);
+struct Cost {
+    loss: f64,
+    /// The mean squared distance to its Delaunay neighbours.
+    crowding: f64,
+}
 
 impl Eq for Cost {}
 
 impl Ord for Cost {
     fn cmp(&self, other: &Self) -> Ordering {
-        self.0.total_cmp(&other.0)
+        self.loss.total_cmp(&other.loss).then(self.crowding.total_cmp(&other.crowding))
     }
 }
 
@@ -296,6 +307,13 @@ impl<'a> State<'a> {
         // `+ 0.0`: an empty sum is −0.0, which `total_cmp` puts before +0.0, and equal costs must
         // tie by index, not by the sign of zero.
         relocated.iter().map(|&(e, _, loss)| loss - self.loss[e as usize]).sum::<f64>() + 0.0
+    }
+
+    /// How close `p`'s Delaunay neighbours are: the mean of their squared distances.
+    fn crowding(&self, p: usize) -> f64 {
+        let neighbours = self.neighbours(p);
+        let at = self.positions[p].as_dvec3();
+        neighbours.iter().map(|&v| self.positions[v as usize].as_dvec3().distance_squared(at)).sum::<f64>() / neighbours.len().max(1) as f64
     }
 
     /// The probes that share a tetrahedron with `p`, ascending.

@@ -85,13 +85,13 @@ fn dark_room(dir: &Path) -> PathBuf {
 }
 
 #[test]
-fn a_black_field_has_zero_error_everywhere_and_greedy_breaks_its_equal_costs_by_index() {
+fn a_black_field_has_zero_error_everywhere_and_greedy_thins_its_equal_costs_evenly() {
     let dir = tempfile::tempdir().unwrap();
     let mut config = room_settings(Placing::PLAIN, "");
     config.grid.spacing = 1.0;
     config.eval.points = 200;
     config.eval.reference_rays = 16;
-    let p = place(&dark_room(dir.path()), &config, Method::Greedy { stop: Stop::at_budget(10) }).unwrap();
+    let p = place(&dark_room(dir.path()), &config, Method::Greedy { stop: Stop::at_budget(20) }).unwrap();
     assert!(!p.plan.shading.enabled && p.plan.shading.reason.contains("nothing emits light"), "{}", p.plan.shading.reason);
     assert_finite(&p);
     // Black against black is no error (SMAPE's 0/0 is defined as 0, relative RMSE's too): the
@@ -103,14 +103,19 @@ fn a_black_field_has_zero_error_everywhere_and_greedy_breaks_its_equal_costs_by_
     let decimation = p.selection.decimation.as_ref().unwrap();
     assert_eq!(decimation.initial_error, 0.0);
     assert!(decimation.removals.iter().all(|r| r.error == 0.0));
-    // Every removal costs exactly 0: all equal, so each step takes the lowest index left,
-    // and the removal order is the candidates (less the hull anchors) in ascending order.
-    let anchors = lpnn::select::hull_anchors(&p.grid, &p.selection.candidates);
-    let removable: Vec<usize> = (0..p.selection.candidates.len()).filter(|&k| !anchors.contains(&p.selection.candidates[k])).collect();
-    let order: Vec<usize> = decimation.removals.iter().map(|r| r.index).collect();
-    assert_eq!(order, removable[..order.len()], "removal order");
-    assert_eq!(p.file.probes.len(), 10);
+    assert_eq!(p.file.probes.len(), 20);
     assert!(decimation.rank.iter().all(|r| (0.0..=1.0).contains(r)), "ranks in [0, 1]");
     let errors = measured.error_of(&p.selection.kept.iter().map(|&i| p.grid.elps[i].position).collect::<Vec<_>>(), &p.selection.kept.iter().map(|&i| p.bake.elps[i].sh).collect::<Vec<_>>()).unwrap();
     assert_eq!(errors, lpnn::eval::metric::Errors::default(), "the kept probes' error, measured apart");
+    // Every removal costs exactly 0, so the most crowded probe goes first each time: the kept
+    // probes spread over the room. By index alone, the hull corners and the last candidates in
+    // grid order would stay, bunched at one end.
+    let anchors = lpnn::select::hull_anchors(&p.grid, &p.selection.candidates);
+    let by_index: Vec<usize> = p.selection.candidates.iter().copied().filter(|c| !anchors.contains(c)).rev().take(20 - anchors.len()).chain(anchors.iter().copied()).collect();
+    let farthest_from = |kept: &[usize]| {
+        let position = |i: usize| p.grid.elps[i].position;
+        p.selection.candidates.iter().map(|&c| kept.iter().map(|&k| position(c).distance(position(k))).fold(f32::INFINITY, f32::min)).fold(0.0, f32::max)
+    };
+    let (spread, bunched) = (farthest_from(&p.selection.kept), farthest_from(&by_index));
+    assert!(spread < 0.75 * bunched, "every ELP within {spread} m of a kept probe, against {bunched} m by index");
 }
