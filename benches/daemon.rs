@@ -5,8 +5,8 @@
 //! bake; a light moved and back three times and a crate move saved through the running daemon,
 //! with the stage split and the light moves' median, and a burst of 200 saves; store bytes per
 //! valid ELP and peak RSS at about 10k and 100k ELPs. A full bake's time, the denominator of
-//! every share, is the median of three plain bakes; three cold cached bakes alternate with them,
-//! each against the plain bake before it; the crate and light moves are made, undone and made
+//! every share, is the median of three plain bakes; cold cached bakes alternate with them, each
+//! against its round's plain bake (recording only the tapes, and as the daemon's first placement); the crate and light moves are made, undone and made
 //! again, and their medians printed (one run varies by ±15 % on a shared machine). The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
@@ -316,17 +316,22 @@ fn main() {
     large(&level, base);
 }
 
-/// Plain and cold cached bakes of `scene`, alternating, three of each, printed: one bake varies
+/// Plain and cold cached bakes of `scene`, alternating, three rounds, printed: one bake varies
 /// by ±15 % on a shared machine, so a full bake's time (the shares' denominator) is the plain
-/// bakes' median, and the cold bake's cost the median of its ratios to the plain bake before it.
-/// The full bake's time and probe file, and the last cold bake's store (at `store_path`) and
-/// records.
+/// bakes' median, and a cold bake's cost the median of its ratios to its round's plain bake.
+/// Two cold bakes a round: recording the tapes into the store alone (a one-shot `place
+/// --cache`), and as the daemon's first placement, which also keeps the shading records in
+/// memory. The full bake's time and probe file, and the last daemon-like bake's store (at
+/// `store_path`) and records.
 fn plain_and_cold(scene: &Path, store_path: &Path) -> (f64, lpnn::output::ProbeFile, Store, Kept) {
-    let (mut plain, mut ratios, mut last) = (Vec::new(), Vec::new(), None);
+    let (mut plain, mut tape_ratios, mut ratios, mut last) = (Vec::new(), Vec::new(), Vec::new(), None);
     for _ in 0..3 {
         let (seconds, _, file) = place(scene, None, None);
         // The last run's store and records go first: the peak RSS is the daemon's.
         drop(last.take());
+        std::fs::remove_file(store_path).ok();
+        let (tapes_only, _, _) = place(scene, Some(&Store::open(store_path).unwrap()), None);
+        tape_ratios.push(tapes_only / seconds);
         std::fs::remove_file(store_path).ok();
         let store = Store::open(store_path).unwrap();
         // What the daemon keeps in memory from its own first placement of the level on.
@@ -339,10 +344,11 @@ fn plain_and_cold(scene: &Path, store_path: &Path) -> (f64, lpnn::output::ProbeF
     let (full, ratio) = (median(&plain), median(&ratios));
     let (file, cold, store, kept) = last.unwrap();
     println!("  full bake, no cache            {full:>6.2} s, the median of {} ({} ELPs) [ms: {}]", listed(&plain, " s"), file.elps.total, stages(&file));
+    println!("  cold cache, tapes only          {:.2}× the plain bake of its round, the median of {} (a one-shot place --cache, its store write included)", median(&tape_ratios), listed(&tape_ratios, "×"));
     let stats = cold.stats.as_ref().unwrap();
     let valid = file.elps.valid as f64;
     println!(
-        "  cold cache (records the tapes)  {ratio:.2}× the plain bake before it, the median of {} (the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
+        "  cold cache, as the daemon       {ratio:.2}× the plain bake of its round, the median of {} (tapes and shading records; the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
         listed(&ratios, "×"),
         cold.seconds,
         cold.write_seconds,
