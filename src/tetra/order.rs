@@ -4,7 +4,10 @@
 //! The order only affects speed, never the result (see the module doc of
 //! `crate::tetra`). Randomising the rounds keeps cavities small on average;
 //! the Hilbert sort inside a round keeps each point close to the previous
-//! one, so the location walk is short.
+//! one, so the location walk is short. A set of at most one round's size
+//! (greedy tetrahedralizes a probe's 15–30 neighbours for every score) is
+//! inserted in rank order: there, the sort cost more than it saved (greedy
+//! 12 % faster on `cargo bench --bench greedy`'s 10k ELPs).
 
 use glam::DVec3;
 
@@ -18,6 +21,9 @@ const HILBERT_BITS: u32 = 10;
 /// A permutation of `0..points.len()` to insert the points in.
 pub(crate) fn brio_order(points: &[DVec3]) -> Vec<u32> {
     let mut order: Vec<u32> = (0..points.len() as u32).collect();
+    if points.len() <= MIN_ROUND {
+        return order;
+    }
     shuffle(&mut order);
     let keys = hilbert_keys(points);
     sort_rounds(&mut order, &keys);
