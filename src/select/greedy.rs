@@ -36,7 +36,7 @@
 use super::decimation::{Decimation, Removal, Stop};
 use super::objective::Objective;
 use crate::pipeline::Progress;
-use crate::tetra::{orient, LocateHint, TetraError, Tetrahedralization, Weights};
+use crate::tetra::{orient_sign, LocateHint, TetraError, Tetrahedralization, Weights};
 use glam::Vec3;
 use rayon::prelude::*;
 use std::cmp::{Ordering, Reverse};
@@ -396,7 +396,7 @@ impl<'a> State<'a> {
     /// faces (the link), entering each on `p`'s side, never crossing another link face.
     fn star_filling(&self, p: usize, plan: &Plan) -> Vec<[u32; 4]> {
         let position = |v: u32| self.positions[v as usize].as_dvec3();
-        let side = |face: [u32; 3], v: u32| orient(position(face[0]), position(face[1]), position(face[2]), position(v)).total_cmp(&0.0);
+        let side = |face: [u32; 3], v: u32| orient_sign([face[0], face[1], face[2], v].map(position));
         let sorted = |mut f: [u32; 3]| {
             f.sort_unstable();
             f

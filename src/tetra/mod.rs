@@ -77,7 +77,7 @@ use std::fmt;
 
 use glam::{DVec3, Vec3};
 
-pub(crate) use predicates::orient;
+pub(crate) use predicates::orient_sign;
 use locate::SeedGrid;
 pub use locate::{LocateHint, Weights};
 pub use validate::Violation;
