@@ -175,11 +175,11 @@ fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &
         .par_iter()
         .filter(|&&p| removable(p))
         .map(|&p| {
-            let loss = match evaluation {
+            let cost = match evaluation {
                 Evaluation::Local => state.local_cost(p),
-                Evaluation::Global => state.global_removal(p).map(|r| r.cost),
+                Evaluation::Global => state.global_removal(p).map(|r| Cost { loss: r.cost, crowding: state.crowding(p, &state.neighbours(p)) }),
             };
-            (p, loss.map(|loss| Cost { loss, crowding: state.crowding(p) }))
+            (p, cost)
         })
         .collect();
     for (p, cost) in fresh {
@@ -310,8 +310,7 @@ impl<'a> State<'a> {
     }
 
     /// How close `p`'s Delaunay neighbours are: the mean of their squared distances.
-    fn crowding(&self, p: usize) -> f64 {
-        let neighbours = self.neighbours(p);
+    fn crowding(&self, p: usize, neighbours: &[u32]) -> f64 {
         let at = self.positions[p].as_dvec3();
         neighbours.iter().map(|&v| self.positions[v as usize].as_dvec3().distance_squared(at)).sum::<f64>() / neighbours.len().max(1) as f64
     }
@@ -327,17 +326,25 @@ impl<'a> State<'a> {
     /// What removing `p` costs, as [`local_removal`](Self::local_removal) scores it. A probe no EP
     /// blends costs nothing: that needs only that its neighbours span a volume, not their
     /// tetrahedralization (while most probes have no EP, this skips most of the work).
-    fn local_cost(&self, p: usize) -> Option<f64> {
-        if self.eps_of[p].is_empty() {
-            let points: Vec<Vec3> = self.neighbours(p).iter().map(|&v| self.positions[v as usize]).collect();
-            return crate::tetra::spans_volume(&points).then_some(0.0);
-        }
-        self.local_removal(p).map(|r| r.cost)
+    fn local_cost(&self, p: usize) -> Option<Cost> {
+        let neighbours = self.neighbours(p);
+        let crowding = self.crowding(p, &neighbours);
+        let loss = if self.eps_of[p].is_empty() {
+            let points: Vec<Vec3> = neighbours.iter().map(|&v| self.positions[v as usize]).collect();
+            crate::tetra::spans_volume(&points).then_some(0.0)
+        } else {
+            self.plan(p, neighbours).map(|r| r.cost)
+        };
+        loss.map(|loss| Cost { loss, crowding })
     }
 
     /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.
     fn local_removal(&self, p: usize) -> Option<Plan> {
-        let neighbours = self.neighbours(p);
+        self.plan(p, self.neighbours(p))
+    }
+
+    /// [`local_removal`](Self::local_removal) with `p`'s neighbours given.
+    fn plan(&self, p: usize, neighbours: Vec<u32>) -> Option<Plan> {
         let points: Vec<Vec3> = neighbours.iter().map(|&v| self.positions[v as usize]).collect();
         let mesh = Tetrahedralization::new(&points).ok()?;
         let mut hint = LocateHint::default();
