@@ -29,6 +29,10 @@ pub struct ProbeFile {
     pub effects: Effects,
     pub elps: ElpCounts,
     pub method: crate::select::Method,
+    /// The evaluation points an error-driven method decimated against (`eval.points`, or
+    /// `eval.points_per_elp` per valid ELP if more).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub objective_points: Option<usize>,
     /// Present when `output.dering` is on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub deringing: Option<DeringReport>,

@@ -425,6 +425,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         effects: output::Effects { plan: plan.clone(), work: bake.work.clone() },
         elps: ElpCounts { total: grid.elps.len(), valid: n_valid, inside_geometry: grid.elps.len() - n_valid },
         method,
+        objective_points: eval.as_ref().map(|e| e.points.len()),
         deringing,
         tetrahedra,
         tetrahedra_error,

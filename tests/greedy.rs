@@ -52,11 +52,22 @@ fn the_default_placement_is_greedy_at_the_thresholds_fraction() {
     assert_eq!(file["method"]["threshold"], 0.9);
     let valid = file["elps"]["valid"].as_u64().unwrap() as usize;
     assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10), "a tenth of the {valid} valid ELPs, rounded up");
+    assert_eq!(file["objective_points"], 150, "a small level's objective has `eval.points`");
+    // With a low floor, the objective has `eval.points_per_elp` points per valid ELP.
+    std::fs::write(dir.path().join("fast.toml"), FAST.replace("points = 150", "points = 4\npoints_per_elp = 0.5")).unwrap();
+    let out = lpnnd(dir.path(), &["place"], &scene);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
+    assert_eq!(file["objective_points"], valid.div_ceil(2), "half a point per valid ELP");
     // Rounds without a stopping rule stop at the same count.
     let out = lpnnd(dir.path(), &["place", "--method", "rounds"], &scene);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
     assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10));
+    let out = lpnnd(dir.path(), &["place", "--method", "uniform", "--budget", "9"], &scene);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
+    assert!(file.get("objective_points").is_none(), "uniform measures against no points");
 }
 
 #[test]
