@@ -1,5 +1,5 @@
-//! The only user of obvhs: builds its compressed wide BVH (CWBVH) and walks it with its
-//! `traverse!` loop.
+//! The only user of obvhs: builds its compressed wide BVH (CWBVH) and walks it with the loop
+//! of obvhs' `traverse!` ([`Bvh::walk`]).
 //!
 //! Around that we bring our own
 //! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
@@ -28,6 +28,10 @@
 //! alternating), the other scenes within noise. Prefetching children, a 48-byte triangle,
 //! smaller leaves and an eight-wide leaf test over per-coordinate arrays (twelve cache lines
 //! for a node's triangles instead of one to three) gave nothing measurable.
+//! Testing a node's hit triangles eight at a time ([`TriLanes`], AVX2), instead of one by one as
+//! obvhs' `traverse!` hands them out, traced Littlest Tokyo 10–35 % faster (closest hits; 5–10 %
+//! occlusion) and zdm2 3–8 % (two runs alternating with the build before), and baked 5–7 % faster
+//! (`benches/bake.rs`, trace stage).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -51,16 +55,21 @@ fn build_params(preset: BuildPreset) -> BvhBuildParams {
 }
 
 pub(super) struct Bvh {
+    /// obvhs' nodes, each node's leaf triangles moved to a slot range of its own that starts at
+    /// a multiple of [`LANES`] ([`lay_out_leaves`]).
     cwbvh: CwBvh,
-    /// Triangles in BVH leaf order (`tris[slot]`), so a leaf's triangles are adjacent in memory
-    /// instead of one indirection away.
-    tris: Vec<Tri>,
-    /// `index[slot]`: the triangle's index in the caller's slice.
+    /// The triangles in BVH leaf order, [`LANES`] slots to an entry ([`Bvh::tri`]), so a leaf's
+    /// triangles are adjacent in memory instead of one indirection away; the slots that pad a
+    /// node's range hold [`Tri::NEVER`].
+    lanes: Vec<TriLanes>,
+    /// `index[slot]`: the triangle's index in the caller's slice (`u32::MAX` where none).
     index: Vec<u32>,
     /// `tie[slot]`: the triangle's [`tie_key`](super::tie_key), which decides exact ties first.
     tie: Vec<u64>,
-    /// Not `tris.len()`: with spatial splits a triangle can sit in several leaves.
+    /// Not the slot count: with spatial splits a triangle can sit in several leaves.
     n_triangles: usize,
+    /// Slots that only pad a node's range.
+    n_padding: usize,
     kernel: Kernel,
 }
 
@@ -100,11 +109,18 @@ impl Bvh {
                 obvhs::triangle::Triangle { v0, v1, v2 }
             })
             .collect();
-        let cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
-        let index: Vec<u32> = cwbvh.primitive_indices.iter().map(|&p| kept[p as usize]).collect();
-        let tris = index.iter().map(|&i| Tri::new(&triangles[i as usize])).collect();
-        let tie = index.iter().map(|&i| super::tie_key(&triangles[i as usize].v)).collect();
-        Bvh { cwbvh, tris, index, tie, n_triangles: kept.len(), kernel }
+        let mut cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
+        let layout = lay_out_leaves(&mut cwbvh);
+        let index: Vec<u32> = layout.iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[cwbvh.primitive_indices[p as usize] as usize] }).collect();
+        let tris: Vec<Tri> = index.iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
+        let tie = index.iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
+        let n_padding = layout.iter().filter(|&&p| p == u32::MAX).count();
+        Bvh { cwbvh, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
+    }
+
+    /// The triangle in leaf slot `slot`.
+    fn tri(&self, slot: usize) -> Tri {
+        self.lanes[slot / LANES].tri(slot % LANES)
     }
 
     pub(super) fn triangle_count(&self) -> usize {
@@ -123,12 +139,12 @@ impl Bvh {
         let shear = Shear::new(&r);
         let mut best = Best { t: r.tmax, index: u32::MAX, tie: u64::MAX, slot: None };
         self.nearest(&r, &shear, &mut best);
-        let mut tri = best.slot.map(|slot| &self.tris[slot]);
+        let mut tri = best.slot.map(|slot| self.tri(slot));
         if let Some(added) = added {
             best.slot = None;
             added.nearest(&r, &shear, &mut best);
             if let Some(slot) = best.slot {
-                tri = Some(&added.tris[slot]);
+                tri = Some(added.tri(slot));
             }
         }
         tri.map(|tri| {
@@ -144,7 +160,7 @@ impl Bvh {
             // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.closest_avx2(r, shear, best) },
-            Kernel::Portable => self.closest(r, shear, best, node_portable),
+            Kernel::Portable => self.closest::<Portable>(r, shear, best),
         }
     }
 
@@ -169,70 +185,104 @@ impl Bvh {
             // SAFETY: as in `nearest`.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.any_hit_avx2(r, shear) },
-            Kernel::Portable => self.any_hit(r, shear, node_portable),
+            Kernel::Portable => self.any_hit::<Portable>(r, shear),
         }
     }
 
-    /// [`Bvh::nearest`] with the child-box test `node_test`.
+    /// [`Bvh::nearest`] with the tests of `T`.
     #[inline(always)]
-    fn closest(
-        &self,
-        ray: &obvhs::ray::Ray,
-        shear: &Shear,
-        best: &mut Best,
-        node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
-    ) {
+    fn closest<T: Tests>(&self, ray: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower key is found.
-        let mut r = obvhs::ray::Ray { tmax: best.t, ..*ray };
+        let tmax = std::cell::Cell::new(best.t);
         let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
-        let mut state = self.cwbvh.new_traversal(r.direction);
-        let mut node;
-        obvhs::traverse!(self.cwbvh, node, state, node_test(node, &r, state.oct_inv4), {
-            let slot = state.primitive_id as usize;
-            let t = self.tris[slot].intersect(&r, shear);
-            let index = self.index[slot];
-            if t < t_best || (t == t_best && (self.tie[slot], index) < (tie_best, index_best)) {
-                (t_best, index_best, tie_best, slot_best) = (t, index, self.tie[slot], Some(slot));
-                r.tmax = t;
-            }
-        });
+        self.walk(
+            ray.direction,
+            |node, oct_inv4| T::boxes(node, &obvhs::ray::Ray { tmax: tmax.get(), ..*ray }, oct_inv4),
+            |base, mask| {
+                // The smallest key over the hits, in whatever order they come: the same
+                // whether the tests ran against this `tmax` or a larger one.
+                let r = obvhs::ray::Ray { tmax: tmax.get(), ..*ray };
+                T::triangles(self, base, mask, &r, shear, |slot, t| {
+                    let index = self.index[slot];
+                    if t < t_best || (t == t_best && (self.tie[slot], index) < (tie_best, index_best)) {
+                        (t_best, index_best, tie_best, slot_best) = (t, index, self.tie[slot], Some(slot));
+                    }
+                    false
+                });
+                tmax.set(t_best);
+                false
+            },
+        );
         *best = Best { t: t_best, index: index_best, tie: tie_best, slot: slot_best };
     }
 
     #[inline(always)]
-    fn any_hit(
-        &self,
-        ray: &obvhs::ray::Ray,
-        shear: &Shear,
-        node_test: impl Fn(&CwBvhNode, &obvhs::ray::Ray, u32) -> u32,
-    ) -> Option<(f32, usize)> {
-        let mut state = self.cwbvh.new_traversal(ray.direction);
-        let mut node;
-        // A labelled block: a plain `break` would only leave the macro's inner leaf loop.
-        'found: {
-            obvhs::traverse!(self.cwbvh, node, state, node_test(node, ray, state.oct_inv4), {
-                let slot = state.primitive_id as usize;
-                let t = self.tris[slot].intersect(ray, shear);
-                if t <= ray.tmax {
-                    break 'found Some((t, slot));
+    fn any_hit<T: Tests>(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
+        let mut found = None;
+        self.walk(
+            ray.direction,
+            |node, oct_inv4| T::boxes(node, ray, oct_inv4),
+            |base, mask| {
+                T::triangles(self, base, mask, ray, shear, |slot, t| {
+                    found = Some((t, slot));
+                    true
+                })
+            },
+        );
+        found
+    }
+
+    /// The CWBVH traversal of Ylitie, Karras and Laine (2017) as obvhs' `traverse!` runs it,
+    /// children in the octant order of `direction`, with each node's hit triangles handed to
+    /// `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its
+    /// first child is entered; `triangles` returning true ends the walk.
+    #[inline(always)]
+    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&CwBvhNode, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
+        use obvhs::faststack::FastStack;
+        let mut state = self.cwbvh.new_traversal(direction);
+        loop {
+            if state.primitive_group.y != 0 {
+                if triangles(state.primitive_group.x, state.primitive_group.y) {
+                    return;
                 }
-            });
-            None
+                state.primitive_group = UVec2::ZERO;
+            }
+            if state.current_group.y & 0xff00_0000 != 0 {
+                let hits = state.current_group.y;
+                let offset = obvhs::cwbvh::firstbithigh(hits);
+                state.current_group.y &= !(1u32 << offset);
+                if state.current_group.y & 0xff00_0000 != 0 {
+                    state.stack.push(state.current_group);
+                }
+                let slot = (offset - 24) ^ (state.oct_inv4 & 0xff);
+                let node = &self.cwbvh.nodes[(state.current_group.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
+                let mask = boxes(node, state.oct_inv4);
+                state.current_group = UVec2::new(node.child_base_idx, (mask & 0xff00_0000) | u32::from(node.imask));
+                state.primitive_group = UVec2::new(node.primitive_base_idx, mask & 0x00ff_ffff);
+            } else {
+                state.current_group = UVec2::ZERO;
+            }
+            if state.primitive_group.y == 0 && state.current_group.y & 0xff00_0000 == 0 {
+                if state.stack.is_empty() {
+                    return;
+                }
+                state.current_group = state.stack.pop_fast();
+            }
         }
     }
 
-    /// The whole traversal is compiled for AVX2, not just the box test, so that it inlines.
+    /// The whole traversal is compiled for AVX2, not just the tests, so that it inlines.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn closest_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
-        self.closest(ray, shear, best, |node, r, oct| node_avx2(node, r, oct))
+        self.closest::<Avx2>(ray, shear, best)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
-        self.any_hit(ray, shear, |node, r, oct| node_avx2(node, r, oct))
+        self.any_hit::<Avx2>(ray, shear)
     }
 
     /// This BVH with its triangles renumbered, `current[i]` the new index of triangle `i`, and
@@ -240,8 +290,8 @@ impl Bvh {
     /// bound what is left, so the traversal stays exact. `n_triangles` is the count left.
     pub(super) fn renumbered(&self, current: &[Option<u32>], n_triangles: usize) -> Bvh {
         let index: Vec<u32> = self.index.iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
-        let tris = self.tris.iter().zip(&index).map(|(tri, &i)| if i == u32::MAX { Tri::NEVER } else { *tri }).collect();
-        Bvh { cwbvh: self.cwbvh.clone(), tris, index, tie: self.tie.clone(), n_triangles, kernel: self.kernel }
+        let tris: Vec<Tri> = index.iter().enumerate().map(|(slot, &i)| if i == u32::MAX { Tri::NEVER } else { self.tri(slot) }).collect();
+        Bvh { cwbvh: self.cwbvh.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, kernel: self.kernel }
     }
 
     /// The indices of the triangles it holds (a triangle in several leaves, several times).
@@ -249,9 +299,112 @@ impl Bvh {
         self.index.iter().copied().filter(|&i| i != u32::MAX)
     }
 
-    /// Leaf slots, and those left out by [`Bvh::renumbered`].
+    /// Leaf slots, and those left out by [`Bvh::renumbered`] (padding counts as neither).
     pub(super) fn slots(&self) -> (usize, usize) {
-        (self.index.len(), self.index.iter().filter(|&&i| i == u32::MAX).count())
+        (self.index.len() - self.n_padding, self.index.iter().filter(|&&i| i == u32::MAX).count() - self.n_padding)
+    }
+}
+
+/// How many triangles the wide test takes at once, and what each node's slot range is padded to.
+const LANES: usize = 8;
+
+/// Moves each node's leaf triangles to slots of their own starting at a multiple of [`LANES`],
+/// padded to one, so the wide test loads a node's triangles as whole [`TriLanes`]. Returns, for
+/// each new slot, the old one (`u32::MAX` for padding). A node's leaves keep their offsets from
+/// its `primitive_base_idx`, so its child bits still name the same triangles.
+fn lay_out_leaves(cwbvh: &mut CwBvh) -> Vec<u32> {
+    let mut layout = Vec::with_capacity(cwbvh.primitive_indices.len() * 3 / 2);
+    for node in &mut cwbvh.nodes {
+        let end = (0..8).filter(|&c| node.is_leaf(c) && !node.is_child_empty(c)).map(|c| {
+            let (start, count) = node.child_primitives(c);
+            start - node.primitive_base_idx + count
+        });
+        let Some(len) = end.max() else { continue };
+        let start = layout.len();
+        layout.extend(node.primitive_base_idx..node.primitive_base_idx + len);
+        layout.resize(layout.len().next_multiple_of(LANES), u32::MAX);
+        node.primitive_base_idx = start as u32;
+    }
+    layout
+}
+
+/// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
+/// answers bit for bit.
+trait Tests {
+    /// The hit children of `node` in obvhs' encoding ([`child_mask_bits`]).
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32;
+
+    /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
+    /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
+    /// returns whether one did.
+    fn triangles(bvh: &Bvh, base: u32, mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, hit: impl FnMut(usize, f32) -> bool) -> bool;
+}
+
+/// One child and one triangle at a time.
+struct Portable;
+
+impl Tests for Portable {
+    #[inline(always)]
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+        node_portable(node, ray, oct_inv4)
+    }
+
+    #[inline(always)]
+    fn triangles(bvh: &Bvh, base: u32, mut mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
+        while mask != 0 {
+            let bit = obvhs::cwbvh::firstbithigh(mask);
+            mask &= !(1 << bit);
+            let slot = (base + bit) as usize;
+            let t = bvh.tri(slot).intersect(ray, shear);
+            if t != f32::INFINITY && hit(slot, t) {
+                return true;
+            }
+        }
+        false
+    }
+}
+
+/// Eight children and eight triangles at a time; only called where the CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl Tests for Avx2 {
+    #[inline(always)]
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+        // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2.
+        unsafe { node_avx2(node, ray, oct_inv4) }
+    }
+
+    #[inline(always)]
+    fn triangles(bvh: &Bvh, base: u32, mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
+        for k in (0..3).rev() {
+            let lanes = (mask >> (LANES * k)) & 0xff;
+            if lanes == 0 {
+                continue;
+            }
+            let first = base as usize + LANES * k;
+            // SAFETY: as in `boxes`.
+            let (mut hits, zero, t) = unsafe { bvh.lanes[first / LANES].intersect_avx2(ray, shear) };
+            hits &= lanes;
+            let mut t = t;
+            // An edge test that rounded to zero is decided again exactly, one triangle at a time.
+            let mut redo = zero & lanes;
+            while redo != 0 {
+                let lane = redo.trailing_zeros() as usize;
+                redo &= redo - 1;
+                t[lane] = bvh.tri(first + lane).intersect(ray, shear);
+                hits = hits & !(1 << lane) | (u32::from(t[lane] != f32::INFINITY) << lane);
+            }
+            while hits != 0 {
+                let lane = 31 - hits.leading_zeros() as usize;
+                hits &= !(1 << lane);
+                if hit(first + lane, t[lane]) {
+                    return true;
+                }
+            }
+        }
+        false
     }
 }
 
@@ -329,6 +482,10 @@ impl Tri {
 
     fn new(tri: &Triangle) -> Tri {
         let [a, b, c] = tri.v.map(Vec3A::from);
+        Tri::from_vertices(a, b, c)
+    }
+
+    fn from_vertices(a: Vec3A, b: Vec3A, c: Vec3A) -> Tri {
         Tri { a, b, c, n: (b - a).cross(c - a) }
     }
 
@@ -378,6 +535,74 @@ impl Tri {
         } else {
             (v / sum, w / sum)
         }
+    }
+}
+
+/// [`LANES`] triangles coordinate by coordinate, `v[vertex][axis][lane]`, for testing them at
+/// once with [`Tri::intersect`]'s arithmetic.
+#[derive(Clone, Copy)]
+#[repr(C, align(32))]
+struct TriLanes {
+    v: [[[f32; LANES]; 3]; 3],
+}
+
+impl TriLanes {
+    /// `tris` in groups of [`LANES`] (its length a multiple of it).
+    fn of(tris: &[Tri]) -> Vec<TriLanes> {
+        tris.chunks_exact(LANES)
+            .map(|group| {
+                let mut v = [[[0.0; LANES]; 3]; 3];
+                for (lane, tri) in group.iter().enumerate() {
+                    for (vertex, p) in [tri.a, tri.b, tri.c].into_iter().enumerate() {
+                        for axis in 0..3 {
+                            v[vertex][axis][lane] = p[axis];
+                        }
+                    }
+                }
+                TriLanes { v }
+            })
+            .collect()
+    }
+
+    fn tri(&self, lane: usize) -> Tri {
+        let [a, b, c] = self.v.map(|p| Vec3A::new(p[0][lane], p[1][lane], p[2][lane]));
+        Tri::from_vertices(a, b, c)
+    }
+
+    /// [`Tri::intersect`] in every lane, the same operations in the same order: the lanes that
+    /// hit in `[tmin, tmax]`, those where an edge test came out exactly zero (which
+    /// `Tri::intersect` decides again in f64; their hit bit means nothing), and each lane's `t`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn intersect_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> (u32, u32, [f32; LANES]) {
+        use std::arch::x86_64::*;
+        let (x, y, z) = ((shear.z + 1) % 3, (shear.z + 2) % 3, shear.z);
+        let splat = _mm256_set1_ps;
+        let (ox, oy, oz) = (splat(shear.origin[x]), splat(shear.origin[y]), splat(shear.origin[z]));
+        let (sx, sy) = (splat(shear.slope[0]), splat(shear.slope[1]));
+        let load = |lanes: &[f32; LANES]| {
+            // SAFETY: `lanes` is 32 aligned bytes (`TriLanes` is `align(32)`, each row 32 bytes).
+            unsafe { _mm256_load_ps(lanes.as_ptr()) }
+        };
+        let project = |p: &[[f32; LANES]; 3]| {
+            let (qx, qy, qz) = (_mm256_sub_ps(load(&p[x]), ox), _mm256_sub_ps(load(&p[y]), oy), _mm256_sub_ps(load(&p[z]), oz));
+            [_mm256_sub_ps(qx, _mm256_mul_ps(sx, qz)), _mm256_sub_ps(qy, _mm256_mul_ps(sy, qz)), qz]
+        };
+        let [a, b, c] = [&self.v[0], &self.v[1], &self.v[2]].map(project);
+        let cross = |p: [__m256; 3], q: [__m256; 3]| _mm256_sub_ps(_mm256_mul_ps(p[0], q[1]), _mm256_mul_ps(p[1], q[0]));
+        let (u, v, w) = (cross(c, b), cross(a, c), cross(b, a));
+        let zero = _mm256_setzero_ps();
+        let all = |cmp: fn(__m256, __m256) -> __m256| _mm256_and_ps(_mm256_and_ps(cmp(u, zero), cmp(v, zero)), cmp(w, zero));
+        let inside = _mm256_or_ps(all(|p, q| _mm256_cmp_ps::<_CMP_GE_OQ>(p, q)), all(|p, q| _mm256_cmp_ps::<_CMP_LE_OQ>(p, q)));
+        let is_zero = |e| _mm256_cmp_ps::<_CMP_EQ_OQ>(e, zero);
+        let zeros = _mm256_or_ps(_mm256_or_ps(is_zero(u), is_zero(v)), is_zero(w));
+        let sum = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(u, a[2]), _mm256_mul_ps(v, b[2])), _mm256_mul_ps(w, c[2]));
+        let t = _mm256_div_ps(sum, _mm256_mul_ps(_mm256_add_ps(_mm256_add_ps(u, v), w), splat(shear.dz)));
+        let in_range = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(t, splat(ray.tmin)), _mm256_cmp_ps::<_CMP_LE_OQ>(t, splat(ray.tmax)));
+        let mut out = [0.0; LANES];
+        // SAFETY: `out` is 8 writable floats.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), t) };
+        (_mm256_movemask_ps(_mm256_and_ps(inside, in_range)) as u32, _mm256_movemask_ps(zeros) as u32, out)
     }
 }
 
@@ -760,7 +985,7 @@ mod tests {
         if node.is_leaf(c) {
             let (start, count) = node.child_primitives(c);
             for slot in start..start + count {
-                let t = &bvh.tris[slot as usize];
+                let t = bvh.tri(slot as usize);
                 for v in [t.a, t.b, t.c] {
                     lo = lo.min(v.as_dvec3());
                     hi = hi.max(v.as_dvec3());
