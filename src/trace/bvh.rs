@@ -31,7 +31,9 @@
 //! Testing a node's hit triangles eight at a time ([`TriLanes`], AVX2), instead of one by one as
 //! obvhs' `traverse!` hands them out, traced Littlest Tokyo 10–35 % faster (closest hits; 5–10 %
 //! occlusion) and zdm2 3–8 % (two runs alternating with the build before), and baked 5–7 % faster
-//! (`benches/bake.rs`, trace stage).
+//! (`benches/bake.rs`, trace stage). Bounding the box test's slack once per ray, from a box
+//! holding every node, instead of per node from the node's own box, traced 4–17 % faster (two
+//! runs alternating, both scenes; the slack, a few millionths of the scene's size, culls as well).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -70,6 +72,8 @@ pub(super) struct Bvh {
     n_triangles: usize,
     /// Slots that only pad a node's range.
     n_padding: usize,
+    /// [`frame`], for [`slab_slack`].
+    frame: [Vec3A; 2],
     kernel: Kernel,
 }
 
@@ -115,7 +119,7 @@ impl Bvh {
         let tris: Vec<Tri> = index.iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
         let tie = index.iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
         let n_padding = layout.iter().filter(|&&p| p == u32::MAX).count();
-        Bvh { cwbvh, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
+        Bvh { frame: frame(&cwbvh), cwbvh, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
     }
 
     /// The triangle in leaf slot `slot`.
@@ -195,10 +199,11 @@ impl Bvh {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower key is found.
         let tmax = std::cell::Cell::new(best.t);
+        let slack = slab_slack(&self.frame, ray);
         let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, &obvhs::ray::Ray { tmax: tmax.get(), ..*ray }, oct_inv4),
+            |node, oct_inv4| T::boxes(node, &obvhs::ray::Ray { tmax: tmax.get(), ..*ray }, slack, oct_inv4),
             |base, mask| {
                 // The smallest key over the hits, in whatever order they come: the same
                 // whether the tests ran against this `tmax` or a larger one.
@@ -220,9 +225,10 @@ impl Bvh {
     #[inline(always)]
     fn any_hit<T: Tests>(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         let mut found = None;
+        let slack = slab_slack(&self.frame, ray);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, ray, oct_inv4),
+            |node, oct_inv4| T::boxes(node, ray, slack, oct_inv4),
             |base, mask| {
                 T::triangles(self, base, mask, ray, shear, |slot, t| {
                     found = Some((t, slot));
@@ -291,7 +297,7 @@ impl Bvh {
     pub(super) fn renumbered(&self, current: &[Option<u32>], n_triangles: usize) -> Bvh {
         let index: Vec<u32> = self.index.iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
         let tris: Vec<Tri> = index.iter().enumerate().map(|(slot, &i)| if i == u32::MAX { Tri::NEVER } else { self.tri(slot) }).collect();
-        Bvh { cwbvh: self.cwbvh.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, kernel: self.kernel }
+        Bvh { cwbvh: self.cwbvh.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, frame: self.frame, kernel: self.kernel }
     }
 
     /// The indices of the triangles it holds (a triangle in several leaves, several times).
@@ -332,7 +338,8 @@ fn lay_out_leaves(cwbvh: &mut CwBvh) -> Vec<u32> {
 /// answers bit for bit.
 trait Tests {
     /// The hit children of `node` in obvhs' encoding ([`child_mask_bits`]).
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32;
+    /// `slack` is [`slab_slack`]'s for this ray.
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32;
 
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
@@ -345,8 +352,8 @@ struct Portable;
 
 impl Tests for Portable {
     #[inline(always)]
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
-        node_portable(node, ray, oct_inv4)
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
+        node_portable(node, ray, slack, oct_inv4)
     }
 
     #[inline(always)]
@@ -371,9 +378,9 @@ struct Avx2;
 #[cfg(target_arch = "x86_64")]
 impl Tests for Avx2 {
     #[inline(always)]
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2.
-        unsafe { node_avx2(node, ray, oct_inv4) }
+        unsafe { node_avx2(node, ray, slack, oct_inv4) }
     }
 
     #[inline(always)]
@@ -630,27 +637,38 @@ pub(super) fn meets(triangle: &Triangle, ray: &Ray) -> bool {
 /// How far the child-box tests widen each slab, per axis, so that they never cull a box holding
 /// a triangle the triangle test would hit at that distance.
 ///
-/// Two roundings to cover, both bounded by `m`, the largest coordinate of the box's points
-/// relative to the origin (`|p − o| + 255·extent`, max over the axes): a child plane's distance
+/// Two roundings to cover, both bounded by `m`, the largest coordinate of a node's box points
+/// relative to the origin (`|p − o| + 255·extent`, max over the axes; here bounded once per ray
+/// for every node, from the box `frame` holding every node's grid, [`frame`]): a child plane's distance
 /// `q·(extent·inv) + (p − o)·inv` is off by at most 2ε·m·|inv| (four roundings of relative
 /// size ε/2); and the triangle test's distance, a blend of its vertices' (all within `m` of the
 /// origin) by weights of one sign, is off by at most a few ε·m·√3 from a point of the triangle,
 /// where the ray passes within as much of it. 16ε·m·|inv| covers both with room, and |inv| ≥ 1.
 /// Without it, a ray leaving a tight box exactly through an edge (where two faces' distances
 /// are equal) can compute `enter > leave` and miss the triangle on that edge.
+/// A node's `|p − o|` is at most the larger distance from `o` to the frame's faces, and its
+/// `255·extent` at most the frame's width.
 #[inline(always)]
-fn slab_slack(node: &CwBvhNode, ray: &obvhs::ray::Ray) -> Vec3A {
-    let m = (node.compute_extent() * 255.0 + (Vec3A::from(node.p) - ray.origin).abs()).max_element();
+fn slab_slack(frame: &[Vec3A; 2], ray: &obvhs::ray::Ray) -> Vec3A {
+    let [lo, hi] = *frame;
+    let m = ((lo - ray.origin).abs().max((hi - ray.origin).abs()) + (hi - lo)).max_element();
     ray.inv_direction.abs() * (m * 16.0 * f32::EPSILON)
+}
+
+/// The box holding every node's quantization grid, `p` to `p + 255·extent`.
+fn frame(cwbvh: &CwBvh) -> [Vec3A; 2] {
+    cwbvh.nodes.iter().fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], node| {
+        let p = Vec3A::from(node.p);
+        [lo.min(p), hi.max(p + node.compute_extent() * 255.0)]
+    })
 }
 
 /// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
 /// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin` (≥ 0)
 /// where obvhs enters at its own epsilon, so a box closer than that is not skipped.
-fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
     let scaled_inv = node.compute_extent() * ray.inv_direction;
     let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
-    let slack = slab_slack(node, ray);
     let negative = ray.direction.cmplt(Vec3A::ZERO);
     let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
     let mut mask = 0;
@@ -677,12 +695,11 @@ fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
 /// [`node_portable`] for 8 children at once, with the same arithmetic.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, oct_inv4: u32) -> u32 {
+fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
     use std::arch::x86_64::*;
     // Child planes are u8 offsets from `p` in units of 2^e per axis; transform the ray instead.
     let scaled_inv = node.compute_extent() * ray.inv_direction;
     let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
-    let slack = slab_slack(node, ray);
     let planes = |q: &[u8; 8]| {
         // SAFETY: `q` is 8 readable bytes, which is what `_mm_loadl_epi64` reads.
         let bytes = unsafe { _mm_loadl_epi64(q.as_ptr().cast()) };
