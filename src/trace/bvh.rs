@@ -245,8 +245,8 @@ impl Bvh {
     /// first child is entered; `triangles` returning true ends the walk.
     #[inline(always)]
     fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&CwBvhNode, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
-        use obvhs::faststack::FastStack;
         let mut state = self.cwbvh.new_traversal(direction);
+        let mut stack = Stack::new();
         loop {
             if state.primitive_group.y != 0 {
                 if triangles(state.primitive_group.x, state.primitive_group.y) {
@@ -259,7 +259,7 @@ impl Bvh {
                 let offset = obvhs::cwbvh::firstbithigh(hits);
                 state.current_group.y &= !(1u32 << offset);
                 if state.current_group.y & 0xff00_0000 != 0 {
-                    state.stack.push(state.current_group);
+                    stack.push(state.current_group);
                 }
                 let slot = (offset - 24) ^ (state.oct_inv4 & 0xff);
                 let node = &self.cwbvh.nodes[(state.current_group.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
@@ -270,10 +270,10 @@ impl Bvh {
                 state.current_group = UVec2::ZERO;
             }
             if state.primitive_group.y == 0 && state.current_group.y & 0xff00_0000 == 0 {
-                if state.stack.is_empty() {
-                    return;
+                match stack.pop() {
+                    Some(group) => state.current_group = group,
+                    None => return,
                 }
-                state.current_group = state.stack.pop_fast();
             }
         }
     }
@@ -412,6 +412,41 @@ impl Tests for Avx2 {
             }
         }
         false
+    }
+}
+
+/// The walk's stack of node groups (obvhs' `UVec2`s): on the call stack up to a depth few BVHs
+/// reach, on the heap beyond, where obvhs' own overwrites its top entry and so would skip a
+/// subtree. Left uninitialised, not zeroed, which would cost writes on every ray.
+struct Stack {
+    inline: [std::mem::MaybeUninit<UVec2>; 32],
+    len: usize,
+    spilled: Vec<UVec2>,
+}
+
+impl Stack {
+    #[inline(always)]
+    fn new() -> Stack {
+        Stack { inline: [std::mem::MaybeUninit::uninit(); 32], len: 0, spilled: Vec::new() }
+    }
+
+    #[inline(always)]
+    fn push(&mut self, group: UVec2) {
+        match self.inline.get_mut(self.len) {
+            Some(top) => *top = std::mem::MaybeUninit::new(group),
+            None => self.spilled.push(group),
+        }
+        self.len += 1;
+    }
+
+    #[inline(always)]
+    fn pop(&mut self) -> Option<UVec2> {
+        self.len = self.len.checked_sub(1)?;
+        match self.inline.get(self.len) {
+            // SAFETY: entries below `len` were written by `push`.
+            Some(top) => Some(unsafe { top.assume_init() }),
+            None => self.spilled.pop(),
+        }
     }
 }
 
@@ -595,12 +630,14 @@ impl TriLanes {
             let (qx, qy, qz) = (_mm256_sub_ps(load(&p[x]), ox), _mm256_sub_ps(load(&p[y]), oy), _mm256_sub_ps(load(&p[z]), oz));
             [_mm256_sub_ps(qx, _mm256_mul_ps(sx, qz)), _mm256_sub_ps(qy, _mm256_mul_ps(sy, qz)), qz]
         };
-        let [a, b, c] = [&self.v[0], &self.v[1], &self.v[2]].map(project);
+        // Not `array::map`: a closure called from there cannot inline its AVX code.
+        let (a, b, c) = (project(&self.v[0]), project(&self.v[1]), project(&self.v[2]));
         let cross = |p: [__m256; 3], q: [__m256; 3]| _mm256_sub_ps(_mm256_mul_ps(p[0], q[1]), _mm256_mul_ps(p[1], q[0]));
         let (u, v, w) = (cross(c, b), cross(a, c), cross(b, a));
         let zero = _mm256_setzero_ps();
-        let all = |cmp: fn(__m256, __m256) -> __m256| _mm256_and_ps(_mm256_and_ps(cmp(u, zero), cmp(v, zero)), cmp(w, zero));
-        let inside = _mm256_or_ps(all(|p, q| _mm256_cmp_ps::<_CMP_GE_OQ>(p, q)), all(|p, q| _mm256_cmp_ps::<_CMP_LE_OQ>(p, q)));
+        let ge = |e| _mm256_cmp_ps::<_CMP_GE_OQ>(e, zero);
+        let le = |e| _mm256_cmp_ps::<_CMP_LE_OQ>(e, zero);
+        let inside = _mm256_or_ps(_mm256_and_ps(_mm256_and_ps(ge(u), ge(v)), ge(w)), _mm256_and_ps(_mm256_and_ps(le(u), le(v)), le(w)));
         let is_zero = |e| _mm256_cmp_ps::<_CMP_EQ_OQ>(e, zero);
         let zeros = _mm256_or_ps(_mm256_or_ps(is_zero(u), is_zero(v)), is_zero(w));
         let sum = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(u, a[2]), _mm256_mul_ps(v, b[2])), _mm256_mul_ps(w, c[2]));
@@ -1045,6 +1082,20 @@ mod tests {
             }
             assert!(bad.is_empty(), "{preset:?}: {} boxes miss their triangles, {:?}", bad.len(), &bad[..bad.len().min(3)]);
         }
+    }
+
+    /// Deeper than its inline part, the walk's stack spills to the heap and gives every group
+    /// back, last in first out (obvhs' stack would overwrite its top).
+    #[test]
+    fn the_walk_stack_keeps_every_group_past_its_inline_depth() {
+        let mut stack = Stack::new();
+        for i in 0..100 {
+            stack.push(UVec2::new(i, 2 * i));
+        }
+        for i in (0..100).rev() {
+            assert_eq!(stack.pop(), Some(UVec2::new(i, 2 * i)));
+        }
+        assert_eq!(stack.pop(), None);
     }
 
     /// obvhs' build is deterministic and the same on 1 and 2 threads (also checked once by hand
