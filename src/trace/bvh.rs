@@ -34,6 +34,10 @@
 //! (`benches/bake.rs`, trace stage). Bounding the box test's slack once per ray, from a box
 //! holding every node, instead of per node from the node's own box, traced 4–17 % faster (two
 //! runs alternating, both scenes; the slack, a few millionths of the scene's size, culls as well).
+//! Skipping a child whose box the ray enters beyond the closest hit so far (Embree's culling,
+//! each stack group carrying its children's entry distances) traced 5–10 % slower in three
+//! alternating runs: the octant order mostly finds the near hit first, and carrying the
+//! distances costs more than the visits it saves.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
