@@ -34,6 +34,9 @@
 //! (`benches/bake.rs`, trace stage). Bounding the box test's slack once per ray, from a box
 //! holding every node, instead of per node from the node's own box, traced 4–17 % faster (two
 //! runs alternating, both scenes; the slack, a few millionths of the scene's size, culls as well).
+//! Then skipping the distance (and its division) of a group where no lane hits, and the AVX2
+//! box test in fused multiply-adds with the slack folded into the shift: 2–6 % more (three
+//! alternating runs).
 //! Skipping a child whose box the ray enters beyond the closest hit so far (Embree's culling,
 //! each stack group carrying its children's entry distances) traced 5–10 % slower in three
 //! alternating runs: the octant order mostly finds the near hit first, and carrying the
@@ -92,7 +95,7 @@ enum Kernel {
 impl Kernel {
     fn detect() -> Kernel {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             return Kernel::Avx2;
         }
         Kernel::Portable
@@ -165,7 +168,7 @@ impl Bvh {
     /// smaller; `best.slot` is set where one was.
     fn nearest(&self, r: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         match self.kernel {
-            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2.
+            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2 and FMA.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.closest_avx2(r, shear, best) },
             Kernel::Portable => self.closest::<Portable>(r, shear, best),
@@ -284,13 +287,13 @@ impl Bvh {
 
     /// The whole traversal is compiled for AVX2, not just the tests, so that it inlines.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn closest_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         self.closest::<Avx2>(ray, shear, best)
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,fma")]
     unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         self.any_hit::<Avx2>(ray, shear)
     }
@@ -375,7 +378,7 @@ impl Tests for Portable {
     }
 }
 
-/// Eight children and eight triangles at a time; only called where the CPU has AVX2.
+/// Eight children and eight triangles at a time; only called where the CPU has AVX2 and FMA.
 #[cfg(target_arch = "x86_64")]
 struct Avx2;
 
@@ -383,7 +386,7 @@ struct Avx2;
 impl Tests for Avx2 {
     #[inline(always)]
     fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
-        // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2.
+        // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2 and FMA.
         unsafe { node_avx2(node, ray, slack, oct_inv4) }
     }
 
@@ -396,11 +399,8 @@ impl Tests for Avx2 {
             }
             let first = base as usize + LANES * k;
             // SAFETY: as in `boxes`.
-            let (mut hits, zero, t) = unsafe { bvh.lanes[first / LANES].intersect_avx2(ray, shear) };
-            hits &= lanes;
-            let mut t = t;
+            let (mut hits, mut redo, mut t) = unsafe { bvh.lanes[first / LANES].intersect_avx2(lanes, ray, shear) };
             // An edge test that rounded to zero is decided again exactly, one triangle at a time.
-            let mut redo = zero & lanes;
             while redo != 0 {
                 let lane = redo.trailing_zeros() as usize;
                 redo &= redo - 1;
@@ -615,12 +615,12 @@ impl TriLanes {
         Tri::from_vertices(a, b, c)
     }
 
-    /// [`Tri::intersect`] in every lane, the same operations in the same order: the lanes that
-    /// hit in `[tmin, tmax]`, those where an edge test came out exactly zero (which
+    /// [`Tri::intersect`] in the lanes set in `lanes`, the same operations in the same order: the
+    /// lanes that hit in `[tmin, tmax]`, those where an edge test came out exactly zero (which
     /// `Tri::intersect` decides again in f64; their hit bit means nothing), and each lane's `t`.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn intersect_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> (u32, u32, [f32; LANES]) {
+    #[target_feature(enable = "avx2,fma")]
+    fn intersect_avx2(&self, lanes: u32, ray: &obvhs::ray::Ray, shear: &Shear) -> (u32, u32, [f32; LANES]) {
         use std::arch::x86_64::*;
         let (x, y, z) = ((shear.z + 1) % 3, (shear.z + 2) % 3, shear.z);
         let splat = _mm256_set1_ps;
@@ -643,14 +643,18 @@ impl TriLanes {
         let le = |e| _mm256_cmp_ps::<_CMP_LE_OQ>(e, zero);
         let inside = _mm256_or_ps(_mm256_and_ps(_mm256_and_ps(ge(u), ge(v)), ge(w)), _mm256_and_ps(_mm256_and_ps(le(u), le(v)), le(w)));
         let is_zero = |e| _mm256_cmp_ps::<_CMP_EQ_OQ>(e, zero);
-        let zeros = _mm256_or_ps(_mm256_or_ps(is_zero(u), is_zero(v)), is_zero(w));
+        let zeros = _mm256_movemask_ps(_mm256_or_ps(_mm256_or_ps(is_zero(u), is_zero(v)), is_zero(w))) as u32 & lanes;
+        // Most tests miss: skip the distance (and its division) when every lane does.
+        if _mm256_movemask_ps(inside) as u32 & lanes == 0 && zeros == 0 {
+            return (0, 0, [0.0; LANES]);
+        }
         let sum = _mm256_add_ps(_mm256_add_ps(_mm256_mul_ps(u, a[2]), _mm256_mul_ps(v, b[2])), _mm256_mul_ps(w, c[2]));
         let t = _mm256_div_ps(sum, _mm256_mul_ps(_mm256_add_ps(_mm256_add_ps(u, v), w), splat(shear.dz)));
         let in_range = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(t, splat(ray.tmin)), _mm256_cmp_ps::<_CMP_LE_OQ>(t, splat(ray.tmax)));
         let mut out = [0.0; LANES];
         // SAFETY: `out` is 8 writable floats.
         unsafe { _mm256_storeu_ps(out.as_mut_ptr(), t) };
-        (_mm256_movemask_ps(_mm256_and_ps(inside, in_range)) as u32, _mm256_movemask_ps(zeros) as u32, out)
+        (_mm256_movemask_ps(_mm256_and_ps(inside, in_range)) as u32 & lanes, zeros, out)
     }
 }
 
@@ -733,9 +737,9 @@ fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
     byte(child_bits8) << byte(bit_index8)
 }
 
-/// [`node_portable`] for 8 children at once, with the same arithmetic.
+/// [`node_portable`] for 8 children at once.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
     use std::arch::x86_64::*;
     // Child planes are u8 offsets from `p` in units of 2^e per axis; transform the ray instead.
@@ -746,16 +750,19 @@ fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u3
         let bytes = unsafe { _mm_loadl_epi64(q.as_ptr().cast()) };
         _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
     };
-    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, shift: f32, slack: f32| {
+    // The slack applied to the shift, and each plane's distance in one fused multiply-add: fewer
+    // roundings than `node_portable`'s, so still within the slack (which leaves 14ε·m·|inv| of
+    // room); both tests are conservative, so they give the same answers.
+    let (near_shift, far_shift) = (shifted - slack, shifted + slack);
+    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, near_shift: f32, far_shift: f32| {
         let (near, far) = if negative { (planes(hi), planes(lo)) } else { (planes(lo), planes(hi)) };
-        let (inv, shift, slack) = (_mm256_set1_ps(inv), _mm256_set1_ps(shift), _mm256_set1_ps(slack));
-        let distance = |plane| _mm256_add_ps(_mm256_mul_ps(plane, inv), shift);
-        (_mm256_sub_ps(distance(near), slack), _mm256_add_ps(distance(far), slack))
+        let inv = _mm256_set1_ps(inv);
+        (_mm256_fmadd_ps(near, inv, _mm256_set1_ps(near_shift)), _mm256_fmadd_ps(far, inv, _mm256_set1_ps(far_shift)))
     };
     let d = ray.direction;
-    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, shifted.x, slack.x);
-    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, shifted.y, slack.y);
-    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, shifted.z, slack.z);
+    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, near_shift.x, far_shift.x);
+    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, near_shift.y, far_shift.y);
+    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, near_shift.z, far_shift.z);
     let enter = _mm256_max_ps(_mm256_max_ps(nx, _mm256_max_ps(ny, nz)), _mm256_set1_ps(ray.tmin));
     let leave = _mm256_min_ps(_mm256_min_ps(fx, _mm256_min_ps(fy, fz)), _mm256_set1_ps(ray.tmax));
     let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave));
