@@ -37,6 +37,8 @@
 //! Then skipping the distance (and its division) of a group where no lane hits, and the AVX2
 //! box test in fused multiply-adds with the slack folded into the shift: 2–6 % more (three
 //! alternating runs).
+//! Four lanes (SSE) instead of eight, for less padding and fewer cache lines per test: within
+//! the noise (three alternating runs, ±10 % both ways).
 //! Skipping a child whose box the ray enters beyond the closest hit so far (Embree's culling,
 //! each stack group carrying its children's entry distances) traced 5–10 % slower in three
 //! alternating runs: the octant order mostly finds the near hit first, and carrying the
