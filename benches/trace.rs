@@ -13,8 +13,9 @@
 //!
 //! `cargo bench --bench trace [-- NAME...]` runs the named scenes only; `-- presets [NAME...]`
 //! builds each with every obvhs preset instead and traces the same rays with each.
-//! `--features embree-bench` adds Embree 3 (`rtcIntersect1`/`rtcOccluded1`) on the same rays;
-//! it needs `libembree-dev` (Debian) and is never built by CI.
+//! `--features embree-bench` adds Embree 3 (`rtcIntersect1`/`rtcOccluded1`) on the same rays,
+//! each batch traced by both in turn, and a line of ratios; it needs `libembree-dev` (Debian)
+//! and is never built by CI.
 
 #[path = "util/cpu.rs"]
 mod cpu;
@@ -73,27 +74,30 @@ fn main() {
 fn bench_scene(name: &str, tris: &[Triangle]) {
     let (build_s, tracer) = best_of(|| Tracer::build(tris));
     let batches = batches(&tracer, tris);
-    print!("{name:<8} {:>8} {:>9.1}", tris.len(), build_s * 1e3);
+    #[cfg(feature = "embree-bench")]
+    let (embree_build_s, scene) = best_of(|| embree::Scene::new(tris));
+    // Each batch timed with both tracers in turn, so that both see the host as it is then.
+    let mut ours = Vec::new();
+    #[cfg(feature = "embree-bench")]
+    let mut theirs = Vec::new();
     for rays in &batches {
-        let closest = rate(rays, &|r| drop(tracer.closest_hits(r)));
-        let occluded = rate(rays, &|r| drop(tracer.occluded_batch(r)));
-        print!(" {closest} / {occluded}");
+        ours.push([rate(rays, &|r| drop(tracer.closest_hits(r))), rate(rays, &|r| drop(tracer.occluded_batch(r)))]);
+        #[cfg(feature = "embree-bench")]
+        theirs.push([rate(rays, &|r| drop(scene.closest_hits(r))), rate(rays, &|r| drop(scene.occluded_batch(r)))]);
     }
-    println!();
+    let line = |rates: &[[Rate; 2]]| rates.iter().map(|[c, o]| format!(" {c} / {o}")).collect::<String>();
+    println!("{name:<8} {:>8} {:>9.1}{}", tris.len(), build_s * 1e3, line(&ours));
 
     #[cfg(feature = "embree-bench")]
     {
-        let (build_s, scene) = best_of(|| embree::Scene::new(tris));
-        print!("{:<8} {:>8} {build_s:>9.1}", "  embree", "", build_s = build_s * 1e3);
-        for rays in &batches {
-            let closest = rate(rays, &|r| drop(scene.closest_hits(r)));
-            let occluded = rate(rays, &|r| drop(scene.occluded_batch(r)));
-            print!(" {closest} / {occluded}");
-        }
+        println!("{:<8} {:>8} {:>9.1}{}", "  embree", "", embree_build_s * 1e3, line(&theirs));
+        let ratio = |a: &Rate, b: &Rate| a.cpu / b.cpu;
+        let ratios: String = ours.iter().zip(&theirs).map(|([c, o], [ec, eo])| format!(" {:>11.2} / {:<13.2}", ratio(c, ec), ratio(o, eo))).collect();
+        println!("{:<8} {:>8} {:>8.1}×{ratios}", "  ratio", "", build_s / embree_build_s);
         let ours = tracer.closest_hits(&batches[0]);
         let theirs = scene.closest_hits(&batches[0]);
         let same = ours.iter().zip(&theirs).filter(|(a, b)| a.map(|h| h.triangle) == **b).count();
-        println!("  same triangle as ours: {:.3} %", same as f64 / ours.len() as f64 * 100.0);
+        println!("  (ratio: lpnnd / Embree by CPU-time rate, build time Embree's multiple; same triangle as ours on random rays: {:.3} %)", same as f64 / ours.len() as f64 * 100.0);
     }
 }
 
@@ -156,8 +160,19 @@ fn direction_key(d: Vec3) -> u32 {
     (0..8).fold(0, |m, b| m | ((qx >> b) & 1) << (2 * b + 1) | ((qy >> b) & 1) << (2 * b))
 }
 
-/// "wall (cpu)" Mrays/s, best of [`REPEATS`] each.
-fn rate(rays: &[Ray], f: &dyn Fn(&[Ray])) -> String {
+/// Mrays/s by wall-clock time and by CPU time over the threads, best of [`REPEATS`] each.
+struct Rate {
+    wall: f64,
+    cpu: f64,
+}
+
+impl std::fmt::Display for Rate {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        write!(f, "{:5.2} ({:5.2})", self.wall, self.cpu)
+    }
+}
+
+fn rate(rays: &[Ray], f: &dyn Fn(&[Ray])) -> Rate {
     let (mut wall, mut cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..REPEATS {
         let (start, cpu0) = (Instant::now(), cpu_seconds());
@@ -166,7 +181,7 @@ fn rate(rays: &[Ray], f: &dyn Fn(&[Ray])) -> String {
         cpu = cpu.min(cpu_seconds() - cpu0);
     }
     let m = rays.len() as f64 / 1e6;
-    format!("{:5.2} ({:5.2})", m / wall, m / (cpu / THREADS as f64))
+    Rate { wall: m / wall, cpu: m / (cpu / THREADS as f64) }
 }
 
 fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
