@@ -254,33 +254,40 @@ impl Bvh {
     /// first child is entered; `triangles` returning true ends the walk.
     #[inline(always)]
     fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&CwBvhNode, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
-        let mut state = self.cwbvh.new_traversal(direction);
+        if self.cwbvh.nodes.is_empty() {
+            return;
+        }
+        // obvhs' `new_traversal` would also zero its own stack on every ray; only its starting
+        // groups and the octant are needed.
+        let oct_inv4 = octant_inv4(direction);
         let mut stack = Stack::new();
+        // The root: one inner child, slot 0 of a node at index 0.
+        let (mut nodes, mut primitives) = (UVec2::new(0, 0x8000_0000), UVec2::ZERO);
         loop {
-            if state.primitive_group.y != 0 {
-                if triangles(state.primitive_group.x, state.primitive_group.y) {
+            if primitives.y != 0 {
+                if triangles(primitives.x, primitives.y) {
                     return;
                 }
-                state.primitive_group = UVec2::ZERO;
+                primitives = UVec2::ZERO;
             }
-            if state.current_group.y & 0xff00_0000 != 0 {
-                let hits = state.current_group.y;
+            if nodes.y & 0xff00_0000 != 0 {
+                let hits = nodes.y;
                 let offset = obvhs::cwbvh::firstbithigh(hits);
-                state.current_group.y &= !(1u32 << offset);
-                if state.current_group.y & 0xff00_0000 != 0 {
-                    stack.push(state.current_group);
+                nodes.y &= !(1u32 << offset);
+                if nodes.y & 0xff00_0000 != 0 {
+                    stack.push(nodes);
                 }
-                let slot = (offset - 24) ^ (state.oct_inv4 & 0xff);
-                let node = &self.cwbvh.nodes[(state.current_group.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
-                let mask = boxes(node, state.oct_inv4);
-                state.current_group = UVec2::new(node.child_base_idx, (mask & 0xff00_0000) | u32::from(node.imask));
-                state.primitive_group = UVec2::new(node.primitive_base_idx, mask & 0x00ff_ffff);
+                let slot = (offset - 24) ^ (oct_inv4 & 0xff);
+                let node = &self.cwbvh.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
+                let mask = boxes(node, oct_inv4);
+                nodes = UVec2::new(node.child_base_idx, (mask & 0xff00_0000) | u32::from(node.imask));
+                primitives = UVec2::new(node.primitive_base_idx, mask & 0x00ff_ffff);
             } else {
-                state.current_group = UVec2::ZERO;
+                nodes = UVec2::ZERO;
             }
-            if state.primitive_group.y == 0 && state.current_group.y & 0xff00_0000 == 0 {
+            if primitives.y == 0 && nodes.y & 0xff00_0000 == 0 {
                 match stack.pop() {
-                    Some(group) => state.current_group = group,
+                    Some(group) => nodes = group,
                     None => return,
                 }
             }
@@ -318,6 +325,13 @@ impl Bvh {
     pub(super) fn slots(&self) -> (usize, usize) {
         (self.index.len() - self.n_padding, self.index.iter().filter(|&&i| i == u32::MAX).count() - self.n_padding)
     }
+}
+
+/// The ray's octant as obvhs' traversal encodes it (its private `ray_get_octant_inv4`): per
+/// byte, bit 2, 1, 0 set where the direction's x, y, z is not negative.
+#[inline(always)]
+fn octant_inv4(direction: Vec3A) -> u32 {
+    (if direction.x < 0.0 { 0 } else { 0x0404_0404 }) | (if direction.y < 0.0 { 0 } else { 0x0202_0202 }) | (if direction.z < 0.0 { 0 } else { 0x0101_0101 })
 }
 
 /// How many triangles the wide test takes at once, and what each node's slot range is padded to.
@@ -1094,6 +1108,21 @@ mod tests {
                 }
             }
             assert!(bad.is_empty(), "{preset:?}: {} boxes miss their triangles, {:?}", bad.len(), &bad[..bad.len().min(3)]);
+        }
+    }
+
+    /// The walk's octant is obvhs' (which orders each node's children by it), for every sign
+    /// and for −0.0.
+    #[test]
+    fn the_walk_octant_is_obvhs_own() {
+        let bvh = build(&soup(10, 3), Kernel::Portable);
+        for x in [-1.0, -0.0, 0.0, 1.0] {
+            for y in [-1.0, -0.0, 0.0, 1.0] {
+                for z in [-1.0, -0.0, 0.0, 1.0] {
+                    let d = Vec3A::new(x, y, z);
+                    assert_eq!(octant_inv4(d), bvh.cwbvh.new_traversal(d).oct_inv4, "{d}");
+                }
+            }
         }
     }
 
