@@ -29,3 +29,8 @@ pub mod gen;
 pub mod dataset;
 pub mod report;
 pub mod view;
+
+/// mimalloc rather than the system allocator: a bake and an edit's replay allocate per ELP
+/// and per path from every thread, where glibc's malloc spent a tenth of an edit's time.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;

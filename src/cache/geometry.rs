@@ -16,7 +16,7 @@
 use crate::scene::Scene;
 use crate::trace::{tie_key, Ray};
 use glam::{DVec3, Vec3, Vec4};
-use rustc_hash::FxHashMap;
+use rustc_hash::{FxHashMap, FxHashSet};
 
 /// Marks a triangle of an old table that has no counterpart in the current scene.
 pub const GONE: u32 = u32::MAX;
@@ -41,6 +41,15 @@ impl Entry {
         out[9] = self.material;
         out[10] = u32::from(self.closed);
         out
+    }
+
+    /// A hash of [`Entry::bits`]: equal entries have equal keys (unequal ones may too).
+    fn key(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in self.bits() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        h ^ (h >> 29)
     }
 }
 
@@ -117,45 +126,62 @@ impl Change {
 /// Matches `old` against `new` (see the module doc). `margin` widens the changed triangles'
 /// boxes (metres, more than f32 rounding at the scene's scale).
 pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
-    // Equal entries pair up in scene order: the first of `new` for the first of `old`, ...
-    // (`first` holds the next unpaired one, `next` chains the rest).
-    let mut first: FxHashMap<[u32; 11], u32> = FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
-    let mut next = vec![GONE; new.entries.len()];
-    for (i, e) in new.entries.iter().enumerate().rev() {
-        if let Some(previous) = first.insert(e.bits(), i as u32) {
-            next[i] = previous;
-        }
-    }
-    let mut remap: Vec<u32> = old
-        .entries
-        .iter()
-        .map(|e| match first.get_mut(&e.bits()) {
-            Some(j) if *j != GONE => std::mem::replace(j, next[*j as usize]),
-            _ => GONE,
-        })
-        .collect();
-    let mut keys: Vec<u64> = new.entries.iter().map(|e| tie_key(&e.v)).collect();
-    keys.sort_unstable();
+    let (mut remap, mut in_new) = pair_equal(old, new, Entry::key);
     // The tie keys two or more of `new`'s triangles share: few, mostly none.
-    let mut twice: Vec<u64> = keys.windows(2).filter(|w| w[0] == w[1]).map(|w| w[0]).collect();
-    twice.dedup();
-    let shared = |v: &[Vec3; 3]| !twice.is_empty() && twice.binary_search(&tie_key(v)).is_ok();
+    let mut seen = FxHashSet::with_capacity_and_hasher(new.entries.len(), Default::default());
+    let twice: FxHashSet<u64> = new.entries.iter().map(|e| tie_key(&e.v)).filter(|&k| !seen.insert(k)).collect();
+    let shared = |v: &[Vec3; 3]| !twice.is_empty() && twice.contains(&tie_key(v));
     let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.entries[i].v)).collect();
     let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
     let mut kept = vec![false; matched.len()];
     keep.iter().for_each(|&k| kept[k] = true);
     for (k, &i) in matched.iter().enumerate() {
         if !kept[k] {
+            in_new[remap[i] as usize] = false;
             remap[i] = GONE;
         }
     }
-    let mut in_new = vec![false; new.entries.len()];
-    remap.iter().filter(|&&j| j != GONE).for_each(|&j| in_new[j as usize] = true);
     let left = (0..old.entries.len()).filter(|&i| remap[i] == GONE).map(|i| &old.entries[i].v);
     let came = (0..new.entries.len()).filter(|&j| !in_new[j]).map(|j| &new.entries[j].v);
     let dirty = Dirty::new(left.chain(came), margin);
     let kept_places = remap.iter().enumerate().all(|(i, &j)| j == GONE || j == i as u32);
     Change { remap, kept_places, dirty }
+}
+
+/// Pairs equal entries in scene order: the first of `new` for the first of `old`, ... Old index
+/// → new index or [`GONE`], and which of `new` were paired. `key` must give equal entries equal
+/// keys; entries of one key that are not equal are told apart along its chain.
+fn pair_equal(old: &Table, new: &Table, key: impl Fn(&Entry) -> u64) -> (Vec<u32>, Vec<bool>) {
+    // Per key, `first` holds the first unpaired entry of `new`, and `next` chains the others of
+    // that key in order.
+    let mut first: FxHashMap<u64, u32> = FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
+    let mut next = vec![GONE; new.entries.len()];
+    for (i, e) in new.entries.iter().enumerate().rev() {
+        if let Some(previous) = first.insert(key(e), i as u32) {
+            next[i] = previous;
+        }
+    }
+    let mut paired = vec![false; new.entries.len()];
+    let remap = old
+        .entries
+        .iter()
+        .map(|e| {
+            let Some(head) = first.get_mut(&key(e)) else { return GONE };
+            let bits = e.bits();
+            let mut j = *head;
+            while j != GONE && (paired[j as usize] || new.entries[j as usize].bits() != bits) {
+                j = next[j as usize];
+            }
+            if j != GONE {
+                paired[j as usize] = true;
+                while *head != GONE && paired[*head as usize] {
+                    *head = next[*head as usize];
+                }
+            }
+            j
+        })
+        .collect();
+    (remap, paired)
 }
 
 /// Positions (into `seq`) of a longest strictly increasing subsequence (patience sorting).
@@ -530,6 +556,23 @@ mod tests {
         let c = change(&dark, &flipped, 1e-3);
         assert_eq!(c.remap.iter().filter(|&&j| j == GONE).count(), 1, "{:?}", c.remap);
         assert!(change(&old, &old, 1e-3).dirty.is_empty());
+    }
+
+    proptest! {
+        /// Equal entries pair in scene order, whether every key is shared (each chain searched)
+        /// or not: against pairing each old entry with the first unpaired equal new one.
+        #[test]
+        fn equal_entries_pair_in_order_whatever_the_keys_share(old in prop::collection::vec(0u8..4, 0..12), new in prop::collection::vec(0u8..4, 0..12)) {
+            let table = |ids: &[u8]| Table::new(ids.iter().map(|&i| tri(f32::from(i))).collect());
+            let (old_table, new_table) = (table(&old), table(&new));
+            let mut taken = vec![false; new.len()];
+            let expected: Vec<u32> = old.iter().map(|a| match (0..new.len()).find(|&j| !taken[j] && new[j] == *a) {
+                Some(j) => { taken[j] = true; j as u32 }
+                None => GONE,
+            }).collect();
+            prop_assert_eq!(pair_equal(&old_table, &new_table, Entry::key), (expected.clone(), taken.clone()));
+            prop_assert_eq!(pair_equal(&old_table, &new_table, |_| 0), (expected, taken));
+        }
     }
 
     #[test]
