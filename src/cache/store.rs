@@ -275,7 +275,7 @@ impl Store {
                 // (5.2 against 5.8 KB per valid ELP, compacted).
                 let mut heads = txn.open_table(HEADS)?;
                 let mut sorted: Vec<_> = writes.heads.iter().map(|(cell, bytes)| (scene.key(*cell), bytes)).collect();
-                sorted.sort_unstable_by(|a, b| a.0.cmp(&b.0));
+                sorted.sort_unstable_by_key(|a| a.0);
                 for (key, bytes) in sorted {
                     heads.insert(key, bytes.as_slice())?;
                 }
@@ -287,7 +287,7 @@ impl Store {
                     }
                 }
                 let mut sorted: Vec<_> = writes.tapes.iter().flat_map(|(cell, write)| write.elps.iter().map(|(k, bytes)| (scene.tape_key(*cell, *k), bytes))).collect();
-                sorted.sort_unstable_by(|a, b| a.0.cmp(&b.0));
+                sorted.sort_unstable_by_key(|a| a.0);
                 for (key, bytes) in sorted {
                     tapes.insert(key, bytes.as_slice())?;
                 }
