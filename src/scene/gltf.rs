@@ -89,7 +89,14 @@ pub struct Geometry {
     default_material: bool,
     /// The warnings of loading the geometry (skipped primitives, a missing scene).
     warnings: Vec<String>,
+    /// Each primitive's world triangles, for the next load (kept loads only).
+    primitives: Primitives,
 }
+
+/// Triangle primitives' world triangles by [`primitive_key`]: a later load takes those of a
+/// primitive whose positions, indices, mode, material and world transform are the same, so an
+/// edit that moved one object reads and checks only that object's triangles again.
+type Primitives = HashMap<[u8; 32], Arc<[WorldTriangle]>>;
 
 /// [`load`], taking the triangles, lights and frame from `previous` if the file's geometry is
 /// the same as it was; with the geometry, for the next load.
@@ -123,7 +130,7 @@ fn load_with(path: &Path, unit_scale: f64, previous: Option<&Arc<Geometry>>, kee
         .map_err(|_| err(SceneErrorKind::Invalid, "invalid glTF: a reference points to an object that does not exist".into()))?
         .map_err(|e| err(SceneErrorKind::Invalid, format!("invalid glTF: {e}")))?;
     let folder = path.parent().unwrap_or(Path::new(".")).to_path_buf();
-    let mut loader = Loader { path, folder, doc: &gltf.document, warnings: Vec::new() };
+    let mut loader = Loader { path, folder, doc: &gltf.document, warnings: Vec::new(), primitives: None };
     let (mut scene, geometry) = loader.load(gltf.blob.as_deref(), unit_scale, previous, keep).map_err(|(kind, message)| err(kind, message))?;
     scene.source_hash = blake3::hash(&bytes).to_hex().to_string();
     Ok((scene, geometry))
@@ -191,9 +198,12 @@ struct Loader<'a> {
     folder: PathBuf,
     doc: &'a gltf::Document,
     warnings: Vec<String>,
+    /// For a kept load: the primitives of the previous one, and this one's.
+    primitives: Option<(Primitives, Primitives)>,
 }
 
 /// A triangle in world space (scene units), before the local frame is known.
+#[derive(Clone, Copy)]
 struct WorldTriangle {
     v: [DVec3; 3],
     material: u32,
@@ -213,6 +223,9 @@ impl Loader<'_> {
         let key = (keep || previous.is_some()).then(|| self.geometry_key(&buffers, unit_scale));
         if let Some(kept) = previous.filter(|g| Some(g.key) == key) {
             return Ok((self.scene(materials, Geometry::clone(kept)), Some(kept.clone())));
+        }
+        if keep {
+            self.primitives = Some((previous.map(|g| g.primitives.clone()).unwrap_or_default(), Primitives::new()));
         }
         let from = self.warnings.len();
         let mut geometry = self.load_geometry(&buffers, unit_scale, key.unwrap_or_default(), materials.len() as u32)?;
@@ -311,7 +324,8 @@ impl Loader<'_> {
                 ..wl.light
             })
             .collect();
-        Ok(Geometry { key, frame, triangles, closed, lights, bounds, default_material: uses_default, warnings: Vec::new() })
+        let primitives = self.primitives.take().map(|(_, made)| made).unwrap_or_default();
+        Ok(Geometry { key, frame, triangles, closed, lights, bounds, default_material: uses_default, warnings: Vec::new(), primitives })
     }
 
     fn load_buffers(&self, blob: Option<&[u8]>) -> Result<Vec<Vec<u8>>, Problem> {
@@ -456,7 +470,7 @@ impl Loader<'_> {
 
     #[allow(clippy::too_many_arguments)]
     fn add_primitive(
-        &self,
+        &mut self,
         mesh: &gltf::Mesh,
         primitive: &gltf::Primitive,
         world: &DMat4,
@@ -483,24 +497,31 @@ impl Loader<'_> {
             self.check_accessor(&indices, &format!("{what} indices"), &[(D::U8, Dim::Scalar), (D::U16, Dim::Scalar), (D::U32, Dim::Scalar)])?;
         }
         let reader = primitive.reader(|b| Some(&buffers[b.index()][..]));
-        let mut vertices = Vec::with_capacity(positions.count());
-        for (i, p) in reader.read_positions().into_iter().flatten().enumerate() {
+        let positions: Vec<[f32; 3]> = reader.read_positions().into_iter().flatten().collect();
+        let indices: Option<Vec<u32>> = reader.read_indices().map(|indices| indices.into_u32().collect());
+        let material = primitive.material().index().map_or(default_material, |m| m as u32);
+        let key = self.primitives.as_ref().map(|_| primitive_key(world, mode, material, &positions, indices.as_deref()));
+        if let (Some((previous, made)), Some(key)) = (&mut self.primitives, key) {
+            if let Some(kept) = previous.get(&key) {
+                triangles.extend_from_slice(kept);
+                made.insert(key, kept.clone());
+                return Ok(());
+            }
+        }
+        let mut vertices = Vec::with_capacity(positions.len());
+        for (i, p) in positions.iter().enumerate() {
             if !p.iter().all(|c| c.is_finite()) {
                 return Err(invalid(format!("{what}: vertex {i} has a non-finite position {p:?}")));
             }
             let w = *world * DVec4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
             vertices.push(w.truncate());
         }
-        let indices: Vec<u32> = match reader.read_indices() {
-            Some(indices) => indices.into_u32().collect(),
-            None => (0..vertices.len() as u32).collect(),
-        };
+        let indices = indices.unwrap_or_else(|| (0..vertices.len() as u32).collect());
         if let Some((i, &bad)) = indices.iter().enumerate().find(|(_, &ix)| ix as usize >= vertices.len()) {
             return Err(invalid(format!("{what}: index {i} is {bad}, but there are only {} vertices", vertices.len())));
         }
         // A mirroring transform flips the winding; swap two corners to keep fronts in front.
         let mirrored = world.determinant() < 0.0;
-        let material = primitive.material().index().map_or(default_material, |m| m as u32);
         let first = triangles.len();
         let mut push = |a: u32, b: u32, c: u32| {
             let (b, c) = if mirrored { (c, b) } else { (b, c) };
@@ -523,6 +544,9 @@ impl Loader<'_> {
         let added = &mut triangles[first..];
         let closed = is_watertight(added);
         added.iter_mut().for_each(|t| t.closed = closed);
+        if let (Some((_, made)), Some(key)) = (&mut self.primitives, key) {
+            made.insert(key, added.into());
+        }
         Ok(())
     }
 
@@ -627,6 +651,26 @@ impl Loader<'_> {
         let decoded = reader.decode().map_err(|e| format!("cannot decode (lpnnd reads PNG and JPEG): {e}"))?.into_rgb8();
         Ok(mean_linear_rgb(decoded.as_raw()))
     }
+}
+
+/// What a triangle primitive's world triangles are made of: the world transform, the mode,
+/// the material index, the positions and the indices, if any.
+fn primitive_key(world: &DMat4, mode: Mode, material: u32, positions: &[[f32; 3]], indices: Option<&[u32]>) -> [u8; 32] {
+    let mut h = blake3::Hasher::new();
+    world.to_cols_array().iter().for_each(|c| {
+        h.update(&c.to_le_bytes());
+    });
+    h.update(&mode.as_gl_enum().to_le_bytes());
+    h.update(&material.to_le_bytes());
+    let bytes: Vec<u8> = positions.iter().flatten().flat_map(|c| c.to_le_bytes()).collect();
+    h.update(&(bytes.len() as u64).to_le_bytes());
+    h.update(&bytes);
+    h.update(&[u8::from(indices.is_some())]);
+    if let Some(indices) = indices {
+        let bytes: Vec<u8> = indices.iter().flat_map(|i| i.to_le_bytes()).collect();
+        h.update(&bytes);
+    }
+    *h.finalize().as_bytes()
 }
 
 /// Whether every edge of `triangles` is shared by an even number of them (matching vertices by
@@ -742,6 +786,33 @@ mod tests {
             let (scene, _) = load_reusing(&path, 1.0, Some(&doctored)).unwrap();
             assert_eq!(format!("{scene:?}"), fresh());
         }
+    }
+
+    /// After one node moved, a kept load takes the other primitives' triangles as they were
+    /// (doctored here to read as open: they show where they came from) and reads the moved
+    /// one's again.
+    #[test]
+    fn a_load_reads_again_only_the_primitives_that_changed() {
+        use crate::scene::export::GltfBuilder;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("level.gltf");
+        let mut b = GltfBuilder::new();
+        for (name, x) in [("floor", 0.0), ("crate", 1.0), ("plain", 2.0)] {
+            b.add_box(name, [x, 0.0, 0.0], [x + 0.5, 0.5, 0.5], None);
+        }
+        b.write_gltf_with_bin(&path).unwrap();
+        let (scene, before) = load_reusing(&path, 1.0, None).unwrap();
+        assert_eq!((scene.closed.len(), before.primitives.len()), (36, 3));
+        assert!(scene.closed.iter().all(|&c| c), "boxes are closed");
+        let open = before.primitives.iter().map(|(k, t)| (*k, t.iter().map(|t| WorldTriangle { closed: false, ..*t }).collect())).collect();
+        let doctored = Arc::new(Geometry { primitives: open, ..Geometry::clone(&before) });
+        let mut doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        doc["nodes"][1]["translation"] = serde_json::json!([0.0, 0.3, 0.0]);
+        std::fs::write(&path, serde_json::to_vec(&doc).unwrap()).unwrap();
+        let (scene, after) = load_reusing(&path, 1.0, Some(&doctored)).unwrap();
+        let expected: Vec<bool> = (0..36).map(|i| (12..24).contains(&i)).collect();
+        assert_eq!(scene.closed, expected, "only the moved crate was read again");
+        assert_eq!(after.primitives.len(), 3, "the next load can take all three");
     }
 
     #[test]
