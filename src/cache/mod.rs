@@ -142,21 +142,29 @@ pub fn bake(
     let heads: HashMap<IVec3, Head> = stored_heads.into_par_iter().filter_map(|(c, bytes)| Some((c, Head::decode(&bytes)?))).collect();
     // A record that fails its checksum is a miss, counted, never used.
     let mut damaged = n_stored - heads.len();
-    let table = Table::of(scene);
+    let table = Arc::new(Table::of(scene));
     let margin = margin_m(scene);
     // How each table a head names maps to the current triangles (`None`: not stored, or damaged).
-    // The daemon keeps those it matched last time (the tables a head names change seldom).
-    let mut kept_changes = kept.map(|k| k.take_changes(key, table.id)).unwrap_or_default();
+    // The daemon keeps the last bake's table (the one an edit's heads name) and those it matched
+    // to it (the tables a head names change seldom).
+    let (last_table, mut kept_changes) = match kept.and_then(|k| k.take_tables(key)) {
+        Some((last, changes)) if last.id == table.id => (Some(last), changes),
+        Some((last, _)) => (Some(last), TableChanges::new()),
+        None => (None, TableChanges::new()),
+    };
     let mut changes: HashMap<[u8; 16], Option<Arc<Change>>> = HashMap::new();
     for id in heads.values().flat_map(|h| [h.tape_table, h.valid_table]) {
         changes.entry(id).or_insert_with(|| match (id == table.id, kept_changes.remove(&id)) {
             (true, _) => Some(Arc::new(Change::none(&table))),
             (false, Some(change)) => Some(change),
-            (false, None) => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| Arc::new(geometry::change(&old, &table, margin))),
+            (false, None) => match last_table.as_ref().filter(|t| t.id == id) {
+                Some(old) => Some(Arc::new(geometry::change(old, &table, margin))),
+                None => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| Arc::new(geometry::change(&old, &table, margin))),
+            },
         });
     }
     if let Some(kept) = kept {
-        kept.put_changes(key, table.id, changes.iter().filter(|(id, _)| **id != table.id).filter_map(|(&id, c)| Some((id, c.clone()?))).collect());
+        kept.put_tables(key, table.clone(), changes.iter().filter(|(id, _)| **id != table.id).filter_map(|(&id, c)| Some((id, c.clone()?))).collect());
     }
     let context = Digests {
         scene,
@@ -418,9 +426,9 @@ pub struct KeptPaths {
     /// (the daemon's, once the probe file is written) or before the scene's next bake.
     pending: Mutex<HashMap<SceneKey, PendingWrite>>,
     defer_writes: bool,
-    /// Per scene, how the older tables its heads name map to the table it had last
-    /// (`geometry::change` of 60k triangles is tens of milliseconds).
-    changes: Mutex<HashMap<SceneKey, ([u8; 16], TableChanges)>>,
+    /// Per scene, the table it had last, and how the older tables its heads name map to it
+    /// (reading a table of 60k triangles and matching it take milliseconds each).
+    tables: Mutex<HashMap<SceneKey, (Arc<Table>, TableChanges)>>,
 }
 
 /// How older tables (by id) map to one table.
@@ -432,14 +440,13 @@ impl KeptPaths {
         KeptPaths { defer_writes: true, ..KeptPaths::default() }
     }
 
-    /// The kept matches of older tables to `table`, if `table` is the one they were made for.
-    fn take_changes(&self, scene: SceneKey, table: [u8; 16]) -> TableChanges {
-        let mut changes = self.changes.lock().unwrap_or_else(|p| p.into_inner());
-        changes.remove(&scene).filter(|(t, _)| *t == table).map(|(_, c)| c).unwrap_or_default()
+    /// The table kept of `scene`'s last bake, with the kept matches of older tables to it.
+    fn take_tables(&self, scene: SceneKey) -> Option<(Arc<Table>, TableChanges)> {
+        self.tables.lock().unwrap_or_else(|p| p.into_inner()).remove(&scene)
     }
 
-    fn put_changes(&self, scene: SceneKey, table: [u8; 16], changes: TableChanges) {
-        self.changes.lock().unwrap_or_else(|p| p.into_inner()).insert(scene, (table, changes));
+    fn put_tables(&self, scene: SceneKey, table: Arc<Table>, changes: TableChanges) {
+        self.tables.lock().unwrap_or_else(|p| p.into_inner()).insert(scene, (table, changes));
     }
 
     /// The records kept of `scene`: `None` if none of its placements kept any yet.
@@ -455,7 +462,7 @@ impl KeptPaths {
     pub fn forget(&self, path: &std::path::Path) {
         let key = SceneKey::of(path);
         self.take(key);
-        self.changes.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
+        self.tables.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
         self.pending.lock().unwrap_or_else(|p| p.into_inner()).remove(&key);
     }
 
@@ -486,7 +493,7 @@ impl KeptPaths {
 /// A bake's store write: its cells' heads and tapes, its triangle table and the tables still named.
 struct PendingWrite {
     writes: Writes,
-    table: Table,
+    table: Arc<Table>,
     keep: Vec<[u8; 16]>,
 }
 
