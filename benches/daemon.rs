@@ -313,7 +313,10 @@ fn main() {
     daemon_burst(&level, work.path(), &sun, full);
     indoor();
 
-    large(&level, base);
+    // In a process of its own, so that its peak RSS is a daemon's on that level alone (this one
+    // still holds the ~10k level's records).
+    let large = Command::new(std::env::current_exe().unwrap()).args(["--bench", "large"]).output().unwrap();
+    print!("{}", String::from_utf8_lossy(&large.stdout));
 }
 
 /// Plain and cold cached bakes of `scene`, alternating, three rounds, printed: one bake varies
@@ -387,7 +390,7 @@ fn large(level: &Level, base: Rig) {
     let (seconds, stats, file) = place(&scene, Some(&store), Some(&kept));
     let stats = stats.unwrap();
     println!(
-        "  cold cache {seconds:.1} s, {} ELPs ({} valid): wrote {:.0} B per valid ELP, file {:.0} B per valid ELP; shading records kept {:.0} MB; peak RSS {:.0} MB",
+        "  cold cache {seconds:.1} s, {} ELPs ({} valid): wrote {:.0} B per valid ELP, file {:.0} B per valid ELP; shading records kept {:.0} MB; peak RSS {:.0} MB (a process with this level alone)",
         file.elps.total,
         file.elps.valid,
         stats.bytes_written as f64 / file.elps.valid as f64,

@@ -35,7 +35,7 @@ pub struct Shadow {
 }
 
 impl Shadow {
-    /// A shadow query of a record ([`Paths::vertex_shadows`]): light, blocked.
+    /// A shadow query of a record ([`Paths::shadows_in`]): light, blocked.
     fn of((light, blocked): (usize, bool)) -> Shadow {
         Shadow { light: light as u16, blocked }
     }
@@ -324,20 +324,28 @@ impl Oracle for Memo<'_> {
         answer
     }
 
-    /// The copied path's queries go on the new tape as they were: its hits, and the shadows of
-    /// each vertex as the record has them (with the current lights' numbers), a miss if it
-    /// escaped.
-    fn copied(&mut self, record: &Paths, path: usize, vertices: std::ops::Range<usize>) {
-        self.new.paths.push(self.new.vertices.len() as u32);
-        for k in vertices {
-            let (triangle, point) = record.hit(k);
-            self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: self.new.shadows.len() as u32 });
-            self.new.shadows.extend(record.vertex_shadows(k).map(Shadow::of));
-            self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
-        }
-        if record.escaped(path) {
-            self.new.vertices.push(Vertex { hit: None, shadows_start: self.new.shadows.len() as u32 });
-            self.escaped = true;
+    /// The copied paths' queries go on the new tape as they were: their hits, and the shadows
+    /// of each vertex as the record has them (with the current lights' numbers), a miss where
+    /// one escaped.
+    fn copied(&mut self, record: &Paths, paths: std::ops::Range<usize>, vertices: std::ops::Range<usize>) {
+        let terms = record.term_range(vertices.clone());
+        // Where the copied shadows land, less where the record has them.
+        let shift = self.new.shadows.len() as u32 - terms.start as u32;
+        self.new.shadows.extend(record.shadows_in(terms).map(Shadow::of));
+        let mut k = vertices.start;
+        for path in paths {
+            self.new.paths.push(self.new.vertices.len() as u32);
+            for _ in 0..record.path_length(path) {
+                let (triangle, point) = record.hit(k);
+                self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: record.term_range(k..k + 1).start as u32 + shift });
+                self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
+                k += 1;
+            }
+            if record.escaped(path) {
+                let shadows_start = record.term_range(k..k).start as u32 + shift;
+                self.new.vertices.push(Vertex { hit: None, shadows_start });
+                self.escaped = true;
+            }
         }
     }
 

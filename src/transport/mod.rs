@@ -212,9 +212,9 @@ pub trait Oracle {
     fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit>;
     /// Whether `ray`, toward scene light `light`, is blocked.
     fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> Occlusion;
-    /// Path `path`, vertices `vertices` of `record`, was copied from the record instead of
-    /// asked ([`Transport::elp_retouched`]).
-    fn copied(&mut self, _record: &Paths, _path: usize, _vertices: std::ops::Range<usize>) {}
+    /// Paths `paths`, whose vertices are `vertices`, of `record` were copied from the record
+    /// instead of asked ([`Transport::elp_retouched`]).
+    fn copied(&mut self, _record: &Paths, _paths: std::ops::Range<usize>, _vertices: std::ops::Range<usize>) {}
 }
 
 /// Every query goes to the tracer.

@@ -168,22 +168,35 @@ impl Paths {
         self.ends.push(u8::try_from(n << 2).expect("paths have at most 9 vertices") | if near { NEAR } else { 0 } | if escaped { ESCAPED } else { 0 });
     }
 
-    /// Appends path `i` of `record`, whose vertices are `vertices`, as it was recorded.
-    pub(super) fn copy_path(&mut self, record: &Paths, i: usize, vertices: std::ops::Range<usize>) {
-        for k in vertices {
-            self.vertices.push(record.vertices[k]);
-            self.points.push(record.points[k]);
-            self.terms.extend_from_slice(record.terms_of(k));
-            self.term_ends.push(self.terms.len() as u32);
-        }
+    /// Appends paths `paths` of `record`, whose vertices are `vertices`, as they were recorded.
+    pub(super) fn copy_paths(&mut self, record: &Paths, paths: std::ops::Range<usize>, vertices: std::ops::Range<usize>) {
+        let terms = record.term_range(vertices.clone());
+        // Where the copied terms land, less where they were.
+        let shift = self.terms.len() as u32 - terms.start as u32;
+        self.vertices.extend_from_slice(&record.vertices[vertices.clone()]);
+        self.points.extend_from_slice(&record.points[vertices.clone()]);
+        self.term_ends.extend(record.term_ends[vertices].iter().map(|&e| e + shift));
+        self.terms.extend_from_slice(&record.terms[terms]);
         self.ended = self.vertices.len() as u32;
-        self.ends.push(record.ends[i]);
+        self.ends.extend_from_slice(&record.ends[paths]);
+    }
+
+    /// The shadow queries of vertices `vertices`, as a range of `terms`.
+    pub(crate) fn term_range(&self, vertices: std::ops::Range<usize>) -> std::ops::Range<usize> {
+        let start = if vertices.start == 0 { 0 } else { self.term_ends[vertices.start - 1] as usize };
+        let end = if vertices.is_empty() { start } else { self.term_ends[vertices.end - 1] as usize };
+        start..end
     }
 
     /// Per path, in ray order, how many vertices it has: its hits (a miss ends a path without a
     /// vertex).
     pub fn path_lengths(&self) -> impl Iterator<Item = usize> + '_ {
-        self.ends.iter().map(|&e| usize::from(e >> 2))
+        (0..self.ends.len()).map(|i| self.path_length(i))
+    }
+
+    /// How many vertices path `i` has.
+    pub fn path_length(&self, i: usize) -> usize {
+        usize::from(self.ends[i] >> 2)
     }
 
     /// Whether path `i` left the level (its last query missed).
@@ -200,10 +213,11 @@ impl Paths {
         (self.vertices[k] & TRIANGLE, self.points[k])
     }
 
-    /// The shadow queries of vertex `k` (counted over all paths): each light's index and
-    /// whether its ray was blocked, in the order transport asked them.
-    pub fn vertex_shadows(&self, k: usize) -> impl Iterator<Item = (usize, bool)> + '_ {
-        self.terms_of(k).iter().map(|t| (t.light(), !t.visible()))
+    /// The shadow queries `terms` (a [`Paths::term_range`] of vertices, counted over all
+    /// paths): each light's index and whether its ray was blocked, in the order transport asked
+    /// them.
+    pub fn shadows_in(&self, terms: std::ops::Range<usize>) -> impl Iterator<Item = (usize, bool)> + '_ {
+        self.terms[terms].iter().map(|t| (t.light(), !t.visible()))
     }
 
     /// The same for the shadow queries from the ELP.
@@ -400,18 +414,29 @@ impl Transport<'_> {
         let rotation = probe_rotation(elp.id, self.seed);
         let mut touched = touched.iter().copied().peekable();
         let (mut start, mut n_near) = (0, 0u32);
+        // The untouched paths since the last touched one, and where their vertices start: copied
+        // in one go before the next touched path is traced.
+        let (mut run, mut run_start) = (0, 0);
+        let copy = |paths: &mut Paths, oracle: &mut O, work: &mut Work, run: std::ops::Range<usize>, vertices: std::ops::Range<usize>| {
+            let mut k = vertices.start;
+            oracle.copied(record, run.clone(), vertices.clone());
+            paths.copy_paths(record, run.clone(), vertices);
+            run.map(|i| {
+                let n = record.path_length(i);
+                k += n;
+                u32::from(self.count_path(record, i, k - n..k, work))
+            })
+            .sum::<u32>()
+        };
         for (i, n) in record.path_lengths().enumerate() {
-            let near = if touched.next_if_eq(&(i as u32)).is_some() {
-                self.trace_path_of(elp, &rotation, i, &mut work, oracle, paths)
-            } else {
-                oracle.copied(record, i, start..start + n);
-                paths.copy_path(record, i, start..start + n);
-                self.count_path(record, i, start..start + n, &mut work);
-                record.near(i)
-            };
-            n_near += u32::from(near);
+            if touched.next_if_eq(&(i as u32)).is_some() {
+                n_near += copy(paths, oracle, &mut work, run..i, run_start..start);
+                n_near += u32::from(self.trace_path_of(elp, &rotation, i, &mut work, oracle, paths));
+                (run, run_start) = (i + 1, start + n);
+            }
             start += n;
         }
+        n_near += copy(paths, oracle, &mut work, run..record.ends.len(), run_start..start);
         paths.at_elp.clone_from(&record.at_elp);
         (work.shadow_rays, work.spot_cone_tests) = paths.light_work();
         let sh = self.shade(elp, paths);
@@ -424,11 +449,12 @@ impl Transport<'_> {
     }
 
     /// What [`Transport::trace_path`] counts for path `i` of `paths`, whose vertices are
-    /// `vertices`: a query per vertex and one more if it escaped, the emission and sky terms.
-    fn count_path(&self, paths: &Paths, i: usize, vertices: std::ops::Range<usize>, work: &mut Work) {
+    /// `vertices` (a query per vertex and one more if it escaped, the emission and sky terms),
+    /// and whether its first hit was near.
+    fn count_path(&self, paths: &Paths, i: usize, vertices: std::ops::Range<usize>, work: &mut Work) -> bool {
         work.primary_rays += 1;
         if !self.plan.shading.enabled {
-            return;
+            return paths.near(i);
         }
         let escaped = paths.escaped(i);
         work.bounce_rays += (vertices.len() + usize::from(escaped) - 1) as u64;
@@ -440,6 +466,7 @@ impl Transport<'_> {
             }
             work.emission_terms += u64::from(self.plan.emission.enabled);
         }
+        paths.near(i)
     }
 
     /// The shadow query toward light `li` from `origin`, on a surface facing `normal` or at the
