@@ -7,7 +7,9 @@
 //! valid ELP and peak RSS at about 10k and 100k ELPs. A full bake's time, the denominator of
 //! every share, is the median of three plain bakes; cold cached bakes alternate with them, each
 //! against its round's plain bake (recording only the tapes, and as the daemon's first placement); the crate and light moves are made, undone and made
-//! again, and their medians printed (one run varies by ±15 % on a shared machine). The placements keep what the daemon keeps in memory between them (BVH, shading
+//! again, and their medians printed (one run varies by ±15 % on a shared machine), also against
+//! plain bakes made just before and just after the three (the host's speed drifts by up to 2×
+//! over the minutes between them and the first bakes). The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
 //!
@@ -276,31 +278,39 @@ fn main() {
         let after = bake(&scene);
         report_edit(what, full, &result, Some(changed(&before, &after)));
         before = after;
-        (result.seconds / full, (result.seconds + result.write_seconds) / full)
+        (result.seconds, result.write_seconds)
     };
-    // An edit undone and made again (the bake's changes as the first's), and the three's median.
-    let again = |what: &str, undone: &Rig, done: &Rig, first: (f64, f64)| {
-        let mut shares = vec![first];
+    // An edit undone and made again (the bake's changes as the first's), and the three's median;
+    // also against plain bakes of the level just before the three and just after them (`plain`,
+    // the one before), since the host's speed drifts over the minutes between them and `full`.
+    let plain_bake = || place(&scene, None, None).0;
+    let again = |what: &str, undone: &Rig, done: &Rig, first: (f64, f64), plain: f64| {
+        let mut times = vec![first];
         for (how, rig) in [("undone", undone), ("again", done)] {
             rig.write(&level, work.path());
             let result = place_then_write(&scene, Some(&store), Some(&kept));
             report_edit(&format!("{what} ({how})"), full, &result, None);
-            shares.push((result.seconds / full, (result.seconds + result.write_seconds) / full));
+            times.push((result.seconds, result.write_seconds));
         }
-        let percent = |f: fn(&(f64, f64)) -> f64| shares.iter().map(|s| 100.0 * f(s)).collect::<Vec<f64>>();
-        let (placed, written) = (percent(|s| s.0), percent(|s| s.1));
+        let around = [plain, plain_bake()];
+        let percent = |of: f64, f: fn(&(f64, f64)) -> f64| times.iter().map(|t| 100.0 * f(t) / of).collect::<Vec<f64>>();
+        let (placed, written) = (percent(full, |t| t.0), percent(full, |t| t.0 + t.1));
         println!("  {what}, 3 times: placed in a median {:.1} % of a full bake ({}), {:.1} % with the store write", median(&placed), listed(&placed, " %"), median(&written));
+        let adjacent = percent(0.5 * (around[0] + around[1]), |t| t.0);
+        println!("    against the plain bakes just before and after the three ({}): a median {:.1} % ({})", listed(&around, " s"), median(&adjacent), listed(&adjacent, " %"));
     };
     let moved = Rig { crate_x: 3.0, ..base.clone() };
+    let plain = plain_bake();
     let first = edit("move the crate by 1 m", &moved);
-    again("move the crate", &base, &moved, first);
+    again("move the crate", &base, &moved, first, plain);
     let recoloured = Rig { crate_colour: [0.1, 0.3, 0.8], ..moved.clone() };
     edit("recolour the crate", &recoloured);
     let ground = Rig { ground_colour: [0.45, 0.4, 0.35], ..recoloured.clone() };
     edit("recolour the ground", &ground);
     let lamp = Rig { lamps: [moved_lamp, ground.lamps[1], ground.lamps[2]], ..ground.clone() };
+    let plain = plain_bake();
     let first = edit("move a point light by ~1 m", &lamp);
-    again("move a point light", &ground, &lamp, first);
+    again("move a point light", &ground, &lamp, first, plain);
     let lamp_colour = Rig { lamp_colour: [1.0, 0.6, 0.3], ..lamp.clone() };
     edit("recolour a point light", &lamp_colour);
     let sky = Rig { sky_colour: [0.7, 0.6, 0.5], ..lamp_colour.clone() };
