@@ -329,20 +329,20 @@ impl Oracle for Memo<'_> {
     /// one escaped.
     fn copied(&mut self, record: &Paths, paths: std::ops::Range<usize>, vertices: std::ops::Range<usize>) {
         let terms = record.term_range(vertices.clone());
-        // Where the copied shadows land, less where the record has them.
-        let shift = self.new.shadows.len() as u32 - terms.start as u32;
+        // A copied shadow lands at `base` plus its place past `from` in the record.
+        let (base, from) = (self.new.shadows.len() as u32, terms.start as u32);
         self.new.shadows.extend(record.shadows_in(terms).map(Shadow::of));
         let mut k = vertices.start;
         for path in paths {
             self.new.paths.push(self.new.vertices.len() as u32);
             for _ in 0..record.path_length(path) {
                 let (triangle, point) = record.hit(k);
-                self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: record.term_range(k..k + 1).start as u32 + shift });
+                self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: base + (record.term_range(k..k + 1).start as u32 - from) });
                 self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
                 k += 1;
             }
             if record.escaped(path) {
-                let shadows_start = record.term_range(k..k).start as u32 + shift;
+                let shadows_start = base + (record.term_range(k..k).start as u32 - from);
                 self.new.vertices.push(Vertex { hit: None, shadows_start });
                 self.escaped = true;
             }

@@ -171,11 +171,11 @@ impl Paths {
     /// Appends paths `paths` of `record`, whose vertices are `vertices`, as they were recorded.
     pub(super) fn copy_paths(&mut self, record: &Paths, paths: std::ops::Range<usize>, vertices: std::ops::Range<usize>) {
         let terms = record.term_range(vertices.clone());
-        // Where the copied terms land, less where they were.
-        let shift = self.terms.len() as u32 - terms.start as u32;
+        // A copied term lands at `base` plus its place past `from` in the record.
+        let (base, from) = (self.terms.len() as u32, terms.start as u32);
         self.vertices.extend_from_slice(&record.vertices[vertices.clone()]);
         self.points.extend_from_slice(&record.points[vertices.clone()]);
-        self.term_ends.extend(record.term_ends[vertices].iter().map(|&e| e + shift));
+        self.term_ends.extend(record.term_ends[vertices].iter().map(|&e| base + (e - from)));
         self.terms.extend_from_slice(&record.terms[terms]);
         self.ended = self.vertices.len() as u32;
         self.ends.extend_from_slice(&record.ends[paths]);
