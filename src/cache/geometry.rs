@@ -43,13 +43,10 @@ impl Entry {
         out
     }
 
-    /// A hash of [`Entry::bits`]: equal entries have equal keys (unequal ones may too).
+    /// A hash of [`Entry::bits`]: the vertices' tie key with the material and closedness mixed
+    /// in. Equal entries have equal keys (unequal ones may too).
     fn key(&self) -> u64 {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in self.bits() {
-            h = (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        h ^ (h >> 29)
+        tie_key(&self.v) ^ (u64::from(self.material) << 1 | u64::from(self.closed)).wrapping_mul(0x9e37_79b9_7f4a_7c15)
     }
 }
 

@@ -337,13 +337,12 @@ impl Oracle for Memo<'_> {
             self.new.paths.push(self.new.vertices.len() as u32);
             for _ in 0..record.path_length(path) {
                 let (triangle, point) = record.hit(k);
-                self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: base + (record.term_range(k..k + 1).start as u32 - from) });
+                self.new.vertices.push(Vertex { hit: Some(triangle), shadows_start: base + (record.term_start(k) as u32 - from) });
                 self.shading_box = (self.shading_box.0.min(point), self.shading_box.1.max(point));
                 k += 1;
             }
             if record.escaped(path) {
-                let shadows_start = base + (record.term_range(k..k).start as u32 - from);
-                self.new.vertices.push(Vertex { hit: None, shadows_start });
+                self.new.vertices.push(Vertex { hit: None, shadows_start: base + (record.term_start(k) as u32 - from) });
                 self.escaped = true;
             }
         }

@@ -157,10 +157,10 @@ pub fn bake(
         changes.entry(id).or_insert_with(|| match (id == table.id, kept_changes.remove(&id)) {
             (true, _) => Some(Arc::new(Change::none(&table))),
             (false, Some(change)) => Some(change),
-            (false, None) => match last_table.as_ref().filter(|t| t.id == id) {
-                Some(old) => Some(Arc::new(geometry::change(old, &table, margin))),
-                None => store.table(key, id).map_err(warn_read).ok().flatten().map(|old| Arc::new(geometry::change(&old, &table, margin))),
-            },
+            (false, None) => {
+                let old = last_table.clone().filter(|t| t.id == id).or_else(|| store.table(key, id).map_err(warn_read).ok().flatten().map(Arc::new));
+                old.map(|old| Arc::new(geometry::change(&old, &table, margin)))
+            }
         });
     }
     if let Some(kept) = kept {

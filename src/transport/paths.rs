@@ -157,8 +157,17 @@ impl Paths {
 
     /// The shadow queries of vertex `k` (counted over all paths).
     fn terms_of(&self, k: usize) -> &[Term] {
-        let start = if k == 0 { 0 } else { self.term_ends[k - 1] as usize };
-        &self.terms[start..self.term_ends[k] as usize]
+        &self.terms[self.term_range(k..k + 1)]
+    }
+
+    /// Where the shadow queries of vertex `k` start in `terms` (where those before it end).
+    pub(crate) fn term_start(&self, k: usize) -> usize {
+        if k == 0 { 0 } else { self.term_ends[k - 1] as usize }
+    }
+
+    /// The shadow queries of vertices `vertices`, as a range of `terms`.
+    pub(crate) fn term_range(&self, vertices: std::ops::Range<usize>) -> std::ops::Range<usize> {
+        self.term_start(vertices.start)..self.term_start(vertices.end)
     }
 
     /// Ends the path being recorded: its vertices are those since the last end.
@@ -179,13 +188,6 @@ impl Paths {
         self.terms.extend_from_slice(&record.terms[terms]);
         self.ended = self.vertices.len() as u32;
         self.ends.extend_from_slice(&record.ends[paths]);
-    }
-
-    /// The shadow queries of vertices `vertices`, as a range of `terms`.
-    pub(crate) fn term_range(&self, vertices: std::ops::Range<usize>) -> std::ops::Range<usize> {
-        let start = if vertices.start == 0 { 0 } else { self.term_ends[vertices.start - 1] as usize };
-        let end = if vertices.is_empty() { start } else { self.term_ends[vertices.end - 1] as usize };
-        start..end
     }
 
     /// Per path, in ray order, how many vertices it has: its hits (a miss ends a path without a
@@ -421,12 +423,12 @@ impl Transport<'_> {
             let mut k = vertices.start;
             oracle.copied(record, run.clone(), vertices.clone());
             paths.copy_paths(record, run.clone(), vertices);
-            run.map(|i| {
+            for i in run.clone() {
                 let n = record.path_length(i);
+                self.count_path(record, i, k..k + n, work);
                 k += n;
-                u32::from(self.count_path(record, i, k - n..k, work))
-            })
-            .sum::<u32>()
+            }
+            run.filter(|&i| record.near(i)).count() as u32
         };
         for (i, n) in record.path_lengths().enumerate() {
             if touched.next_if_eq(&(i as u32)).is_some() {
@@ -449,12 +451,11 @@ impl Transport<'_> {
     }
 
     /// What [`Transport::trace_path`] counts for path `i` of `paths`, whose vertices are
-    /// `vertices` (a query per vertex and one more if it escaped, the emission and sky terms),
-    /// and whether its first hit was near.
-    fn count_path(&self, paths: &Paths, i: usize, vertices: std::ops::Range<usize>, work: &mut Work) -> bool {
+    /// `vertices`: a query per vertex and one more if it escaped, the emission and sky terms.
+    fn count_path(&self, paths: &Paths, i: usize, vertices: std::ops::Range<usize>, work: &mut Work) {
         work.primary_rays += 1;
         if !self.plan.shading.enabled {
-            return paths.near(i);
+            return;
         }
         let escaped = paths.escaped(i);
         work.bounce_rays += (vertices.len() + usize::from(escaped) - 1) as u64;
@@ -466,7 +467,6 @@ impl Transport<'_> {
             }
             work.emission_terms += u64::from(self.plan.emission.enabled);
         }
-        paths.near(i)
     }
 
     /// The shadow query toward light `li` from `origin`, on a surface facing `normal` or at the
