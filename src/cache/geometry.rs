@@ -123,12 +123,24 @@ impl Change {
 /// Matches `old` against `new` (see the module doc). `margin` widens the changed triangles'
 /// boxes (metres, more than f32 rounding at the scene's scale).
 pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
-    let (mut remap, mut in_new) = pair_equal(old, new, Entry::key);
-    // The tie keys two or more of `new`'s triangles share: few, mostly none.
-    let mut seen = FxHashSet::with_capacity_and_hasher(new.entries.len(), Default::default());
-    let twice: FxHashSet<u64> = new.entries.iter().map(|e| tie_key(&e.v)).filter(|&k| !seen.insert(k)).collect();
-    let shared = |v: &[Vec3; 3]| !twice.is_empty() && twice.contains(&tie_key(v));
-    let matched: Vec<usize> = (0..remap.len()).filter(|&i| remap[i] != GONE && shared(&old.entries[i].v)).collect();
+    // Most edits leave a long run of entries in place at the start, which the rule pairs with
+    // themselves (each is then the first unpaired equal entry): compared, not hashed.
+    let same = old.entries.iter().zip(&new.entries).take_while(|(a, b)| a.bits() == b.bits()).count();
+    change_after(old, new, same, margin)
+}
+
+/// [`change`], given that the first `same` entries of `old` and `new` are equal.
+fn change_after(old: &Table, new: &Table, same: usize, margin: f32) -> Change {
+    let (mut remap, mut in_new) = pair_equal(old, new, same, Entry::key);
+    // The paired entries whose tie key two or more of `new`'s triangles share (few, mostly
+    // none) keep their order; those of the leading run keep theirs whatever the rest does (every
+    // later entry pairs past them), so only the others are looked at.
+    let mut matched: Vec<usize> = (same..remap.len()).filter(|&i| remap[i] != GONE).collect();
+    if !matched.is_empty() {
+        let mut seen = FxHashSet::with_capacity_and_hasher(new.entries.len(), Default::default());
+        let twice: FxHashSet<u64> = new.entries.iter().map(|e| tie_key(&e.v)).filter(|&k| !seen.insert(k)).collect();
+        matched.retain(|&i| !twice.is_empty() && twice.contains(&tie_key(&old.entries[i].v)));
+    }
     let keep = longest_increasing(&matched.iter().map(|&i| remap[i]).collect::<Vec<_>>());
     let mut kept = vec![false; matched.len()];
     keep.iter().for_each(|&k| kept[k] = true);
@@ -146,38 +158,37 @@ pub fn change(old: &Table, new: &Table, margin: f32) -> Change {
 }
 
 /// Pairs equal entries in scene order: the first of `new` for the first of `old`, ... Old index
-/// → new index or [`GONE`], and which of `new` were paired. `key` must give equal entries equal
-/// keys; entries of one key that are not equal are told apart along its chain.
-fn pair_equal(old: &Table, new: &Table, key: impl Fn(&Entry) -> u64) -> (Vec<u32>, Vec<bool>) {
+/// → new index or [`GONE`], and which of `new` were paired; the first `same` entries of both are
+/// equal, so they pair with themselves. `key` must give equal entries equal keys; entries of one
+/// key that are not equal are told apart along its chain.
+fn pair_equal(old: &Table, new: &Table, same: usize, key: impl Fn(&Entry) -> u64) -> (Vec<u32>, Vec<bool>) {
     // Per key, `first` holds the first unpaired entry of `new`, and `next` chains the others of
     // that key in order.
-    let mut first: FxHashMap<u64, u32> = FxHashMap::with_capacity_and_hasher(new.entries.len(), Default::default());
+    let mut first: FxHashMap<u64, u32> = FxHashMap::with_capacity_and_hasher(new.entries.len() - same, Default::default());
     let mut next = vec![GONE; new.entries.len()];
-    for (i, e) in new.entries.iter().enumerate().rev() {
+    for (i, e) in new.entries.iter().enumerate().skip(same).rev() {
         if let Some(previous) = first.insert(key(e), i as u32) {
             next[i] = previous;
         }
     }
     let mut paired = vec![false; new.entries.len()];
-    let remap = old
-        .entries
-        .iter()
-        .map(|e| {
-            let Some(head) = first.get_mut(&key(e)) else { return GONE };
-            let bits = e.bits();
-            let mut j = *head;
-            while j != GONE && (paired[j as usize] || new.entries[j as usize].bits() != bits) {
-                j = next[j as usize];
+    paired[..same].fill(true);
+    let rest = old.entries[same..].iter().map(|e| {
+        let Some(head) = first.get_mut(&key(e)) else { return GONE };
+        let bits = e.bits();
+        let mut j = *head;
+        while j != GONE && (paired[j as usize] || new.entries[j as usize].bits() != bits) {
+            j = next[j as usize];
+        }
+        if j != GONE {
+            paired[j as usize] = true;
+            while *head != GONE && paired[*head as usize] {
+                *head = next[*head as usize];
             }
-            if j != GONE {
-                paired[j as usize] = true;
-                while *head != GONE && paired[*head as usize] {
-                    *head = next[*head as usize];
-                }
-            }
-            j
-        })
-        .collect();
+        }
+        j
+    });
+    let remap = (0..same as u32).chain(rest).collect();
     (remap, paired)
 }
 
@@ -349,11 +360,18 @@ impl Dirty {
         ShadowTest { dirty: self, toward: Toward::Sun(dir, dir.recip()), points }
     }
 
-    /// The test of segments from a point to `light`.
-    pub fn segments_to(&self, light: Vec3) -> ShadowTest<'_> {
+    /// The test of segments from a point to `light`, for the points within `reach` of it if
+    /// that is given (farther ones cast no ray toward it).
+    pub fn segments_to(&self, light: Vec3, reach: Option<f32>) -> ShadowTest<'_> {
         let (lo, hi) = self.bounds;
-        let points = (Vec3::select(light.cmpge(lo), Vec3::NEG_INFINITY, lo), Vec3::select(light.cmple(hi), Vec3::INFINITY, hi));
-        ShadowTest { dirty: self, toward: Toward::Point(light), points }
+        let (mut from, mut to) = (Vec3::select(light.cmpge(lo), Vec3::NEG_INFINITY, lo), Vec3::select(light.cmple(hi), Vec3::INFINITY, hi));
+        if let Some(reach) = reach {
+            // Past this on an axis, the point's squared distance in f32 exceeds reach² whatever
+            // its rounding, and the box's own rounding is within the absolute term.
+            let r = reach as f64 * (1.0 + 1e-4) + 1e-4 + 1e-6 * light.abs().max_element() as f64;
+            (from, to) = (from.max((light.as_dvec3() - r).as_vec3()), to.min((light.as_dvec3() + r).as_vec3()));
+        }
+        ShadowTest { dirty: self, toward: Toward::Point(light), points: (from, to) }
     }
 }
 
@@ -507,10 +525,35 @@ mod tests {
             // The walk's shadow tests answer as those they stand for, a light before and past
             // the box, the sun in the segment's direction.
             let sun = (b - a).normalize_or(Vec3::Y);
-            let tests = ShadowTests::new(vec![dirty.segments_to(b), dirty.segments_to(a), dirty.rays_toward_sun(sun), dirty.segments_to(b), dirty.rays_toward_sun(-sun)]);
+            let tests = ShadowTests::new(vec![dirty.segments_to(b, None), dirty.segments_to(a, None), dirty.rays_toward_sun(sun), dirty.segments_to(b, None), dirty.rays_toward_sun(-sun)]);
             let answers: Vec<bool> = (0..5).map(|k| tests.any_touches(a, |i| i == k)).collect();
             let direct = [dirty.touches_segment(a, b), dirty.touches_segment(a, a), dirty.touches(&Ray::from_surface(a, sun), f32::INFINITY), dirty.touches_segment(a, b), dirty.touches(&Ray::from_surface(a, -sun), f32::INFINITY)];
             prop_assert_eq!(answers, direct.to_vec());
+        }
+    }
+
+    proptest! {
+        /// A bounded light's test keeps every point within its reach as `may_cast` measures it
+        /// (the squared distance in f32), at up to a kilometre from the origin.
+        #[test]
+        fn a_bounded_light_s_test_keeps_every_point_in_reach(
+            light in prop::array::uniform3(-1000.0f32..1000.0), reach in 0.01f32..50.0,
+            towards in prop::array::uniform3(-1.0f32..1.0), axis in 0usize..9, past in prop_oneof![Just(1.0f32), 0.9999f32..1.0001, 0.0f32..1.0],
+        ) {
+            let light = Vec3::from(light);
+            // Changes around the light, so that only the reach bounds its points.
+            let v = [light - 1.0, light + 1.0, light + Vec3::new(1.0, -1.0, 0.5)];
+            let dirty = Dirty::new(std::iter::once(&v), 0.0);
+            let test = dirty.segments_to(light, Some(reach));
+            // Along an axis (where the box is tight) or anywhere.
+            let dir = match axis {
+                0..6 => Vec3::AXES[axis % 3] * if axis < 3 { 1.0 } else { -1.0 },
+                _ => Vec3::from(towards).normalize_or(Vec3::X),
+            };
+            let p = light + dir * reach * past;
+            if (light - p).length_squared() <= reach * reach {
+                prop_assert!(p.cmpge(test.points.0).all() && p.cmple(test.points.1).all(), "{p} left out of {:?}", test.points);
+            }
         }
     }
 
@@ -567,8 +610,22 @@ mod tests {
                 Some(j) => { taken[j] = true; j as u32 }
                 None => GONE,
             }).collect();
-            prop_assert_eq!(pair_equal(&old_table, &new_table, Entry::key), (expected.clone(), taken.clone()));
-            prop_assert_eq!(pair_equal(&old_table, &new_table, |_| 0), (expected, taken));
+            let same = old.iter().zip(&new).take_while(|(a, b)| a == b).count();
+            for same in [0, same] {
+                prop_assert_eq!(pair_equal(&old_table, &new_table, same, Entry::key), (expected.clone(), taken.clone()));
+                prop_assert_eq!(pair_equal(&old_table, &new_table, same, |_| 0), (expected.clone(), taken.clone()));
+            }
+        }
+
+        /// The leading run of equal entries changes nothing in the match, copies in another
+        /// material (one tie key) among them or not.
+        #[test]
+        fn a_match_is_the_same_whether_its_leading_run_is_compared_or_hashed(old in prop::collection::vec((0u8..4, 0u32..2), 0..12), new in prop::collection::vec((0u8..4, 0u32..2), 0..12)) {
+            let table = |ids: &[(u8, u32)]| Table::new(ids.iter().map(|&(i, material)| Entry { material, ..tri(f32::from(i)) }).collect());
+            let (old_table, new_table) = (table(&old), table(&new));
+            let fast = change(&old_table, &new_table, 1e-3);
+            let hashed = change_after(&old_table, &new_table, 0, 1e-3);
+            prop_assert_eq!((&fast.remap, fast.kept_places, fast.dirty.bounds), (&hashed.remap, hashed.kept_places, hashed.dirty.bounds));
         }
     }
 

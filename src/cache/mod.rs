@@ -746,7 +746,7 @@ impl Digests<'_> {
             .iter()
             .map(|light| match light.kind {
                 LightKind::Directional => dirty.rays_toward_sun(-light.direction),
-                _ => dirty.segments_to(light.position),
+                _ => dirty.segments_to(light.position, transport::paths::cast_reach(light, slack)),
             })
             .collect();
         (lights, geometry::ShadowTests::new(tests))

@@ -549,11 +549,14 @@ impl Transport<'_> {
 /// range ends short of that (with a margin for rounding) sends nothing and casts no shadow ray
 /// there. Conservative: it admits every point [`incident`] does.
 pub fn may_cast(light: &Light, point: Vec3, slack: f32) -> bool {
+    cast_reach(light, slack).is_none_or(|reach| (light.position - point).length_squared() <= reach * reach)
+}
+
+/// The distance from a bounded light within which [`may_cast`] admits a point (`None`: it admits
+/// every point).
+pub fn cast_reach(light: &Light, slack: f32) -> Option<f32> {
     match (light.kind, light.range) {
-        (LightKind::Directional, _) | (_, None) => true,
-        (_, Some(range)) => {
-            let reach = range * (1.0 + 1e-3) + slack + 1e-4;
-            (light.position - point).length_squared() <= reach * reach
-        }
+        (LightKind::Directional, _) | (_, None) => None,
+        (_, Some(range)) => Some(range * (1.0 + 1e-3) + slack + 1e-4),
     }
 }
