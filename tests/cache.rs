@@ -539,6 +539,26 @@ fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() 
     assert!(s.elps_replayed > 0, "{s:?}");
 }
 
+/// A re-light leaves the stored tapes' shadows toward where the light was. A box then put in the
+/// way of those rays, but of no path nor of any ray toward the lights as they are, must not
+/// leave them standing: once the records are gone (a restart) and the light is back, a replay
+/// would read them.
+#[test]
+fn a_tape_s_shadows_toward_a_light_that_moved_away_are_not_kept_past_a_change_in_their_way() {
+    let (_dir, scene, store_path) = room_files();
+    let kept = Kept::default();
+    let mut world = World::new();
+    world.sun = None;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights[0].position[0] = 6.5;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    // A thin plate under where the light was: in the way of the floor's rays toward it.
+    world.boxes.push(([1.5, 2.2, 1.5], [2.5, 2.25, 2.5], 1));
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights[0].position[0] = 2.0;
+    place_checked(&world, &scene, &store_path, None);
+}
+
 /// A light's range or cone changed but not where it is: its shadow rays go where they went, so
 /// a re-light traces only those toward the points it newly reaches, as a replay of the tapes
 /// does (both in lockstep on the same edits).

@@ -820,7 +820,12 @@ impl Digests<'_> {
         // New tapes, where an ELP ran through transport, and whether each is the stored one.
         let mut new_tapes: Vec<Option<(Tape, bool)>> = Vec::with_capacity(points.len());
         let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
-        let mut unchanged = stored.is_some();
+        // A stored tape stands for the current triangles only if every answer on it was checked
+        // against the change: the walk checks shadow rays toward the lights as they are, so
+        // where triangles changed, a tape that still holds answers toward a light placed as
+        // none is now (a re-light leaves them) is written again, without them.
+        let holds_stale_shadows = stored.as_ref().is_some_and(|s| s.head.lights.iter().any(|k| !current_keys.iter().any(|c| c.same(k))));
+        let mut unchanged = stored.is_some() && (dirty.is_empty() || !holds_stale_shadows);
         let (mut reshaded, mut replayed, mut retouched) = (0, 0, 0);
         let mut walks = (0, 0);
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
