@@ -222,17 +222,21 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 40, ..ProptestConfig::default() })]
 
     /// On 1, 2 and 3 threads in turn; with what the daemon keeps in memory between
-    /// placements for even seeds (its shading records: colour edits re-shade from them), as a
-    /// one-shot `place --cache` for odd ones.
+    /// placements for even seeds (its shading records: colour edits re-shade from them), the
+    /// daemon restarted now and then (the records lost, the store kept), as a one-shot
+    /// `place --cache` for odd ones.
     #[test]
     fn after_any_edits_the_cached_placement_equals_a_fresh_one(seed in any::<u64>(), n_edits in 3usize..9) {
         let (_dir, scene, store_path) = room_files();
-        let kept = (seed % 2 == 0).then(Kept::default);
+        let mut kept = (seed % 2 == 0).then(Kept::default);
         let mut world = World::new();
         let mut rng = HashRng::new(glam::IVec3::ZERO, seed, 0);
         for step in 0..=n_edits {
             if step > 0 {
                 world.edit(&mut rng);
+                if kept.is_some() && rng.next_f32() < 0.25 {
+                    kept = Some(Kept::default());
+                }
             }
             world.write(&scene);
             // Reopened every step: what one run stored, the next one reads.
