@@ -563,6 +563,28 @@ fn a_tape_s_shadows_toward_a_light_that_moved_away_are_not_kept_past_a_change_in
     place_checked(&world, &scene, &store_path, None);
 }
 
+/// The same for a light whose range shrank: its shadow rays from the points it no longer
+/// reaches stay on the tapes, also where another edit rewrote their cell's tape (a box moved)
+/// but kept theirs, and must not stand past a change in their way.
+#[test]
+fn a_tape_s_shadows_past_a_light_s_shrunken_range_are_not_kept_past_a_change_in_their_way() {
+    let (_dir, scene, store_path) = room_files();
+    let kept = Kept::default();
+    let mut world = World::new();
+    world.sun = None;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights[0].range = Some(1.0);
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.boxes[8].0[0] -= 0.3;
+    world.boxes[8].1[0] -= 0.3;
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    // A plate between the light and the floor under it, out of the light's reach now.
+    world.boxes.push(([1.5, 0.6, 1.5], [2.5, 0.65, 2.5], 1));
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    world.lights[0].range = Some(3.0);
+    place_checked(&world, &scene, &store_path, None);
+}
+
 /// A light's range or cone changed but not where it is: its shadow rays go where they went, so
 /// a re-light traces only those toward the points it newly reaches, as a replay of the tapes
 /// does (both in lockstep on the same edits).

@@ -732,24 +732,42 @@ impl Digests<'_> {
         h.finalize().as_bytes()[..16].try_into().expect("16 of 32 bytes")
     }
 
-    /// The enabled lights toward which a shadow ray from within `slack` of a point could meet a
-    /// box of `dirty` (a bounded light's rays lie in the ball of its range), each with its test:
-    /// the sun's worked out for its direction once.
-    fn shadow_tests<'d>(&'d self, dirty: &'d Dirty, slack: f32) -> (Vec<&'d Light>, geometry::ShadowTests<'d>) {
-        let meets = |light: &Light| match (light.kind, light.range) {
-            (LightKind::Directional, _) | (_, None) => true,
-            (_, Some(range)) => dirty.near_ball(light.position, range * (1.0 + 1e-3) + slack + 1e-4),
-        };
-        let lights = self.scene.lights.iter().zip(&self.plan.lights).filter(|(light, plan)| plan.enabled && meets(light));
-        let lights: Vec<&Light> = lights.map(|(light, _)| light).collect();
-        let tests = lights
+    /// Per scene light, the farthest range it had while the tapes of a cell were written: its
+    /// range now, or the one `stored` names for a light placed as it is, if farther (the tapes
+    /// that stand keep the shadows cast from there).
+    fn tape_ranges(&self, stored: Option<&Head>) -> Vec<Option<f32>> {
+        let farther = |a: Option<f32>, b: Option<f32>| a.zip(b).map(|(a, b)| a.max(b));
+        self.scene
+            .lights
             .iter()
-            .map(|light| match light.kind {
-                LightKind::Directional => dirty.rays_toward_sun(-light.direction),
-                _ => dirty.segments_to(light.position, transport::paths::cast_reach(light, slack)),
+            .zip(&self.keys)
+            .map(|(light, key)| {
+                let range = transport::paths::range_of(light);
+                let before = stored.and_then(|h| h.lights.iter().position(|k| k.same(key)).map(|i| h.light_ranges[i]));
+                before.map_or(range, |before| farther(before, range))
             })
-            .collect();
-        (lights, geometry::ShadowTests::new(tests))
+            .collect()
+    }
+
+    /// What a walk must check shadow rays toward, each with how far from it they may leave
+    /// (within `slack` of that reach), where such a ray could meet a box of `dirty` (a bounded
+    /// light's rays lie in the ball of its reach): the lights the stored tapes aimed at, at the
+    /// ranges they had (re-lights leave those shadows on the tapes), and the enabled lights as
+    /// they are (the records' shadows) where those do not already cover them. Each with its
+    /// test: the sun's worked out for its direction once.
+    fn shadow_tests<'d>(&'d self, dirty: &'d Dirty, slack: f32, stored: &Head) -> (Vec<(Vec3, Option<f32>)>, geometry::ShadowTests<'d>) {
+        let mut aims: Vec<(LightKey, Option<f32>)> = stored.lights.iter().copied().zip(stored.light_ranges.iter().copied()).collect();
+        let covers = |wide: Option<f32>, range: Option<f32>| wide.is_none() || range.is_some_and(|r| wide.is_some_and(|w| r <= w));
+        for (light, _) in self.scene.lights.iter().zip(&self.plan.lights).filter(|(_, plan)| plan.enabled) {
+            let (key, range) = (LightKey::of(light), transport::paths::range_of(light));
+            if !aims.iter().any(|(k, r)| k.same(&key) && covers(*r, range)) {
+                aims.push((key, range));
+            }
+        }
+        let reaches = aims.into_iter().map(|(key, range)| (key, transport::paths::cast_reach(range, slack)));
+        let reaches: Vec<(LightKey, Option<f32>)> = reaches.filter(|(key, reach)| reach.is_none_or(|r| dirty.near_ball(key.vector, r))).collect();
+        let tests = reaches.iter().map(|(key, reach)| if key.directional { dirty.rays_toward_sun(-key.vector) } else { dirty.segments_to(key.vector, *reach) }).collect();
+        (reaches.into_iter().map(|(key, reach)| (key.vector, reach)).collect(), geometry::ShadowTests::new(tests))
     }
 
     /// Runs the cell's ELPs and makes what to store: a new head always, a new tape only if an
@@ -820,12 +838,7 @@ impl Digests<'_> {
         // New tapes, where an ELP ran through transport, and whether each is the stored one.
         let mut new_tapes: Vec<Option<(Tape, bool)>> = Vec::with_capacity(points.len());
         let mut kept = Vec::with_capacity(if keep { points.len() } else { 0 });
-        // A stored tape stands for the current triangles only if every answer on it was checked
-        // against the change: the walk checks shadow rays toward the lights as they are, so
-        // where triangles changed, a tape that still holds answers toward a light placed as
-        // none is now (a re-light leaves them) is written again, without them.
-        let holds_stale_shadows = stored.as_ref().is_some_and(|s| s.head.lights.iter().any(|k| !current_keys.iter().any(|c| c.same(k))));
-        let mut unchanged = stored.is_some() && (dirty.is_empty() || !holds_stale_shadows);
+        let mut unchanged = stored.is_some();
         let (mut reshaded, mut replayed, mut retouched) = (0, 0, 0);
         let mut walks = (0, 0);
         let (mut shading_box, mut escaped) = ((Vec3::INFINITY, Vec3::NEG_INFINITY), false);
@@ -834,7 +847,7 @@ impl Digests<'_> {
         let untouched = |r: &StoredElp| dirty.is_empty() || r.reach.is_some_and(|b| !dirty.meets(b));
         // Whether no changed box can lie on a shadow ray from within `slack` of `point` toward
         // one of the lights of a `shadow_tests` pair.
-        let shadows_clear = |(lights, tests): &(Vec<&Light>, geometry::ShadowTests), point: Vec3, slack: f32| !tests.any_touches(point, |i| transport::paths::may_cast(lights[i], point, slack));
+        let shadows_clear = |(aims, tests): &(Vec<(Vec3, Option<f32>)>, geometry::ShadowTests), point: Vec3| !tests.any_touches(point, |i| transport::paths::within_reach(aims[i].0, aims[i].1, point));
         // The walk tests segments from the hit points a record holds, against boxes widened by
         // the shading points' lift off them, so it needs no surface normal; shadow rays from
         // the ELP against the boxes themselves.
@@ -853,11 +866,12 @@ impl Digests<'_> {
             let mut walked = |r: &ElpPaths| {
                 walks.0 += 1;
                 let near = near_set.get_or_init(|| dirty.widened(transport::SURFACE_OFFSET));
-                let (elp_lights, near_lights) = walk_sets.get_or_init(|| (self.shadow_tests(dirty, 0.0), self.shadow_tests(near, transport::SURFACE_OFFSET)));
-                if !r.reach.misses(dirty) || !shadows_clear(elp_lights, elp.position, 0.0) {
+                let head = stored.as_ref().expect("a walk compares a record with its stored tape").head;
+                let (elp_lights, near_lights) = walk_sets.get_or_init(|| (self.shadow_tests(dirty, 0.0, head), self.shadow_tests(near, transport::SURFACE_OFFSET, head)));
+                if !r.reach.misses(dirty) || !shadows_clear(elp_lights, elp.position) {
                     return false;
                 }
-                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches_segment(a, b), |p| shadows_clear(near_lights, p, transport::SURFACE_OFFSET));
+                let paths = r.paths.touched_paths(elp.position, |a, b| !near.touches_segment(a, b), |p| shadows_clear(near_lights, p));
                 let clear = paths.is_empty();
                 walks.1 += usize::from(clear);
                 touched = Some(paths).filter(|_| !clear);
@@ -971,7 +985,7 @@ impl Digests<'_> {
             Some(s) => {
                 let old = s.head;
                 results.iter_mut().zip(&old.elps).for_each(|(r, o)| r.tape = o.tape);
-                let head = Head { tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), elps: results };
+                let head = Head { tape_table: old.tape_table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: old.triangles.clone(), lights: old.lights.clone(), light_ranges: old.light_ranges.clone(), elps: results };
                 (head, None, s.triangles.to_vec())
             }
             None => {
@@ -994,7 +1008,7 @@ impl Digests<'_> {
                         None => old.expect("only a stored tape is kept"),
                     };
                 }
-                let head = Head { tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), elps: results };
+                let head = Head { tape_table: table, valid_table: table, tape_digest, shade_digest: [0; 32], elps_lo: lo, elps_hi: hi, escaped, shading_box, queries: counts.queries, triangles: slots.clone(), lights: current_keys.clone(), light_ranges: self.tape_ranges(stored.as_ref().map(|s| s.head)), elps: results };
                 (head, Some(write), slots)
             }
         };

@@ -27,7 +27,8 @@
 //! triangles     varint n, n × varint: the slots the tape's answers name, each `0` (an empty
 //!               slot: its triangle left, kept so the others keep their places) or `zigzag(gap
 //!               to the previous slot's index) + 1`, indices into its tape table
-//! lights        varint n, n × (u8 directional, 3 × f32): what the tape's shadow rays aimed at
+//! lights        varint n, n × (u8 directional, 3 × f32, f32 range): what the tape's shadow rays
+//!               aimed at, and the farthest range (∞: none) each light had while they were cast
 //! per ELP       u8 valid; if valid: f32 occlusion, f32 normal variance, 27 × f32 SH
 //!               (coefficient-major); 16 B its tape's id (blake3 of its tape's bytes); 16 B
 //!               digest of its shading's other inputs; u8 flags
@@ -56,7 +57,7 @@ use redb::{Database, DatabaseError, ReadableDatabase, ReadableTable, TableDefini
 use std::path::{Path, PathBuf};
 
 /// Bump when the record layout or anything transport computes changes meaning.
-pub const SCHEMA: u32 = 8;
+pub const SCHEMA: u32 = 9;
 
 /// A slot of a head's triangle list that names no triangle: one a tape named left the scene,
 /// and the slot stays so that the other slots, which the kept ELPs' tapes name, stay in place.
@@ -428,6 +429,9 @@ pub struct Head {
     /// Ascending indices into the tape table.
     pub triangles: Vec<u32>,
     pub lights: Vec<LightKey>,
+    /// Per light of `lights`, the farthest range it had while the cell's tapes were written
+    /// (`None`: unbounded): every shadow ray toward it on them leaves from within that.
+    pub light_ranges: Vec<Option<f32>>,
     /// In canonical order over `elps_lo..=elps_hi`.
     pub elps: Vec<StoredElp>,
 }
@@ -486,9 +490,10 @@ impl Head {
             }
         }
         write_varint(self.lights.len() as u32, &mut out);
-        for l in &self.lights {
+        for (l, range) in self.lights.iter().zip(&self.light_ranges) {
             out.push(u8::from(l.directional));
             l.vector.to_array().iter().for_each(|c| out.extend(c.to_le_bytes()));
+            out.extend(range.unwrap_or(f32::INFINITY).to_le_bytes());
         }
         for elp in &self.elps {
             let light = &elp.light;
@@ -552,7 +557,11 @@ impl Head {
             }
         }
         let n = r.count()?;
-        let lights = (0..n).map(|_| Some(LightKey { directional: r.u8()? != 0, vector: r.vec3()? })).collect::<Option<Vec<_>>>()?;
+        let (mut lights, mut light_ranges) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for _ in 0..n {
+            lights.push(LightKey { directional: r.u8()? != 0, vector: r.vec3()? });
+            light_ranges.push(Some(r.f32()?).filter(|range| range.is_finite()));
+        }
         let dims = elps_hi - elps_lo + IVec3::ONE;
         if dims.cmplt(IVec3::ONE).any() || dims.cmpgt(IVec3::splat(64)).any() {
             return None;
@@ -592,7 +601,7 @@ impl Head {
             }
             elps.push(StoredElp { light, work, tape, digest, shading_box, escaped, reach });
         }
-        r.0.is_empty().then_some(Head { tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, elps })
+        r.0.is_empty().then_some(Head { tape_table, valid_table, tape_digest, shade_digest, elps_lo, elps_hi, escaped, shading_box, queries, triangles, lights, light_ranges, elps })
     }
 }
 
@@ -784,6 +793,7 @@ mod tests {
             queries: 99,
             triangles: vec![0, 3, 200, 70_000, EMPTY_SLOT, 5],
             lights: vec![LightKey { directional: true, vector: Vec3::NEG_Y }, LightKey { directional: false, vector: Vec3::new(1.0, 2.0, 3.0) }],
+            light_ranges: vec![None, Some(4.5)],
             elps: vec![
                 StoredElp {
                     light: ElpLight { sh: Sh9Rgb::from_array(sh), valid: true, occlusion: 0.25, normal_variance: 0.125 },

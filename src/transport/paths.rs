@@ -549,14 +549,20 @@ impl Transport<'_> {
 /// range ends short of that (with a margin for rounding) sends nothing and casts no shadow ray
 /// there. Conservative: it admits every point [`incident`] does.
 pub fn may_cast(light: &Light, point: Vec3, slack: f32) -> bool {
-    cast_reach(light, slack).is_none_or(|reach| (light.position - point).length_squared() <= reach * reach)
+    within_reach(light.position, cast_reach(range_of(light), slack), point)
 }
 
-/// The distance from a bounded light within which [`may_cast`] admits a point (`None`: it admits
-/// every point).
-pub fn cast_reach(light: &Light, slack: f32) -> Option<f32> {
-    match (light.kind, light.range) {
-        (LightKind::Directional, _) | (_, None) => None,
-        (_, Some(range)) => Some(range * (1.0 + 1e-3) + slack + 1e-4),
-    }
+/// A light's range, where it has one that bounds where it casts (not a directional light's).
+pub fn range_of(light: &Light) -> Option<f32> {
+    light.range.filter(|_| light.kind != LightKind::Directional)
+}
+
+/// How far from a light of range `range` [`may_cast`] admits a point (`None`: everywhere).
+pub fn cast_reach(range: Option<f32>, slack: f32) -> Option<f32> {
+    range.map(|range| range * (1.0 + 1e-3) + slack + 1e-4)
+}
+
+/// Whether `point` lies within `reach` of `position` (always, with no reach).
+pub fn within_reach(position: Vec3, reach: Option<f32>, point: Vec3) -> bool {
+    reach.is_none_or(|reach| (position - point).length_squared() <= reach * reach)
 }
