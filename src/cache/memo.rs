@@ -423,6 +423,30 @@ pub fn match_lights(scene: &Scene, stored: &[LightKey]) -> Vec<Option<u16>> {
 }
 
 impl Tape {
+    /// The tape a kept record stands for, made from the tape it was made from: the ELP's own
+    /// answers (`validity`, `normals`) and each path's, its shadows numbered as `stored_light`
+    /// numbers the current lights (a shadow toward one it does not number is left out, as a
+    /// stored tape has none toward it). Current triangle indices throughout.
+    pub fn of_record(validity: &[Answer], normals: &[Answer], record: &Paths, stored_light: &[Option<u16>]) -> Tape {
+        let numbered = |(light, blocked): (usize, bool)| Some(Shadow { light: stored_light[light]?, blocked });
+        let n = record.path_count();
+        let mut tape = Tape { validity: validity.to_vec(), normals: normals.to_vec(), paths: Vec::with_capacity(n), vertices: Vec::with_capacity(2 * n), ..Tape::default() };
+        tape.direct = record.elp_shadows().filter_map(numbered).collect();
+        let mut k = 0;
+        for (path, length) in record.path_lengths().enumerate() {
+            tape.paths.push(tape.vertices.len() as u32);
+            for _ in 0..length {
+                tape.vertices.push(Vertex { hit: Some(record.hit(k).0), shadows_start: tape.shadows.len() as u32 });
+                tape.shadows.extend(record.shadows_in(record.term_range(k..k + 1)).filter_map(numbered));
+                k += 1;
+            }
+            if record.escaped(path) {
+                tape.vertices.push(Vertex { hit: None, shadows_start: tape.shadows.len() as u32 });
+            }
+        }
+        tape
+    }
+
     /// This tape with its shadows' lights numbered by `current` instead of `stored` (the keys
     /// their numbers index): each as the first current light with its key; a shadow toward a
     /// key no current light has is left out (no query of the current scene can ask for it).

@@ -54,7 +54,7 @@ use crate::trace::{LazyTracer, Ray};
 use crate::transport::{self, plan::EffectsPlan, Bake, ElpLight, Paths, Transport, Work};
 use geometry::{Change, Dirty, Table, GONE};
 use glam::{DVec3, IVec3, Vec3};
-use memo::{Context, Counts, LightKey, Memo, Reach, Recorded, Tape};
+use memo::{Answer, Context, Counts, LightKey, Memo, Reach, Recorded, Tape};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::HashMap;
@@ -537,7 +537,7 @@ struct CellPaths {
 
 impl CellPaths {
     fn heap_bytes(&self) -> usize {
-        self.elps.iter().flatten().map(|e| e.paths.heap_bytes()).sum()
+        self.elps.iter().flatten().map(|e| e.paths.heap_bytes() + std::mem::size_of::<Answer>() * (e.validity.capacity() + e.normals.capacity())).sum()
     }
 }
 
@@ -549,6 +549,9 @@ struct ElpPaths {
     materials: MaterialSet,
     queries: u64,
     reach: Reach,
+    /// The answers of the ELP's own queries (validity, normal variance), as current triangles.
+    validity: Vec<Answer>,
+    normals: Vec<Answer>,
     paths: Paths,
 }
 
@@ -829,6 +832,9 @@ impl Digests<'_> {
         let renumber = |r: &mut ElpPaths| {
             if let Some(change) = remap {
                 r.paths.renumber(|t| change.remap[t as usize]);
+                for a in r.validity.iter_mut().chain(&mut r.normals).flatten() {
+                    *a = change.remap.get(*a as usize).copied().unwrap_or(GONE);
+                }
             }
         };
         let renumber_on_use = remap.is_some_and(|c| c.kept_places);
@@ -931,9 +937,15 @@ impl Digests<'_> {
                     if let Some(r) = record.as_mut().filter(|_| renumber_on_use) {
                         renumber(r);
                     }
-                    let old_tape = match stored {
-                        Some(_) => Some(tape_of(k)?),
-                        None => None,
+                    // A record made with the lights as they are holds every answer its
+                    // replay needs: the tape it stands for is made from it, not decoded. Its
+                    // tape may hold more than that (shadows a re-light left), so a new tape
+                    // is not taken for the stored one by comparing it with this.
+                    let from_record = record.as_ref().filter(|_| stored.is_some() && !relight).map(|r| Tape::of_record(&r.validity, &r.normals, &r.paths, &cx.stored_light));
+                    let old_tape = match (&from_record, &stored) {
+                        (Some(tape), _) => Some(tape),
+                        (None, Some(_)) => Some(tape_of(k)?),
+                        (None, None) => None,
                     };
                     let mut memo = Memo::new(&cx, old_tape, record.as_ref().map(|r| Recorded::new(&r.paths, &previous)), elp.position);
                     // Only the touched paths run again where the rest of the record stands as
@@ -960,11 +972,11 @@ impl Digests<'_> {
                     reshaded += 1;
                     replayed += 1;
                     counts.add(&memo.counts);
-                    let same = old_tape.is_some_and(|t| memo.new.same_as(t, current_keys, stored_lights));
+                    let same = from_record.is_none() && old_tape.is_some_and(|t| memo.new.same_as(t, current_keys, stored_lights));
                     unchanged &= same;
                     let materials = self.materials_read(&memo.new);
                     let digest = self.elp_digest(&materials, memo.shading_box, memo.escaped);
-                    let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, paths: paths.clone() });
+                    let made = keep.then(|| ElpPaths { path_digest: self.path_digest(&materials, memo.escaped), materials, queries: memo.counts.queries, reach: memo.reach_apart, validity: memo.new.validity.clone(), normals: memo.new.normals.clone(), paths: paths.clone() });
                     // Its tape's id is known once the cell's tape is made.
                     let result = StoredElp { light, work, tape: [0; 16], digest, shading_box: memo.shading_box, escaped: memo.escaped, reach: memo.reach };
                     new_tapes.push(Some((memo.new, same)));

@@ -196,6 +196,11 @@ impl Paths {
         (0..self.ends.len()).map(|i| self.path_length(i))
     }
 
+    /// How many paths there are (one per primary ray).
+    pub fn path_count(&self) -> usize {
+        self.ends.len()
+    }
+
     /// How many vertices path `i` has.
     pub fn path_length(&self, i: usize) -> usize {
         usize::from(self.ends[i] >> 2)
