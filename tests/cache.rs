@@ -543,24 +543,30 @@ fn tapes_kept_through_light_edits_are_renumbered_when_their_cell_is_rewritten() 
     assert!(s.elps_replayed > 0, "{s:?}");
 }
 
+/// Places the sunless room with the daemon's records after each of `edits`, then, the records
+/// gone (a restart), after `restore`: each checked against a fresh placement.
+fn placed_then_restarted(edits: &[&dyn Fn(&mut World)], restore: &dyn Fn(&mut World)) {
+    let (_dir, scene, store_path) = room_files();
+    let kept = Kept::default();
+    let mut world = World { sun: None, ..World::new() };
+    place_checked(&world, &scene, &store_path, Some(&kept));
+    for edit in edits {
+        edit(&mut world);
+        place_checked(&world, &scene, &store_path, Some(&kept));
+    }
+    restore(&mut world);
+    place_checked(&world, &scene, &store_path, None);
+}
+
 /// A re-light leaves the stored tapes' shadows toward where the light was. A box then put in the
 /// way of those rays, but of no path nor of any ray toward the lights as they are, must not
 /// leave them standing: once the records are gone (a restart) and the light is back, a replay
 /// would read them.
 #[test]
 fn a_tape_s_shadows_toward_a_light_that_moved_away_are_not_kept_past_a_change_in_their_way() {
-    let (_dir, scene, store_path) = room_files();
-    let kept = Kept::default();
-    let mut world = World::new();
-    world.sun = None;
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.lights[0].position[0] = 6.5;
-    place_checked(&world, &scene, &store_path, Some(&kept));
     // A thin plate under where the light was: in the way of the floor's rays toward it.
-    world.boxes.push(([1.5, 2.2, 1.5], [2.5, 2.25, 2.5], 1));
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.lights[0].position[0] = 2.0;
-    place_checked(&world, &scene, &store_path, None);
+    let plate = |w: &mut World| w.boxes.push(([1.5, 2.2, 1.5], [2.5, 2.25, 2.5], 1));
+    placed_then_restarted(&[&|w| w.lights[0].position[0] = 6.5, &plate], &|w| w.lights[0].position[0] = 2.0);
 }
 
 /// The same for a light whose range shrank: its shadow rays from the points it no longer
@@ -568,21 +574,13 @@ fn a_tape_s_shadows_toward_a_light_that_moved_away_are_not_kept_past_a_change_in
 /// but kept theirs, and must not stand past a change in their way.
 #[test]
 fn a_tape_s_shadows_past_a_light_s_shrunken_range_are_not_kept_past_a_change_in_their_way() {
-    let (_dir, scene, store_path) = room_files();
-    let kept = Kept::default();
-    let mut world = World::new();
-    world.sun = None;
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.lights[0].range = Some(1.0);
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.boxes[8].0[0] -= 0.3;
-    world.boxes[8].1[0] -= 0.3;
-    place_checked(&world, &scene, &store_path, Some(&kept));
+    let moved_box = |w: &mut World| {
+        w.boxes[8].0[0] -= 0.3;
+        w.boxes[8].1[0] -= 0.3;
+    };
     // A plate between the light and the floor under it, out of the light's reach now.
-    world.boxes.push(([1.5, 0.6, 1.5], [2.5, 0.65, 2.5], 1));
-    place_checked(&world, &scene, &store_path, Some(&kept));
-    world.lights[0].range = Some(3.0);
-    place_checked(&world, &scene, &store_path, None);
+    let plate = |w: &mut World| w.boxes.push(([1.5, 0.6, 1.5], [2.5, 0.65, 2.5], 1));
+    placed_then_restarted(&[&|w| w.lights[0].range = Some(1.0), &moved_box, &plate], &|w| w.lights[0].range = Some(3.0));
 }
 
 /// A light's range or cone changed but not where it is: its shadow rays go where they went, so
