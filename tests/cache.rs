@@ -558,6 +558,28 @@ fn placed_then_restarted(edits: &[&dyn Fn(&mut World)], restore: &dyn Fn(&mut Wo
     place_checked(&world, &scene, &store_path, None);
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 16, ..ProptestConfig::default() })]
+
+    /// A re-light (the light moved, its range perhaps shrunk), a box put anywhere, then a restart
+    /// with the light as it was: whatever a re-light left on the tapes was checked by the box's
+    /// walk or written again.
+    #[test]
+    fn a_restart_after_a_re_light_and_a_mesh_edit_equals_a_fresh_placement(
+        x in 0.5f32..7.5, range in prop::option::of(0.5f32..2.5),
+        corner in prop::array::uniform3(0.2f32..6.8), size in prop::array::uniform3(0.05f32..1.0),
+    ) {
+        let relight = move |w: &mut World| {
+            w.lights[0].position[0] = x;
+            w.lights[0].range = range.or(w.lights[0].range);
+        };
+        let max = [corner[0] + size[0], (corner[1] + size[1]).min(2.9), corner[2] + size[2]];
+        let put_box = move |w: &mut World| w.boxes.push((corner, max, 1));
+        let before = World::new().lights[0].clone();
+        placed_then_restarted(&[&relight, &put_box], &|w| w.lights[0] = before.clone());
+    }
+}
+
 /// A re-light leaves the stored tapes' shadows toward where the light was. A box then put in the
 /// way of those rays, but of no path nor of any ray toward the lights as they are, must not
 /// leave them standing: once the records are gone (a restart) and the light is back, a replay
