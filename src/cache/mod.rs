@@ -739,7 +739,6 @@ impl Digests<'_> {
     /// range now, or the one `stored` names for a light placed as it is, if farther (the tapes
     /// that stand keep the shadows cast from there).
     fn tape_ranges(&self, stored: Option<&Head>) -> Vec<Option<f32>> {
-        let farther = |a: Option<f32>, b: Option<f32>| a.zip(b).map(|(a, b)| a.max(b));
         self.scene
             .lights
             .iter()
@@ -760,10 +759,9 @@ impl Digests<'_> {
     /// test: the sun's worked out for its direction once.
     fn shadow_tests<'d>(&'d self, dirty: &'d Dirty, slack: f32, stored: &Head) -> (Vec<(Vec3, Option<f32>)>, geometry::ShadowTests<'d>) {
         let mut aims: Vec<(LightKey, Option<f32>)> = stored.lights.iter().copied().zip(stored.light_ranges.iter().copied()).collect();
-        let covers = |wide: Option<f32>, range: Option<f32>| wide.is_none() || range.is_some_and(|r| wide.is_some_and(|w| r <= w));
         for (light, _) in self.scene.lights.iter().zip(&self.plan.lights).filter(|(_, plan)| plan.enabled) {
             let (key, range) = (LightKey::of(light), transport::paths::range_of(light));
-            if !aims.iter().any(|(k, r)| k.same(&key) && covers(*r, range)) {
+            if !aims.iter().any(|(k, r)| k.same(&key) && farther(*r, range) == *r) {
                 aims.push((key, range));
             }
         }
@@ -1073,6 +1071,11 @@ impl Digests<'_> {
         }
         Some((slots, elps))
     }
+}
+
+/// The farther of two light ranges (`None`: unbounded).
+fn farther(a: Option<f32>, b: Option<f32>) -> Option<f32> {
+    a.zip(b).map(|(a, b)| a.max(b))
 }
 
 /// A cell's tape as written: its triangle slots and each ELP's encoded tape (`None`: the stored

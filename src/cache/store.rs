@@ -489,6 +489,7 @@ impl Head {
                 previous = t;
             }
         }
+        debug_assert_eq!(self.lights.len(), self.light_ranges.len(), "a range per light");
         write_varint(self.lights.len() as u32, &mut out);
         for (l, range) in self.lights.iter().zip(&self.light_ranges) {
             out.push(u8::from(l.directional));
