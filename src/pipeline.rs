@@ -69,7 +69,8 @@ pub trait Progress: Sync {
     fn advance(&self, done: u64);
     fn finish(&self);
     /// Whether the result is no longer wanted (a newer save, a stop): a cached bake then stops
-    /// between cells, keeping what it traced.
+    /// between cells, keeping what it traced, a decimation between rounds, and the placement
+    /// between stages.
     fn cancelled(&self) -> bool {
         false
     }
@@ -286,6 +287,12 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         None => (transport::bake(&scene, tracer.get(), &grid, config, &plan, &elp_done), None),
     };
     progress.finish();
+    let scene_name = || scene_path.display().to_string();
+    let given_up = || match progress.cancelled() {
+        true => Err(PlaceError::Cancelled { scene: scene_name() }),
+        false => Ok(()),
+    };
+    given_up()?;
     // The BVH is built inside the first stage that needs it (this one, or the evaluation points'
     // after a fully reused bake), and reported as a stage of its own.
     let mut bvh_counted = false;
@@ -310,7 +317,6 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         stage("features", ms_since(t));
     }
 
-    let scene_name = || scene_path.display().to_string();
     let eval = match method.needs_eval() {
         true => {
             let objective_config = crate::eval::for_objective(config, bake.elps.iter().filter(|e| e.valid).count());
@@ -345,6 +351,7 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
         }
         false => None,
     };
+    given_up()?;
 
     let mut model = match method {
         Method::Model { .. } => {
@@ -367,6 +374,8 @@ pub fn place_reusing(scene_path: &Path, config: &Config, method: Method, progres
     };
     let selection = select::select(&grid, &bake.elps, method, eval.as_ref(), scores.as_deref(), progress).map_err(|source| PlaceError::Select { scene: scene_name(), source })?;
     stage("placement", ms_since(t));
+    // A decimation stops early when cancelled: what it kept is then not a placement.
+    given_up()?;
     let selected = &selection.kept;
 
     let n_valid = selection.candidates.len();

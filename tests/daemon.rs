@@ -93,6 +93,16 @@ impl Daemon {
         }
     }
 
+    /// Waits until `a` and `b` have each accepted an event (from now on), in either order.
+    fn wait_for_both(&mut self, what: &str, a: impl Fn(&Value) -> bool, b: impl Fn(&Value) -> bool) {
+        let (seen_a, seen_b) = (std::cell::Cell::new(false), std::cell::Cell::new(false));
+        self.wait(what, |e| {
+            seen_a.set(seen_a.get() || a(e));
+            seen_b.set(seen_b.get() || b(e));
+            seen_a.get() && seen_b.get()
+        });
+    }
+
     fn placed(&mut self, scene: &Path) -> Value {
         let name = scene.file_name().unwrap().to_string_lossy().into_owned();
         self.wait(&format!("placed {name}"), |e| e["event"] == "placed" && e["scene"].as_str().is_some_and(|s| s.ends_with(&name)))
@@ -713,8 +723,12 @@ fn a_scene_renamed_mid_placement_is_placed_under_its_new_name() {
     std::thread::sleep(Duration::from_millis(300));
     let moved = dir.path().join("moved.glb");
     std::fs::rename(&big, &moved).unwrap();
-    daemon.wait("big cancelled", |e| e["event"] == "cancelled" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")));
-    daemon.placed(&moved);
+    // The old name's run notices between stages, which may be after the new name's is placed.
+    daemon.wait_for_both(
+        "big cancelled and moved placed",
+        |e| e["event"] == "cancelled" && e["scene"].as_str().is_some_and(|s| s.ends_with("big.glb")),
+        |e| e["event"] == "placed" && e["scene"].as_str().is_some_and(|s| s.ends_with("moved.glb")),
+    );
     assert!(!lpnn::output::default_path(&big).exists(), "a probe file for the old name");
     assert_matches_fresh(&moved);
     assert!(daemon.interrupt().success());

@@ -177,6 +177,41 @@ fn max_error_stops_before_the_first_removal_too_many() {
     assert_eq!(both.removals.len(), 5.min(n), "the first stop wins");
 }
 
+/// Cancelled once it has removed `after` probes.
+struct CancelledAfter {
+    after: u64,
+    removed: std::sync::atomic::AtomicU64,
+}
+
+impl crate::pipeline::Progress for CancelledAfter {
+    fn start(&self, _: &'static str, _: u64) {}
+    fn advance(&self, done: u64) {
+        self.removed.fetch_add(done, std::sync::atomic::Ordering::Relaxed);
+    }
+    fn finish(&self) {}
+    fn cancelled(&self) -> bool {
+        self.removed.load(std::sync::atomic::Ordering::Relaxed) >= self.after
+    }
+}
+
+#[test]
+fn a_cancelled_decimation_stops_at_the_next_round() {
+    let (grid, light) = lattice(6, 0.1, 11);
+    let eval = eval_points(5.0, 0.2, 400, 12);
+    let (positions, objective, anchors) = inputs(&grid, &light, &eval, Metric::LumSmape);
+    for schedule in [Schedule::Sequential, Schedule::Rounds { fraction: 0.1 }] {
+        let full = greedy::decimate(&positions, &objective, &anchors, Stop::at_budget(10), schedule, Evaluation::Local, &Silent).unwrap();
+        let progress = CancelledAfter { after: 7, removed: Default::default() };
+        let cut = greedy::decimate(&positions, &objective, &anchors, Stop::at_budget(10), schedule, Evaluation::Local, &progress).unwrap();
+        let n = cut.removals.len();
+        assert!(n >= 7 && n < full.removals.len() / 2, "{schedule:?}: {n} of {} removals made after the cancel at 7", full.removals.len());
+        assert_eq!(order(&cut), order(&full)[..n], "{schedule:?}: the same order, cut short");
+    }
+    let progress = CancelledAfter { after: 3, removed: Default::default() };
+    let cut = lumiprobes::decimate(&positions, &objective, &anchors, Stop::at_budget(10), &progress).unwrap();
+    assert_eq!(cut.removals.len(), 3, "LumiProbes stops after the removal that cancelled it");
+}
+
 #[test]
 fn greedy_is_the_same_on_1_and_2_threads() {
     let (grid, light) = lattice(6, 0.2, 13);

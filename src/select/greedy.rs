@@ -65,7 +65,8 @@ pub enum Schedule {
 }
 
 /// Decimates `positions` (probes carrying the SH `objective` was built with), never removing those
-/// flagged in `anchors`. Fails only if the positions cannot be tetrahedralized at all.
+/// flagged in `anchors`. Fails only if the positions cannot be tetrahedralized at all. Stops
+/// between rounds once `progress` is cancelled; the caller then discards the result.
 pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], stop: Stop, schedule: Schedule, evaluation: Evaluation, progress: &dyn Progress) -> Result<Decimation, TetraError> {
     let mut state = State::new(positions, objective)?;
     let initial_error = objective.error(state.total);
@@ -78,7 +79,7 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
     let mut removals = Vec::new();
     let mut count = positions.len();
     let mut stopped = stop.reached(count);
-    while !stopped {
+    while !stopped && !progress.cancelled() {
         let round = queue.next_round(&state, stop.budget.map_or(usize::MAX, |b| count - b));
         if round.is_empty() {
             break;

@@ -24,7 +24,8 @@ use rayon::prelude::*;
 /// The fewest probes the original leaves.
 const FLOOR: usize = 4;
 
-/// Decimates `positions` the LumiProbes way, never removing those flagged in `anchors`.
+/// Decimates `positions` the LumiProbes way, never removing those flagged in `anchors`; stops
+/// early once `progress` is cancelled, as greedy's does.
 pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], stop: Stop, progress: &dyn Progress) -> Result<Decimation, TetraError> {
     // Says why, if the candidates have no 3D hull.
     Tetrahedralization::new(positions)?;
@@ -34,7 +35,7 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
     let mut removals = Vec::new();
     let mut count = positions.len();
     let mut errors = round(positions, objective, anchors, &alive);
-    while count > FLOOR && !stop.reached(count) {
+    while count > FLOOR && !stop.reached(count) && !progress.cancelled() {
         let best = errors.iter().enumerate().filter_map(|(i, e)| e.map(|e| (i, e))).min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         let Some((index, error)) = best else { break };
         if stop.exceeded_by(error) {
