@@ -1001,7 +1001,7 @@ impl Digests<'_> {
             None => {
                 let (slots, elps) = match stored.as_ref() {
                     Some(s) => self.rewritten_tape(s, &tape_of, new_tapes)?,
-                    None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran").0).collect()),
+                    None => fresh_tape(new_tapes.into_iter().map(|t| t.expect("every ELP of a fresh cell ran").0).collect(), self.scene.triangles.len()),
                 };
                 // Only the tapes that differ from the stored ones are written.
                 let mut write = TapeWrite { whole: stored.is_none(), elps: Vec::new() };
@@ -1049,7 +1049,7 @@ impl Digests<'_> {
                     None => tape_of(k)?.renumbered(&s.head.lights, &self.keys),
                 });
             }
-            return Some(fresh_tape(tapes));
+            return Some(fresh_tape(tapes, self.scene.triangles.len()));
         }
         let mut slots: Vec<u32> = s.triangles.iter().map(|&t| if t == GONE { store::EMPTY_SLOT } else { t }).collect();
         // Each filled slot by triangle; slots appended, in the order the tapes name them.
@@ -1088,12 +1088,77 @@ fn tape_hits(tape: &Tape) -> impl Iterator<Item = u32> + '_ {
 }
 
 /// A cell's tape from all its ELPs' tapes: the triangles they name, ascending, as the slots.
-fn fresh_tape(tapes: Vec<Tape>) -> CellTapes {
-    let mut slots: Vec<u32> = tapes.iter().flat_map(tape_hits).collect();
-    slots.sort_unstable();
-    slots.dedup();
-    let elps = tapes.iter().map(|t| Some(store::encode_tape(t, |t| slots.binary_search(&t).expect("every hit has a slot") as u32))).collect();
-    (slots, elps)
+/// `triangles` is the scene's count: a hit below it finds its slot in a per-thread table (a
+/// cell's tapes name some 60k hits, and a binary search for each was half of encoding them).
+fn fresh_tape(tapes: Vec<Tape>, triangles: usize) -> CellTapes {
+    thread_local! {
+        /// By triangle, its slot in the cell being encoded; `SlotTable::FREE` between cells.
+        static SLOT_OF: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    SLOT_OF.with_borrow_mut(|slot_of| {
+        if slot_of.len() < triangles {
+            slot_of.resize(triangles, SlotTable::FREE);
+        }
+        let mut table = SlotTable { slot_of, slots: Vec::new() };
+        for t in tapes.iter().flat_map(tape_hits) {
+            table.mark(t);
+        }
+        table.number();
+        let elps = tapes.iter().map(|t| Some(store::encode_tape(t, |t| table.slot(t)))).collect();
+        (table.slots.clone(), elps)
+    })
+}
+
+/// A cell's slots, ascending, and the per-thread table of them by triangle, which is left
+/// free again when this is dropped (also by a panic: the next cell on the thread reads it).
+struct SlotTable<'a> {
+    slot_of: &'a mut [u32],
+    slots: Vec<u32>,
+}
+
+impl SlotTable<'_> {
+    const FREE: u32 = u32::MAX;
+
+    /// Takes hit triangle `t` into the slots.
+    fn mark(&mut self, t: u32) {
+        match self.slot_of.get_mut(t as usize) {
+            Some(slot) if *slot == Self::FREE => {
+                *slot = 0;
+                self.slots.push(t);
+            }
+            Some(_) => {}
+            // Not a current index (the table covers those alone): sorted in with the rest.
+            None => self.slots.push(t),
+        }
+    }
+
+    /// Sorts the slots and numbers them.
+    fn number(&mut self) {
+        self.slots.sort_unstable();
+        self.slots.dedup();
+        for (p, &t) in self.slots.iter().enumerate() {
+            if let Some(slot) = self.slot_of.get_mut(t as usize) {
+                *slot = p as u32;
+            }
+        }
+    }
+
+    fn slot(&self, t: u32) -> u32 {
+        match self.slot_of.get(t as usize) {
+            Some(&p) => p,
+            None => self.slots.binary_search(&t).expect("every hit has a slot") as u32,
+        }
+    }
+}
+
+impl Drop for SlotTable<'_> {
+    fn drop(&mut self) {
+        for &t in &self.slots {
+            if let Some(slot) = self.slot_of.get_mut(t as usize) {
+                *slot = Self::FREE;
+            }
+        }
+    }
 }
 
 /// The materials a tape's hits read (index, and whether the triangle was closed, which only
