@@ -361,9 +361,10 @@ fn plain_and_cold(scene: &Path, store_path: &Path) -> (f64, lpnn::output::ProbeF
     let stats = cold.stats.as_ref().unwrap();
     let valid = file.elps.valid as f64;
     println!(
-        "  cold cache, as the daemon       {ratio:.2}× the plain bake of its round, the median of {} (tapes and shading records; the last placed in {:.2} s, the store written after it in {:.2} s); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
+        "  cold cache, as the daemon       {ratio:.2}× the plain bake of its round, the median of {} (tapes and shading records; the last placed in {:.2} s, its cells written to the store as they were done, the last commit and compaction {:.2} s after its last cell, then {:.2} s after it); wrote {:.1} MB = {:.0} B per valid ELP ({} valid), file {:.0} B per valid ELP",
         listed(&ratios, "×"),
         cold.seconds,
+        stats.write_ms / 1e3,
         cold.write_seconds,
         stats.bytes_written as f64 / 1e6,
         stats.bytes_written as f64 / valid,

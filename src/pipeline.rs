@@ -135,7 +135,8 @@ type KeptLoad = ([u8; 32], Arc<Scene>, Arc<scene::gltf::Geometry>);
 
 impl Kept {
     /// A `Kept` whose bakes leave their store writes for [`KeptPaths::flush`], so that the
-    /// caller (the daemon) writes the probe file first.
+    /// caller (the daemon) writes the probe file first (but a level's first bake, which writes
+    /// its cells while it traces: [`crate::cache::bake`]).
     pub fn deferring_store_writes() -> Kept {
         Kept { paths: KeptPaths::deferring_writes(), ..Kept::default() }
     }

@@ -480,6 +480,23 @@ impl lpnn::pipeline::Progress for CancelledAfter {
     }
 }
 
+/// A level's first bake writes its cells as they are done: cancelled after a few, the store
+/// holds those cells whole, and the next bake reuses them and traces only the others.
+#[test]
+fn a_first_bake_cancelled_keeps_the_cells_it_wrote() {
+    let (_dir, scene, store_path) = room_files();
+    let world = World::new();
+    world.write(&scene);
+    let store = Store::open(&store_path).unwrap();
+    // One ask before the cells, then one a cell: four cells run.
+    assert!(place_reusing(&scene, &world.config(), Method::All, &CancelledAfter(5.into()), Some(&store), None).is_err(), "cancelled");
+    let written = store.heads(lpnn::cache::SceneKey::of(&scene)).unwrap().len();
+    drop(store);
+    let after = place_checked(&world, &scene, &store_path, None);
+    assert!((4..after.cells).contains(&written), "{written} of {} cells stored", after.cells);
+    assert_eq!(after.cells_reused, written, "{after:?}");
+}
+
 /// A bake cancelled between cells hands back the records of the cells it left: the placement
 /// after it still re-shades every ELP from its record instead of running transport again.
 #[test]
@@ -500,25 +517,35 @@ fn a_cancelled_bake_keeps_the_records_of_the_cells_it_left() {
     }
 }
 
+/// A level's first bake writes its cells to the store as they are done; an edit's write waits
+/// for `flush`, or for the next bake, which makes it before it reads.
 #[test]
 fn a_deferred_store_write_is_made_by_flush_or_by_the_next_bake() {
     let (_dir, scene, store_path) = room_files();
     let kept = Kept::deferring_store_writes();
     let world = World::new();
-    let heads = || Store::open(&store_path).unwrap().heads(lpnn::cache::SceneKey::of(&scene)).unwrap().len();
+    let heads = || Store::open(&store_path).unwrap().heads(lpnn::cache::SceneKey::of(&scene)).unwrap();
     place_checked(&world, &scene, &store_path, Some(&kept));
-    assert_eq!(heads(), 0, "the write waits");
-    kept.paths.flush(&Store::open(&store_path).unwrap(), &scene);
-    let stored = heads();
-    assert!(stored > 0);
+    let first = heads();
+    assert!(!first.is_empty(), "the first bake streamed its cells");
 
-    let mut recoloured = world.clone();
-    recoloured.colours[2].0 = [0.2, 0.6, 0.9];
-    place_checked(&recoloured, &scene, &store_path, Some(&kept));
+    let recolour = |blue: f32| {
+        let mut recoloured = world.clone();
+        recoloured.colours[2].0 = [0.2, 0.6, blue];
+        recoloured
+    };
+    place_checked(&recolour(0.9), &scene, &store_path, Some(&kept));
+    assert_eq!(heads(), first, "the edit's write waits");
+    kept.paths.flush(&Store::open(&store_path).unwrap(), &scene);
+    let flushed = heads();
+    assert_eq!(flushed.len(), first.len());
+    assert_ne!(flushed, first, "flush wrote the re-shaded heads");
+
+    place_checked(&recolour(0.5), &scene, &store_path, Some(&kept));
     // Not flushed: the next bake writes it before it reads, and finds every cell as stored.
-    let again = place_checked(&recoloured, &scene, &store_path, Some(&kept));
+    let again = place_checked(&recolour(0.5), &scene, &store_path, Some(&kept));
     assert_eq!((again.cells_reused, again.rays_traced), (again.cells, 0), "{again:?}");
-    assert_eq!(heads(), stored);
+    assert_ne!(heads(), flushed);
 }
 
 /// Re-lights leave an ELP's stored tape as it was, its shadows numbered as the lights were

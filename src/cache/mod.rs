@@ -110,9 +110,11 @@ pub struct CacheStats {
 }
 
 /// [`transport::bake`], reusing what `store` (and `kept`, if given) holds for `scene` and
-/// storing what it computed; the BVH is built only if some ray must be traced. Store failures
-/// are warnings: the bake is always complete and exact. `None` when `cancelled` said so before every cell was done (the
-/// cells done by then are stored).
+/// storing what it computed (after the last cell, or where `kept` defers writes at its
+/// `flush`; a level's first bake writes its cells as they are done, ARCHITECTURE.md); the BVH
+/// is built only if some ray must be traced. Store failures are warnings: the bake is always
+/// complete and exact. `None` when `cancelled` said so before every cell was done (the cells
+/// done by then are stored).
 #[allow(clippy::too_many_arguments)]
 pub fn bake(
     store: &Store,
@@ -250,39 +252,64 @@ pub fn bake(
     // Each cell's kept records, moved into its task.
     let cell_paths: Vec<Option<CellPaths>> = cells.iter().map(|c| kept_cells.remove(&c.0)).collect();
     let cell_tapes: Vec<std::cell::OnceCell<Option<ElpTapes>>> = cells.iter().map(|c| if prefetched.contains(&c.0) { tape_bytes.remove(&c.0).into() } else { std::cell::OnceCell::new() }).collect();
-    // A cell left undone (the bake was cancelled) hands its records back: they still match its
-    // stored tape, and the next bake would otherwise replay it whole.
-    let outcomes: Vec<Result<Outcome, Option<CellPaths>>> = cells
-        .par_iter()
-        .zip(&decisions)
-        .zip(cell_paths)
-        .zip(cell_tapes)
-        .map(|(((&(cell, lo, hi), decision), paths), tape_bytes)| {
-            let head = heads.get(&cell);
-            let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, records, elp_done).expect("a fresh cell needs no tape");
-            match decision {
-                Decision::Reuse => {
-                    let head = head.expect("reused cells have a head");
-                    head.elps.iter().for_each(|_| elp_done());
-                    // Its records still hold: the same tape, the current table.
-                    Ok(Outcome { paths, ..Outcome::from_head(head, Counts::default(), 0) })
-                }
-                _ if cancelled() => Err(paths),
-                Decision::Replay { triangles, change } => {
-                    let head = head.expect("replayed cells have a head");
-                    // Records made from this tape, their indices those of the table it was last proven for.
-                    let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id(), head.valid_table) && p.elps.len() == head.elps.len());
-                    let stored = Stored { head, tape_bytes, read_tape: &|| read_tape(cell), triangles, change, paths: std::cell::Cell::new(paths) };
-                    let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, records, elp_done);
-                    if outcome.is_none() {
-                        damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    // A level's first bake (nothing stored for it) hands each cell's head and tapes to a writer
+    // thread as the cell is done, which commits them in chunks: the store's work and its
+    // flushes to disk overlap the tracing instead of following it.
+    let streams = heads.is_empty();
+    let (outcomes, streamed) = std::thread::scope(|threads| {
+        let stream = streams.then(|| {
+            let (cells, received) = crossbeam_channel::unbounded();
+            (cells, threads.spawn(|| stream_to_store(store, key, &table, received)))
+        });
+        // A cell left undone (the bake was cancelled) hands its records back: they still match
+        // its stored tape, and the next bake would otherwise replay it whole.
+        let outcomes: Vec<Result<Outcome, Option<CellPaths>>> = cells
+            .par_iter()
+            .zip(&decisions)
+            .zip(cell_paths)
+            .zip(cell_tapes)
+            .map(|(((&(cell, lo, hi), decision), paths), tape_bytes)| {
+                let head = heads.get(&cell);
+                let fresh = || context.replay(&transport, tracer, grid, (lo, hi), None, &Dirty::default(), table_id, records, elp_done).expect("a fresh cell needs no tape");
+                match decision {
+                    Decision::Reuse => {
+                        let head = head.expect("reused cells have a head");
+                        head.elps.iter().for_each(|_| elp_done());
+                        // Its records still hold: the same tape, the current table.
+                        Ok(Outcome { paths, ..Outcome::from_head(head, Counts::default(), 0) })
                     }
-                    Ok(outcome.unwrap_or_else(fresh))
+                    _ if cancelled() => Err(paths),
+                    Decision::Replay { triangles, change } => {
+                        let head = head.expect("replayed cells have a head");
+                        // Records made from this tape, their indices those of the table it was last proven for.
+                        let paths = paths.filter(|p| (p.tape_id, p.table) == (head.tape_id(), head.valid_table) && p.elps.len() == head.elps.len());
+                        let stored = Stored { head, tape_bytes, read_tape: &|| read_tape(cell), triangles, change, paths: std::cell::Cell::new(paths) };
+                        let outcome = context.replay(&transport, tracer, grid, (lo, hi), Some(stored), &change.dirty, table_id, records, elp_done);
+                        if outcome.is_none() {
+                            damaged_tapes.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        Ok(outcome.unwrap_or_else(fresh))
+                    }
+                    Decision::Fresh => {
+                        let mut outcome = fresh();
+                        if let Some((cells, _)) = &stream {
+                            let head = outcome.head.take().expect("a fresh cell has a new head").0;
+                            // The writer outlives every send; it reports a failed write itself.
+                            let _ = cells.send((cell, head, outcome.tape.take().unwrap_or_default()));
+                        }
+                        Ok(outcome)
+                    }
                 }
-                Decision::Fresh => Ok(fresh()),
-            }
-        })
-        .collect();
+            })
+            .collect();
+        let written_at = std::time::Instant::now();
+        let streamed = stream.map(|(cells, writer)| {
+            drop(cells);
+            let written = writer.join().unwrap_or_else(|_| (0, Err("the cache's writer panicked".into())));
+            (written, written_at.elapsed().as_secs_f64() * 1e3)
+        });
+        (outcomes, streamed)
+    });
     damaged += damaged_tapes.into_inner();
     let complete = outcomes.iter().all(Result::is_ok);
 
@@ -365,6 +392,13 @@ pub fn bake(
     stats.read_ms = read_ms;
     let writing = std::time::Instant::now();
     stats.bytes_written = writes.bytes() as u64;
+    if let Some(((bytes, written), ms)) = streamed {
+        stats.bytes_written += bytes;
+        stats.write_ms += ms;
+        if let Err(e) = written {
+            store_error(e);
+        }
+    }
     let write = PendingWrite { writes, table, keep };
     match kept.filter(|k| k.defer_writes) {
         Some(kept) => {
@@ -377,9 +411,46 @@ pub fn bake(
         }
     }
     stats.store_errors = store_errors.into_inner().unwrap_or_else(|p| p.into_inner());
-    stats.write_ms = writing.elapsed().as_secs_f64() * 1e3;
+    stats.write_ms += writing.elapsed().as_secs_f64() * 1e3;
     stats.store_bytes = store.file_bytes();
     complete.then_some((Bake { elps, work }, Some(stats)))
+}
+
+/// Bytes of heads and tapes a streamed write commits at a time: a few commits for a level, so
+/// that all but the last overlap the tracing.
+const STREAM_CHUNK_BYTES: usize = 4 << 20;
+
+/// Writes the cells `received` (head, tapes) to `store` for `key`, with their triangle table,
+/// in transactions of about [`STREAM_CHUNK_BYTES`], then compacts the store if it grew: the
+/// bytes written, and whether every write went through (after a failure the rest are only
+/// counted). Each commit holds whole cells, as a cancelled bake's store does.
+fn stream_to_store(store: &Store, key: SceneKey, table: &Table, received: crossbeam_channel::Receiver<(IVec3, Vec<u8>, TapeWrite)>) -> (u64, Result<(), String>) {
+    let (mut total, mut failed) = (0, None);
+    let mut chunk = (Writes::default(), 0);
+    let mut commit = |(writes, bytes): &mut (Writes, usize)| {
+        total += *bytes as u64;
+        if failed.is_none() && !writes.is_empty() {
+            failed = store.write(key, writes, table, &[table.id]).err();
+        }
+        *writes = Writes::default();
+        *bytes = 0;
+    };
+    for (cell, head, tape) in received {
+        chunk.1 += head.len() + tape.elps.iter().map(|(_, b)| b.len()).sum::<usize>();
+        chunk.0.heads.push((cell, head));
+        chunk.0.tapes.push((cell, tape));
+        if chunk.1 >= STREAM_CHUNK_BYTES {
+            commit(&mut chunk);
+        }
+    }
+    commit(&mut chunk);
+    match failed {
+        None => {
+            store.compact_if_grown();
+            (total, Ok(()))
+        }
+        Some(e) => (total, Err(format!("cannot write the cache ({e}); the placement is unaffected"))),
+    }
 }
 
 /// What to do with one cell.
