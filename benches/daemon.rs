@@ -9,7 +9,8 @@
 //! against its round's plain bake (recording only the tapes, and as the daemon's first placement); the crate and light moves are made, undone and made
 //! again, and their medians printed (one run varies by ±15 % on a shared machine), also against
 //! plain bakes made just before and just after the three (the host's speed drifts by up to 2×
-//! over the minutes between them and the first bakes). The placements keep what the daemon keeps in memory between them (BVH, shading
+//! over the minutes between them and the first bakes), and each other edit against the plain
+//! bakes just before and after it (those its "results differ" compares). The placements keep what the daemon keeps in memory between them (BVH, shading
 //! records, tetrahedralization) from the cold bake on, as a daemon that placed the level itself
 //! would. Prints numbers; asserts nothing but the burst's final output.
 //!
@@ -124,10 +125,13 @@ fn place_then_write(scene: &Path, store: Option<&Store>, kept: Option<&Kept>) ->
     Placed { seconds, write_seconds: t.elapsed().as_secs_f64(), stats: placement.cache, file: placement.file }
 }
 
-/// Every ELP's traced result, by lattice id (a fresh bake).
-fn bake(scene: &Path) -> std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight> {
+/// Every ELP's traced result, by lattice id (a fresh bake), and the bake's seconds: a plain
+/// bake beside an edit's, for its share of a full bake made when the edit was.
+fn bake(scene: &Path) -> (std::collections::HashMap<glam::IVec3, lpnn::transport::ElpLight>, f64) {
+    let t = Instant::now();
     let placement = place_cached(scene, &settings(scene), Method::All, &Silent, None).unwrap();
-    placement.grid.elps.iter().map(|e| e.id).zip(placement.bake.elps).collect()
+    let seconds = t.elapsed().as_secs_f64();
+    (placement.grid.elps.iter().map(|e| e.id).zip(placement.bake.elps).collect(), seconds)
 }
 
 /// How much an edit changed the traced results, percent: of the 4³-ELP cells, those holding an ELP
@@ -167,12 +171,14 @@ fn peak_rss_mb() -> f64 {
     kb.map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
-fn report_edit(what: &str, full: f64, placed: &Placed, truly_changed: Option<[f64; 3]>) {
+/// One edit's line; `beside`, the plain bakes made just before and just after it (seconds).
+fn report_edit(what: &str, full: f64, placed: &Placed, truly_changed: Option<[f64; 3]>, beside: Option<[f64; 2]>) {
     let Placed { seconds, write_seconds, stats, file } = placed;
     let s = stats.as_ref().expect("the cache was used");
     let truly = truly_changed.map(|[cells, elps, moved]| format!("\n      results differ in {cells:.1} % of cells, {elps:.1} % of valid ELPs; by > 1 % in {moved:.1} %")).unwrap_or_default();
+    let beside = beside.map(|b| format!("\n      against the plain bakes just before and after it ({}): {:.1} %", listed(&b, " s"), 200.0 * seconds / (b[0] + b[1]))).unwrap_or_default();
     println!(
-        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested; {} shadow rays answered by a triangle that blocked one near them), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB; placed in {:>5.2} s = {:>5.1} % of a full bake, the store written after it in {:.0} ms ({:.1} % with it){truly}\n      [ms: {}]",
+        "  {what:<26} traced {:>8} of {:>8} rays ({:>5.2} %: {} re-traced, {} after a changed vertex, {} shadow; {} tested; {} shadow rays answered by a triangle that blocked one near them), re-shaded {} ELPs ({} run again, {} of them only their touched paths, the rest from their records; {} records walked, {} clear) in {} of {} cells, wrote {:.1} MB; placed in {:>5.2} s = {:>5.1} % of a full bake, the store written after it in {:.0} ms ({:.1} % with it){truly}{beside}\n      [ms: {}]",
         s.rays_traced,
         s.rays,
         100.0 * s.rays_traced as f64 / s.rays.max(1) as f64,
@@ -268,16 +274,16 @@ fn main() {
     let valid = file.elps.valid as f64;
     drop(store);
     let store = Store::open(&store_path).unwrap();
-    report_edit("warm restart, no change", full, &place_then_write(&scene, Some(&store), None), None);
-    let mut before = bake(&scene);
+    report_edit("warm restart, no change", full, &place_then_write(&scene, Some(&store), None), None, None);
+    let (mut before, mut before_seconds) = bake(&scene);
     // An edit, with how much it changed the bake; its share of a full bake's time, to the
     // placement and with the store write.
     let mut edit = |what: &str, rig: &Rig| {
         rig.write(&level, work.path());
         let result = place_then_write(&scene, Some(&store), Some(&kept));
-        let after = bake(&scene);
-        report_edit(what, full, &result, Some(changed(&before, &after)));
-        before = after;
+        let (after, after_seconds) = bake(&scene);
+        report_edit(what, full, &result, Some(changed(&before, &after)), Some([before_seconds, after_seconds]));
+        (before, before_seconds) = (after, after_seconds);
         (result.seconds, result.write_seconds)
     };
     // An edit undone and made again (the bake's changes as the first's), and the three's median;
@@ -289,7 +295,7 @@ fn main() {
         for (how, rig) in [("undone", undone), ("again", done)] {
             rig.write(&level, work.path());
             let result = place_then_write(&scene, Some(&store), Some(&kept));
-            report_edit(&format!("{what} ({how})"), full, &result, None);
+            report_edit(&format!("{what} ({how})"), full, &result, None, None);
             times.push((result.seconds, result.write_seconds));
         }
         let around = [plain, plain_bake()];
@@ -379,7 +385,7 @@ fn plain_and_cold(scene: &Path, store_path: &Path) -> (f64, lpnn::output::ProbeF
 fn lit_rig(level: &Level, dir: &Path) -> (Rig, [f64; 3]) {
     let mut rig = Rig::base();
     let scene = rig.write(level, dir);
-    let valid: std::collections::HashSet<glam::IVec3> = bake(&scene).into_iter().filter(|(_, l)| l.valid).map(|(id, _)| id).collect();
+    let valid: std::collections::HashSet<glam::IVec3> = bake(&scene).0.into_iter().filter(|(_, l)| l.valid).map(|(id, _)| id).collect();
     let free = |want: [f64; 3], not: Option<[f64; 3]>| {
         let candidates = valid.iter().map(|id| id.as_dvec3()).filter(|p| Some(p.to_array()) != not);
         let distance = |p: &glam::DVec3| (p.distance(glam::DVec3::from(want)) * 1e3) as i64;
@@ -560,16 +566,16 @@ fn indoor() {
     let kept = Kept::deferring_store_writes();
     place(&scene, Some(&store), Some(&kept));
     let (json, bin) = split_glb(&level.glb);
-    let mut before = bake(&scene);
+    let (mut before, mut before_seconds) = bake(&scene);
     // Each edit on top of the ones before, as an artist makes them.
     let mut doc: serde_json::Value = serde_json::from_slice(&json).unwrap();
     let mut edit = |what: &str, change: &dyn Fn(&mut serde_json::Value)| {
         change(&mut doc);
         std::fs::write(&scene, lpnn::scene::export::glb(&doc, &bin)).unwrap();
         let result = place_then_write(&scene, Some(&store), Some(&kept));
-        let after = bake(&scene);
-        report_edit(what, full, &result, Some(changed(&before, &after)));
-        before = after;
+        let (after, after_seconds) = bake(&scene);
+        report_edit(what, full, &result, Some(changed(&before, &after)), Some([before_seconds, after_seconds]));
+        (before, before_seconds) = (after, after_seconds);
     };
     edit("move the last box 0.3 m", &|doc| {
         let node = doc["nodes"].as_array_mut().unwrap().iter_mut().rfind(|n| n["name"].as_str().is_some_and(|n| n.starts_with("box"))).unwrap();
@@ -624,7 +630,7 @@ fn repeat_edit(edit: &dyn Fn(usize, &Rig) -> (Rig, &'static str, bool)) {
     for k in 0..std::env::var("EDITS").map_or(6, |v| v.parse().unwrap()) {
         let (edited, what, keep) = edit(k, &rig);
         edited.write(&level, work.path());
-        report_edit(what, full, &place_then_write(&scene, Some(&store), keep.then_some(&kept)), None);
+        report_edit(what, full, &place_then_write(&scene, Some(&store), keep.then_some(&kept)), None, None);
     }
 }
 
