@@ -258,7 +258,7 @@ pub fn bake(
     let streams = heads.is_empty();
     let (outcomes, streamed) = std::thread::scope(|threads| {
         let stream = streams.then(|| {
-            let (cells, received) = crossbeam_channel::unbounded();
+            let (cells, received) = std::sync::mpsc::channel();
             (cells, threads.spawn(|| stream_to_store(store, key, &table, received)))
         });
         // A cell left undone (the bake was cancelled) hands its records back: they still match
@@ -424,7 +424,7 @@ const STREAM_CHUNK_BYTES: usize = 4 << 20;
 /// in transactions of about [`STREAM_CHUNK_BYTES`], then compacts the store if it grew: the
 /// bytes written, and whether every write went through (after a failure the rest are only
 /// counted). Each commit holds whole cells, as a cancelled bake's store does.
-fn stream_to_store(store: &Store, key: SceneKey, table: &Table, received: crossbeam_channel::Receiver<(IVec3, Vec<u8>, TapeWrite)>) -> (u64, Result<(), String>) {
+fn stream_to_store(store: &Store, key: SceneKey, table: &Table, received: std::sync::mpsc::Receiver<(IVec3, Vec<u8>, TapeWrite)>) -> (u64, Result<(), String>) {
     let (mut total, mut failed) = (0, None);
     let mut chunk = (Writes::default(), 0);
     let mut commit = |(writes, bytes): &mut (Writes, usize)| {
