@@ -436,7 +436,7 @@ fn stream_to_store(store: &Store, key: SceneKey, table: &Table, received: std::s
         *bytes = 0;
     };
     for (cell, head, tape) in received {
-        chunk.1 += head.len() + tape.elps.iter().map(|(_, b)| b.len()).sum::<usize>();
+        chunk.1 += head.len() + tape.bytes();
         chunk.0.heads.push((cell, head));
         chunk.0.tapes.push((cell, tape));
         if chunk.1 >= STREAM_CHUNK_BYTES {

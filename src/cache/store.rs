@@ -396,6 +396,13 @@ pub struct TapeWrite {
     pub elps: Vec<(u32, Vec<u8>)>,
 }
 
+impl TapeWrite {
+    /// Bytes of its tapes.
+    pub fn bytes(&self) -> usize {
+        self.elps.iter().map(|(_, b)| b.len()).sum()
+    }
+}
+
 /// A cell's stored ELP tapes, by place in the cell (`None`: none stored).
 pub type ElpTapes = Vec<Option<Vec<u8>>>;
 
@@ -405,8 +412,7 @@ impl Writes {
     }
 
     pub fn bytes(&self) -> usize {
-        let tapes = self.tapes.iter().flat_map(|(_, w)| &w.elps).map(|(_, b)| b.len());
-        self.heads.iter().map(|(_, b)| b.len()).chain(tapes).sum()
+        self.heads.iter().map(|(_, b)| b.len()).chain(self.tapes.iter().map(|(_, w)| w.bytes())).sum()
     }
 }
 
