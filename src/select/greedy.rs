@@ -30,8 +30,10 @@
 //! removable ones, skipping any that shares a tetrahedron with one already taken. Two such probes
 //! have disjoint stars and disjoint EPs, and removing one leaves the other's star and EPs as they
 //! were (the filling uses only the removed probe's neighbours), so every cost in a round is exact
-//! when its removal happens and the recorded errors are true. The rescoring of a round is one
-//! parallel pass over the union of the changed stars instead of one small pass per removal.
+//! when its removal happens and the recorded errors are true. For the same reason a round's
+//! removals are worked out (each one's filling and relocated EPs) in one parallel pass against
+//! the state before the round, then applied in order; its rescoring is one parallel pass over
+//! the union of the changed stars instead of one small pass per removal.
 
 use super::decimation::{Decimation, Removal, Stop};
 use super::objective::Objective;
@@ -79,22 +81,18 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
     let mut removals = Vec::new();
     let mut count = positions.len();
     let mut stopped = stop.reached(count);
-    let (mut t_next, mut t_remove, mut t_rescore) = (0.0, 0.0, 0.0);
-    let t_start = std::time::Instant::now();
     while !stopped && !progress.cancelled() {
-        let t0 = std::time::Instant::now();
         let round = queue.next_round(&state, stop.budget.map_or(usize::MAX, |b| count - b));
         if round.is_empty() {
             break;
         }
         let mut touched = Vec::new();
-        t_next += t0.elapsed().as_secs_f64();
-        let t0 = std::time::Instant::now();
+        // A round's removals share no tetrahedron: each is the same worked out before the others.
         let mut prepared: Vec<Option<Prepared>> = match evaluation {
             Evaluation::Local => round.par_iter().map(|&(p, _)| Some(state.prepare_removal(p))).collect(),
             Evaluation::Global => round.iter().map(|_| None).collect(),
         };
-        for ((p, cost), prepared) in round.into_iter().zip(prepared.iter_mut()) {
+        for ((p, cost), prepared) in round.into_iter().zip(&mut prepared) {
             if stop.exceeded_by(objective.error(state.total + cost)) {
                 stopped = true;
                 break;
@@ -105,7 +103,7 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
                 None => state.remove_globally(p),
             });
             // The cost it was drawn by is what the removal did (in a round, by independence).
-            debug_assert!(std::env::var("LPNND_STANDIN").is_ok() || std::env::var("LPNND_NOISE").is_ok() || (state.total - before - cost).abs() <= 1e-9 * state.total.abs().max(1e-12), "removing {p}: cost {cost}, change {}", state.total - before);
+            debug_assert!((state.total - before - cost).abs() <= 1e-9 * state.total.abs().max(1e-12), "removing {p}: cost {cost}, change {}", state.total - before);
             queue.costs[p] = None;
             count -= 1;
             removals.push(Removal { index: p, error: objective.error(state.total) });
@@ -113,13 +111,9 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
         }
         touched.sort_unstable();
         touched.dedup();
-        t_remove += t0.elapsed().as_secs_f64();
-        let t0 = std::time::Instant::now();
         rescore(&state, &touched, evaluation, &|q| removable(q, &state), &mut queue);
-        t_rescore += t0.elapsed().as_secs_f64();
         stopped |= stop.reached(count);
     }
-    eprintln!("TIMING total {:.3} next {t_next:.3} remove {t_remove:.3} rescore {t_rescore:.3}", t_start.elapsed().as_secs_f64());
     progress.finish();
     let next_losses: Vec<Option<f64>> = queue.costs.iter().map(|c| c.map(|c| c.loss)).collect();
     Ok(Decimation::new(initial_error, removals, &next_losses, &state.alive))
@@ -166,11 +160,6 @@ impl Queue {
                 let mut order: Vec<(Cost, usize)> = self.costs.iter().enumerate().filter_map(|(p, c)| Some(((*c)?, p))).collect();
                 order.sort_unstable();
                 let wanted = ((fraction * order.len() as f64).ceil() as usize).clamp(1, limit);
-                if let Some(c) = std::env::var("LPNND_SHORTLIST").ok().and_then(|c| c.parse::<f64>().ok()) {
-                    order.truncate(((c * wanted as f64) as usize).max(wanted));
-                    order = order.par_iter().filter_map(|&(_, p)| Some((state.local_cost(p)?, p))).collect();
-                    order.sort_unstable();
-                }
                 let mut blocked = vec![false; self.costs.len()];
                 let mut round = Vec::with_capacity(wanted);
                 for (cost, p) in order {
@@ -190,34 +179,18 @@ impl Queue {
 
 /// Recomputes the costs of the removable ones among `probes`, in parallel, and queues them.
 fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &(dyn Fn(usize) -> bool + Sync), queue: &mut Queue) {
-    let queue_schedule = queue.schedule;
     let fresh: Vec<(usize, Option<Cost>)> = probes
         .par_iter()
         .filter(|&&p| removable(p))
         .map(|&p| {
             let cost = match evaluation {
-                Evaluation::Local if std::env::var("LPNND_STANDIN").is_ok() && matches!(queue_schedule, Schedule::Rounds { .. }) => state.stand_in_cost(p),
                 Evaluation::Local => state.local_cost(p),
                 Evaluation::Global => state.global_removal(p).map(|r| Cost { loss: r.cost, crowding: state.crowding(p, &state.neighbours(p)) }),
             };
             (p, cost)
         })
         .collect();
-    let noise: Option<f64> = std::env::var("LPNND_NOISE").ok().and_then(|s| s.parse().ok()).filter(|_| matches!(queue_schedule, Schedule::Rounds { .. }));
-    for (p, mut cost) in fresh {
-        if let (Some(sigma), Some(c)) = (noise, cost.as_mut()) {
-            let mut z = (p as u64) ^ state.total.to_bits().rotate_left(17);
-            let mut next = || {
-                z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-                let mut x = z;
-                x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-                x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-                ((x ^ (x >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let (u1, u2) = (next().max(1e-300), next());
-            let gaussian = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-            c.loss *= (sigma * gaussian).exp();
-        }
+    for (p, cost) in fresh {
         queue.set(p, cost);
     }
 }
@@ -379,62 +352,6 @@ impl<'a> State<'a> {
         loss.map(|loss| Cost { loss, crowding })
     }
 
-    /// EXPERIMENT: p's signature predicted from its neighbours, and the EPs' losses with it.
-    fn stand_in_cost(&self, p: usize) -> Option<Cost> {
-        let neighbours = self.neighbours(p);
-        let crowding = self.crowding(p, &neighbours);
-        let points: Vec<Vec3> = neighbours.iter().map(|&v| self.positions[v as usize]).collect();
-        if !crate::tetra::spans_volume(&points) {
-            return None;
-        }
-        if self.eps_of[p].is_empty() {
-            return Some(Cost { loss: 0.0, crowding });
-        }
-        let at = self.positions[p].as_dvec3();
-        let width = self.objective.signature(p).len();
-        let mode = std::env::var("LPNND_STANDIN").unwrap_or_default();
-        let mut stand_in = vec![0.0; width];
-        let mut total = 0.0;
-        let mut normal = glam::DMat4::ZERO;
-        let mut rhs = vec![glam::DVec4::ZERO; width];
-        for &v in &neighbours {
-            let d = self.positions[v as usize].as_dvec3() - at;
-            let weight = 1.0 / d.length_squared();
-            total += weight;
-            let sig = self.objective.signature(v as usize);
-            stand_in.iter_mut().zip(sig).for_each(|(o, s)| *o += weight * s);
-            let row = glam::DVec4::new(1.0, d.x, d.y, d.z);
-            normal += glam::DMat4::from_cols(row * row.x, row * row.y, row * row.z, row * row.w) * weight;
-            rhs.iter_mut().zip(sig).for_each(|(r, s)| *r += row * (weight * s));
-        }
-        stand_in.iter_mut().for_each(|o| *o /= total);
-        if mode == "linear" && normal.determinant().abs() > 1e-12 * normal.col(0).x.powi(4) {
-            let inverse = normal.inverse();
-            stand_in.iter_mut().zip(&rhs).for_each(|(o, r)| *o = (inverse * *r).x);
-        }
-        if mode == "mls" {
-            let loss = self.eps_of[p].iter().map(|&e| {
-                let x = self.objective.points()[e as usize].as_dvec3();
-                let mut normal = glam::DMat4::ZERO;
-                let mut rhs = vec![glam::DVec4::ZERO; width];
-                for &v in &neighbours {
-                    let d = self.positions[v as usize].as_dvec3() - x;
-                    let weight = 1.0 / d.length_squared().powi(2).max(1e-12);
-                    let row = glam::DVec4::new(1.0, d.x, d.y, d.z);
-                    normal += glam::DMat4::from_cols(row * row.x, row * row.y, row * row.z, row * row.w) * weight;
-                    rhs.iter_mut().zip(self.objective.signature(v as usize)).for_each(|(r, s)| *r += row * (weight * s));
-                }
-                let inverse = normal.inverse();
-                let estimate: Vec<f64> = rhs.iter().map(|r| (inverse * *r).x).collect();
-                let w = crate::tetra::Weights { indices: [p as u32, 0, 0, 0], weights: [1.0, 0.0, 0.0, 0.0], inside: true };
-                self.objective.loss_replacing(e as usize, &w, p as u32, &estimate) - self.loss[e as usize]
-            }).sum::<f64>() + 0.0;
-            return Some(Cost { loss, crowding });
-        }
-        let loss = self.eps_of[p].iter().map(|&e| self.objective.loss_replacing(e as usize, &self.weights[e as usize], p as u32, &stand_in) - self.loss[e as usize]).sum::<f64>() + 0.0;
-        Some(Cost { loss, crowding })
-    }
-
     /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.
     fn local_removal(&self, p: usize) -> Option<Plan> {
         self.plan(p, self.neighbours(p))
@@ -471,15 +388,15 @@ impl<'a> State<'a> {
     }
 
     /// What removing `p` changes, worked out without changing anything: its plan and the
-    /// tetrahedra that fill its star.
+    /// tetrahedra of its neighbours that fill its star.
     fn prepare_removal(&self, p: usize) -> Prepared {
         let plan = self.local_removal(p).expect("only probes with a plan are queued");
         let filling = self.star_filling(p, &plan);
         Prepared { plan, filling }
     }
 
-    /// Removes `p`, splicing its neighbours' tetrahedra that fill its star into the mesh.
-    /// Returns the probes whose star changed.
+    /// Removes `p` as [`prepare_removal`](Self::prepare_removal) worked out, splicing the
+    /// filling into the mesh. Returns the probes whose star changed.
     fn commit_removal(&mut self, p: usize, Prepared { plan, filling }: Prepared) -> Vec<usize> {
         for t in std::mem::take(&mut self.star[p]) {
             for v in self.tets[t as usize] {

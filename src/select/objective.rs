@@ -122,25 +122,6 @@ impl Objective {
         self.metric.loss(estimate, &self.reference_signatures[ep * self.width..][..self.width])
     }
 
-    /// Probe `probe`'s signature.
-    pub fn signature(&self, probe: usize) -> &[f64] {
-        &self.probe_signatures[probe * self.width..][..self.width]
-    }
-
-    /// The loss at EP `ep` of the light blended with `w`, probe `absent`'s signature replaced by
-    /// `stand_in`.
-    pub fn loss_replacing(&self, ep: usize, w: &Weights, absent: u32, stand_in: &[f64]) -> f64 {
-        let mut estimate = [0.0; NORMALS.len()];
-        let estimate = &mut estimate[..self.width];
-        for (&probe, &weight) in w.indices.iter().zip(&w.weights) {
-            if weight != 0.0 {
-                let signature = if probe == absent { stand_in } else { self.signature(probe as usize) };
-                estimate.iter_mut().zip(signature).for_each(|(e, s)| *e += f64::from(weight) * s);
-            }
-        }
-        self.metric.loss(estimate, &self.reference_signatures[ep * self.width..][..self.width])
-    }
-
     /// The error of a configuration whose per-EP losses sum to `loss_sum`.
     pub fn error(&self, loss_sum: f64) -> f64 {
         self.metric.error(loss_sum, self.points.len())
