@@ -18,11 +18,16 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
     let (scene, config) = small_example();
     let (report, default_placement) = sweep(&scene, &config, Extent::Quick).unwrap();
     let knobs: Vec<&str> = report.points.iter().map(|p| p.knob).collect();
-    for knob in ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"] {
+    for knob in ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "reference_rays (greedy)", "effects", "joint"] {
         assert!(knobs.contains(&knob), "{knob} missing from {knobs:?}");
     }
     let default = report.points.iter().find(|p| p.knob == "default").unwrap();
     assert!(report.points.iter().all(|p| p.seconds > 0.0 && p.stages_ms.contains_key("trace")));
+    // Another count of reference rays for greedy's points: greedy at the default's count, on the
+    // same lattice.
+    let fewer_rays = report.points.iter().find(|p| p.knob == "reference_rays (greedy)").unwrap();
+    assert_eq!((fewer_rays.probes, fewer_rays.valid), (default.probes, default.valid));
+    assert_ne!(fewer_rays.value, config.eval.reference_rays.to_string(), "the scene's own count is the default point");
     // The example is lit by bounced light too: without bounces it is clearly worse.
     let no_bounce = report.points.iter().find(|p| p.knob == "bounces" && p.value == "0").unwrap();
     assert!(no_bounce.errors.lum_smape > default.errors.lum_smape * 1.05, "{} vs {}", no_bounce.errors.lum_smape, default.errors.lum_smape);

@@ -134,6 +134,13 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         c.eval.points_per_elp = 0.0;
         runs.push(("eval_points (greedy)", format!("{points}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
     }
+    // The rays of the references greedy decimates against (the measuring set's stay fixed); the
+    // scene's own count is the default point.
+    for rays in pick(&[128.0, 256.0, 512.0, 1024.0], &[128.0]).into_iter().filter(|&r| r as u32 != base.eval.reference_rays) {
+        let mut c = base.clone();
+        c.eval.reference_rays = rays as u32;
+        runs.push(("reference_rays (greedy)", format!("{rays}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
+    }
     if dense.selection.candidates.len() <= LUMIPROBES_LIMIT {
         let mut c = base.clone();
         c.eval.points = 250;
@@ -173,7 +180,7 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         reference_noise: reference.reference_noise,
         reference_sweep,
         settings: format!(
-            "{} rays, bounces {}, spacing {} m, threshold {} (the default method keeps {count} of {} valid ELPs), {} evaluation points for greedy",
+            "{} rays, bounces {}, spacing {} m, threshold {} (the default method keeps {count} of {} valid ELPs), {} evaluation points for greedy ({} reference rays each)",
             config.trace.rays,
             match config.trace.bounces {
                 Bounces::Auto => "auto".to_string(),
@@ -182,7 +189,8 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
             config.grid.spacing,
             config.select.threshold,
             dense.selection.candidates.len(),
-            config.eval.points
+            config.eval.points,
+            config.eval.reference_rays
         ),
         plan: dense.plan.summary(),
         points,
@@ -342,8 +350,8 @@ impl Accuracy {
                 .y_max_light_lines(1)
                 .draw()
                 .map_err(|e| e.to_string())?;
-            let knobs = ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "effects", "joint"];
-            let colours = [BLACK, BLUE, RED, RGBColor(0, 150, 0), MAGENTA, RGBColor(0, 150, 170), RGBColor(200, 120, 0), RGBColor(120, 120, 120), RGBColor(120, 0, 160)];
+            let knobs = ["default", "rays", "bounces", "spacing", "threshold", "method", "eval_points (greedy)", "reference_rays (greedy)", "effects", "joint"];
+            let colours = [BLACK, BLUE, RED, RGBColor(0, 150, 0), MAGENTA, RGBColor(0, 150, 170), RGBColor(200, 120, 0), RGBColor(160, 110, 60), RGBColor(120, 120, 120), RGBColor(120, 0, 160)];
             let mut labels = Vec::new();
             for (knob, colour) in knobs.iter().zip(colours) {
                 let series: Vec<&&Point> = finite.iter().filter(|p| p.knob == *knob).collect();
