@@ -109,9 +109,12 @@ pub struct SelectConfig {
     pub model: String,
     /// Keep the top `(1 − threshold)` fraction (by score, or by greedy's order).
     pub threshold: f64,
-    /// `--method rounds`: the fraction of the removable probes each round removes.
+    /// `--method rounds` and `fast`: the fraction of the removable probes each round removes.
     #[serde(default = "built_in_round_fraction")]
     pub round_fraction: f64,
+    /// `--method fast`: greedy itself makes the removals from this multiple of the budget down.
+    #[serde(default = "built_in_exact_from")]
+    pub exact_from: f64,
     /// See [`crate::select::Spread`].
     pub min_distance: f64,
     pub exempt_score: f64,
@@ -310,6 +313,10 @@ fn built_in_round_fraction() -> f64 {
     built_in().select.round_fraction
 }
 
+fn built_in_exact_from() -> f64 {
+    built_in().select.exact_from
+}
+
 pub fn merge(layers: impl IntoIterator<Item = Layer>) -> Result<Config, ConfigError> {
     let defaults = Layer { origin: "config/default.toml (built in)".into(), table: DEFAULT_TOML.parse().expect("built-in defaults are valid TOML") };
     let mut merged = toml::Table::new();
@@ -381,6 +388,9 @@ impl Config {
         positive("features.occlusion_distance", self.features.occlusion_distance)?;
         let fraction = |key: &str, v: f64| if (0.0..=1.0).contains(&v) { Ok(()) } else { Err(format!("`{key}` must be within 0..=1, found {v}")) };
         fraction("select.threshold", self.select.threshold)?;
+        if self.select.exact_from.is_nan() || self.select.exact_from < 1.0 {
+            return Err(format!("`select.exact_from` must be at least 1 (a multiple of the probe budget), found {}", self.select.exact_from));
+        }
         if !(self.select.round_fraction > 0.0 && self.select.round_fraction <= 1.0) {
             return Err(format!("`select.round_fraction` must be within (0, 1], found {}", self.select.round_fraction));
         }
@@ -513,6 +523,7 @@ mod tests {
             ("[[lights]]\ntype = \"spot\"\nposition = [0.0, 0.0, 0.0]\ndirection = [0.0, -1.0, 0.0]\nintensity = 1.0\ninner_cone = 0.9\nouter_cone = 0.5", "cones"),
             ("[[lights]]\ntype = \"laser\"\nintensity = 1.0", "laser"),
             ("[eval]\npoints_per_elp = -0.5", "eval.points_per_elp"),
+            ("[select]\nexact_from = 0.5", "select.exact_from"),
         ];
         for (text, needle) in cases {
             let err = merge([layer("bad.toml", text)]).unwrap_err();

@@ -59,11 +59,14 @@ fn the_default_placement_is_greedy_at_the_thresholds_fraction() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
     assert_eq!(file["objective_points"], valid.div_ceil(2), "half a point per valid ELP");
-    // Rounds without a stopping rule stop at the same count.
-    let out = lpnnd(dir.path(), &["place", "--method", "rounds"], &scene);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
-    assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10));
+    // Rounds and fast without a stopping rule stop at the same count.
+    for method in ["rounds", "fast"] {
+        let out = lpnnd(dir.path(), &["place", "--method", method], &scene);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
+        assert_eq!(file["method"]["name"], method);
+        assert_eq!(file["probes"].as_array().unwrap().len(), valid.div_ceil(10), "{method}");
+    }
     let out = lpnnd(dir.path(), &["place", "--method", "uniform", "--budget", "9"], &scene);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let file: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.path().join("two_rooms.probes.json")).unwrap()).unwrap();
@@ -75,7 +78,7 @@ fn place_explains_missing_stopping_rules() {
     let (dir, scene) = demo_copy();
     let cases = [
         (&["place", "--method", "lumiprobes"][..], "--budget"),
-        (&["place", "--method", "uniform", "--budget", "9", "--max-error", "0.1"], "greedy and rounds only"),
+        (&["place", "--method", "uniform", "--budget", "9", "--max-error", "0.1"], "greedy, rounds and fast only"),
         (&["place", "--method", "greedy", "--round-fraction", "0.1"], "belongs to --method rounds"),
         (&["place", "--method", "rounds", "--round-fraction", "0"], "within (0, 1]"),
     ];

@@ -51,14 +51,14 @@ fn the_quick_sweep_measures_every_knob_against_one_reference() {
 
 #[test]
 fn the_models_table_puts_every_method_at_the_same_count_on_the_held_out_points() {
-    use lpnn::report::models::{compare, rounds_name, to_markdown, Contender, TEACHER_RANKS};
+    use lpnn::report::models::{compare, fast_name, rounds_name, to_markdown, Contender, TEACHER_RANKS};
     let (scene, config) = small_example();
-    let rows = compare(&scene, &config, &[0.1, 0.2], &[0.2], &[Contender { name: "built-in".into(), path: None }], &[2.0]).unwrap();
+    let rows = compare(&scene, &config, &[0.1, 0.2], &[0.2], &[2.0], &[Contender { name: "built-in".into(), path: None }], &[2.0]).unwrap();
     assert_eq!(rows.len(), 2, "a row per fraction");
     for (row, fraction) in rows.iter().zip([0.1, 0.2]) {
         let names: Vec<&str> = row.entries.iter().map(|e| e.method.as_str()).collect();
         let dense_objective = format!("{}, dense objective", rounds_name(0.2));
-        assert_eq!(names, ["uniform", "greedy", &rounds_name(0.2), &dense_objective, TEACHER_RANKS, "built-in", "model pool ×2, greedy", "uniform pool ×2, greedy"]);
+        assert_eq!(names, ["uniform", "greedy", &rounds_name(0.2), &dense_objective, &fast_name(2.0), TEACHER_RANKS, "built-in", "model pool ×2, greedy", "uniform pool ×2, greedy"]);
         assert_eq!(row.probes, lpnn::dataset::budget(fraction, row.valid));
         assert!(row.reference_noise.lum_smape > 0.0, "the held-out reference has noise of its own");
         for e in &row.entries {

@@ -34,10 +34,10 @@ pub struct MethodArgs {
     /// Probe count, for methods that take one.
     #[arg(long, value_name = "N")]
     pub budget: Option<usize>,
-    /// Greedy, rounds: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
+    /// Greedy, rounds, fast: stop before a removal would raise the luminance SMAPE (a fraction in [0, 2]) above E.
     #[arg(long, value_name = "E")]
     pub max_error: Option<f64>,
-    /// Rounds: the fraction of the removable probes each round removes (default `select.round_fraction`).
+    /// Rounds, fast: the fraction of the removable probes each round removes (default `select.round_fraction`).
     #[arg(long, value_name = "F")]
     pub round_fraction: Option<f64>,
     /// Model: keep the top (1 − T) fraction of the valid ELPs by score (default `select.threshold`).
@@ -59,6 +59,8 @@ pub enum MethodArg {
     Greedy,
     /// Greedy's decimation in parallel rounds (`--round-fraction`): faster, nearly as good.
     Rounds,
+    /// Rounds drawn by a cheap stand-in cost, greedy itself from `select.exact_from` × the budget: faster than rounds, nearly as good.
+    Fast,
     /// The published LumiProbes decimation down to `--budget` probes (slow: for comparisons).
     Lumiprobes,
     /// The learned importance model's best-scored ELPs, by `--threshold`, `--budget` or `--target-error`.
@@ -69,12 +71,12 @@ impl MethodArgs {
     /// The method these flags ask for, with `config` supplying what they leave open (the model's
     /// threshold and spread rule).
     pub fn method(&self, config: &Config) -> Result<Method> {
-        let decimates = matches!(self.method, MethodArg::Greedy | MethodArg::Rounds);
+        let decimates = matches!(self.method, MethodArg::Greedy | MethodArg::Rounds | MethodArg::Fast);
         if self.max_error.is_some() && !decimates {
-            bail!("--max-error is a stopping rule of --method greedy and rounds only (the model's is --target-error)");
+            bail!("--max-error is a stopping rule of --method greedy, rounds and fast only (the model's is --target-error)");
         }
-        if self.round_fraction.is_some() && !matches!(self.method, MethodArg::Rounds) {
-            bail!("--round-fraction belongs to --method rounds");
+        if self.round_fraction.is_some() && !matches!(self.method, MethodArg::Rounds | MethodArg::Fast) {
+            bail!("--round-fraction belongs to --method rounds and fast");
         }
         let round_fraction = self.round_fraction.unwrap_or(config.select.round_fraction);
         if !(round_fraction > 0.0 && round_fraction <= 1.0) {
@@ -107,6 +109,7 @@ impl MethodArgs {
             (MethodArg::Uniform, None) => bail!("--method uniform needs --budget N (the number of probes to keep)"),
             (MethodArg::Greedy, _) => Method::Greedy { stop },
             (MethodArg::Rounds, _) => Method::Rounds { stop, round_fraction },
+            (MethodArg::Fast, _) => Method::Fast { stop, round_fraction, exact_from: config.select.exact_from },
             (MethodArg::Lumiprobes, Some(budget)) => Method::LumiProbes { budget },
             (MethodArg::Lumiprobes, None) => bail!("--method lumiprobes needs --budget N (the number of probes to keep)"),
         })

@@ -53,6 +53,10 @@ pub struct ModelsArgs {
     /// `--method rounds` at these round fractions (comma-separated; none: no rounds columns).
     #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.05,0.1,0.2,0.3")]
     pub rounds: Vec<f64>,
+    /// `--method fast` (at `select.round_fraction`) with greedy from these multiples of the
+    /// probes (comma-separated; none: no fast columns).
+    #[arg(long, value_name = "X", value_delimiter = ',', default_value = "2")]
+    pub fast: Vec<f64>,
     /// Greedy from a pool of F × the probes (comma-separated; none: no such columns), the pool
     /// chosen by the built-in model and by uniform.
     #[arg(long, value_name = "F", value_delimiter = ',')]
@@ -113,8 +117,10 @@ fn run_models(args: ModelsArgs) -> Result<()> {
             anyhow::bail!("{flag} takes fractions within (0, 1], found {bad}");
         }
     }
-    if let Some(bad) = args.pools.iter().find(|f| !(**f >= 1.0 && f.is_finite())) {
-        anyhow::bail!("--pools takes factors of at least 1, found {bad}");
+    for (flag, values) in [("--pools", &args.pools), ("--fast", &args.fast)] {
+        if let Some(bad) = values.iter().find(|f| !(**f >= 1.0 && f.is_finite())) {
+            anyhow::bail!("{flag} takes factors of at least 1, found {bad}");
+        }
     }
     let mut contenders = vec![Contender { name: "model".into(), path: None }];
     for spec in &args.compare {
@@ -126,7 +132,7 @@ fn run_models(args: ModelsArgs) -> Result<()> {
         let stem = scene.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         let rig = args.rigs.as_ref().map(|dir| dir.join(format!("{stem}.toml"))).filter(|rig| rig.is_file());
         let (config, _) = lpnn::config::for_scene(scene, rig.as_deref(), None)?;
-        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &contenders, &args.pools)? {
+        for row in models::compare(scene, &config, &args.fraction, &args.rounds, &args.fast, &contenders, &args.pools)? {
             eprintln!("lpnnd: {}: {} probes of {} valid ELPs measured", scene.display(), row.probes, row.valid);
             rows.push(row);
         }

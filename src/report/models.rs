@@ -44,7 +44,7 @@ pub struct Row {
     /// The held-out reference against a second one with other rays: the floor of the floor.
     pub reference_noise: Errors,
     /// Uniform, greedy, rounds at each round fraction, rounds at the first of them against the
-    /// dense set's light, greedy's ranks through the model's rule, the contenders in order, then
+    /// dense set's light, fast with each of its factors, greedy's ranks through the model's rule, the contenders in order, then
     /// greedy from each pool (the model's, uniform's).
     pub entries: Vec<Entry>,
 }
@@ -67,14 +67,19 @@ pub fn rounds_name(fraction: f64) -> String {
     format!("rounds {fraction}")
 }
 
+/// The column of `--method fast` with greedy from `exact_from` × the probes.
+pub fn fast_name(exact_from: f64) -> String {
+    format!("fast, greedy from {exact_from}×")
+}
+
 /// Timed runs per method; the fastest counts.
 const TIMED_RUNS: usize = 3;
 
 /// Measures every method at each of `fractions` of the valid ELPs of `scene_path` (one bake), with
-/// `--method rounds` at each of `round_fractions`: one row per fraction.
-/// With each of `pools`, greedy from a pool of that many times the probes, chosen by the built-in
+/// `--method rounds` at each of `round_fractions` and `--method fast` (at `select.round_fraction`)
+/// with greedy from each of `fast_from` × the probes: one row per fraction. With each of `pools`, greedy from a pool of that many times the probes, chosen by the built-in
 /// model and by uniform.
-pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], contenders: &[Contender], pools: &[f64]) -> Result<Vec<Row>, CompareError> {
+pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_fractions: &[f64], fast_from: &[f64], contenders: &[Contender], pools: &[f64]) -> Result<Vec<Row>, CompareError> {
     let bench = Bench::new(scene_path, config)?;
     let p = &bench.dense;
     let candidates = &p.selection.candidates;
@@ -117,6 +122,10 @@ pub fn compare(scene_path: &Path, config: &Config, fractions: &[f64], round_frac
             // point light).
             let method = Method::Rounds { stop: Stop::at_budget(probes), round_fraction };
             entries.push(entry(&format!("{}, dense objective", rounds_name(round_fraction)), super::fastest(TIMED_RUNS, || select_against(method, &dense_objective, None))?));
+        }
+        for &exact_from in fast_from {
+            let method = Method::Fast { stop: Stop::at_budget(probes), round_fraction: config.select.round_fraction, exact_from };
+            entries.push(entry(&fast_name(exact_from), baseline(method)?));
         }
         entries.push(entry(TEACHER_RANKS, teacher));
         for contender in contenders {

@@ -301,3 +301,49 @@ fn a_flat_set_is_spread_evenly_instead_of_decimated() {
         assert!(s.decimation.is_none());
     }
 }
+
+fn fast(budget: usize, exact_from: f64) -> Method {
+    Method::Fast { stop: Stop::at_budget(budget), round_fraction: 0.05, exact_from }
+}
+
+#[test]
+fn fast_is_greedy_where_greedy_makes_every_removal() {
+    let (grid, light) = lattice(6, 0.2, 25);
+    let eval = eval_points(5.0, 0.2, 300, 26);
+    let greedy = place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(15) }).decimation.unwrap();
+    let candidates = light.iter().filter(|l| l.valid).count();
+    let exact_throughout = place(&grid, &light, &eval, fast(15, candidates as f64 / 15.0)).decimation.unwrap();
+    assert_eq!(exact_throughout, greedy);
+    // Without a budget there is no multiple of it to start from: greedy throughout too.
+    let limit = greedy.removals[greedy.removals.len() / 2].error;
+    let by_error = |method| place(&grid, &light, &eval, method).decimation.unwrap();
+    let stop = Stop { max_error: Some(limit), ..Stop::default() };
+    assert_eq!(by_error(Method::Fast { stop, round_fraction: 0.05, exact_from: 2.0 }), by_error(Method::Greedy { stop }));
+}
+
+#[test]
+fn fast_reports_its_true_error_stays_close_to_greedy_and_is_the_same_on_1_and_2_threads() {
+    let (grid, light) = lattice(8, 0.0, 9);
+    let eval = eval_points(7.0, 0.0, 800, 10);
+    for budget in [30, 60] {
+        let greedy = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) }).kept);
+        let uniform = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Uniform { budget }).kept);
+        // 1: the stand-in draws every removal; 2: greedy makes the last half, and does better.
+        let mut errors = Vec::new();
+        for exact_from in [1.0, 2.0] {
+            let run = |threads| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                pool.install(|| place(&grid, &light, &eval, fast(budget, exact_from)))
+            };
+            let (one, two) = (run(1), run(2));
+            assert_eq!(one.decimation, two.decimation, "{budget} probes, greedy from {exact_from}×");
+            assert_eq!(one.kept.len(), budget);
+            let fresh = error_of(&grid, &light, &eval, &one.kept);
+            let reported = one.decimation.unwrap().final_error;
+            assert!((reported - fresh).abs() <= 1e-5 * fresh, "{budget} probes, greedy from {exact_from}×: reported {reported} vs fresh {fresh}");
+            assert!(fresh < 0.6 * uniform, "{budget} probes, greedy from {exact_from}×: fast {fresh}, uniform {uniform}");
+            errors.push(fresh);
+        }
+        assert!(errors[1] < errors[0] && errors[1] < 1.05 * greedy, "{budget} probes: fast {errors:?} (greedy from 1×, 2×), greedy {greedy}");
+    }
+}

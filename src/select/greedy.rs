@@ -34,12 +34,20 @@
 //! removals are worked out (each one's filling and relocated EPs) in one parallel pass against
 //! the state before the round, then applied in order; its rescoring is one parallel pass over
 //! the union of the changed stars instead of one small pass per removal.
+//!
+//! # Rounds by a stand-in cost
+//! [`Schedule::StandInRounds`] scores most of a decimation without tetrahedralizing anything: a
+//! probe's stand-in cost is the change in loss at its EPs if they kept their weights and the
+//! probe's light were what its Delaunay neighbours predict at its place ([`State::stand_in_cost`]).
+//! Its removals are still exact (the mesh, the EPs' weights and the recorded errors are true);
+//! only the choice is approximate, so greedy itself makes the last, most consequential removals,
+//! from a multiple of the budget down (models/README.md measures both parts).
 
 use super::decimation::{Decimation, Removal, Stop};
 use super::objective::Objective;
 use crate::pipeline::Progress;
 use crate::tetra::{orient_sign, LocateHint, TetraError, Tetrahedralization, Weights};
-use glam::Vec3;
+use glam::{DMat4, DVec4, Vec3};
 use rayon::prelude::*;
 use std::cmp::{Ordering, Reverse};
 use std::collections::{BinaryHeap, HashMap};
@@ -64,6 +72,20 @@ pub enum Schedule {
     /// Probes that share no tetrahedron share no EP and neither changes the other's star, so a
     /// round's costs stay exact as it goes; what rounds give up is only greedy's re-ranking.
     Rounds { fraction: f64 },
+    /// Rounds as above, drawn by a stand-in cost that needs no tetrahedralization while more than
+    /// `exact_from` × the budget remain; from there, greedy (sequential and exact). Without a
+    /// budget, greedy throughout.
+    StandInRounds { fraction: f64, exact_from: f64 },
+}
+
+impl Schedule {
+    /// What `self` does with `count` probes left, stopping at `budget`.
+    fn at(self, count: usize, budget: Option<usize>) -> Schedule {
+        match self {
+            Schedule::StandInRounds { exact_from, .. } if budget.is_none_or(|b| count as f64 <= exact_from * b as f64) => Schedule::Sequential,
+            schedule => schedule,
+        }
+    }
 }
 
 /// Decimates `positions` (probes carrying the SH `objective` was built with), never removing those
@@ -73,7 +95,7 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
     let mut state = State::new(positions, objective)?;
     let initial_error = objective.error(state.total);
     let removable = |p: usize, state: &State| !anchors[p] && state.alive[p];
-    let mut queue = Queue::new(positions.len(), schedule);
+    let mut queue = Queue::new(positions.len(), schedule.at(positions.len(), stop.budget));
     let everyone: Vec<usize> = (0..positions.len()).collect();
     rescore(&state, &everyone, evaluation, &|p| removable(p, &state), &mut queue);
 
@@ -82,18 +104,27 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
     let mut count = positions.len();
     let mut stopped = stop.reached(count);
     while !stopped && !progress.cancelled() {
+        let next = queue.schedule.at(count, stop.budget);
+        if next != queue.schedule {
+            // The stand-in's part is done: greedy's own costs from here.
+            queue.schedule = next;
+            rescore(&state, &everyone, evaluation, &|p| removable(p, &state), &mut queue);
+        }
+        let stand_in = matches!(queue.schedule, Schedule::StandInRounds { .. });
         let round = queue.next_round(&state, stop.budget.map_or(usize::MAX, |b| count - b));
         if round.is_empty() {
             break;
         }
         let mut touched = Vec::new();
         // A round's removals share no tetrahedron: each is the same worked out before the others.
-        let mut prepared: Vec<Option<Prepared>> = match evaluation {
-            Evaluation::Local => round.par_iter().map(|&(p, _)| Some(state.prepare_removal(p))).collect(),
-            Evaluation::Global => round.iter().map(|_| None).collect(),
+        let mut prepared: Vec<Option<Prepared>> = match (evaluation, stand_in) {
+            (Evaluation::Local, _) | (_, true) => round.par_iter().map(|&(p, _)| Some(state.prepare_removal(p))).collect(),
+            (Evaluation::Global, false) => round.iter().map(|_| None).collect(),
         };
         for ((p, cost), prepared) in round.into_iter().zip(&mut prepared) {
-            if stop.exceeded_by(objective.error(state.total + cost)) {
+            // What the removal will do (a stand-in's draw is not).
+            let change = prepared.as_ref().map_or(cost, |prepared| prepared.plan.cost);
+            if stop.exceeded_by(objective.error(state.total + change)) {
                 stopped = true;
                 break;
             }
@@ -103,7 +134,7 @@ pub fn decimate(positions: &[Vec3], objective: &Objective, anchors: &[bool], sto
                 None => state.remove_globally(p),
             });
             // The cost it was drawn by is what the removal did (in a round, by independence).
-            debug_assert!((state.total - before - cost).abs() <= 1e-9 * state.total.abs().max(1e-12), "removing {p}: cost {cost}, change {}", state.total - before);
+            debug_assert!(stand_in || (state.total - before - cost).abs() <= 1e-9 * state.total.abs().max(1e-12), "removing {p}: cost {cost}, change {}", state.total - before);
             queue.costs[p] = None;
             count -= 1;
             removals.push(Removal { index: p, error: objective.error(state.total) });
@@ -156,7 +187,7 @@ impl Queue {
                 }
                 Vec::new()
             }
-            Schedule::Rounds { fraction } => {
+            Schedule::Rounds { fraction } | Schedule::StandInRounds { fraction, .. } => {
                 let mut order: Vec<(Cost, usize)> = self.costs.iter().enumerate().filter_map(|(p, c)| Some(((*c)?, p))).collect();
                 order.sort_unstable();
                 let wanted = ((fraction * order.len() as f64).ceil() as usize).clamp(1, limit);
@@ -179,11 +210,13 @@ impl Queue {
 
 /// Recomputes the costs of the removable ones among `probes`, in parallel, and queues them.
 fn rescore(state: &State, probes: &[usize], evaluation: Evaluation, removable: &(dyn Fn(usize) -> bool + Sync), queue: &mut Queue) {
+    let stand_in = matches!(queue.schedule, Schedule::StandInRounds { .. });
     let fresh: Vec<(usize, Option<Cost>)> = probes
         .par_iter()
         .filter(|&&p| removable(p))
         .map(|&p| {
             let cost = match evaluation {
+                _ if stand_in => state.stand_in_cost(p),
                 Evaluation::Local => state.local_cost(p),
                 Evaluation::Global => state.global_removal(p).map(|r| Cost { loss: r.cost, crowding: state.crowding(p, &state.neighbours(p)) }),
             };
@@ -350,6 +383,48 @@ impl<'a> State<'a> {
             self.plan(p, neighbours).map(|r| r.cost)
         };
         loss.map(|loss| Cost { loss, crowding })
+    }
+
+    /// What removing `p` would cost if the EPs that blend it kept their weights and its light were
+    /// what its Delaunay neighbours predict at its place: a least-squares plane through their
+    /// signatures weighted by 1/d² (their weighted mean where that plane is ill-conditioned).
+    /// No tetrahedralization; `None` where [`local_cost`](Self::local_cost) is.
+    fn stand_in_cost(&self, p: usize) -> Option<Cost> {
+        let neighbours = self.neighbours(p);
+        let points: Vec<Vec3> = neighbours.iter().map(|&v| self.positions[v as usize]).collect();
+        if !crate::tetra::spans_volume(&points) {
+            return None;
+        }
+        let crowding = self.crowding(p, &neighbours);
+        if self.eps_of[p].is_empty() {
+            return Some(Cost { loss: 0.0, crowding });
+        }
+        let at = self.positions[p].as_dvec3();
+        let width = self.objective.signature(p).len();
+        let (mut mean, mut total_weight) = (vec![0.0; width], 0.0);
+        let (mut normal, mut moments) = (DMat4::ZERO, vec![DVec4::ZERO; width]);
+        for &v in &neighbours {
+            let d = self.positions[v as usize].as_dvec3() - at;
+            let weight = 1.0 / d.length_squared();
+            let row = DVec4::new(1.0, d.x, d.y, d.z);
+            total_weight += weight;
+            normal += DMat4::from_cols(row * row.x, row * row.y, row * row.z, row * row.w) * weight;
+            for ((m, moment), &s) in mean.iter_mut().zip(&mut moments).zip(self.objective.signature(v as usize)) {
+                *m += weight * s;
+                *moment += row * (weight * s);
+            }
+        }
+        // The plane's value at the probe (d = 0) is its constant term.
+        let conditioned = normal.determinant().abs() > 1e-12 * normal.x_axis.x.powi(4);
+        let stand_in: Vec<f64> = match conditioned {
+            true => {
+                let inverse = normal.inverse();
+                moments.iter().map(|&m| (inverse * m).x).collect()
+            }
+            false => mean.iter().map(|m| m / total_weight).collect(),
+        };
+        let loss = self.eps_of[p].iter().map(|&e| self.objective.loss_replacing(e as usize, &self.weights[e as usize], p as u32, &stand_in) - self.loss[e as usize]).sum::<f64>() + 0.0;
+        Some(Cost { loss, crowding })
     }
 
     /// Removing `p` scored on its neighbours' tetrahedralization; `None` if they are flat.

@@ -7,7 +7,8 @@
 //!
 //! The error-driven methods decimate the valid ELPs against an [`EvalSet`]: [`greedy`] (local,
 //! scalable; its removal order is the importance ground truth for the learned model; `rounds`
-//! is the same decimation in parallel rounds) and [`lumiprobes`] (the published algorithm, slow,
+//! is the same decimation in parallel rounds, `fast` rounds drawn by a cheap stand-in cost with
+//! greedy's finish) and [`lumiprobes`] (the published algorithm, slow,
 //! for comparison). All record a [`Decimation`].
 //!
 //! The learned method ([`learned`]) keeps the ELPs the importance model scores highest (scores
@@ -52,6 +53,14 @@ pub enum Method {
         stop: Stop,
         round_fraction: f64,
     },
+    /// The same decimation, in rounds drawn by a stand-in cost down to `exact_from` × the budget,
+    /// greedy itself from there ([`greedy::Schedule::StandInRounds`]).
+    Fast {
+        #[serde(flatten)]
+        stop: Stop,
+        round_fraction: f64,
+        exact_from: f64,
+    },
     /// The published LumiProbes algorithm ([`lumiprobes`]).
     LumiProbes { budget: usize },
     /// The learned model's scores, cut by `rule` and spread ([`learned`]).
@@ -94,7 +103,7 @@ impl Method {
 
     /// Whether the method measures candidates against evaluation points.
     pub fn needs_eval(&self) -> bool {
-        matches!(self, Method::Greedy { .. } | Method::Rounds { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })
+        matches!(self, Method::Greedy { .. } | Method::Rounds { .. } | Method::Fast { .. } | Method::LumiProbes { .. } | Method::Model { rule: ModelRule::TargetError(_), .. })
     }
 }
 
@@ -167,6 +176,7 @@ pub fn select(grid: &Grid, light: &[ElpLight], method: Method, eval: Option<&Eva
         }
         Method::Greedy { stop } => (Metric::LumSmape, stop, greedy::Schedule::Sequential),
         Method::Rounds { stop, round_fraction } => (Metric::LumSmape, stop, greedy::Schedule::Rounds { fraction: round_fraction }),
+        Method::Fast { stop, round_fraction, exact_from } => (Metric::LumSmape, stop, greedy::Schedule::StandInRounds { fraction: round_fraction, exact_from }),
         Method::LumiProbes { budget } => (Metric::LumiProbes, Stop::at_budget(budget), greedy::Schedule::Sequential),
     };
     let stop = stop.for_candidates(candidates.len());

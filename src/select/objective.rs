@@ -111,15 +111,32 @@ impl Objective {
 
     /// The loss at EP `ep` of the light blended with `w` (indices into the probes).
     pub fn loss(&self, ep: usize, w: &Weights) -> f64 {
+        self.blended_loss(ep, w, None)
+    }
+
+    /// [`loss`](Self::loss) with probe `absent`'s signature replaced by `stand_in`.
+    pub fn loss_replacing(&self, ep: usize, w: &Weights, absent: u32, stand_in: &[f64]) -> f64 {
+        self.blended_loss(ep, w, Some((absent, stand_in)))
+    }
+
+    fn blended_loss(&self, ep: usize, w: &Weights, replaced: Option<(u32, &[f64])>) -> f64 {
         let mut estimate = [0.0; NORMALS.len()];
         let estimate = &mut estimate[..self.width];
         for (&probe, &weight) in w.indices.iter().zip(&w.weights) {
             if weight != 0.0 {
-                let signature = &self.probe_signatures[probe as usize * self.width..][..self.width];
+                let signature = match replaced {
+                    Some((absent, stand_in)) if absent == probe => stand_in,
+                    _ => self.signature(probe as usize),
+                };
                 estimate.iter_mut().zip(signature).for_each(|(e, s)| *e += f64::from(weight) * s);
             }
         }
         self.metric.loss(estimate, &self.reference_signatures[ep * self.width..][..self.width])
+    }
+
+    /// Probe `probe`'s signature.
+    pub fn signature(&self, probe: usize) -> &[f64] {
+        &self.probe_signatures[probe * self.width..][..self.width]
     }
 
     /// The error of a configuration whose per-EP losses sum to `loss_sum`.
