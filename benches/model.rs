@@ -6,9 +6,9 @@
 //! The features are real (a bake of `examples/two_rooms.glb`), repeated to reach each count: the
 //! network's cost does not depend on the values. Selection runs on a lattice of the same count.
 //!
-//! The second table is the placement stage against ELP count at 10 %: greedy, rounds and the
-//! model (inference and selection) on one synthetic lit lattice per count (`util/lit_lattice.rs`)
-//! with `eval.points` EPs, greedy's and rounds' error beside their time (`-- --quick`: 10k only;
+//! The second table is the placement stage against ELP count at 10 %: greedy, rounds, fast and
+//! the model (inference and selection) on one synthetic lit lattice per count
+//! (`util/lit_lattice.rs`) with `eval.points` EPs, the decimations' errors beside their time (`-- --quick`: 10k only;
 //! the model's scores come from the repeated features, so its error there would mean nothing).
 
 #[path = "util/lit_lattice.rs"]
@@ -64,8 +64,8 @@ fn main() {
         println!("| {n} | {infer_ms:.1} | {:.2} | {select_ms:.1} ({} kept) | {anchors_ms:.1} |", infer_ms * 1e3 / n as f64, selection.kept.len());
     }
 
-    println!("\n| ELPs | EPs | probes | greedy s | rounds {f} s | model ms | greedy / rounds | greedy / model | greedy err | rounds err |", f = config.select.round_fraction);
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("\n| ELPs | EPs | probes | greedy s | rounds {f} s | fast s | model ms | greedy / rounds | greedy / fast | greedy / model | greedy err | rounds err | fast err |", f = config.select.round_fraction);
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let quick = std::env::args().any(|a| a == "--quick");
     for dims in PLACEMENT_DIMS.iter().take(if quick { 1 } else { 3 }) {
         let case = lit_lattice::case(glam::IVec3::from_array(*dims), config.eval.points as usize);
@@ -73,6 +73,8 @@ fn main() {
         let probes = select::learned::count_for_threshold(config.select.threshold, n);
         let (greedy_s, greedy_err, _) = lit_lattice::run(&case, Method::Greedy { stop: Stop::at_budget(probes) }, None);
         let (rounds_s, rounds_err, _) = lit_lattice::run(&case, Method::Rounds { stop: Stop::at_budget(probes), round_fraction: config.select.round_fraction }, None);
+        let fast = Method::Fast { stop: Stop::at_budget(probes), round_fraction: config.select.round_fraction, exact_from: config.select.exact_from };
+        let (fast_s, fast_err, _) = lit_lattice::run(&case, fast, None);
         let input: Vec<_> = features.iter().cycle().take(n).copied().collect();
         let t = Instant::now();
         let scores = model.score(&input).expect("inference runs");
@@ -80,10 +82,11 @@ fn main() {
         let (select_s, _, _) = lit_lattice::run(&case, Method::Model { rule: ModelRule::Budget(probes), spread: config.select.spread() }, Some(&scores));
         let model_s = infer_s + select_s;
         println!(
-            "| {n} | {} | {probes} | {greedy_s:.2} | {rounds_s:.2} | {:.1} | {:.1}× | {:.0}× | {greedy_err:.4} | {rounds_err:.4} |",
+            "| {n} | {} | {probes} | {greedy_s:.2} | {rounds_s:.2} | {fast_s:.2} | {:.1} | {:.1}× | {:.1}× | {:.0}× | {greedy_err:.4} | {rounds_err:.4} | {fast_err:.4} |",
             case.eval.points.len(),
             model_s * 1e3,
             greedy_s / rounds_s,
+            greedy_s / fast_s,
             greedy_s / model_s
         );
     }
