@@ -5,7 +5,8 @@ use lpnn::pipeline::{place, PlaceError, Placement};
 use lpnn::select::{Method, Stop};
 
 const GREEDY: Method = Method::Greedy { stop: Stop { budget: Some(5), max_error: None, threshold: None } };
-const METHODS: [Method; 4] = [Method::All, Method::Uniform { budget: 5 }, GREEDY, Method::LumiProbes { budget: 5 }];
+const FAST: Method = Method::Fast { stop: Stop { budget: Some(5), max_error: None, threshold: None }, round_fraction: 0.05, exact_from: 2.0 };
+const METHODS: [Method; 5] = [Method::All, Method::Uniform { budget: 5 }, GREEDY, FAST, Method::LumiProbes { budget: 5 }];
 
 /// A constant white sky of radiance 1 and a volume `min..max` (metres), few rays.
 fn sky_settings(min: f64, max: f64) -> Config {
@@ -44,8 +45,8 @@ fn a_single_valid_elp_is_kept_or_refused_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let empty = write_glb(dir.path(), "empty.glb", &GltfBuilder::new());
     let config = sky_settings(0.0, 0.5);
-    // Greedy has no tetrahedra to decimate by, so it spreads its count like uniform.
-    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY] {
+    // Greedy and fast have no tetrahedra to decimate by, so they spread their count like uniform.
+    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY, FAST] {
         let p = place(&empty, &config, method).unwrap();
         assert_eq!(p.file.probes.len(), 1, "{method:?}");
         assert_finite(&p);
@@ -65,7 +66,7 @@ fn zero_valid_elps_give_no_probes_and_say_why() {
     let solid = write_glb(dir.path(), "solid.glb", &b);
     // Every ELP is inside the solid box.
     let config = sky_settings(-1.0, 1.0);
-    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY] {
+    for method in [Method::All, Method::Uniform { budget: 5 }, GREEDY, FAST] {
         let p = place(&solid, &config, method).unwrap();
         assert_eq!((p.file.probes.len(), p.file.elps.valid, p.file.elps.inside_geometry), (0, 0, 27), "{method:?}");
         assert!(p.features().iter().all(|f| f.iter().all(|&v| v == 0.0)), "ELPs inside geometry have zero features");
@@ -118,4 +119,11 @@ fn a_black_field_has_zero_error_everywhere_and_greedy_thins_its_equal_costs_even
     };
     let (spread, bunched) = (farthest_from(&p.selection.kept), farthest_from(&by_index));
     assert!(spread < 0.75 * bunched, "every ELP within {spread} m of a kept probe, against {bunched} m by index");
+    // Fast's stand-in costs are exactly 0 too: its rounds thin by crowding as well.
+    let fast = place(&dark_room(dir.path()), &config, Method::Fast { stop: Stop::at_budget(20), round_fraction: 0.05, exact_from: 2.0 }).unwrap();
+    assert_finite(&fast);
+    assert_eq!(fast.file.probes.len(), 20);
+    assert!(fast.selection.decimation.as_ref().unwrap().removals.iter().all(|r| r.error == 0.0));
+    let spread = farthest_from(&fast.selection.kept);
+    assert!(spread < 0.75 * bunched, "fast: every ELP within {spread} m of a kept probe, against {bunched} m by index");
 }
