@@ -8,8 +8,9 @@
 //!
 //! The second table is the placement stage against ELP count at 10 %: greedy, rounds, fast and
 //! the model (inference and selection) on one synthetic lit lattice per count
-//! (`util/lit_lattice.rs`) with `eval.points` EPs, the decimations' errors beside their time (`-- --quick`: 10k only;
-//! the model's scores come from the repeated features, so its error there would mean nothing).
+//! (`util/lit_lattice.rs`) with `eval.points` EPs, the decimations' errors beside their time
+//! (`-- --quick`: 10k only; the model's scores come from the repeated features, so its error
+//! there would mean nothing).
 
 #[path = "util/lit_lattice.rs"]
 mod lit_lattice;

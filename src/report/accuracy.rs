@@ -134,12 +134,12 @@ pub fn sweep(scene_path: &Path, config: &Config, extent: Extent) -> Result<(Accu
         c.eval.points_per_elp = 0.0;
         runs.push(("eval_points (greedy)", format!("{points}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
     }
-    // The rays of the references greedy decimates against (the measuring set's stay fixed); the
-    // scene's own count is the default point.
-    for rays in pick(&[128.0, 256.0, 512.0, 1024.0], &[128.0]).into_iter().filter(|&r| r as u32 != base.eval.reference_rays) {
+    // The rays of the references greedy decimates against (the measuring set's stay fixed). As
+    // the default method, so that the scene's own count is the default point, measured once.
+    for rays in pick(&[128.0, 256.0, 512.0, 1024.0], &[128.0]) {
         let mut c = base.clone();
         c.eval.reference_rays = rays as u32;
-        runs.push(("reference_rays (greedy)", format!("{rays}"), c, Method::Greedy { stop: Stop::at_budget(count) }));
+        runs.push(("reference_rays (greedy)", format!("{rays}"), c, Method::default_for(&base)));
     }
     if dense.selection.candidates.len() <= LUMIPROBES_LIMIT {
         let mut c = base.clone();
