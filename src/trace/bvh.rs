@@ -1,5 +1,6 @@
-//! The only user of obvhs: builds its compressed wide BVH (CWBVH) and walks it with the loop
-//! of obvhs' `traverse!` ([`Bvh::walk`]).
+//! The only user of obvhs: builds its compressed wide BVH (CWBVH), keeps its links with the
+//! child boxes in floats ([`Node`]), and walks that with the loop of obvhs' `traverse!`
+//! ([`Bvh::walk`]).
 //!
 //! Around that we bring our own
 //! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
@@ -43,6 +44,11 @@
 //! each stack group carrying its children's entry distances) traced 5–10 % slower in three
 //! alternating runs: the octant order mostly finds the near hit first, and carrying the
 //! distances costs more than the visits it saves.
+//! Child boxes in floats ([`Node`], 224 bytes a node against the CWBVH's 80) and cut down to
+//! what they hold, so the box test loads its planes instead of converting 8-bit offsets and
+//! works out the ray's slab shifts once instead of per node: closest hits 15–45 % faster,
+//! occlusion 2–25 % (zdm2 and Littlest Tokyo, one run each of both builds back to back; the
+//! largest gains on the probe and shadow rays).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -66,9 +72,9 @@ fn build_params(preset: BuildPreset) -> BvhBuildParams {
 }
 
 pub(super) struct Bvh {
-    /// obvhs' nodes, each node's leaf triangles moved to a slot range of its own that starts at
-    /// a multiple of [`LANES`] ([`lay_out_leaves`]).
-    cwbvh: CwBvh,
+    /// obvhs' nodes with their child boxes in floats ([`Node`]), each node's leaf triangles moved
+    /// to a slot range of its own that starts at a multiple of [`LANES`] ([`lay_out_leaves`]).
+    nodes: Vec<Node>,
     /// The triangles in BVH leaf order, [`LANES`] slots to an entry ([`Bvh::tri`]), so a leaf's
     /// triangles are adjacent in memory instead of one indirection away; the slots that pad a
     /// node's range hold [`Tri::NEVER`].
@@ -81,7 +87,7 @@ pub(super) struct Bvh {
     n_triangles: usize,
     /// Slots that only pad a node's range.
     n_padding: usize,
-    /// [`frame`], for [`slab_slack`].
+    /// A box holding every child box, for [`slab_slack`].
     frame: [Vec3A; 2],
     kernel: Kernel,
 }
@@ -115,20 +121,13 @@ impl Bvh {
     }
 
     fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel, preset: BuildPreset) -> Bvh {
-        let input: Vec<obvhs::triangle::Triangle> = kept
-            .iter()
-            .map(|&i| {
-                let [v0, v1, v2] = triangles[i as usize].v.map(Vec3A::from);
-                obvhs::triangle::Triangle { v0, v1, v2 }
-            })
-            .collect();
-        let mut cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
-        let layout = lay_out_leaves(&mut cwbvh);
+        let (cwbvh, layout) = build_cwbvh(triangles, kept, preset);
         let index: Vec<u32> = layout.iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[cwbvh.primitive_indices[p as usize] as usize] }).collect();
         let tris: Vec<Tri> = index.iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
         let tie = index.iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
         let n_padding = layout.iter().filter(|&&p| p == u32::MAX).count();
-        Bvh { frame: frame(&cwbvh), cwbvh, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
+        let nodes = Node::of(&cwbvh, &tris);
+        Bvh { frame: frame(&nodes), nodes, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
     }
 
     /// The triangle in leaf slot `slot`.
@@ -208,11 +207,11 @@ impl Bvh {
         // Boxes are culled against `r.tmax`, which stays at the best t so far: a box entered
         // exactly at that t is still visited, so an equal t with a lower key is found.
         let tmax = std::cell::Cell::new(best.t);
-        let slack = slab_slack(&self.frame, ray);
+        let slabs = Slabs::new(&self.frame, ray);
         let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, &obvhs::ray::Ray { tmax: tmax.get(), ..*ray }, slack, oct_inv4),
+            |node, oct_inv4| T::boxes(node, &slabs, tmax.get(), oct_inv4),
             |base, mask| {
                 // The smallest key over the hits, in whatever order they come: the same
                 // whether the tests ran against this `tmax` or a larger one.
@@ -234,10 +233,10 @@ impl Bvh {
     #[inline(always)]
     fn any_hit<T: Tests>(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         let mut found = None;
-        let slack = slab_slack(&self.frame, ray);
+        let slabs = Slabs::new(&self.frame, ray);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, ray, slack, oct_inv4),
+            |node, oct_inv4| T::boxes(node, &slabs, ray.tmax, oct_inv4),
             |base, mask| {
                 T::triangles(self, base, mask, ray, shear, |slot, t| {
                     found = Some((t, slot));
@@ -253,8 +252,8 @@ impl Bvh {
     /// `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its
     /// first child is entered; `triangles` returning true ends the walk.
     #[inline(always)]
-    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&CwBvhNode, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
-        if self.cwbvh.nodes.is_empty() {
+    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&Node, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
+        if self.nodes.is_empty() {
             return;
         }
         // obvhs' `new_traversal` would also zero its own stack on every ray; only its starting
@@ -278,7 +277,7 @@ impl Bvh {
                     stack.push(nodes);
                 }
                 let slot = (offset - 24) ^ (oct_inv4 & 0xff);
-                let node = &self.cwbvh.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
+                let node = &self.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
                 let mask = boxes(node, oct_inv4);
                 nodes = UVec2::new(node.child_base_idx, (mask & 0xff00_0000) | u32::from(node.imask));
                 primitives = UVec2::new(node.primitive_base_idx, mask & 0x00ff_ffff);
@@ -313,7 +312,7 @@ impl Bvh {
     pub(super) fn renumbered(&self, current: &[Option<u32>], n_triangles: usize) -> Bvh {
         let index: Vec<u32> = self.index.iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
         let tris: Vec<Tri> = index.iter().enumerate().map(|(slot, &i)| if i == u32::MAX { Tri::NEVER } else { self.tri(slot) }).collect();
-        Bvh { cwbvh: self.cwbvh.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, frame: self.frame, kernel: self.kernel }
+        Bvh { nodes: self.nodes.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, frame: self.frame, kernel: self.kernel }
     }
 
     /// The indices of the triangles it holds (a triangle in several leaves, several times).
@@ -332,6 +331,21 @@ impl Bvh {
 #[inline(always)]
 fn octant_inv4(direction: Vec3A) -> u32 {
     (if direction.x < 0.0 { 0 } else { 0x0404_0404 }) | (if direction.y < 0.0 { 0 } else { 0x0202_0202 }) | (if direction.z < 0.0 { 0 } else { 0x0101_0101 })
+}
+
+/// obvhs' BVH over `kept` (indices into `triangles`) with its leaves laid out by
+/// [`lay_out_leaves`], and that layout.
+fn build_cwbvh(triangles: &[Triangle], kept: &[u32], preset: BuildPreset) -> (CwBvh, Vec<u32>) {
+    let input: Vec<obvhs::triangle::Triangle> = kept
+        .iter()
+        .map(|&i| {
+            let [v0, v1, v2] = triangles[i as usize].v.map(Vec3A::from);
+            obvhs::triangle::Triangle { v0, v1, v2 }
+        })
+        .collect();
+    let mut cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
+    let layout = lay_out_leaves(&mut cwbvh);
+    (cwbvh, layout)
 }
 
 /// How many triangles the wide test takes at once, and what each node's slot range is padded to.
@@ -357,12 +371,111 @@ fn lay_out_leaves(cwbvh: &mut CwBvh) -> Vec<u32> {
     layout
 }
 
+/// A CWBVH node as the walk reads it: obvhs' links and child encoding, and the child boxes in
+/// floats, coordinate by coordinate (`lo[axis][child]`), so the box test loads its planes instead
+/// of converting obvhs' 8-bit offsets on every visit.
+///
+/// Each box is obvhs' quantized one (rounded outward to its parent's grid) cut down to the
+/// bounds of what it holds: the triangles of a leaf child, the child boxes of an inner one. So
+/// it is tighter, and still holds every point of its triangles that the quantized box does
+/// (with spatial splits a leaf holds part of a triangle, the quantized box that part).
+#[derive(Clone, PartialEq, Debug)]
+#[repr(C, align(32))]
+struct Node {
+    lo: [[f32; 8]; 3],
+    hi: [[f32; 8]; 3],
+    child_base_idx: u32,
+    primitive_base_idx: u32,
+    child_meta: [u8; 8],
+    imask: u8,
+}
+
+impl Node {
+    /// `tris` by leaf slot, after [`lay_out_leaves`] ([`Tri::NEVER`] in padding slots).
+    fn of(cwbvh: &CwBvh, tris: &[Tri]) -> Vec<Node> {
+        let mut nodes: Vec<Node> = cwbvh
+            .nodes
+            .iter()
+            .map(|n| Node {
+                lo: [[f32::MAX; 8]; 3],
+                hi: [[f32::MIN; 8]; 3],
+                child_base_idx: n.child_base_idx,
+                primitive_base_idx: n.primitive_base_idx,
+                child_meta: n.child_meta,
+                imask: n.imask,
+            })
+            .collect();
+        if nodes.is_empty() {
+            return nodes;
+        }
+        // Children before parents: a post-order walk from the root.
+        let mut order = Vec::with_capacity(nodes.len());
+        let mut pending = vec![0usize];
+        while let Some(n) = pending.pop() {
+            order.push(n);
+            let node = &cwbvh.nodes[n];
+            pending.extend((0..8).filter(|&c| !node.is_leaf(c)).map(|c| node.child_node_index(c) as usize));
+        }
+        for &n in order.iter().rev() {
+            let node = &cwbvh.nodes[n];
+            for c in (0..8).filter(|&c| !node.is_child_empty(c)) {
+                let (mut lo, mut hi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
+                if node.is_leaf(c) {
+                    let (start, count) = node.child_primitives(c);
+                    for tri in &tris[start as usize..(start + count) as usize] {
+                        lo = lo.min(tri.a.min(tri.b).min(tri.c));
+                        hi = hi.max(tri.a.max(tri.b).max(tri.c));
+                    }
+                } else {
+                    let child = &nodes[node.child_node_index(c) as usize];
+                    for k in 0..8 {
+                        lo = lo.min(Vec3A::from_array(std::array::from_fn(|axis| child.lo[axis][k])));
+                        hi = hi.max(Vec3A::from_array(std::array::from_fn(|axis| child.hi[axis][k])));
+                    }
+                }
+                let (q_lo, q_hi) = quantized_box(node, c);
+                for axis in 0..3 {
+                    nodes[n].lo[axis][c] = lo[axis].max(q_lo[axis]);
+                    nodes[n].hi[axis][c] = hi[axis].min(q_hi[axis]);
+                }
+            }
+        }
+        nodes
+    }
+
+    /// obvhs' `CwBvhNode::get_child_and_index_bits` on this node's `child_meta`: per child byte,
+    /// the bits [`child_mask_bits`] shifts and by how much (inner children by their traversal
+    /// priority for the octant, biased by 24; leaves by their first triangle's offset).
+    #[inline(always)]
+    fn child_and_index_bits(&self, oct_inv4: u32) -> (u64, u64) {
+        let oct_inv8 = u64::from(oct_inv4) | u64::from(oct_inv4) << 32;
+        let meta8 = u64::from_le_bytes(self.child_meta);
+        // Inner children's meta is 24..32 (bits 3 and 4 both set), which a leaf's never is.
+        let is_inner8 = (meta8 & (meta8 << 1)) & 0x1010_1010_1010_1010;
+        let inner_mask8 = (is_inner8 >> 4) * 0xff;
+        let bit_index8 = (meta8 ^ (oct_inv8 & inner_mask8)) & 0x1f1f_1f1f_1f1f_1f1f;
+        let child_bits8 = (meta8 >> 5) & 0x0707_0707_0707_0707;
+        (child_bits8, bit_index8)
+    }
+}
+
+/// Child `c`'s box on its parent's grid, `p + q·2^e`, rounded outward to floats.
+fn quantized_box(node: &CwBvhNode, c: usize) -> (Vec3A, Vec3A) {
+    let e = node.compute_extent().as_dvec3();
+    let p = Vec3A::from(node.p).as_dvec3();
+    let q = |v: [u8; 8]| f64::from(v[c]);
+    let lo = p + glam::DVec3::new(q(node.child_min_x), q(node.child_min_y), q(node.child_min_z)) * e;
+    let hi = p + glam::DVec3::new(q(node.child_max_x), q(node.child_max_y), q(node.child_max_z)) * e;
+    // One step beyond the nearest float covers both roundings (f64's is far below half a step).
+    (lo.as_vec3a().to_array().map(f32::next_down).into(), hi.as_vec3a().to_array().map(f32::next_up).into())
+}
+
 /// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
 /// answers bit for bit.
 trait Tests {
-    /// The hit children of `node` in obvhs' encoding ([`child_mask_bits`]).
-    /// `slack` is [`slab_slack`]'s for this ray.
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32;
+    /// The children of `node` the ray meets in `[tmin, tmax]`, in obvhs' encoding
+    /// ([`child_mask_bits`]).
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32;
 
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
@@ -375,8 +488,8 @@ struct Portable;
 
 impl Tests for Portable {
     #[inline(always)]
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
-        node_portable(node, ray, slack, oct_inv4)
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
+        node_portable(node, slabs, tmax, oct_inv4)
     }
 
     #[inline(always)]
@@ -401,9 +514,9 @@ struct Avx2;
 #[cfg(target_arch = "x86_64")]
 impl Tests for Avx2 {
     #[inline(always)]
-    fn boxes(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2 and FMA.
-        unsafe { node_avx2(node, ray, slack, oct_inv4) }
+        unsafe { node_avx2(node, slabs, tmax, oct_inv4) }
     }
 
     #[inline(always)]
@@ -698,47 +811,72 @@ pub(super) fn meets(triangle: &Triangle, ray: &Ray) -> bool {
 /// How far the child-box tests widen each slab, per axis, so that they never cull a box holding
 /// a triangle the triangle test would hit at that distance.
 ///
-/// Two roundings to cover, both bounded by `m`, the largest coordinate of a node's box points
-/// relative to the origin (`|p − o| + 255·extent`, max over the axes; here bounded once per ray
-/// for every node, from the box `frame` holding every node's grid, [`frame`]): a child plane's distance
-/// `q·(extent·inv) + (p − o)·inv` is off by at most 2ε·m·|inv| (four roundings of relative
-/// size ε/2); and the triangle test's distance, a blend of its vertices' (all within `m` of the
-/// origin) by weights of one sign, is off by at most a few ε·m·√3 from a point of the triangle,
-/// where the ray passes within as much of it. 16ε·m·|inv| covers both with room, and |inv| ≥ 1.
-/// Without it, a ray leaving a tight box exactly through an edge (where two faces' distances
-/// are equal) can compute `enter > leave` and miss the triangle on that edge.
-/// A node's `|p − o|` is at most the larger distance from `o` to the frame's faces, and its
-/// `255·extent` at most the frame's width.
+/// Two roundings to cover, both bounded by `m = |o| + max |b − o|` (max over the axes and every
+/// box plane `b`; here bounded once per ray for every node, from the box `frame` holding every
+/// child box, [`frame`]): a child plane's distance `fma(b, inv, −o·inv ∓ slack)` is off by at
+/// most 2ε·m·|inv| (the reciprocal, the product, the shift and the fused multiply-add each round
+/// by ε/2 of a term within m·|inv|); and the triangle test's distance, a blend of its vertices'
+/// (all within `m` of the origin: the boxes cover every triangle) by weights of one sign, is off
+/// by at most a few ε·m·√3 from a point of the triangle, where the ray passes within as much of
+/// it. 16ε·m·|inv| covers both with room, and |inv| ≥ 1. Without it, a ray leaving a tight box
+/// exactly through an edge (where two faces' distances are equal) can compute `enter > leave`
+/// and miss the triangle on that edge.
 #[inline(always)]
 fn slab_slack(frame: &[Vec3A; 2], ray: &obvhs::ray::Ray) -> Vec3A {
     let [lo, hi] = *frame;
-    let m = ((lo - ray.origin).abs().max((hi - ray.origin).abs()) + (hi - lo)).max_element();
+    let m = ((lo - ray.origin).abs().max((hi - ray.origin).abs()) + ray.origin.abs()).max_element();
     ray.inv_direction.abs() * (m * 16.0 * f32::EPSILON)
 }
 
-/// The box holding every node's quantization grid, `p` to `p + 255·extent`.
-fn frame(cwbvh: &CwBvh) -> [Vec3A; 2] {
-    cwbvh.nodes.iter().fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], node| {
-        let p = Vec3A::from(node.p);
-        [lo.min(p), hi.max(p + node.compute_extent() * 255.0)]
+/// The box holding every child box.
+fn frame(nodes: &[Node]) -> [Vec3A; 2] {
+    let axis_bounds = |planes: &[[f32; 8]; 3], pick: fn(f32, f32) -> f32, start: f32| {
+        Vec3A::from_array(std::array::from_fn(|axis| planes[axis].iter().copied().fold(start, pick)))
+    };
+    // Empty children hold inverted boxes (lo `f32::MAX`, hi `f32::MIN`), which neither bound moves.
+    nodes.iter().fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], node| {
+        [lo.min(axis_bounds(&node.lo, f32::min, f32::INFINITY)), hi.max(axis_bounds(&node.hi, f32::max, f32::NEG_INFINITY))]
     })
 }
 
-/// Child-box test of one CWBVH node, one child at a time: the arithmetic of obvhs'
-/// `CwBvhNode::intersect_ray_basic`, widened by [`slab_slack`] and entering at `ray.tmin` (≥ 0)
-/// where obvhs enters at its own epsilon, so a box closer than that is not skipped.
-fn node_portable(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
-    let scaled_inv = node.compute_extent() * ray.inv_direction;
-    let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
-    let negative = ray.direction.cmplt(Vec3A::ZERO);
-    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+/// A ray's slabs for the child-box tests, the same for every node: a plane `b`'s entry and exit
+/// distances are `b·inv + near_shift` and `b·inv + far_shift` (the shifts `−o·inv` ∓ [`slab_slack`]).
+#[derive(Clone, Copy)]
+struct Slabs {
+    inv: Vec3A,
+    near_shift: Vec3A,
+    far_shift: Vec3A,
+    /// Per axis, whether the direction is negative, so a child's `hi` plane is entered first.
+    negative: [bool; 3],
+    tmin: f32,
+}
+
+impl Slabs {
+    fn new(frame: &[Vec3A; 2], ray: &obvhs::ray::Ray) -> Slabs {
+        let slack = slab_slack(frame, ray);
+        let shift = -ray.origin * ray.inv_direction;
+        let d = ray.direction;
+        Slabs { inv: ray.inv_direction, near_shift: shift - slack, far_shift: shift + slack, negative: [d.x < 0.0, d.y < 0.0, d.z < 0.0], tmin: ray.tmin }
+    }
+}
+
+/// Child-box test of one node, one child at a time: each slab widened by [`slab_slack`] and
+/// entered at `tmin` (≥ 0) where obvhs enters at its own epsilon, so a box closer than that is
+/// not skipped; boxes beyond `tmax` are culled.
+fn node_portable(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
+    let (child_bits8, bit_index8) = node.child_and_index_bits(oct_inv4);
     let mut mask = 0;
     for child in 0..8 {
-        let lo = Vec3A::new(node.child_min_x[child].into(), node.child_min_y[child].into(), node.child_min_z[child].into());
-        let hi = Vec3A::new(node.child_max_x[child].into(), node.child_max_y[child].into(), node.child_max_z[child].into());
-        let near = Vec3A::select(negative, hi, lo) * scaled_inv + shifted - slack;
-        let far = Vec3A::select(negative, lo, hi) * scaled_inv + shifted + slack;
-        if near.max_element().max(ray.tmin) <= far.min_element().min(ray.tmax) {
+        let (mut enter, mut leave) = (slabs.tmin, tmax);
+        for axis in 0..3 {
+            let (near, far) = if slabs.negative[axis] { (node.hi[axis][child], node.lo[axis][child]) } else { (node.lo[axis][child], node.hi[axis][child]) };
+            // Not fused, as `node_avx2` is (software `fma` where the CPU has none is slow): one
+            // rounding more, within the slack's room; both tests are conservative, so they give
+            // the same answers.
+            enter = enter.max(near * slabs.inv[axis] + slabs.near_shift[axis]);
+            leave = leave.min(far * slabs.inv[axis] + slabs.far_shift[axis]);
+        }
+        if enter <= leave {
             mask |= child_mask_bits(child_bits8, bit_index8, child as u32);
         }
     }
@@ -753,37 +891,26 @@ fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
     byte(child_bits8) << byte(bit_index8)
 }
 
-/// [`node_portable`] for 8 children at once.
+/// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn node_avx2(node: &CwBvhNode, ray: &obvhs::ray::Ray, slack: Vec3A, oct_inv4: u32) -> u32 {
+fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
     use std::arch::x86_64::*;
-    // Child planes are u8 offsets from `p` in units of 2^e per axis; transform the ray instead.
-    let scaled_inv = node.compute_extent() * ray.inv_direction;
-    let shifted = (Vec3A::from(node.p) - ray.origin) * ray.inv_direction;
-    let planes = |q: &[u8; 8]| {
-        // SAFETY: `q` is 8 readable bytes, which is what `_mm_loadl_epi64` reads.
-        let bytes = unsafe { _mm_loadl_epi64(q.as_ptr().cast()) };
-        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(bytes))
+    let load = |planes: &[f32; 8]| {
+        // SAFETY: `planes` is 32 aligned bytes (`Node` is `align(32)`, each row 32 bytes).
+        unsafe { _mm256_load_ps(planes.as_ptr()) }
     };
-    // The slack applied to the shift, and each plane's distance in one fused multiply-add: fewer
-    // roundings than `node_portable`'s, so still within the slack (which leaves 14ε·m·|inv| of
-    // room); both tests are conservative, so they give the same answers.
-    let (near_shift, far_shift) = (shifted - slack, shifted + slack);
-    let slab = |lo: &[u8; 8], hi: &[u8; 8], negative: bool, inv: f32, near_shift: f32, far_shift: f32| {
-        let (near, far) = if negative { (planes(hi), planes(lo)) } else { (planes(lo), planes(hi)) };
-        let inv = _mm256_set1_ps(inv);
-        (_mm256_fmadd_ps(near, inv, _mm256_set1_ps(near_shift)), _mm256_fmadd_ps(far, inv, _mm256_set1_ps(far_shift)))
+    let slab = |axis: usize| {
+        let (near, far) = if slabs.negative[axis] { (&node.hi[axis], &node.lo[axis]) } else { (&node.lo[axis], &node.hi[axis]) };
+        let inv = _mm256_set1_ps(slabs.inv[axis]);
+        (_mm256_fmadd_ps(load(near), inv, _mm256_set1_ps(slabs.near_shift[axis])), _mm256_fmadd_ps(load(far), inv, _mm256_set1_ps(slabs.far_shift[axis])))
     };
-    let d = ray.direction;
-    let (nx, fx) = slab(&node.child_min_x, &node.child_max_x, d.x < 0.0, scaled_inv.x, near_shift.x, far_shift.x);
-    let (ny, fy) = slab(&node.child_min_y, &node.child_max_y, d.y < 0.0, scaled_inv.y, near_shift.y, far_shift.y);
-    let (nz, fz) = slab(&node.child_min_z, &node.child_max_z, d.z < 0.0, scaled_inv.z, near_shift.z, far_shift.z);
-    let enter = _mm256_max_ps(_mm256_max_ps(nx, _mm256_max_ps(ny, nz)), _mm256_set1_ps(ray.tmin));
-    let leave = _mm256_min_ps(_mm256_min_ps(fx, _mm256_min_ps(fy, fz)), _mm256_set1_ps(ray.tmax));
+    let ((nx, fx), (ny, fy), (nz, fz)) = (slab(0), slab(1), slab(2));
+    let enter = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), ny), nz);
+    let leave = _mm256_min_ps(_mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), fy), fz);
     let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave));
     // `child_mask_bits` of every child in lanes, kept where it was hit, then or-ed together.
-    let (child_bits8, bit_index8) = node.get_child_and_index_bits(oct_inv4);
+    let (child_bits8, bit_index8) = node.child_and_index_bits(oct_inv4);
     let lanes = |bytes: u64| _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(bytes as i64));
     let bits = _mm256_and_si256(_mm256_sllv_epi32(lanes(child_bits8), lanes(bit_index8)), hit);
     let half = _mm_or_si128(_mm256_castsi256_si128(bits), _mm256_extracti128_si256::<1>(bits));
@@ -1058,10 +1185,10 @@ mod tests {
         }
     }
 
-    /// The exact bounds of the triangles under child `c` of node `n`, and whether every quantized
-    /// child box (in f64: `p + q·2^e`) holds them.
-    fn subtree_box(bvh: &Bvh, n: usize, c: usize, bad: &mut Vec<String>) -> (glam::DVec3, glam::DVec3) {
-        let node = &bvh.cwbvh.nodes[n];
+    /// The exact bounds of the triangles under child `c` of node `n` (obvhs' `cwbvh` for the
+    /// links, `bvh` for the boxes), and whether every child box holds them.
+    fn subtree_box(cwbvh: &CwBvh, bvh: &Bvh, n: usize, c: usize, bad: &mut Vec<String>) -> (glam::DVec3, glam::DVec3) {
+        let node = &cwbvh.nodes[n];
         let (mut lo, mut hi) = (glam::DVec3::INFINITY, glam::DVec3::NEG_INFINITY);
         if node.is_leaf(c) {
             let (start, count) = node.child_primitives(c);
@@ -1075,36 +1202,34 @@ mod tests {
         } else {
             let child = node.child_node_index(c) as usize;
             for k in 0..8 {
-                if !bvh.cwbvh.nodes[child].is_child_empty(k) {
-                    let (a, b) = subtree_box(bvh, child, k, bad);
+                if !cwbvh.nodes[child].is_child_empty(k) {
+                    let (a, b) = subtree_box(cwbvh, bvh, child, k, bad);
                     lo = lo.min(a);
                     hi = hi.max(b);
                 }
             }
         }
-        let e = node.compute_extent().as_dvec3();
-        let p = Vec3A::from(node.p).as_dvec3();
-        let q_lo = glam::DVec3::new(node.child_min_x[c] as f64, node.child_min_y[c] as f64, node.child_min_z[c] as f64);
-        let q_hi = glam::DVec3::new(node.child_max_x[c] as f64, node.child_max_y[c] as f64, node.child_max_z[c] as f64);
-        let (b_lo, b_hi) = (p + q_lo * e, p + q_hi * e);
+        let plane = |planes: &[[f32; 8]; 3]| glam::DVec3::from_array(std::array::from_fn(|axis| f64::from(planes[axis][c])));
+        let (b_lo, b_hi) = (plane(&bvh.nodes[n].lo), plane(&bvh.nodes[n].hi));
         if b_lo.cmpgt(lo).any() || b_hi.cmplt(hi).any() {
             bad.push(format!("node {n} child {c}: box {b_lo}..{b_hi} exact {lo}..{hi}"));
         }
         (lo, hi)
     }
 
-    /// obvhs rounds each child box outward to its parent's grid (`p + q·2^e`); on a heightfield
-    /// whose vertices sit on grid lines, every quantized box still holds all of its triangles
-    /// (in f64), for every preset: the box test's slack has only its own rounding to cover.
+    /// Every child box holds all of its triangles, for every preset, on a heightfield whose
+    /// vertices sit on obvhs' grid lines (where its quantized boxes do too, so cutting them down
+    /// to what they hold must keep that): the box test's slack has only its own rounding to cover.
     #[test]
-    fn quantized_boxes_hold_their_triangles() {
+    fn child_boxes_hold_their_triangles() {
         let tris: Vec<Triangle> = super::heightfield::heightfield().into_iter().map(|v| Triangle { v, material: 0 }).collect();
         for preset in BuildPreset::ALL {
             let bvh = Bvh::build_with(&tris, &all(&tris), Kernel::Portable, preset);
+            let (cwbvh, _) = build_cwbvh(&tris, &all(&tris), preset);
             let mut bad = Vec::new();
             for c in 0..8 {
-                if !bvh.cwbvh.nodes[0].is_child_empty(c) {
-                    subtree_box(&bvh, 0, c, &mut bad);
+                if !cwbvh.nodes[0].is_child_empty(c) {
+                    subtree_box(&cwbvh, &bvh, 0, c, &mut bad);
                 }
             }
             assert!(bad.is_empty(), "{preset:?}: {} boxes miss their triangles, {:?}", bad.len(), &bad[..bad.len().min(3)]);
@@ -1115,12 +1240,13 @@ mod tests {
     /// and for −0.0.
     #[test]
     fn the_walk_octant_is_obvhs_own() {
-        let bvh = build(&soup(10, 3), Kernel::Portable);
+        let soup = soup(10, 3);
+        let (cwbvh, _) = build_cwbvh(&soup, &all(&soup), BuildPreset::default());
         for x in [-1.0, -0.0, 0.0, 1.0] {
             for y in [-1.0, -0.0, 0.0, 1.0] {
                 for z in [-1.0, -0.0, 0.0, 1.0] {
                     let d = Vec3A::new(x, y, z);
-                    assert_eq!(octant_inv4(d), bvh.cwbvh.new_traversal(d).oct_inv4, "{d}");
+                    assert_eq!(octant_inv4(d), cwbvh.new_traversal(d).oct_inv4, "{d}");
                 }
             }
         }
@@ -1152,8 +1278,8 @@ mod tests {
         };
         let (one, two) = (on(1), on(2));
         for [a, b] in [&one, &two] {
-            assert!(a.cwbvh == b.cwbvh && a.index == b.index);
+            assert!(a.nodes == b.nodes && a.index == b.index);
         }
-        assert!(one[0].cwbvh == two[0].cwbvh && one[0].index == two[0].index, "1 vs 2 threads");
+        assert!(one[0].nodes == two[0].nodes && one[0].index == two[0].index, "1 vs 2 threads");
     }
 }
