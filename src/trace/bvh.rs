@@ -49,6 +49,13 @@
 //! works out the ray's slab shifts once instead of per node: closest hits 15–45 % faster,
 //! occlusion 2–25 % (zdm2 and Littlest Tokyo, one run each of both builds back to back; the
 //! largest gains on the probe and shadow rays).
+//! With those boxes the preset of the time (`fast_build` with pre-splits and a reinsertion
+//! ratio of 0.25) traced no faster than `fast_build` without pre-splits and a ratio of 0.05
+//! (lpnnd / Embree over the bench's eight columns: zdm2 0.66 against 0.69, Littlest Tokyo 0.60
+//! against 0.57, two and four runs; no pre-splits and a ratio of 0.25 or 0.1: 0.71–0.78 and 0.59–0.60)
+//! and built in about twice the time (zdm2 77–85 against 40–52 ms, Littlest Tokyo 225–255
+//! against 92–134 ms, Embree 19–63 ms on the loaded host): [`BuildPreset::Tuned`] is now the
+//! latter.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -67,7 +74,7 @@ fn build_params(preset: BuildPreset) -> BvhBuildParams {
         BuildPreset::Medium => BvhBuildParams::medium_build(),
         BuildPreset::Slow => BvhBuildParams::slow_build(),
         BuildPreset::VerySlow => BvhBuildParams::very_slow_build(),
-        BuildPreset::Tuned => BvhBuildParams { pre_split: true, reinsertion_batch_ratio: 0.25, post_collapse_reinsertion_batch_ratio_multiplier: 1.0, ..BvhBuildParams::fast_build() },
+        BuildPreset::Tuned => BvhBuildParams { reinsertion_batch_ratio: 0.05, ..BvhBuildParams::fast_build() },
     }
 }
 

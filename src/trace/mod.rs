@@ -116,8 +116,9 @@ pub enum BuildPreset {
     Medium,
     Slow,
     VerySlow,
-    /// obvhs' `Fast` with its spatial pre-splits and a quarter of `VerySlow`'s reinsertion:
-    /// `VerySlow`'s trace speed for 0.4–0.65× its build time (zdm2, Littlest Tokyo).
+    /// obvhs' `Fast` with 2.5× its reinsertion (a twentieth of `VerySlow`'s) and, as `Fast`, no
+    /// spatial pre-splits: about half the build time of the preset before (pre-splits and a
+    /// quarter of `VerySlow`'s reinsertion), which traced no faster (module doc of `trace/bvh.rs`).
     #[default]
     Tuned,
 }
