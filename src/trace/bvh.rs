@@ -44,11 +44,14 @@
 //! each stack group carrying its children's entry distances) traced 5–10 % slower in three
 //! alternating runs: the octant order mostly finds the near hit first, and carrying the
 //! distances costs more than the visits it saves.
+//!
 //! Child boxes in floats ([`Node`], 224 bytes a node against the CWBVH's 80) and cut down to
 //! what they hold, so the box test loads its planes instead of converting 8-bit offsets and
-//! works out the ray's slab shifts once instead of per node: closest hits 15–45 % faster,
-//! occlusion 2–25 % (zdm2 and Littlest Tokyo, one run each of both builds back to back; the
-//! largest gains on the probe and shadow rays).
+//! works out the ray's slab shifts once instead of per node: closest hits 13–52 % faster,
+//! occlusion 2–33 % (zdm2 and Littlest Tokyo, one run each of both builds back to back; the
+//! largest gains on the probe and shadow rays; one run of all four scenes: lpnnd / Embree over
+//! the eight columns 0.62 → 0.74 zdm2, 0.50 → 0.54 pandora, 0.54 → 0.58 Littlest Tokyo, 0.56
+//! room, README's table).
 //! With those boxes the preset of the time (`fast_build` with pre-splits and a reinsertion
 //! ratio of 0.25) traced no faster than `fast_build` without pre-splits and a ratio of 0.05
 //! (lpnnd / Embree over the bench's eight columns: zdm2 0.66 against 0.69, Littlest Tokyo 0.60
