@@ -58,7 +58,10 @@
 //! against 0.57, two and four runs; no pre-splits and a ratio of 0.25 or 0.1: 0.71–0.78 and 0.59–0.60)
 //! and built in about twice the time (zdm2 77–85 against 40–52 ms, Littlest Tokyo 225–255
 //! against 92–134 ms, Embree 19–63 ms on the loaded host): [`BuildPreset::Tuned`] is now the
-//! latter.
+//! latter. Of the box change's gain, cutting the boxes down to what they hold is 2–3 %
+//! (lpnnd / Embree 0.71 against 0.70 on zdm2, 0.63 against 0.61 on Littlest Tokyo, two
+//! alternating runs against obvhs' quantized boxes in floats); the rest is the float planes
+//! and the per-ray shifts.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
