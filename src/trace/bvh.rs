@@ -61,7 +61,13 @@
 //! latter. Of the box change's gain, cutting the boxes down to what they hold is 2–3 %
 //! (lpnnd / Embree 0.71 against 0.70 on zdm2, 0.63 against 0.61 on Littlest Tokyo, two
 //! alternating runs against obvhs' quantized boxes in floats); the rest is the float planes
-//! and the per-ray shifts.
+//! and the per-ray shifts. Keeping the links (child and triangle bases, child encoding) in an
+//! array of their own beside 192-byte, cache-line-aligned boxes (three lines a node and a shared
+//! one, against four): 1–3 % faster, within the noise (two alternating runs), so not kept.
+//! Walking two rays interleaved in one thread, so that their misses overlap, traced occlusion
+//! 24 % faster on zdm2 and no faster on Littlest Tokyo (two alternating runs, the same answers);
+//! the bake has few independent queries to pair (a path's rays depend on the one before), so
+//! that waits for a transport that issues them together.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
