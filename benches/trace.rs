@@ -4,7 +4,11 @@
 //! - probe: 2000 origins with 1000 random directions each, a probe's rays next to each other;
 //! - probe, sorted: the same with each probe's directions sorted along a space-filling curve,
 //!   as a bake can generate them;
-//! - shadow: 16 lights with 125k rays each to surface points (hits of the random rays).
+//! - shadow: 16 lights with 125k rays each to surface points (hits of the random rays);
+//! - bake: the bake's own queries, in the order it asks them, recorded from the light transport
+//!   of up to 4000 ELPs spread over a lattice of about 60 spacings across the scene, with a sun
+//!   and a sky, 128 rays and 1 bounce: its closest-hit queries (validity, primary and bounce rays)
+//!   for the closest column, its shadow rays for the occlusion one.
 //!
 //! Prints a table; never asserts on time. Scenes that are absent are skipped with a message.
 //! Positions are in scene units (`unit_scale` 1), as in the Embree reference measurements.
@@ -25,7 +29,11 @@ mod rng;
 
 use cpu::cpu_seconds;
 use glam::Vec3;
-use lpnn::scene::Triangle;
+use lpnn::config::{self, Layer};
+use lpnn::grid::Grid;
+use lpnn::scene::Scene;
+use lpnn::transport::plan::EffectsPlan;
+use lpnn::transport::{self, Occlusion, Oracle, Paths, Query, ShadowFrom, SurfaceHit, Traced, Transport};
 use lpnn::trace::{BuildPreset, Ray, Tracer};
 use rayon::prelude::*;
 use rng::Rng;
@@ -43,7 +51,8 @@ const RAYS_PER_PROBE: usize = 1000;
 const N_LIGHTS: usize = 16;
 const THREADS: usize = 2;
 const REPEATS: usize = 3;
-const COLUMNS: [&str; 4] = ["random", "probe", "probe, sorted", "shadow"];
+const COLUMNS: [&str; 5] = ["random", "probe", "probe, sorted", "shadow", "bake"];
+const BAKE_ELPS: usize = 4000;
 
 fn main() {
     let presets = std::env::args().any(|a| a == "presets");
@@ -67,23 +76,24 @@ fn main() {
             continue;
         }
         let scene = lpnn::scene::gltf::load(&path, 1.0).unwrap();
-        pool.install(|| if presets { bench_presets(name, &scene.triangles) } else { bench_scene(name, &scene.triangles) });
+        pool.install(|| if presets { bench_presets(name, &scene) } else { bench_scene(name, &scene) });
     }
 }
 
-fn bench_scene(name: &str, tris: &[Triangle]) {
+fn bench_scene(name: &str, scene: &Scene) {
+    let tris = &scene.triangles;
     let (build_s, tracer) = best_of(|| Tracer::build(tris));
-    let batches = batches(&tracer, tris);
+    let batches = batches(&tracer, scene);
     #[cfg(feature = "embree-bench")]
-    let (embree_build_s, scene) = best_of(|| embree::Scene::new(tris));
+    let (embree_build_s, embree) = best_of(|| embree::Scene::new(tris));
     // Each batch timed with both tracers in turn, so that both see the host as it is then.
     let mut ours = Vec::new();
     #[cfg(feature = "embree-bench")]
     let mut theirs = Vec::new();
-    for rays in &batches {
-        ours.push([rate(rays, &|r| drop(tracer.closest_hits(r))), rate(rays, &|r| drop(tracer.occluded_batch(r)))]);
+    for [closest, occluded] in &batches {
+        ours.push([rate(closest, &|r| drop(tracer.closest_hits(r))), rate(occluded, &|r| drop(tracer.occluded_batch(r)))]);
         #[cfg(feature = "embree-bench")]
-        theirs.push([rate(rays, &|r| drop(scene.closest_hits(r))), rate(rays, &|r| drop(scene.occluded_batch(r)))]);
+        theirs.push([rate(closest, &|r| drop(embree.closest_hits(r))), rate(occluded, &|r| drop(embree.occluded_batch(r)))]);
     }
     let line = |rates: &[[Rate; 2]]| rates.iter().map(|[c, o]| format!(" {c} / {o}")).collect::<String>();
     println!("{name:<8} {:>8} {:>9.1}{}", tris.len(), build_s * 1e3, line(&ours));
@@ -94,8 +104,8 @@ fn bench_scene(name: &str, tris: &[Triangle]) {
         let ratio = |a: &Rate, b: &Rate| a.cpu / b.cpu;
         let ratios: String = ours.iter().zip(&theirs).map(|([c, o], [ec, eo])| format!(" {:>11.2} / {:<13.2}", ratio(c, ec), ratio(o, eo))).collect();
         println!("{:<8} {:>8} {:>8.1}×{ratios}", "  ratio", "", build_s / embree_build_s);
-        let ours = tracer.closest_hits(&batches[0]);
-        let theirs = scene.closest_hits(&batches[0]);
+        let ours = tracer.closest_hits(&batches[0][0]);
+        let theirs = embree.closest_hits(&batches[0][0]);
         let same = ours.iter().zip(&theirs).filter(|(a, b)| a.map(|h| h.triangle) == **b).count();
         println!("  (ratio: lpnnd / Embree by CPU-time rate, build time Embree's multiple; same triangle as ours on random rays: {:.3} %)", same as f64 / ours.len() as f64 * 100.0);
     }
@@ -103,22 +113,24 @@ fn bench_scene(name: &str, tris: &[Triangle]) {
 
 /// Every obvhs build preset on the same rays: build time against trace speed (the shipped
 /// tracer's preset last).
-fn bench_presets(name: &str, tris: &[Triangle]) {
-    let batches = batches(&Tracer::build(tris), tris);
+fn bench_presets(name: &str, scene: &Scene) {
+    let tris = &scene.triangles;
+    let batches = batches(&Tracer::build(tris), scene);
     for preset in BuildPreset::ALL {
         let (build_s, tracer) = best_of(|| Tracer::build_as(tris, preset));
         print!("{:<8} {:>8} {:>9.1}", format!("{name} {preset:?}"), tris.len(), build_s * 1e3);
-        for rays in &batches {
-            let closest = rate(rays, &|r| drop(tracer.closest_hits(r)));
-            let occluded = rate(rays, &|r| drop(tracer.occluded_batch(r)));
+        for [closest, occluded] in &batches {
+            let closest = rate(closest, &|r| drop(tracer.closest_hits(r)));
+            let occluded = rate(occluded, &|r| drop(tracer.occluded_batch(r)));
             print!(" {closest} / {occluded}");
         }
         println!();
     }
 }
 
-/// The ray batches of [`COLUMNS`].
-fn batches(tracer: &Tracer, tris: &[Triangle]) -> [Vec<Ray>; 4] {
+/// The ray batches of [`COLUMNS`], for closest hits and for occlusion.
+fn batches(tracer: &Tracer, scene: &Scene) -> [[Vec<Ray>; 2]; 5] {
+    let tris = &scene.triangles;
     let (lo, hi) = tris
         .iter()
         .flat_map(|t| t.v)
@@ -143,7 +155,52 @@ fn batches(tracer: &Tracer, tris: &[Triangle]) -> [Vec<Ray>; 4] {
                 .filter_map(move |i| Ray::segment(light, surface[(i * 7919) % surface.len()], 1e-4))
         })
         .collect();
-    [random, probe, sorted, shadow]
+    let [random, probe, sorted, shadow] = [random, probe, sorted, shadow].map(|rays| [rays.clone(), rays]);
+    [random, probe, sorted, shadow, bake_rays(tracer, scene)]
+}
+
+/// The bake's closest-hit and shadow queries, each in the order the light transport asks them
+/// (see the module doc).
+fn bake_rays(tracer: &Tracer, scene: &Scene) -> [Vec<Ray>; 2] {
+    let size = scene.bounds.max - scene.bounds.min;
+    let rig = format!(
+        "[grid]\nspacing = {}\n[trace]\nrays = 128\nbounces = 1\n[sky]\ncolor = [0.5, 0.65, 0.9]\nintensity = 1.0\n\
+         [[lights]]\ntype = \"directional\"\nname = \"sun\"\ndirection = [-0.4, -0.8, -0.3]\nintensity = 20.0\n",
+        size.max_element() / 60.0
+    );
+    let config = config::merge([Layer { origin: "bench rig".into(), table: rig.parse().unwrap() }]).unwrap();
+    let mut lit = scene.clone();
+    lit.add_config_lights(&config.lights);
+    let scene = &lit;
+    let grid = Grid::for_scene(scene, &config).unwrap();
+    let plan = EffectsPlan::new(scene, &config, transport::reach(scene, &grid));
+    let transport = Transport::new(scene, &config, &plan);
+    let step = grid.elps.len().div_ceil(BAKE_ELPS);
+    let mut recorder = Recorder { traced: Traced::new(tracer, &config), closest: Vec::new(), occluded: Vec::new() };
+    let mut paths = Paths::default();
+    for elp in grid.elps.iter().step_by(step) {
+        transport.elp(elp, &mut recorder, &mut paths);
+    }
+    [recorder.closest, recorder.occluded]
+}
+
+/// Answers the transport's queries with the tracer and keeps their rays.
+struct Recorder<'a> {
+    traced: Traced<'a>,
+    closest: Vec<Ray>,
+    occluded: Vec<Ray>,
+}
+
+impl Oracle for Recorder<'_> {
+    fn closest(&mut self, ray: &Ray, query: Query) -> Option<SurfaceHit> {
+        self.closest.push(*ray);
+        self.traced.closest(ray, query)
+    }
+
+    fn occluded(&mut self, ray: &Ray, from: ShadowFrom, light: usize) -> Occlusion {
+        self.occluded.push(*ray);
+        self.traced.occluded(ray, from, light)
+    }
 }
 
 /// Position along a Morton curve over the octahedral map of the sphere: nearby directions get
@@ -199,6 +256,7 @@ fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
 #[cfg(feature = "embree-bench")]
 mod embree {
     use super::*;
+    use lpnn::scene::Triangle;
     use std::ffi::c_void;
 
     #[repr(C, align(16))]
