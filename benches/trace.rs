@@ -1,5 +1,6 @@
 //! Ray-tracing throughput on real scenes from `../shared/scenes`: BVH build time, and closest-hit
-//! and occlusion rates on 2 threads for 2M rays of each kind (fixed seed):
+//! and occlusion rates on 2 threads for 2M rays of each generated kind (fixed seed), and the
+//! bake's own:
 //! - random: origins uniform in the scene's bounding box, directions uniform on the sphere;
 //! - probe: 2000 origins with 1000 random directions each, a probe's rays next to each other;
 //! - probe, sorted: the same with each probe's directions sorted along a space-filling curve,
