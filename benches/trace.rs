@@ -91,7 +91,8 @@ fn bench_scene(name: &str, scene: &Scene) {
     let mut ours = Vec::new();
     #[cfg(feature = "embree-bench")]
     let mut theirs = Vec::new();
-    for [closest, occluded] in &batches {
+    for batch in &batches {
+        let (closest, occluded) = (&batch.closest, batch.occluded());
         ours.push([rate(closest, &|r| drop(tracer.closest_hits(r))), rate(occluded, &|r| drop(tracer.occluded_batch(r)))]);
         #[cfg(feature = "embree-bench")]
         theirs.push([rate(closest, &|r| drop(embree.closest_hits(r))), rate(occluded, &|r| drop(embree.occluded_batch(r)))]);
@@ -105,8 +106,8 @@ fn bench_scene(name: &str, scene: &Scene) {
         let ratio = |a: &Rate, b: &Rate| a.cpu / b.cpu;
         let ratios: String = ours.iter().zip(&theirs).map(|([c, o], [ec, eo])| format!(" {:>11.2} / {:<13.2}", ratio(c, ec), ratio(o, eo))).collect();
         println!("{:<8} {:>8} {:>8.1}×{ratios}", "  ratio", "", build_s / embree_build_s);
-        let ours = tracer.closest_hits(&batches[0][0]);
-        let theirs = embree.closest_hits(&batches[0][0]);
+        let ours = tracer.closest_hits(&batches[0].closest);
+        let theirs = embree.closest_hits(&batches[0].closest);
         let same = ours.iter().zip(&theirs).filter(|(a, b)| a.map(|h| h.triangle) == **b).count();
         println!("  (ratio: lpnnd / Embree by CPU-time rate, build time Embree's multiple; same triangle as ours on random rays: {:.3} %)", same as f64 / ours.len() as f64 * 100.0);
     }
@@ -120,17 +121,30 @@ fn bench_presets(name: &str, scene: &Scene) {
     for preset in BuildPreset::ALL {
         let (build_s, tracer) = best_of(|| Tracer::build_as(tris, preset));
         print!("{:<8} {:>8} {:>9.1}", format!("{name} {preset:?}"), tris.len(), build_s * 1e3);
-        for [closest, occluded] in &batches {
-            let closest = rate(closest, &|r| drop(tracer.closest_hits(r)));
-            let occluded = rate(occluded, &|r| drop(tracer.occluded_batch(r)));
+        for batch in &batches {
+            let closest = rate(&batch.closest, &|r| drop(tracer.closest_hits(r)));
+            let occluded = rate(batch.occluded(), &|r| drop(tracer.occluded_batch(r)));
             print!(" {closest} / {occluded}");
         }
         println!();
     }
 }
 
-/// The ray batches of [`COLUMNS`], for closest hits and for occlusion.
-fn batches(tracer: &Tracer, scene: &Scene) -> [[Vec<Ray>; 2]; 5] {
+/// One column's rays: traced for closest hits, and for occlusion too unless it has rays of its
+/// own for that.
+struct Batch {
+    closest: Vec<Ray>,
+    occluded: Option<Vec<Ray>>,
+}
+
+impl Batch {
+    fn occluded(&self) -> &[Ray] {
+        self.occluded.as_deref().unwrap_or(&self.closest)
+    }
+}
+
+/// The ray batches of [`COLUMNS`].
+fn batches(tracer: &Tracer, scene: &Scene) -> [Batch; 5] {
     let tris = &scene.triangles;
     let (lo, hi) = tris
         .iter()
@@ -156,8 +170,9 @@ fn batches(tracer: &Tracer, scene: &Scene) -> [[Vec<Ray>; 2]; 5] {
                 .filter_map(move |i| Ray::segment(light, surface[(i * 7919) % surface.len()], 1e-4))
         })
         .collect();
-    let [random, probe, sorted, shadow] = [random, probe, sorted, shadow].map(|rays| [rays.clone(), rays]);
-    [random, probe, sorted, shadow, bake_rays(tracer, scene)]
+    let [closest, occluded] = bake_rays(tracer, scene);
+    let shared = |rays| Batch { closest: rays, occluded: None };
+    [shared(random), shared(probe), shared(sorted), shared(shadow), Batch { closest, occluded: Some(occluded) }]
 }
 
 /// The bake's closest-hit and shadow queries, each in the order the light transport asks them

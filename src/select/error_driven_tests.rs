@@ -130,6 +130,11 @@ fn error_of(grid: &Grid, light: &[ElpLight], eval: &EvalSet, kept: &[usize]) -> 
     eval.error_of(&positions, &sh).unwrap().lum_smape
 }
 
+/// The error of what `method` keeps.
+fn placed_error(grid: &Grid, light: &[ElpLight], eval: &EvalSet, method: Method) -> f64 {
+    error_of(grid, light, eval, &place(grid, light, eval, method).kept)
+}
+
 #[test]
 fn greedy_fills_its_budget_exactly_keeps_the_anchors_and_reports_its_true_error() {
     let (grid, light) = lattice(7, 0.1, 7);
@@ -269,9 +274,9 @@ fn rounds_stay_close_to_greedy_and_beat_uniform() {
     let (grid, light) = lattice(8, 0.0, 9);
     let eval = eval_points(7.0, 0.0, 800, 10);
     for budget in [30, 60] {
-        let greedy = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) }).kept);
-        let uniform = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Uniform { budget }).kept);
-        let rounds = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, rounds(budget, 0.1)).kept);
+        let greedy = placed_error(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) });
+        let uniform = placed_error(&grid, &light, &eval, Method::Uniform { budget });
+        let rounds = placed_error(&grid, &light, &eval, rounds(budget, 0.1));
         assert!(rounds < 1.1 * greedy && rounds < 0.8 * uniform, "{budget} probes: rounds {rounds}, greedy {greedy}, uniform {uniform}");
     }
 }
@@ -326,8 +331,8 @@ fn fast_reports_its_true_error_stays_close_to_greedy_and_is_the_same_on_1_and_2_
     let (grid, light) = lattice(8, 0.0, 9);
     let eval = eval_points(7.0, 0.0, 800, 10);
     for budget in [30, 60] {
-        let greedy = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) }).kept);
-        let uniform = error_of(&grid, &light, &eval, &place(&grid, &light, &eval, Method::Uniform { budget }).kept);
+        let greedy = placed_error(&grid, &light, &eval, Method::Greedy { stop: Stop::at_budget(budget) });
+        let uniform = placed_error(&grid, &light, &eval, Method::Uniform { budget });
         // 1: the stand-in draws every removal; 2: greedy makes the last half, and does better.
         let mut errors = Vec::new();
         for exact_from in [1.0, 2.0] {

@@ -351,9 +351,14 @@ impl<'a> State<'a> {
     }
 
     fn cost_of(&self, relocated: &[(u32, Weights, f64)]) -> f64 {
+        self.loss_change(relocated.iter().map(|&(e, _, loss)| (e, loss)))
+    }
+
+    /// The change in the summed loss if each EP `e` took loss `loss`.
+    fn loss_change(&self, losses: impl Iterator<Item = (u32, f64)>) -> f64 {
         // `+ 0.0`: an empty sum is −0.0, which `total_cmp` puts before +0.0, and equal costs must
         // tie by index, not by the sign of zero.
-        relocated.iter().map(|&(e, _, loss)| loss - self.loss[e as usize]).sum::<f64>() + 0.0
+        losses.map(|(e, loss)| loss - self.loss[e as usize]).sum::<f64>() + 0.0
     }
 
     /// How close `p`'s Delaunay neighbours are: the mean of their squared distances.
@@ -423,7 +428,7 @@ impl<'a> State<'a> {
             }
             false => mean.iter().map(|m| m / total_weight).collect(),
         };
-        let loss = self.eps_of[p].iter().map(|&e| self.objective.loss_replacing(e as usize, &self.weights[e as usize], p as u32, &stand_in) - self.loss[e as usize]).sum::<f64>() + 0.0;
+        let loss = self.loss_change(self.eps_of[p].iter().map(|&e| (e, self.objective.loss_replacing(e as usize, &self.weights[e as usize], p as u32, &stand_in))));
         Some(Cost { loss, crowding })
     }
 

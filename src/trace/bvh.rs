@@ -427,7 +427,7 @@ impl Node {
         if nodes.is_empty() {
             return nodes;
         }
-        // Children before parents: a post-order walk from the root.
+        // Children before parents: a walk from the root, parents first, taken backwards.
         let mut order = Vec::with_capacity(nodes.len());
         let mut pending = vec![0usize];
         while let Some(n) = pending.pop() {
@@ -448,8 +448,9 @@ impl Node {
                 } else {
                     let child = &nodes[node.child_node_index(c) as usize];
                     for k in 0..8 {
-                        lo = lo.min(Vec3A::from_array(std::array::from_fn(|axis| child.lo[axis][k])));
-                        hi = hi.max(Vec3A::from_array(std::array::from_fn(|axis| child.hi[axis][k])));
+                        let [child_lo, child_hi] = child.child_box(k);
+                        lo = lo.min(child_lo);
+                        hi = hi.max(child_hi);
                     }
                 }
                 let (q_lo, q_hi) = quantized_box(node, c);
@@ -460,6 +461,11 @@ impl Node {
             }
         }
         nodes
+    }
+
+    /// Child `c`'s box (inverted, `f32::MAX` to `f32::MIN`, where the child is empty).
+    fn child_box(&self, c: usize) -> [Vec3A; 2] {
+        [self.lo, self.hi].map(|planes| Vec3A::from_array(std::array::from_fn(|axis| planes[axis][c])))
     }
 
     /// obvhs' `CwBvhNode::get_child_and_index_bits` on this node's `child_meta`: per child byte,
@@ -849,13 +855,8 @@ fn slab_slack(frame: &[Vec3A; 2], ray: &obvhs::ray::Ray) -> Vec3A {
 
 /// The box holding every child box.
 fn frame(nodes: &[Node]) -> [Vec3A; 2] {
-    let axis_bounds = |planes: &[[f32; 8]; 3], pick: fn(f32, f32) -> f32, start: f32| {
-        Vec3A::from_array(std::array::from_fn(|axis| planes[axis].iter().copied().fold(start, pick)))
-    };
-    // Empty children hold inverted boxes (lo `f32::MAX`, hi `f32::MIN`), which neither bound moves.
-    nodes.iter().fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], node| {
-        [lo.min(axis_bounds(&node.lo, f32::min, f32::INFINITY)), hi.max(axis_bounds(&node.hi, f32::max, f32::NEG_INFINITY))]
-    })
+    // Empty children's inverted boxes move neither bound.
+    nodes.iter().flat_map(|node| (0..8).map(|c| node.child_box(c))).fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], [a, b]| [lo.min(a), hi.max(b)])
 }
 
 /// A ray's slabs for the child-box tests, the same for every node: a plane `b`'s entry and exit
@@ -1228,8 +1229,7 @@ mod tests {
                 }
             }
         }
-        let plane = |planes: &[[f32; 8]; 3]| glam::DVec3::from_array(std::array::from_fn(|axis| f64::from(planes[axis][c])));
-        let (b_lo, b_hi) = (plane(&bvh.nodes[n].lo), plane(&bvh.nodes[n].hi));
+        let [b_lo, b_hi] = bvh.nodes[n].child_box(c).map(Vec3A::as_dvec3);
         if b_lo.cmpgt(lo).any() || b_hi.cmplt(hi).any() {
             bad.push(format!("node {n} child {c}: box {b_lo}..{b_hi} exact {lo}..{hi}"));
         }
