@@ -68,6 +68,12 @@
 //! 24 % faster on zdm2 and no faster on Littlest Tokyo (two alternating runs, the same answers);
 //! the bake has few independent queries to pair (a path's rays depend on the one before), so
 //! that waits for a transport that issues them together.
+//! Compiling the AVX2 kernel for POPCNT and LZCNT too (the walk's child index and bit scans
+//! were emulated), loading a child's entry and exit planes by offset instead of choosing them
+//! per axis, and working out the children's traversal bits in lanes: 2–9 % fewer instructions
+//! per closest hit and per occlusion query (callgrind, zdm2, one thread), and lpnnd / Embree over
+//! the eight columns 0.85 → 0.93 zdm2, 0.63 → 0.71 pandora, 0.67 → 0.79 Littlest Tokyo, 0.70 →
+//! 0.77 room (two alternating runs, idle host).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -122,7 +128,11 @@ enum Kernel {
 impl Kernel {
     fn detect() -> Kernel {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && std::arch::is_x86_feature_detected!("popcnt")
+            && std::arch::is_x86_feature_detected!("lzcnt")
+        {
             return Kernel::Avx2;
         }
         Kernel::Portable
@@ -188,7 +198,7 @@ impl Bvh {
     /// smaller; `best.slot` is set where one was.
     fn nearest(&self, r: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         match self.kernel {
-            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2 and FMA.
+            // SAFETY: `Kernel::Avx2` is only chosen when the CPU has AVX2, FMA, POPCNT and LZCNT.
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => unsafe { self.closest_avx2(r, shear, best) },
             Kernel::Portable => self.closest::<Portable>(r, shear, best),
@@ -314,13 +324,13 @@ impl Bvh {
 
     /// The whole traversal is compiled for AVX2, not just the tests, so that it inlines.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
+    #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
     unsafe fn closest_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear, best: &mut Best) {
         self.closest::<Avx2>(ray, shear, best)
     }
 
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
+    #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
     unsafe fn any_hit_avx2(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         self.any_hit::<Avx2>(ray, shear)
     }
@@ -410,6 +420,10 @@ struct Node {
 }
 
 impl Node {
+    /// Where the `lo` and `hi` planes start, in floats from the node's start.
+    const LO: usize = std::mem::offset_of!(Node, lo) / 4;
+    const HI: usize = std::mem::offset_of!(Node, hi) / 4;
+
     /// `tris` by leaf slot, after [`lay_out_leaves`] ([`Tri::NEVER`] in padding slots).
     fn of(cwbvh: &CwBvh, tris: &[Tri]) -> Vec<Node> {
         let mut nodes: Vec<Node> = cwbvh
@@ -532,7 +546,8 @@ impl Tests for Portable {
     }
 }
 
-/// Eight children and eight triangles at a time; only called where the CPU has AVX2 and FMA.
+/// Eight children and eight triangles at a time; only called where the CPU has AVX2, FMA, POPCNT
+/// and LZCNT.
 #[cfg(target_arch = "x86_64")]
 struct Avx2;
 
@@ -540,7 +555,7 @@ struct Avx2;
 impl Tests for Avx2 {
     #[inline(always)]
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
-        // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2 and FMA.
+        // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2, FMA, POPCNT and LZCNT.
         unsafe { node_avx2(node, slabs, tmax, oct_inv4) }
     }
 
@@ -773,7 +788,7 @@ impl TriLanes {
     /// lanes that hit in `[tmin, tmax]`, those where an edge test came out exactly zero (which
     /// `Tri::intersect` decides again in f64; their hit bit means nothing), and each lane's `t`.
     #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
+    #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
     fn intersect_avx2(&self, lanes: u32, ray: &obvhs::ray::Ray, shear: &Shear) -> (u32, u32, [f32; LANES]) {
         use std::arch::x86_64::*;
         let (x, y, z) = ((shear.z + 1) % 3, (shear.z + 2) % 3, shear.z);
@@ -868,6 +883,10 @@ struct Slabs {
     far_shift: Vec3A,
     /// Per axis, whether the direction is negative, so a child's `hi` plane is entered first.
     negative: [bool; 3],
+    /// Per axis, where in a [`Node`] (in floats) the planes entered first and left last lie:
+    /// `negative` as offsets, so the box test loads them without a branch.
+    near_row: [usize; 3],
+    far_row: [usize; 3],
     tmin: f32,
 }
 
@@ -876,7 +895,17 @@ impl Slabs {
         let slack = slab_slack(frame, ray);
         let shift = -ray.origin * ray.inv_direction;
         let d = ray.direction;
-        Slabs { inv: ray.inv_direction, near_shift: shift - slack, far_shift: shift + slack, negative: [d.x < 0.0, d.y < 0.0, d.z < 0.0], tmin: ray.tmin }
+        let negative = [d.x < 0.0, d.y < 0.0, d.z < 0.0];
+        let row = |axis: usize, hi: bool| (if hi { Node::HI } else { Node::LO }) + 8 * axis;
+        Slabs {
+            inv: ray.inv_direction,
+            near_shift: shift - slack,
+            far_shift: shift + slack,
+            negative,
+            near_row: std::array::from_fn(|axis| row(axis, negative[axis])),
+            far_row: std::array::from_fn(|axis| row(axis, !negative[axis])),
+            tmin: ray.tmin,
+        }
     }
 }
 
@@ -913,26 +942,30 @@ fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
 
 /// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
+#[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
 fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
     use std::arch::x86_64::*;
-    let load = |planes: &[f32; 8]| {
-        // SAFETY: `planes` is 32 aligned bytes (`Node` is `align(32)`, each row 32 bytes).
-        unsafe { _mm256_load_ps(planes.as_ptr()) }
-    };
+    let planes = (node as *const Node).cast::<f32>();
+    // SAFETY: the rows are `Node::LO` or `Node::HI` plus 8 × axis, each 32 aligned bytes inside
+    // the node (`Node` is `align(32)`).
+    let load = |row: usize| unsafe { _mm256_load_ps(planes.add(row)) };
     let slab = |axis: usize| {
-        let (near, far) = if slabs.negative[axis] { (&node.hi[axis], &node.lo[axis]) } else { (&node.lo[axis], &node.hi[axis]) };
         let inv = _mm256_set1_ps(slabs.inv[axis]);
-        (_mm256_fmadd_ps(load(near), inv, _mm256_set1_ps(slabs.near_shift[axis])), _mm256_fmadd_ps(load(far), inv, _mm256_set1_ps(slabs.far_shift[axis])))
+        let near = _mm256_fmadd_ps(load(slabs.near_row[axis]), inv, _mm256_set1_ps(slabs.near_shift[axis]));
+        (near, _mm256_fmadd_ps(load(slabs.far_row[axis]), inv, _mm256_set1_ps(slabs.far_shift[axis])))
     };
     let ((nx, fx), (ny, fy), (nz, fz)) = (slab(0), slab(1), slab(2));
     let enter = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), ny), nz);
     let leave = _mm256_min_ps(_mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), fy), fz);
     let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave));
-    // `child_mask_bits` of every child in lanes, kept where it was hit, then or-ed together.
-    let (child_bits8, bit_index8) = node.child_and_index_bits(oct_inv4);
-    let lanes = |bytes: u64| _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(bytes as i64));
-    let bits = _mm256_and_si256(_mm256_sllv_epi32(lanes(child_bits8), lanes(bit_index8)), hit);
+    // `child_mask_bits` of every child in lanes (`Node::child_and_index_bits`, a byte a lane),
+    // kept where it was hit, then or-ed together.
+    let meta = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(i64::from_le_bytes(node.child_meta)));
+    let inner_bits = _mm256_set1_epi32(0b1_1000);
+    let inner = _mm256_cmpeq_epi32(_mm256_and_si256(meta, inner_bits), inner_bits);
+    let octant = _mm256_and_si256(inner, _mm256_set1_epi32((oct_inv4 & 0xff) as i32));
+    let bit_index = _mm256_and_si256(_mm256_xor_si256(meta, octant), _mm256_set1_epi32(0x1f));
+    let bits = _mm256_and_si256(_mm256_sllv_epi32(_mm256_srli_epi32::<5>(meta), bit_index), hit);
     let half = _mm_or_si128(_mm256_castsi256_si128(bits), _mm256_extracti128_si256::<1>(bits));
     let quarter = _mm_or_si128(half, _mm_shuffle_epi32::<0b01_00_11_10>(half));
     _mm_cvtsi128_si32(_mm_or_si128(quarter, _mm_shuffle_epi32::<0b10_11_00_01>(quarter))) as u32
