@@ -561,11 +561,12 @@ impl Tests for Avx2 {
 
     #[inline(always)]
     fn triangles(bvh: &Bvh, base: u32, mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
-        for k in (0..3).rev() {
+        // The groups of eight that hold a set bit, highest first.
+        let mut left = mask;
+        while left != 0 {
+            let k = (31 - left.leading_zeros() as usize) / LANES;
             let lanes = (mask >> (LANES * k)) & 0xff;
-            if lanes == 0 {
-                continue;
-            }
+            left &= !(0xff << (LANES * k));
             let first = base as usize + LANES * k;
             // SAFETY: as in `boxes`.
             let (mut hits, mut redo, mut t) = unsafe { bvh.lanes[first / LANES].intersect_avx2(lanes, ray, shear) };
