@@ -73,7 +73,16 @@
 //! per axis, and working out the children's traversal bits in lanes: 2–9 % fewer instructions
 //! per closest hit and per occlusion query (callgrind, zdm2, one thread), and lpnnd / Embree over
 //! the eight columns 0.85 → 0.93 zdm2, 0.63 → 0.71 pandora, 0.67 → 0.79 Littlest Tokyo, 0.70 →
-//! 0.77 room (two alternating runs, idle host).
+//! 0.77 room (two alternating runs, idle host). Then visiting only a node's triangle groups that
+//! hold a hit leaf, and a ray's frame keeping its origin on the sheared axes for the wide test:
+//! 2.7 % fewer instructions per closest hit, 3.9 % per occlusion query (callgrind, pandora).
+//! Taking the hit inner children from the lanes' signs and a per-octant table, so the way to the
+//! next node does not wait for the leaves' bits: 1.2 % more instructions, and within the noise
+//! (lpnnd / Embree over the ten rates +2–6 % and −2 % in two alternating runs on pandora and
+//! Littlest Tokyo, a loaded host), so not kept. Nor do mimalloc's large OS pages (Embree asks
+//! the kernel for huge pages for its BVH; two alternating runs on pandora, no faster, whether
+//! the kernel granted them not checked) or obvhs' slower presets (`very_slow_build` about 4 %
+//! faster on pandora than the shipped one) close the gap.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -661,8 +670,10 @@ struct Tri {
 #[derive(Clone, Copy)]
 struct Shear {
     origin: Vec3A,
-    /// The axis of the direction's largest component.
-    z: usize,
+    /// The axes taken as x, y and z; z that of the direction's largest component.
+    axes: [usize; 3],
+    /// `origin` on those axes, for the wide test.
+    origin_xyz: [f32; 3],
     /// d_x / d_z and d_y / d_z.
     slope: [f32; 2],
     /// d_z.
@@ -673,7 +684,9 @@ impl Shear {
     fn new(ray: &obvhs::ray::Ray) -> Shear {
         let (d, m) = (ray.direction, ray.direction.abs());
         let z = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
-        Shear { origin: ray.origin, z, slope: [d[(z + 1) % 3] / d[z], d[(z + 2) % 3] / d[z]], dz: d[z] }
+        let axes = [(z + 1) % 3, (z + 2) % 3, z];
+        let o = ray.origin;
+        Shear { origin: o, axes, origin_xyz: axes.map(|axis| o[axis]), slope: [d[axes[0]] / d[z], d[axes[1]] / d[z]], dz: d[z] }
     }
 
     /// Where `p` appears in the plane across the ray, the ray at (0, 0), and how far it lies
@@ -683,7 +696,7 @@ impl Shear {
         let q = p - self.origin;
         // A match, not an index, so the lanes are fixed at compile time (the branch goes the
         // same way for every triangle of a ray).
-        let (x, y, z) = match self.z {
+        let (x, y, z) = match self.axes[2] {
             0 => (q.y, q.z, q.x),
             1 => (q.z, q.x, q.y),
             _ => (q.x, q.y, q.z),
@@ -792,20 +805,20 @@ impl TriLanes {
     #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
     fn intersect_avx2(&self, lanes: u32, ray: &obvhs::ray::Ray, shear: &Shear) -> (u32, u32, [f32; LANES]) {
         use std::arch::x86_64::*;
-        let (x, y, z) = ((shear.z + 1) % 3, (shear.z + 2) % 3, shear.z);
+        let [x, y, z] = shear.axes;
         let splat = _mm256_set1_ps;
-        let (ox, oy, oz) = (splat(shear.origin[x]), splat(shear.origin[y]), splat(shear.origin[z]));
+        let (ox, oy, oz) = (splat(shear.origin_xyz[0]), splat(shear.origin_xyz[1]), splat(shear.origin_xyz[2]));
         let (sx, sy) = (splat(shear.slope[0]), splat(shear.slope[1]));
-        let load = |lanes: &[f32; LANES]| {
-            // SAFETY: `lanes` is 32 aligned bytes (`TriLanes` is `align(32)`, each row 32 bytes).
-            unsafe { _mm256_load_ps(lanes.as_ptr()) }
-        };
-        let project = |p: &[[f32; LANES]; 3]| {
-            let (qx, qy, qz) = (_mm256_sub_ps(load(&p[x]), ox), _mm256_sub_ps(load(&p[y]), oy), _mm256_sub_ps(load(&p[z]), oz));
+        let rows = self.v.as_ptr().cast::<f32>();
+        // SAFETY: `vertex` and `axis` are below 3 (`axes` is a permutation of the three), so the
+        // row is one of `v`'s nine, each 32 aligned bytes (`TriLanes` is `align(32)`).
+        let load = |vertex: usize, axis: usize| unsafe { _mm256_load_ps(rows.add(LANES * (3 * vertex + axis))) };
+        let project = |vertex: usize| {
+            let (qx, qy, qz) = (_mm256_sub_ps(load(vertex, x), ox), _mm256_sub_ps(load(vertex, y), oy), _mm256_sub_ps(load(vertex, z), oz));
             [_mm256_sub_ps(qx, _mm256_mul_ps(sx, qz)), _mm256_sub_ps(qy, _mm256_mul_ps(sy, qz)), qz]
         };
         // Not `array::map`: a closure called from there cannot inline its AVX code.
-        let (a, b, c) = (project(&self.v[0]), project(&self.v[1]), project(&self.v[2]));
+        let (a, b, c) = (project(0), project(1), project(2));
         let cross = |p: [__m256; 3], q: [__m256; 3]| _mm256_sub_ps(_mm256_mul_ps(p[0], q[1]), _mm256_mul_ps(p[1], q[0]));
         let (u, v, w) = (cross(c, b), cross(a, c), cross(b, a));
         let zero = _mm256_setzero_ps();
