@@ -82,7 +82,12 @@
 //! Littlest Tokyo, a loaded host), so not kept. Nor do mimalloc's large OS pages (Embree asks
 //! the kernel for huge pages for its BVH; two alternating runs on pandora, no faster, whether
 //! the kernel granted them not checked) or obvhs' slower presets (`very_slow_build` about 4 %
-//! faster on pandora than the shipped one) close the gap.
+//! faster on pandora than the shipped one) close the gap. Nor does the tree Embree builds by
+//! default, a top-down binned SAH (16 bins) binary tree, which obvhs then collapses: 3.6 % fewer
+//! instructions per closest hit on pandora and 1.6 % per occlusion query (callgrind; 3.9 % and
+//! 2.2 % with obvhs' reinsertion after it), built on one thread in about the instructions PLOC
+//! takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
+//! save less: random rays visit 7.4 nodes on pandora (walked without culling), 0.24 of them such.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
