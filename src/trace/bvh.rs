@@ -88,6 +88,12 @@
 //! 2.2 % with obvhs' reinsertion after it), built on one thread in about the instructions PLOC
 //! takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
 //! save less: random rays visit 7.4 nodes on pandora (walked without culling), 0.24 of them such.
+//! obvhs' leaf cost in its wide collapse (`PRIM_COST`, 0.3 of a node) at 0.15 or 0.6, patched in
+//! for a measurement: within 0.5 % of the instructions (leaves stay at three triangles). Where
+//! the closest-hit walk goes (random rays, one run of 40,000 each): zdm2 5.96 nodes and 1.62
+//! triangle groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and
+//! 1.36; of the nodes, 0.70, 0.71, 1.12 and 0.26 are entered beyond the hit found by then, all
+//! that culling at the stack (Embree's) could skip, against what it costs (above).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
