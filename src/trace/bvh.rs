@@ -1233,7 +1233,9 @@ mod tests {
             s = s.wrapping_mul(1664525).wrapping_add(1013904223);
             (s >> 8) as f32 / (1 << 24) as f32
         };
-        for scene in ["godot_zdm2/zdm2.glb", "littlest_tokyo/LittlestTokyo_untextured.glb"] {
+        // The tracer bench's four scenes: a level, an interior of large axis-aligned walls, a
+        // city of small detail, a furnished room.
+        for scene in ["godot_zdm2/zdm2.glb", "sauerbraten_pandora/pandora.glb", "littlest_tokyo/LittlestTokyo_untextured.glb", "godot_room/room.glb"] {
             let tris = crate::scene::gltf::load(&root.join(scene), 1.0).unwrap().triangles;
             let [portable, avx2] = [Kernel::Portable, Kernel::detect()].map(|k| build(&tris, k));
             let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
