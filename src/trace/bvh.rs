@@ -76,14 +76,15 @@
 //! 0.77 room (two alternating runs, idle host). Then visiting only a node's triangle groups that
 //! hold a hit leaf, and a ray's frame keeping its origin on the sheared axes for the wide test:
 //! 2.7 % fewer instructions per closest hit, 3.9 % per occlusion query (callgrind, pandora).
-//! Taking the hit inner children from the lanes' signs and a per-octant table, so the way to the
-//! next node does not wait for the leaves' bits: 1.2 % more instructions, and within the noise
-//! (lpnnd / Embree over the ten rates +2–6 % and −2 % in two alternating runs on pandora and
-//! Littlest Tokyo, a loaded host), so not kept. Nor do mimalloc's large OS pages (Embree asks
+//! Taking the hit inner children from the lanes' signs and a per-octant table
+//! ([`OCTANT_ORDER`]), so that the way to the next node does not wait for the leaves' bits to be
+//! gathered: 1.2 % more instructions, and lpnnd / Embree over the ten rates 0.634 → 0.677 on
+//! pandora and 0.717 → 0.745 on Littlest Tokyo (means of three alternating runs on a loaded
+//! host; pandora ahead in each, and in two earlier ones). mimalloc's large OS pages (Embree asks
 //! the kernel for huge pages for its BVH; two alternating runs on pandora, no faster, whether
-//! the kernel granted them not checked) or obvhs' slower presets (`very_slow_build` about 4 %
-//! faster on pandora than the shipped one) close the gap. Nor does the tree Embree builds by
-//! default, a top-down binned SAH (16 bins) binary tree, which obvhs then collapses: 3.6 % fewer
+//! the kernel granted them not checked) and obvhs' slower presets (`very_slow_build` about 4 %
+//! faster on pandora than the shipped one) do not close the gap. Nor does the tree Embree builds
+//! by default, a top-down binned SAH (16 bins) binary tree, which obvhs then collapses: 3.6 % fewer
 //! instructions per closest hit on pandora and 1.6 % per occlusion query (callgrind; 3.9 % and
 //! 2.2 % with obvhs' reinsertion after it), built on one thread in about the instructions PLOC
 //! takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
@@ -301,7 +302,7 @@ impl Bvh {
     /// `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its
     /// first child is entered; `triangles` returning true ends the walk.
     #[inline(always)]
-    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&Node, u32) -> u32, mut triangles: impl FnMut(u32, u32) -> bool) {
+    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
         if self.nodes.is_empty() {
             return;
         }
@@ -327,9 +328,9 @@ impl Bvh {
                 }
                 let slot = (offset - 24) ^ (oct_inv4 & 0xff);
                 let node = &self.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
-                let mask = boxes(node, oct_inv4);
-                nodes = UVec2::new(node.child_base_idx, (mask & 0xff00_0000) | u32::from(node.imask));
-                primitives = UVec2::new(node.primitive_base_idx, mask & 0x00ff_ffff);
+                let (inner, leaves) = boxes(node, oct_inv4);
+                nodes = UVec2::new(node.child_base_idx, inner | u32::from(node.imask));
+                primitives = UVec2::new(node.primitive_base_idx, leaves);
             } else {
                 nodes = UVec2::ZERO;
             }
@@ -533,8 +534,9 @@ fn quantized_box(node: &CwBvhNode, c: usize) -> (Vec3A, Vec3A) {
 /// answers bit for bit.
 trait Tests {
     /// The children of `node` the ray meets in `[tmin, tmax]`, in obvhs' encoding
-    /// ([`child_mask_bits`]).
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32;
+    /// ([`child_mask_bits`]): the inner ones (the top byte) and the leaves (the low 24 bits)
+    /// apart, so that the walk's way to the next node does not wait for the leaves.
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32);
 
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
@@ -547,8 +549,9 @@ struct Portable;
 
 impl Tests for Portable {
     #[inline(always)]
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
-        node_portable(node, slabs, tmax, oct_inv4)
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
+        let mask = node_portable(node, slabs, tmax, oct_inv4);
+        (mask & 0xff00_0000, mask & 0x00ff_ffff)
     }
 
     #[inline(always)]
@@ -574,9 +577,10 @@ struct Avx2;
 #[cfg(target_arch = "x86_64")]
 impl Tests for Avx2 {
     #[inline(always)]
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2, FMA, POPCNT and LZCNT.
-        unsafe { node_avx2(node, slabs, tmax, oct_inv4) }
+        let hits = unsafe { node_avx2(node, slabs, tmax) };
+        (octant_order(oct_inv4, (hits >> 32) as u32), hits as u32)
     }
 
     #[inline(always)]
@@ -965,10 +969,41 @@ fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
     byte(child_bits8) << byte(bit_index8)
 }
 
-/// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
+/// `OCTANT_ORDER[octant][hits]`: the hit children's bits `hits` (bit `c` for child slot `c`) at
+/// their places in the walk's order for a ray of that octant, bit `c ^ octant`, where obvhs'
+/// child encoding puts an inner child (its `child_meta` is `24 + c`, xor-ed with the octant).
+static OCTANT_ORDER: [[u8; 256]; 8] = {
+    let mut table = [[0; 256]; 8];
+    let mut octant = 0;
+    while octant < 8 {
+        let mut hits = 0;
+        while hits < 256 {
+            let mut c = 0;
+            while c < 8 {
+                if hits & (1 << c) != 0 {
+                    table[octant][hits] |= 1 << (c ^ octant);
+                }
+                c += 1;
+            }
+            hits += 1;
+        }
+        octant += 1;
+    }
+    table
+};
+
+/// The top byte of obvhs' encoding for the hit inner children `hits` (bit `c` for slot `c`).
+#[inline(always)]
+fn octant_order(oct_inv4: u32, hits: u32) -> u32 {
+    u32::from(OCTANT_ORDER[(oct_inv4 & 7) as usize][(hits & 0xff) as usize]) << 24
+}
+
+/// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add:
+/// the hit inner children by slot (bit `c` for child `c`) in the high half, the hit leaves'
+/// triangles in the low one (one integer, not a pair, which it would not inline).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
-fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
+fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u64 {
     use std::arch::x86_64::*;
     let planes = (node as *const Node).cast::<f32>();
     // SAFETY: the rows are `Node::LO` or `Node::HI` plus 8 × axis, each 32 aligned bytes inside
@@ -982,18 +1017,21 @@ fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
     let ((nx, fx), (ny, fy), (nz, fz)) = (slab(0), slab(1), slab(2));
     let enter = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), ny), nz);
     let leave = _mm256_min_ps(_mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), fy), fz);
-    let hit = _mm256_castps_si256(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave));
-    // `child_mask_bits` of every child in lanes (`Node::child_and_index_bits`, a byte a lane),
-    // kept where it was hit, then or-ed together.
+    let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave);
+    // The inner children from the hit lanes' signs (put in order by the caller): the next node
+    // waits on this alone.
+    let inner = _mm256_movemask_ps(hit) as u32 & u32::from(node.imask);
+    // The leaves' `child_mask_bits` in lanes (`Node::child_and_index_bits`, a byte a lane), kept
+    // where a leaf was hit, then or-ed together.
     let meta = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(i64::from_le_bytes(node.child_meta)));
     let inner_bits = _mm256_set1_epi32(0b1_1000);
-    let inner = _mm256_cmpeq_epi32(_mm256_and_si256(meta, inner_bits), inner_bits);
-    let octant = _mm256_and_si256(inner, _mm256_set1_epi32((oct_inv4 & 0xff) as i32));
-    let bit_index = _mm256_and_si256(_mm256_xor_si256(meta, octant), _mm256_set1_epi32(0x1f));
-    let bits = _mm256_and_si256(_mm256_sllv_epi32(_mm256_srli_epi32::<5>(meta), bit_index), hit);
+    let is_inner = _mm256_cmpeq_epi32(_mm256_and_si256(meta, inner_bits), inner_bits);
+    let leaf_hit = _mm256_andnot_si256(is_inner, _mm256_castps_si256(hit));
+    let bit_index = _mm256_and_si256(meta, _mm256_set1_epi32(0x1f));
+    let bits = _mm256_and_si256(_mm256_sllv_epi32(_mm256_srli_epi32::<5>(meta), bit_index), leaf_hit);
     let half = _mm_or_si128(_mm256_castsi256_si128(bits), _mm256_extracti128_si256::<1>(bits));
     let quarter = _mm_or_si128(half, _mm_shuffle_epi32::<0b01_00_11_10>(half));
-    _mm_cvtsi128_si32(_mm_or_si128(quarter, _mm_shuffle_epi32::<0b10_11_00_01>(quarter))) as u32
+    u64::from(inner) << 32 | u64::from(_mm_cvtsi128_si32(_mm_or_si128(quarter, _mm_shuffle_epi32::<0b10_11_00_01>(quarter))) as u32)
 }
 
 /// obvhs' `Ray::new` clamps each reciprocal direction to ±1/f32::EPSILON (8.4e6) and takes the
