@@ -80,7 +80,9 @@
 //! ([`OCTANT_ORDER`]), so that the way to the next node does not wait for the leaves' bits to be
 //! gathered: 1.2 % more instructions, and lpnnd / Embree over the ten rates 0.634 → 0.677 on
 //! pandora and 0.717 → 0.745 on Littlest Tokyo (means of three alternating runs on a loaded
-//! host; pandora ahead in each, and in two earlier ones). mimalloc's large OS pages (Embree asks
+//! host; pandora ahead in each, and in two earlier ones). Prefetching the next child while a
+//! node's triangles are tested, after it: pandora +2 %, Littlest Tokyo −4 % (three alternating
+//! runs), not kept. mimalloc's large OS pages (Embree asks
 //! the kernel for huge pages for its BVH; two alternating runs on pandora, no faster, whether
 //! the kernel granted them not checked) and obvhs' slower presets (`very_slow_build` about 4 %
 //! faster on pandora than the shipped one) do not close the gap. Nor does the tree Embree builds
