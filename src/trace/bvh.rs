@@ -82,14 +82,13 @@
 //! pandora and 0.717 → 0.745 on Littlest Tokyo (means of three alternating runs on a loaded
 //! host; pandora ahead in each, and in two earlier ones). Prefetching the next child while a
 //! node's triangles are tested, after it: pandora +2 %, Littlest Tokyo −4 % (three alternating
-//! runs), not kept. mimalloc's large OS pages (Embree asks
-//! the kernel for huge pages for its BVH; two alternating runs on pandora, no faster, whether
-//! the kernel granted them not checked) and obvhs' slower presets (`very_slow_build` about 4 %
-//! faster on pandora than the shipped one) do not close the gap. Nor does the tree Embree builds
-//! by default, a top-down binned SAH (16 bins) binary tree, which obvhs then collapses: 3.6 % fewer
-//! instructions per closest hit on pandora and 1.6 % per occlusion query (callgrind; 3.9 % and
-//! 2.2 % with obvhs' reinsertion after it), built on one thread in about the instructions PLOC
-//! takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
+//! runs), not kept. mimalloc's large OS pages (Embree asks the kernel for huge pages for its
+//! BVH; two alternating runs on pandora, no faster, whether the kernel granted them not checked)
+//! and obvhs' slower presets (`very_slow_build` about 4 % faster on pandora than the shipped one)
+//! do not close the gap. Nor does the tree Embree builds by default, a top-down binned SAH (16
+//! bins) binary tree, which obvhs then collapses: 3.6 % fewer instructions per closest hit on
+//! pandora and 1.6 % per occlusion query (callgrind; 3.9 % and 2.2 % with obvhs' reinsertion
+//! after it), built on one thread in about the instructions PLOC takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
 //! save less: random rays visit 7.4 nodes on pandora (walked without culling), 0.24 of them such.
 //! obvhs' leaf cost in its wide collapse (`PRIM_COST`, 0.3 of a node) at 0.15 or 0.6, patched in
 //! for a measurement: within 0.5 % of the instructions (leaves stay at three triangles). Where
@@ -446,6 +445,13 @@ impl Node {
     /// Where the `lo` and `hi` planes start, in floats from the node's start.
     const LO: usize = std::mem::offset_of!(Node, lo) / 4;
     const HI: usize = std::mem::offset_of!(Node, hi) / 4;
+
+    /// The eight planes `row` floats from the node's start (`Node::LO` or `Node::HI` plus
+    /// 8 × axis).
+    fn row(&self, row: usize) -> &[f32; 8] {
+        let (planes, start) = if row >= Node::HI { (&self.hi, Node::HI) } else { (&self.lo, Node::LO) };
+        &planes[(row - start) / 8]
+    }
 
     /// `tris` by leaf slot, after [`lay_out_leaves`] ([`Tri::NEVER`] in padding slots).
     fn of(cwbvh: &CwBvh, tris: &[Tri]) -> Vec<Node> {
@@ -912,10 +918,9 @@ struct Slabs {
     inv: Vec3A,
     near_shift: Vec3A,
     far_shift: Vec3A,
-    /// Per axis, whether the direction is negative, so a child's `hi` plane is entered first.
-    negative: [bool; 3],
-    /// Per axis, where in a [`Node`] (in floats) the planes entered first and left last lie:
-    /// `negative` as offsets, so the box test loads them without a branch.
+    /// Per axis, where in a [`Node`] (in floats, [`Node::row`]) the planes entered first and left
+    /// last lie: `hi` first where the direction is negative. Offsets, so that the AVX2 box test
+    /// loads them without a branch.
     near_row: [usize; 3],
     far_row: [usize; 3],
     tmin: f32,
@@ -932,7 +937,6 @@ impl Slabs {
             inv: ray.inv_direction,
             near_shift: shift - slack,
             far_shift: shift + slack,
-            negative,
             near_row: std::array::from_fn(|axis| row(axis, negative[axis])),
             far_row: std::array::from_fn(|axis| row(axis, !negative[axis])),
             tmin: ray.tmin,
@@ -949,7 +953,7 @@ fn node_portable(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
     for child in 0..8 {
         let (mut enter, mut leave) = (slabs.tmin, tmax);
         for axis in 0..3 {
-            let (near, far) = if slabs.negative[axis] { (node.hi[axis][child], node.lo[axis][child]) } else { (node.lo[axis][child], node.hi[axis][child]) };
+            let (near, far) = (node.row(slabs.near_row[axis])[child], node.row(slabs.far_row[axis])[child]);
             // Not fused, as `node_avx2` is (software `fma` where the CPU has none is slow): one
             // rounding more, within the slack's room; both tests are conservative, so they give
             // the same answers.
