@@ -96,11 +96,18 @@
 //! triangle groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and
 //! 1.36; of the nodes, 0.70, 0.71, 1.12 and 0.26 are entered beyond the hit found by then, all
 //! that culling at the stack (Embree's) could skip, against what it costs (above).
+//! Working out a node's leaf slots only where a leaf was hit ([`Node::leaf_slots`]; 86 % of the
+//! visits on pandora hit none) instead of in lanes on every visit, and a ray's setup without
+//! branches (its frame by swizzles, not by indexing with its axes; its reciprocal direction in
+//! lanes; the walk's stack left unzeroed): pandora 316 → 273 M instructions per closest-hit
+//! batch and 140 → 124 M per occlusion batch (callgrind, one thread), and lpnnd / Embree over
+//! the ten rates 0.86 → 0.94 zdm2, 0.67 → 0.70 pandora, 0.70 → 0.75 Littlest Tokyo, 0.66 →
+//! 0.74 room (three alternating runs, loaded host).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
-use glam::{UVec2, Vec3A};
+use glam::{UVec2, Vec3A, Vec3Swizzles};
 use obvhs::{
     cwbvh::{builder::build_cwbvh_from_tris, node::CwBvhNode, CwBvh},
     BvhBuildParams,
@@ -308,34 +315,28 @@ impl Bvh {
             return;
         }
         // obvhs' `new_traversal` would also zero its own stack on every ray; only its starting
-        // groups and the octant are needed.
+        // group and the octant are needed.
         let oct_inv4 = octant_inv4(direction);
         let mut stack = Stack::new();
-        // The root: one inner child, slot 0 of a node at index 0.
-        let (mut nodes, mut primitives) = (UVec2::new(0, 0x8000_0000), UVec2::ZERO);
+        // A group of inner children left to visit (the top byte) and the node's `imask` (the
+        // low one): here the root, one inner child, slot 0 of a node at index 0.
+        let mut nodes = UVec2::new(0, 0x8000_0000);
         loop {
-            if primitives.y != 0 {
-                if triangles(primitives.x, primitives.y) {
-                    return;
-                }
-                primitives = UVec2::ZERO;
-            }
+            let hits = nodes.y;
+            let offset = obvhs::cwbvh::firstbithigh(hits);
+            nodes.y &= !(1u32 << offset);
             if nodes.y & 0xff00_0000 != 0 {
-                let hits = nodes.y;
-                let offset = obvhs::cwbvh::firstbithigh(hits);
-                nodes.y &= !(1u32 << offset);
-                if nodes.y & 0xff00_0000 != 0 {
-                    stack.push(nodes);
-                }
-                let slot = (offset - 24) ^ (oct_inv4 & 0xff);
-                let node = &self.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
-                let (inner, leaves) = boxes(node, oct_inv4);
-                nodes = UVec2::new(node.child_base_idx, inner | u32::from(node.imask));
-                primitives = UVec2::new(node.primitive_base_idx, leaves);
-            } else {
-                nodes = UVec2::ZERO;
+                stack.push(nodes);
             }
-            if primitives.y == 0 && nodes.y & 0xff00_0000 == 0 {
+            let slot = (offset - 24) ^ (oct_inv4 & 0xff);
+            let node = &self.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
+            let (inner, leaves) = boxes(node, oct_inv4);
+            nodes = UVec2::new(node.child_base_idx, inner | u32::from(node.imask));
+            // Most visits hit no leaf: their triangles' bits are worked out only where one is.
+            if leaves != 0 && triangles(node.primitive_base_idx, node.leaf_slots(leaves)) {
+                return;
+            }
+            if nodes.y & 0xff00_0000 == 0 {
                 match stack.pop() {
                     Some(group) => nodes = group,
                     None => return,
@@ -511,19 +512,18 @@ impl Node {
         [self.lo, self.hi].map(|planes| Vec3A::from_array(std::array::from_fn(|axis| planes[axis][c])))
     }
 
-    /// obvhs' `CwBvhNode::get_child_and_index_bits` on this node's `child_meta`: per child byte,
-    /// the bits [`child_mask_bits`] shifts and by how much (inner children by their traversal
-    /// priority for the octant, biased by 24; leaves by their first triangle's offset).
+    /// The leaf slots (bit `i` for slot `primitive_base_idx + i`) of the leaf children in
+    /// `leaves` (bit `c` for child `c`): obvhs' `child_meta` of a leaf holds its triangle count
+    /// in unary (bits 5 to 7) and its first slot's offset (bits 0 to 4).
     #[inline(always)]
-    fn child_and_index_bits(&self, oct_inv4: u32) -> (u64, u64) {
-        let oct_inv8 = u64::from(oct_inv4) | u64::from(oct_inv4) << 32;
-        let meta8 = u64::from_le_bytes(self.child_meta);
-        // Inner children's meta is 24..32 (bits 3 and 4 both set), which a leaf's never is.
-        let is_inner8 = (meta8 & (meta8 << 1)) & 0x1010_1010_1010_1010;
-        let inner_mask8 = (is_inner8 >> 4) * 0xff;
-        let bit_index8 = (meta8 ^ (oct_inv8 & inner_mask8)) & 0x1f1f_1f1f_1f1f_1f1f;
-        let child_bits8 = (meta8 >> 5) & 0x0707_0707_0707_0707;
-        (child_bits8, bit_index8)
+    fn leaf_slots(&self, mut leaves: u32) -> u32 {
+        let mut slots = 0;
+        while leaves != 0 {
+            let meta = u32::from(self.child_meta[leaves.trailing_zeros() as usize]);
+            leaves &= leaves - 1;
+            slots |= (meta >> 5) << (meta & 0x1f);
+        }
+        slots
     }
 }
 
@@ -541,9 +541,9 @@ fn quantized_box(node: &CwBvhNode, c: usize) -> (Vec3A, Vec3A) {
 /// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
 /// answers bit for bit.
 trait Tests {
-    /// The children of `node` the ray meets in `[tmin, tmax]`, in obvhs' encoding
-    /// ([`child_mask_bits`]): the inner ones (the top byte) and the leaves (the low 24 bits)
-    /// apart, so that the walk's way to the next node does not wait for the leaves.
+    /// The children of `node` the ray meets in `[tmin, tmax]`: the inner ones as the top byte of
+    /// obvhs' encoding, in the walk's order ([`octant_order`]), and the leaves by slot (bit `c`
+    /// for child `c`).
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32);
 
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
@@ -558,8 +558,7 @@ struct Portable;
 impl Tests for Portable {
     #[inline(always)]
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
-        let mask = node_portable(node, slabs, tmax, oct_inv4);
-        (mask & 0xff00_0000, mask & 0x00ff_ffff)
+        split_children(node, node_portable(node, slabs, tmax), oct_inv4)
     }
 
     #[inline(always)]
@@ -587,8 +586,7 @@ impl Tests for Avx2 {
     #[inline(always)]
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2, FMA, POPCNT and LZCNT.
-        let hits = unsafe { node_avx2(node, slabs, tmax) };
-        (octant_order(oct_inv4, (hits >> 32) as u32), hits as u32)
+        split_children(node, unsafe { node_avx2(node, slabs, tmax) }, oct_inv4)
     }
 
     #[inline(always)]
@@ -633,7 +631,10 @@ struct Stack {
 impl Stack {
     #[inline(always)]
     fn new() -> Stack {
-        Stack { inline: [std::mem::MaybeUninit::uninit(); 32], len: 0, spilled: Vec::new() }
+        // SAFETY: an array of `MaybeUninit` needs no initialisation. (`[MaybeUninit::uninit(); 32]`
+        // compiles to zeroing it.)
+        let inline = unsafe { std::mem::MaybeUninit::<[std::mem::MaybeUninit<UVec2>; 32]>::uninit().assume_init() };
+        Stack { inline, len: 0, spilled: Vec::new() }
     }
 
     #[inline(always)]
@@ -707,9 +708,14 @@ impl Shear {
     fn new(ray: &obvhs::ray::Ray) -> Shear {
         let (d, m) = (ray.direction, ray.direction.abs());
         let z = if m.x >= m.y && m.x >= m.z { 0 } else if m.y >= m.z { 1 } else { 2 };
-        let axes = [(z + 1) % 3, (z + 2) % 3, z];
-        let o = ray.origin;
-        Shear { origin: o, axes, origin_xyz: axes.map(|axis| o[axis]), slope: [d[axes[0]] / d[z], d[axes[1]] / d[z]], dz: d[z] }
+        // Swizzles, not indexing by `axes`, which compiles to a chain of branches.
+        let on_axes = |v: Vec3A| match z {
+            0 => v.yzx(),
+            1 => v.zxy(),
+            _ => v,
+        };
+        let (o, d) = (on_axes(ray.origin), on_axes(d));
+        Shear { origin: ray.origin, axes: [(z + 1) % 3, (z + 2) % 3, z], origin_xyz: o.to_array(), slope: [d.x / d.z, d.y / d.z], dz: d.z }
     }
 
     /// Where `p` appears in the plane across the ray, the ray at (0, 0), and how far it lies
@@ -817,8 +823,9 @@ impl TriLanes {
     }
 
     fn tri(&self, lane: usize) -> Tri {
-        let [a, b, c] = self.v.map(|p| Vec3A::new(p[0][lane], p[1][lane], p[2][lane]));
-        Tri::from_vertices(a, b, c)
+        // Indexed, not `array::map`, which copies each vertex's rows first.
+        let p = |vertex: usize| Vec3A::new(self.v[vertex][0][lane], self.v[vertex][1][lane], self.v[vertex][2][lane]);
+        Tri::from_vertices(p(0), p(1), p(2))
     }
 
     /// [`Tri::intersect`] in the lanes set in `lanes`, the same operations in the same order: the
@@ -946,10 +953,9 @@ impl Slabs {
 
 /// Child-box test of one node, one child at a time: each slab widened by [`slab_slack`] and
 /// entered at `tmin` (≥ 0) where obvhs enters at its own epsilon, so a box closer than that is
-/// not skipped; boxes beyond `tmax` are culled.
-fn node_portable(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
-    let (child_bits8, bit_index8) = node.child_and_index_bits(oct_inv4);
-    let mut mask = 0;
+/// not skipped; boxes beyond `tmax` are culled. Bit `c` is set for a hit child `c`.
+fn node_portable(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
+    let mut hits = 0;
     for child in 0..8 {
         let (mut enter, mut leave) = (slabs.tmin, tmax);
         for axis in 0..3 {
@@ -960,19 +966,16 @@ fn node_portable(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> u32 {
             enter = enter.max(near * slabs.inv[axis] + slabs.near_shift[axis]);
             leave = leave.min(far * slabs.inv[axis] + slabs.far_shift[axis]);
         }
-        if enter <= leave {
-            mask |= child_mask_bits(child_bits8, bit_index8, child as u32);
-        }
+        hits |= u32::from(enter <= leave) << child;
     }
-    mask
+    hits
 }
 
-/// obvhs' encoding of a hit child: inner children into the top byte in traversal order, leaf
-/// triangles into the low 24 bits.
+/// The hit children `hits` (bit `c` for child `c`) as [`Tests::boxes`] gives them.
 #[inline(always)]
-fn child_mask_bits(child_bits8: u64, bit_index8: u64, child: u32) -> u32 {
-    let byte = |x: u64| (x >> (8 * child)) as u32 & 0xff;
-    byte(child_bits8) << byte(bit_index8)
+fn split_children(node: &Node, hits: u32, oct_inv4: u32) -> (u32, u32) {
+    let inner = hits & u32::from(node.imask);
+    (octant_order(oct_inv4, inner), hits & !inner)
 }
 
 /// `OCTANT_ORDER[octant][hits]`: the hit children's bits `hits` (bit `c` for child slot `c`) at
@@ -1004,12 +1007,10 @@ fn octant_order(oct_inv4: u32, hits: u32) -> u32 {
     u32::from(OCTANT_ORDER[(oct_inv4 & 7) as usize][(hits & 0xff) as usize]) << 24
 }
 
-/// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add:
-/// the hit inner children by slot (bit `c` for child `c`) in the high half, the hit leaves'
-/// triangles in the low one (one integer, not a pair, which it would not inline).
+/// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
-fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u64 {
+fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
     use std::arch::x86_64::*;
     let planes = (node as *const Node).cast::<f32>();
     // SAFETY: the rows are `Node::LO` or `Node::HI` plus 8 × axis, each 32 aligned bytes inside
@@ -1023,21 +1024,7 @@ fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u64 {
     let ((nx, fx), (ny, fy), (nz, fz)) = (slab(0), slab(1), slab(2));
     let enter = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), ny), nz);
     let leave = _mm256_min_ps(_mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), fy), fz);
-    let hit = _mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave);
-    // The inner children from the hit lanes' signs (put in order by the caller): the next node
-    // waits on this alone.
-    let inner = _mm256_movemask_ps(hit) as u32 & u32::from(node.imask);
-    // The leaves' `child_mask_bits` in lanes (`Node::child_and_index_bits`, a byte a lane), kept
-    // where a leaf was hit, then or-ed together.
-    let meta = _mm256_cvtepu8_epi32(_mm_cvtsi64_si128(i64::from_le_bytes(node.child_meta)));
-    let inner_bits = _mm256_set1_epi32(0b1_1000);
-    let is_inner = _mm256_cmpeq_epi32(_mm256_and_si256(meta, inner_bits), inner_bits);
-    let leaf_hit = _mm256_andnot_si256(is_inner, _mm256_castps_si256(hit));
-    let bit_index = _mm256_and_si256(meta, _mm256_set1_epi32(0x1f));
-    let bits = _mm256_and_si256(_mm256_sllv_epi32(_mm256_srli_epi32::<5>(meta), bit_index), leaf_hit);
-    let half = _mm_or_si128(_mm256_castsi256_si128(bits), _mm256_extracti128_si256::<1>(bits));
-    let quarter = _mm_or_si128(half, _mm_shuffle_epi32::<0b01_00_11_10>(half));
-    u64::from(inner) << 32 | u64::from(_mm_cvtsi128_si32(_mm_or_si128(quarter, _mm_shuffle_epi32::<0b10_11_00_01>(quarter))) as u32)
+    _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32
 }
 
 /// obvhs' `Ray::new` clamps each reciprocal direction to ±1/f32::EPSILON (8.4e6) and takes the
@@ -1047,20 +1034,13 @@ fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u64 {
 /// instead (still finite: the box test computes `q·(extent/d) + (p − o)/d`, and ∞ − ∞ there
 /// would be NaN) and give −0.0 the positive sign.
 fn to_obvhs(ray: &Ray) -> obvhs::ray::Ray {
-    fn inv(d: f32) -> f32 {
-        if d.abs() > 1e-20 {
-            1.0 / d
-        } else if d < 0.0 {
-            -1e20
-        } else {
-            1e20
-        }
-    }
     let dir = Vec3A::from(ray.dir);
+    // In lanes, one division for the three.
+    let clamped = Vec3A::select(dir.cmplt(Vec3A::ZERO), Vec3A::splat(-1e20), Vec3A::splat(1e20));
     obvhs::ray::Ray {
         origin: ray.origin.into(),
         direction: dir,
-        inv_direction: Vec3A::new(inv(dir.x), inv(dir.y), inv(dir.z)),
+        inv_direction: Vec3A::select(dir.abs().cmpgt(Vec3A::splat(1e-20)), Vec3A::ONE / dir, clamped),
         tmin: ray.tmin.max(0.0),
         // Finite, so that a t of ∞ (ray parallel to a triangle) is never within range.
         tmax: ray.tmax.min(f32::MAX),
