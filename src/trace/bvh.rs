@@ -103,6 +103,9 @@
 //! batch and 140 → 124 M per occlusion batch (callgrind, one thread), and lpnnd / Embree over
 //! the ten rates 0.86 → 0.94 zdm2, 0.67 → 0.70 pandora, 0.70 → 0.75 Littlest Tokyo, 0.66 →
 //! 0.74 room (three alternating runs, loaded host).
+//! The box test's entry and exit distances taken pairwise instead of in a chain, which the walk
+//! waits on: lpnnd / Embree 0.91 → 0.94 zdm2, 0.70 → 0.75 pandora, 0.76 → 0.77 Littlest Tokyo,
+//! 0.73 → 0.78 room (three alternating runs; the same instructions).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
@@ -1022,8 +1025,10 @@ fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
         (near, _mm256_fmadd_ps(load(slabs.far_row[axis]), inv, _mm256_set1_ps(slabs.far_shift[axis])))
     };
     let ((nx, fx), (ny, fy), (nz, fz)) = (slab(0), slab(1), slab(2));
-    let enter = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), ny), nz);
-    let leave = _mm256_min_ps(_mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), fy), fz);
+    // Pairwise, not in a chain: the walk waits on this (max and min are exact, so the order
+    // does not change the result).
+    let enter = _mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), _mm256_max_ps(ny, nz));
+    let leave = _mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), _mm256_min_ps(fy, fz));
     _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32
 }
 
