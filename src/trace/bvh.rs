@@ -106,11 +106,17 @@
 //! The box test's entry and exit distances taken pairwise instead of in a chain, which the walk
 //! waits on: lpnnd / Embree 0.91 → 0.94 zdm2, 0.70 → 0.75 pandora, 0.76 → 0.77 Littlest Tokyo,
 //! 0.73 → 0.78 room (three alternating runs; the same instructions).
+//! Each node's links by child ([`Node::child`], 256-byte nodes as Embree's BVH8), the walk pushing
+//! child indices instead of obvhs' groups (a node's first child and the bits left, whose next
+//! child takes a population count to find): pandora 273 → 240 M instructions per closest-hit
+//! batch, 124 → 113 M per occlusion batch, and in time within the noise (lpnnd / Embree over the
+//! ten rates, three alternating runs: 0.98 → 0.97 zdm2, 0.71 → 0.73 pandora, 0.79 → 0.79
+//! Littlest Tokyo, 0.77 → 0.78 room).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
-use glam::{UVec2, Vec3A, Vec3Swizzles};
+use glam::{Vec3A, Vec3Swizzles};
 use obvhs::{
     cwbvh::{builder::build_cwbvh_from_tris, node::CwBvhNode, CwBvh},
     BvhBuildParams,
@@ -272,7 +278,7 @@ impl Bvh {
         let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, &slabs, tmax.get(), oct_inv4),
+            |node, octant| T::boxes(node, &slabs, tmax.get(), octant),
             |base, mask| {
                 // The smallest key over the hits, in whatever order they come: the same
                 // whether the tests ran against this `tmax` or a larger one.
@@ -297,7 +303,7 @@ impl Bvh {
         let slabs = Slabs::new(&self.frame, ray);
         self.walk(
             ray.direction,
-            |node, oct_inv4| T::boxes(node, &slabs, ray.tmax, oct_inv4),
+            |node, octant| T::boxes(node, &slabs, ray.tmax, octant),
             |base, mask| {
                 T::triangles(self, base, mask, ray, shear, |slot, t| {
                     found = Some((t, slot));
@@ -308,43 +314,40 @@ impl Bvh {
         found
     }
 
-    /// The CWBVH traversal of Ylitie, Karras and Laine (2017) as obvhs' `traverse!` runs it,
-    /// children in the octant order of `direction`, with each node's hit triangles handed to
-    /// `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its
-    /// first child is entered; `triangles` returning true ends the walk.
+    /// A depth-first walk in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
+    /// obvhs' `traverse!` runs it: children in the octant order of `direction` ([`octant_order`]),
+    /// each node's hit triangles handed to `triangles` at once (slot base, bit `i` of the mask for
+    /// slot `base + i`) before its first child is entered; `triangles` returning true ends the
+    /// walk. Children are pushed by index, as Embree does, instead of obvhs' group of a node's
+    /// children (its first child and the bits left), so that the way to the next node is a load
+    /// from the node, not a population count of the bits before it.
     #[inline(always)]
     fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
-        if self.nodes.is_empty() {
-            return;
-        }
-        // obvhs' `new_traversal` would also zero its own stack on every ray; only its starting
-        // group and the octant are needed.
-        let oct_inv4 = octant_inv4(direction);
+        let Some(mut node) = self.nodes.first() else { return };
+        let octant = octant(direction);
         let mut stack = Stack::new();
-        // A group of inner children left to visit (the top byte) and the node's `imask` (the
-        // low one): here the root, one inner child, slot 0 of a node at index 0.
-        let mut nodes = UVec2::new(0, 0x8000_0000);
         loop {
-            let hits = nodes.y;
-            let offset = obvhs::cwbvh::firstbithigh(hits);
-            nodes.y &= !(1u32 << offset);
-            if nodes.y & 0xff00_0000 != 0 {
-                stack.push(nodes);
-            }
-            let slot = (offset - 24) ^ (oct_inv4 & 0xff);
-            let node = &self.nodes[(nodes.x + (hits & !(u32::MAX << slot)).count_ones()) as usize];
-            let (inner, leaves) = boxes(node, oct_inv4);
-            nodes = UVec2::new(node.child_base_idx, inner | u32::from(node.imask));
+            let (inner, leaves) = boxes(node, octant);
             // Most visits hit no leaf: their triangles' bits are worked out only where one is.
             if leaves != 0 && triangles(node.primitive_base_idx, node.leaf_slots(leaves)) {
                 return;
             }
-            if nodes.y & 0xff00_0000 == 0 {
+            let next = if inner != 0 {
+                let first = 31 - inner.leading_zeros();
+                // The others from the last, so that they come off the stack in order.
+                let mut rest = inner & !(1 << first);
+                while rest != 0 {
+                    stack.push(node.child[((rest.trailing_zeros() ^ octant) & 7) as usize]);
+                    rest &= rest - 1;
+                }
+                node.child[((first ^ octant) & 7) as usize]
+            } else {
                 match stack.pop() {
-                    Some(group) => nodes = group,
+                    Some(next) => next,
                     None => return,
                 }
-            }
+            };
+            node = &self.nodes[next as usize];
         }
     }
 
@@ -381,11 +384,11 @@ impl Bvh {
     }
 }
 
-/// The ray's octant as obvhs' traversal encodes it (its private `ray_get_octant_inv4`): per
-/// byte, bit 2, 1, 0 set where the direction's x, y, z is not negative.
+/// The ray's octant as obvhs' traversal encodes it (a byte of its private `ray_get_octant_inv4`):
+/// bit 2, 1, 0 set where the direction's x, y, z is not negative.
 #[inline(always)]
-fn octant_inv4(direction: Vec3A) -> u32 {
-    (if direction.x < 0.0 { 0 } else { 0x0404_0404 }) | (if direction.y < 0.0 { 0 } else { 0x0202_0202 }) | (if direction.z < 0.0 { 0 } else { 0x0101_0101 })
+fn octant(direction: Vec3A) -> u32 {
+    (if direction.x < 0.0 { 0 } else { 4 }) | (if direction.y < 0.0 { 0 } else { 2 }) | (if direction.z < 0.0 { 0 } else { 1 })
 }
 
 /// obvhs' BVH over `kept` (indices into `triangles`) with its leaves laid out by
@@ -426,22 +429,25 @@ fn lay_out_leaves(cwbvh: &mut CwBvh) -> Vec<u32> {
     layout
 }
 
-/// A CWBVH node as the walk reads it: obvhs' links and child encoding, and the child boxes in
-/// floats, coordinate by coordinate (`lo[axis][child]`), so the box test loads its planes instead
-/// of converting obvhs' 8-bit offsets on every visit.
+/// A CWBVH node as the walk reads it: the child boxes in floats, coordinate by coordinate
+/// (`lo[axis][child]`), so the box test loads its planes instead of converting obvhs' 8-bit
+/// offsets on every visit, and each child's link ([`Node::child`]). 256 bytes, cache-line
+/// aligned, like an Embree BVH8 node: the planes on three lines, the links on the fourth.
 ///
 /// Each box is obvhs' quantized one (rounded outward to its parent's grid) cut down to the
 /// bounds of what it holds: the triangles of a leaf child, the child boxes of an inner one. So
 /// it is tighter, and still holds every point of its triangles that the quantized box does
 /// (with spatial splits a leaf holds part of a triangle, the quantized box that part).
 #[derive(Clone, PartialEq, Debug)]
-#[repr(C, align(32))]
+#[repr(C, align(64))]
 struct Node {
     lo: [[f32; 8]; 3],
     hi: [[f32; 8]; 3],
-    child_base_idx: u32,
+    /// An inner child's node index; a leaf child's slots, bit `i` for slot `primitive_base_idx + i`
+    /// (at most 3 of the 24 a node can hold); 0 for an empty child.
+    child: [u32; 8],
     primitive_base_idx: u32,
-    child_meta: [u8; 8],
+    /// Bit `c` set where child `c` is inner.
     imask: u8,
 }
 
@@ -465,9 +471,17 @@ impl Node {
             .map(|n| Node {
                 lo: [[f32::MAX; 8]; 3],
                 hi: [[f32::MIN; 8]; 3],
-                child_base_idx: n.child_base_idx,
+                child: std::array::from_fn(|c| {
+                    if n.is_child_empty(c) {
+                        0
+                    } else if n.is_leaf(c) {
+                        let (start, count) = n.child_primitives(c);
+                        ((1 << count) - 1) << (start - n.primitive_base_idx)
+                    } else {
+                        n.child_node_index(c)
+                    }
+                }),
                 primitive_base_idx: n.primitive_base_idx,
-                child_meta: n.child_meta,
                 imask: n.imask,
             })
             .collect();
@@ -515,16 +529,14 @@ impl Node {
         [self.lo, self.hi].map(|planes| Vec3A::from_array(std::array::from_fn(|axis| planes[axis][c])))
     }
 
-    /// The leaf slots (bit `i` for slot `primitive_base_idx + i`) of the leaf children in
-    /// `leaves` (bit `c` for child `c`): obvhs' `child_meta` of a leaf holds its triangle count
-    /// in unary (bits 5 to 7) and its first slot's offset (bits 0 to 4).
+    /// The slots (bit `i` for slot `primitive_base_idx + i`) of the leaf children in `leaves`
+    /// (bit `c` for child `c`).
     #[inline(always)]
     fn leaf_slots(&self, mut leaves: u32) -> u32 {
         let mut slots = 0;
         while leaves != 0 {
-            let meta = u32::from(self.child_meta[leaves.trailing_zeros() as usize]);
+            slots |= self.child[(leaves.trailing_zeros() & 7) as usize];
             leaves &= leaves - 1;
-            slots |= (meta >> 5) << (meta & 0x1f);
         }
         slots
     }
@@ -544,10 +556,9 @@ fn quantized_box(node: &CwBvhNode, c: usize) -> (Vec3A, Vec3A) {
 /// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
 /// answers bit for bit.
 trait Tests {
-    /// The children of `node` the ray meets in `[tmin, tmax]`: the inner ones as the top byte of
-    /// obvhs' encoding, in the walk's order ([`octant_order`]), and the leaves by slot (bit `c`
-    /// for child `c`).
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32);
+    /// The children of `node` the ray meets in `[tmin, tmax]`: the inner ones in the walk's order
+    /// for the ray's `octant` ([`octant_order`]), and the leaves by slot (bit `c` for child `c`).
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32);
 
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
@@ -560,8 +571,8 @@ struct Portable;
 
 impl Tests for Portable {
     #[inline(always)]
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
-        split_children(node, node_portable(node, slabs, tmax), oct_inv4)
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32) {
+        split_children(node, node_portable(node, slabs, tmax), octant)
     }
 
     #[inline(always)]
@@ -587,9 +598,9 @@ struct Avx2;
 #[cfg(target_arch = "x86_64")]
 impl Tests for Avx2 {
     #[inline(always)]
-    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, oct_inv4: u32) -> (u32, u32) {
+    fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32) {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2, FMA, POPCNT and LZCNT.
-        split_children(node, unsafe { node_avx2(node, slabs, tmax) }, oct_inv4)
+        split_children(node, unsafe { node_avx2(node, slabs, tmax) }, octant)
     }
 
     #[inline(always)]
@@ -622,35 +633,35 @@ impl Tests for Avx2 {
     }
 }
 
-/// The walk's stack of node groups (obvhs' `UVec2`s): on the call stack up to a depth few BVHs
-/// reach, on the heap beyond, where obvhs' own overwrites its top entry and so would skip a
-/// subtree. Left uninitialised, not zeroed, which would cost writes on every ray.
+/// The walk's stack of node indices: on the call stack up to a depth few walks reach, on the
+/// heap beyond (obvhs' own overwrites its top entry there, and so would skip a subtree). Left
+/// uninitialised, not zeroed, which would cost writes on every ray.
 struct Stack {
-    inline: [std::mem::MaybeUninit<UVec2>; 32],
+    inline: [std::mem::MaybeUninit<u32>; 64],
     len: usize,
-    spilled: Vec<UVec2>,
+    spilled: Vec<u32>,
 }
 
 impl Stack {
     #[inline(always)]
     fn new() -> Stack {
-        // SAFETY: an array of `MaybeUninit` needs no initialisation. (`[MaybeUninit::uninit(); 32]`
+        // SAFETY: an array of `MaybeUninit` needs no initialisation. (`[MaybeUninit::uninit(); 64]`
         // compiles to zeroing it.)
-        let inline = unsafe { std::mem::MaybeUninit::<[std::mem::MaybeUninit<UVec2>; 32]>::uninit().assume_init() };
+        let inline = unsafe { std::mem::MaybeUninit::<[std::mem::MaybeUninit<u32>; 64]>::uninit().assume_init() };
         Stack { inline, len: 0, spilled: Vec::new() }
     }
 
     #[inline(always)]
-    fn push(&mut self, group: UVec2) {
+    fn push(&mut self, node: u32) {
         match self.inline.get_mut(self.len) {
-            Some(top) => *top = std::mem::MaybeUninit::new(group),
-            None => self.spilled.push(group),
+            Some(top) => *top = std::mem::MaybeUninit::new(node),
+            None => self.spilled.push(node),
         }
         self.len += 1;
     }
 
     #[inline(always)]
-    fn pop(&mut self) -> Option<UVec2> {
+    fn pop(&mut self) -> Option<u32> {
         self.len = self.len.checked_sub(1)?;
         match self.inline.get(self.len) {
             // SAFETY: entries below `len` were written by `push`.
@@ -976,14 +987,15 @@ fn node_portable(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
 
 /// The hit children `hits` (bit `c` for child `c`) as [`Tests::boxes`] gives them.
 #[inline(always)]
-fn split_children(node: &Node, hits: u32, oct_inv4: u32) -> (u32, u32) {
+fn split_children(node: &Node, hits: u32, octant: u32) -> (u32, u32) {
     let inner = hits & u32::from(node.imask);
-    (octant_order(oct_inv4, inner), hits & !inner)
+    (octant_order(octant, inner), hits & !inner)
 }
 
 /// `OCTANT_ORDER[octant][hits]`: the hit children's bits `hits` (bit `c` for child slot `c`) at
-/// their places in the walk's order for a ray of that octant, bit `c ^ octant`, where obvhs'
-/// child encoding puts an inner child (its `child_meta` is `24 + c`, xor-ed with the octant).
+/// their places in the walk's order for a ray of that octant, bit `c ^ octant`, highest first:
+/// where obvhs' child encoding puts an inner child (its `child_meta` is `24 + c`, xor-ed with
+/// the octant), the order its build sorted the children for.
 static OCTANT_ORDER: [[u8; 256]; 8] = {
     let mut table = [[0; 256]; 8];
     let mut octant = 0;
@@ -1004,10 +1016,10 @@ static OCTANT_ORDER: [[u8; 256]; 8] = {
     table
 };
 
-/// The top byte of obvhs' encoding for the hit inner children `hits` (bit `c` for slot `c`).
+/// The hit inner children `hits` (bit `c` for slot `c`) in the walk's order ([`OCTANT_ORDER`]).
 #[inline(always)]
-fn octant_order(oct_inv4: u32, hits: u32) -> u32 {
-    u32::from(OCTANT_ORDER[(oct_inv4 & 7) as usize][(hits & 0xff) as usize]) << 24
+fn octant_order(octant: u32, hits: u32) -> u32 {
+    u32::from(OCTANT_ORDER[(octant & 7) as usize][(hits & 0xff) as usize])
 }
 
 /// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
@@ -1354,22 +1366,22 @@ mod tests {
             for y in [-1.0, -0.0, 0.0, 1.0] {
                 for z in [-1.0, -0.0, 0.0, 1.0] {
                     let d = Vec3A::new(x, y, z);
-                    assert_eq!(octant_inv4(d), cwbvh.new_traversal(d).oct_inv4, "{d}");
+                    assert_eq!(octant(d), cwbvh.new_traversal(d).oct_inv4 & 7, "{d}");
                 }
             }
         }
     }
 
-    /// Deeper than its inline part, the walk's stack spills to the heap and gives every group
+    /// Deeper than its inline part, the walk's stack spills to the heap and gives every node
     /// back, last in first out (obvhs' stack would overwrite its top).
     #[test]
-    fn the_walk_stack_keeps_every_group_past_its_inline_depth() {
+    fn the_walk_stack_keeps_every_node_past_its_inline_depth() {
         let mut stack = Stack::new();
-        for i in 0..100 {
-            stack.push(UVec2::new(i, 2 * i));
+        for i in 0..200 {
+            stack.push(3 * i);
         }
-        for i in (0..100).rev() {
-            assert_eq!(stack.pop(), Some(UVec2::new(i, 2 * i)));
+        for i in (0..200).rev() {
+            assert_eq!(stack.pop(), Some(3 * i));
         }
         assert_eq!(stack.pop(), None);
     }
