@@ -1,6 +1,6 @@
-//! The only user of obvhs: builds its compressed wide BVH (CWBVH), keeps its links with the
-//! child boxes in floats ([`Node`]), and walks that with the loop of obvhs' `traverse!`
-//! ([`Bvh::walk`]).
+//! The only user of obvhs: builds its compressed wide BVH (CWBVH), keeps its child boxes in
+//! floats with a link per child ([`Node`]), and walks that depth first in the order of obvhs'
+//! `traverse!` ([`Bvh::walk`]).
 //!
 //! Around that we bring our own
 //! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
@@ -112,6 +112,15 @@
 //! batch, 124 → 113 M per occlusion batch, and in time within the noise (lpnnd / Embree over the
 //! ten rates, three alternating runs: 0.98 → 0.97 zdm2, 0.71 → 0.73 pandora, 0.79 → 0.79
 //! Littlest Tokyo, 0.77 → 0.78 room).
+//! With children pushed one by one, culling at the stack became cheap to try again: each
+//! pushed child carrying its entry distance, skipped when popped beyond the closest hit so far.
+//! The same instructions per closest hit (the visits saved pay for the distances kept), 5.7 %
+//! more per occlusion query, and lpnnd / Embree +0.04 pandora, −0.02 room, −0.01 Littlest Tokyo,
+//! −0.04 zdm2 (three alternating runs): not kept. Nor prefetching a pushed child's four cache
+//! lines as it is pushed (a profile's hottest instructions follow a node's first loads): +0.05
+//! zdm2, +0.03 Littlest Tokyo, −0.01 pandora, −0.04 room (three alternating runs). Nor compiling
+//! a query's setup for AVX2 with its walk (one dispatch a query instead of one a BVH): 3 % more
+//! instructions per closest hit on pandora, 1 % per occlusion query.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
