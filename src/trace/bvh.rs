@@ -120,7 +120,10 @@
 //! lines as it is pushed (a profile's hottest instructions follow a node's first loads): +0.05
 //! zdm2, +0.03 Littlest Tokyo, −0.01 pandora, −0.04 room (three alternating runs). Nor compiling
 //! a query's setup for AVX2 with its walk (one dispatch a query instead of one a BVH): 3 % more
-//! instructions per closest hit on pandora, 1 % per occlusion query.
+//! instructions per closest hit on pandora, 1 % per occlusion query. Nor packing the leaf ranges
+//! of nodes that fit into one group of eight together, instead of each from a group's start (less
+//! padding between them, for a shifted mask): the same instructions, and lpnnd / Embree −0.06
+//! zdm2, −0.02 Littlest Tokyo, −0.01 pandora, +0.03 room (three alternating runs).
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
