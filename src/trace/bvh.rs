@@ -123,7 +123,10 @@
 //! instructions per closest hit on pandora, 1 % per occlusion query. Nor packing the leaf ranges
 //! of nodes that fit into one group of eight together, instead of each from a group's start (less
 //! padding between them, for a shifted mask): the same instructions, and lpnnd / Embree −0.06
-//! zdm2, −0.02 Littlest Tokyo, −0.01 pandora, +0.03 room (three alternating runs).
+//! zdm2, −0.02 Littlest Tokyo, −0.01 pandora, +0.03 room (three alternating runs). Nor, for
+//! closest hits, testing a node's triangles after the next node's boxes, so that the next box
+//! test need not wait for the lowered `tmax` (it culls against the one before, which is exact,
+//! only looser): +0.04 pandora, −0.03 room, −0.03 Littlest Tokyo, −0.03 zdm2.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
