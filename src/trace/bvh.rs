@@ -901,7 +901,7 @@ impl TriLanes {
 }
 
 /// The hit of `ray` on `triangle` (index `index`) alone: the test and the arithmetic
-/// [`Bvh::closest_hit`] runs, on the same inputs, so the same bits when that triangle is the
+/// [`Bvh::closest_hit_with`] runs, on the same inputs, so the same bits when that triangle is the
 /// closest hit.
 pub(super) fn hit_on(triangle: &Triangle, index: u32, ray: &Ray) -> Option<Hit> {
     let r = to_obvhs(ray);
