@@ -125,19 +125,13 @@ impl<'a> Builder<'a> {
             [b, a, c, d]
         };
 
-        // One finite tetrahedron and four ghosts, one beyond each face.
-        let mut tets = vec![first];
-        for face in FACES {
-            let f = face.map(|i| first[i]);
-            // Reversed, so that the ghost (beyond the face) is on the positive side.
-            tets.push([f[0], f[2], f[1], GHOST]);
-        }
         // About 6.5 tetrahedra per point, plus the ghosts.
         let mut cells = Vec::with_capacity(7 * points.len() + 64);
         cells.extend(
-            tets.iter()
-                .zip(link_by_search(&tets))
-                .map(|(&verts, adj)| Cell { verts, adj }),
+            initial_tets(first)
+                .iter()
+                .zip(initial_adjacency())
+                .map(|(&verts, &adj)| Cell { verts, adj }),
         );
         Ok(Builder {
             points,
@@ -376,8 +370,27 @@ fn edge_key(verts: [u32; 4], apex: usize, i: usize) -> u64 {
     ((lo as u64) << 32) | hi as u64
 }
 
-/// Adjacency of a handful of tetrahedra by comparing vertex sets (used once,
-/// for the initial five).
+/// The adjacency of the first tetrahedron and its four ghosts, in [`Builder::new`]'s order. It
+/// depends only on where each vertex sits, not on which vertices they are, so it is worked out
+/// once: greedy builds a small tetrahedralization for every score, and searching cost it about
+/// 7 % of each build's instructions.
+fn initial_adjacency() -> &'static [[u32; 4]] {
+    static ADJACENCY: std::sync::LazyLock<Vec<[u32; 4]>> =
+        std::sync::LazyLock::new(|| link_by_search(&initial_tets([0, 1, 2, 3])));
+    &ADJACENCY
+}
+
+/// The tetrahedron `first` and four ghosts, one beyond each of its faces.
+fn initial_tets(first: [u32; 4]) -> [[u32; 4]; 5] {
+    let ghost = |face: [usize; 3]| {
+        let f = face.map(|i| first[i]);
+        // Reversed, so that the ghost (beyond the face) is on the positive side.
+        [f[0], f[2], f[1], GHOST]
+    };
+    [first, ghost(FACES[0]), ghost(FACES[1]), ghost(FACES[2]), ghost(FACES[3])]
+}
+
+/// Adjacency of a handful of tetrahedra by comparing vertex sets.
 fn link_by_search(tets: &[[u32; 4]]) -> Vec<[u32; 4]> {
     let face = |t: usize, i: usize| {
         let v = tets[t];

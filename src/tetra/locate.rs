@@ -65,9 +65,16 @@ pub(crate) struct SeedGrid {
 /// Seed cells per distinct point: enough for walks of a few steps, few
 /// enough that filling the grid costs little next to the construction.
 const SEEDS_PER_POINT: f64 = 0.25;
+/// Below this many distinct points a walk from anywhere takes a few steps, and seeding the grid
+/// would cost more than it saves: greedy tetrahedralizes a probe's 15–30 neighbours for every
+/// score and locates a few points in each.
+const MIN_SEEDED: usize = 64;
 
 impl SeedGrid {
     pub(crate) fn build(mesh: &Tetrahedralization, n_distinct: usize) -> SeedGrid {
+        if n_distinct < MIN_SEEDED {
+            return SeedGrid::one_cell();
+        }
         let lo = mesh
             .points
             .iter()
