@@ -127,6 +127,21 @@
 //! closest hits, testing a node's triangles after the next node's boxes, so that the next box
 //! test need not wait for the lowered `tmax` (it culls against the one before, which is exact,
 //! only looser): +0.04 pandora, −0.03 room, −0.03 Littlest Tokyo, −0.03 zdm2.
+//! Packets of eight rays walked together (one walk over the nodes any of them enters, each node
+//! entered with the lanes whose own box test hit it, so that each ray does exactly its own box
+//! and triangle tests and the answers stay the same bits; checked on every ray of the bench):
+//! only coherent rays gain. Rays from one point with their directions sorted along a curve, a
+//! thousand a point (the bench's "probe, sorted"), lpnnd / Embree for closest hits 0.66 → 0.91
+//! on pandora, and over two alternating runs 0.85–1.03 → 1.02–1.06 zdm2, 0.71–0.78 → 0.85–0.96
+//! Littlest Tokyo, 0.69–0.77 → 0.80–0.90 room. With 128 rays a point (a bake's), within the noise
+//! (pandora 0.77–0.78 → 0.81–0.88); unsorted or scattered rays 5–15 % slower (the union of their
+//! walks is wider than each). The bake does not issue its rays that way: a path's rays wait on
+//! the one before, and an ELP's 128–256 primaries cover a sphere too coarsely for a packet of
+//! neighbours to share nodes. Sorting an ELP's directions along the curve, for single rays:
+//! zdm2's bake (`benches/bake.rs`, trace stage) 4.90 → 5.16 s over eight alternating runs,
+//! within the noise. The references' 1024 rays a point are coherent enough; batching their
+//! primaries through transport's oracle is the change that would take it, for perhaps a tenth of
+//! the references' tracing.
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
