@@ -9,6 +9,11 @@
 //! tetrahedralization ([`tetra`]) as engines do, and [`report`] compares methods with it. The
 //! [`daemon`] keeps probe files up to date as levels are saved, and [`view`] serves a page that shows
 //! them in 3D.
+
+// Module docs explain the code behind them and link its private items: the docs are read built
+// with `cargo doc --document-private-items`, where those links resolve.
+#![allow(rustdoc::private_intra_doc_links)]
+
 pub mod config;
 pub mod scene;
 pub mod grid;

@@ -240,7 +240,7 @@ fn sin_cos_turns(turns: f64) -> (f64, f64) {
     }
 }
 
-/// Σ coefficients[k] · x^k, evaluated by Horner's rule.
+/// `Σ coefficients[k] · x^k`, evaluated by Horner's rule.
 fn horner(x: f64, coefficients: &[f64]) -> f64 {
     coefficients.iter().rev().fold(0.0, |acc, &c| acc * x + c)
 }

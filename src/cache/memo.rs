@@ -181,7 +181,7 @@ pub struct Memo<'a> {
     pub escaped: bool,
     /// Bounds of every segment the queries looked along; `None` once one was unbounded.
     pub reach: Option<(Vec3, Vec3)>,
-    /// Where the queries that a [`Paths`](crate::transport::Paths) record leaves out looked.
+    /// Where the queries that a [`Paths`] record leaves out looked.
     pub reach_apart: Reach,
     /// The ELP's kept record, if it was made from `old`: the answers toward lights the tape
     /// has none for (a re-light leaves the tape as it was).
@@ -206,9 +206,9 @@ impl<'a> Recorded<'a> {
 
 /// Where an ELP's queries looked, finer than one box, with its record: each validity and
 /// normal-variance ray and each path's escape (origin, direction, how far). A path's segments
-/// and its shadow rays run between points the record holds ([`Paths::all_clear`]).
+/// and its shadow rays run between points the record holds ([`Paths::touched_paths`]).
 ///
-/// [`Paths::all_clear`]: crate::transport::Paths::all_clear
+/// [`Paths::touched_paths`]: crate::transport::Paths::touched_paths
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Reach {
     pub rays: Vec<(Vec3, Vec3, f32)>,

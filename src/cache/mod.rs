@@ -31,7 +31,7 @@
 //! state with the current scene.
 //!
 //! **Kept records (the daemon's, in memory: [`KeptPaths`]).** Each ELP's
-//! [`Paths`](crate::transport::Paths) record, made from the cell's current tape, lets a replayed
+//! [`Paths`] record, made from the cell's current tape, lets a replayed
 //! ELP skip transport: shaded again where only colours changed (its *path digest*, what decides
 //! where its paths stop, matches), re-lit first where lights moved (shadow rays toward those
 //! only), and, after a mesh edit, tested segment by segment against the changed triangles
@@ -1242,7 +1242,7 @@ struct MaterialSet {
 }
 
 impl MaterialSet {
-    /// Adds the material of hit triangle `t` (a current index, or [`GONE`](geometry::GONE)),
+    /// Adds the material of hit triangle `t` (a current index, or [`GONE`]),
     /// with its closedness where the hit's reader (validity) reads that too.
     fn insert_hit(&mut self, scene: &Scene, t: u32, with_closed: bool) {
         let Some(triangle) = scene.triangles.get(t as usize) else {

@@ -76,7 +76,7 @@ pub fn run(cli: Cli) -> Result<()> {
 pub struct SceneArgs {
     /// A .gltf or .glb file.
     pub scene: PathBuf,
-    /// Extra settings file, merged after the scene's side-cars (lpnn.toml, <stem>.lpnn.toml).
+    /// Extra settings file, merged after the scene's side-cars (`lpnn.toml`, `<stem>.lpnn.toml`).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Metres per scene unit (overrides `unit_scale`).

@@ -1,7 +1,7 @@
 //! The engine-neutral scene: what every later stage sees of a level.
 //!
 //! A [`Scene`] is a flat list of triangles in a *local* frame (metres, f32, origin near the level),
-//! the materials as light transport needs them, and the lights. Only [`gltf`](self::gltf) knows the
+//! the materials as light transport needs them, and the lights. Only [`gltf`] knows the
 //! file format; nothing downstream sees glTF types.
 //!
 //! Coordinates: the file's world space is in *scene units*; `unit_scale` (metres per scene unit)
