@@ -13,135 +13,139 @@
 //!   never culls a box the ray touches: obvhs' own can, where a hit lies on the edge of a tight
 //!   child box. Both are conservative, so they give the same answers.
 //!
-//! Measured with `benches/trace.rs`: the AVX2 box test traces 15–25 % faster; `very_slow_build`
-//! 3–15 % faster than `medium_build` for 3–4× the build time (0.1–0.4 s on the benchmark
-//! scenes); within it, a reinsertion batch ratio of 0.25 instead of 1 halves the build (zdm2
-//! 118 → 61 ms, Littlest Tokyo 360 → 170 ms) for 2–3 % slower closest hits, and 0.05 reaches
-//! 41 / 113 ms for 4–7 %. The shipped [`BuildPreset::Tuned`] (obvhs' `fast_build` with
-//! pre-splits and that quarter of the reinsertion) built zdm2 in 82 ms and Littlest Tokyo in
-//! 179 ms against `very_slow_build`'s 126 and 391 ms, and baked as fast (`benches/bake.rs`,
-//! three runs each alternating, trace stage: zdm2 at 1 m 10.08–10.62 against 9.64–10.76 s,
-//! Littlest Tokyo 0.46–0.55 against 0.52–0.59 s, on a slowed host). The box-test slack and the
-//! sheared edge tests cost 5–10 % (CPU time, `room`) over
-//! an unguarded box test and 3D triple products, the price of never missing a shared edge,
-//! vertex or box edge. Combining the hit children's traversal bits in lanes too, instead of one
-//! child at a time, traced Littlest Tokyo 9–16 % faster (closest and occlusion, two runs
-//! alternating), the other scenes within noise. Prefetching children, a 48-byte triangle,
-//! smaller leaves and an eight-wide leaf test over per-coordinate arrays (twelve cache lines
-//! for a node's triangles instead of one to three) gave nothing measurable.
-//! Testing a node's hit triangles eight at a time ([`TriLanes`], AVX2), instead of one by one as
-//! obvhs' `traverse!` hands them out, traced Littlest Tokyo 10–35 % faster (closest hits; 5–10 %
-//! occlusion) and zdm2 3–8 % (two runs alternating with the build before), and baked 5–7 % faster
-//! (`benches/bake.rs`, trace stage). Bounding the box test's slack once per ray, from a box
-//! holding every node, instead of per node from the node's own box, traced 4–17 % faster (two
-//! runs alternating, both scenes; the slack, a few millionths of the scene's size, culls as well).
-//! Then skipping the distance (and its division) of a group where no lane hits, and the AVX2
-//! box test in fused multiply-adds with the slack folded into the shift: 2–6 % more (three
-//! alternating runs).
-//! Four lanes (SSE) instead of eight, for less padding and fewer cache lines per test: within
-//! the noise (three alternating runs, ±10 % both ways).
-//! Skipping a child whose box the ray enters beyond the closest hit so far (Embree's culling,
-//! each stack group carrying its children's entry distances) traced 5–10 % slower in three
-//! alternating runs: the octant order mostly finds the near hit first, and carrying the
-//! distances costs more than the visits it saves.
+//! # Layout and walk
+//! - A node ([`Node`], 256 bytes, cache-line aligned, as Embree's BVH8) holds its eight child
+//!   boxes as float planes, each cut down to what the child holds, and one link per child: an
+//!   inner child's node index, or a leaf's slot bits ([`Node::child`]).
+//! - A node's leaf triangles (obvhs' leaves hold up to three) sit in slots padded to groups of
+//!   eight, stored by coordinate ([`TriLanes`]); a visit tests, eight at a time, the groups that
+//!   hold a hit leaf.
+//! - The walk pushes child indices and visits the hit children in obvhs' octant order
+//!   ([`OCTANT_ORDER`]); closest-hit queries cull boxes against the best `t` so far, nothing is
+//!   culled at the stack.
+//! - A ray's frame, reciprocal direction, slab shifts and slack are worked out once per query
+//!   ([`Shear`], [`Slabs`]), the slack from a box holding every node ([`frame`]).
 //!
-//! Child boxes in floats ([`Node`], 224 bytes a node against the CWBVH's 80) and cut down to
-//! what they hold, so the box test loads its planes instead of converting 8-bit offsets and
-//! works out the ray's slab shifts once instead of per node: closest hits 13–52 % faster,
-//! occlusion 2–33 % (zdm2 and Littlest Tokyo, one run each of both builds back to back; the
-//! largest gains on the probe and shadow rays; one run of all four scenes: lpnnd / Embree over
-//! the eight columns 0.62 → 0.74 zdm2, 0.50 → 0.54 pandora, 0.54 → 0.58 Littlest Tokyo, 0.56
-//! room, README's table).
-//! With those boxes the preset of the time (`fast_build` with pre-splits and a reinsertion
-//! ratio of 0.25) traced no faster than `fast_build` without pre-splits and a ratio of 0.05
-//! (lpnnd / Embree over the bench's eight columns: zdm2 0.66 against 0.69, Littlest Tokyo 0.60
-//! against 0.57, two and four runs; no pre-splits and a ratio of 0.25 or 0.1: 0.71–0.78 and 0.59–0.60)
-//! and built in about twice the time (zdm2 77–85 against 40–52 ms, Littlest Tokyo 225–255
-//! against 92–134 ms, Embree 19–63 ms on the loaded host): [`BuildPreset::Tuned`] is now the
-//! latter. Of the box change's gain, cutting the boxes down to what they hold is 2–3 %
-//! (lpnnd / Embree 0.71 against 0.70 on zdm2, 0.63 against 0.61 on Littlest Tokyo, two
-//! alternating runs against obvhs' quantized boxes in floats); the rest is the float planes
-//! and the per-ray shifts. Keeping the links (child and triangle bases, child encoding) in an
-//! array of their own beside 192-byte, cache-line-aligned boxes (three lines a node and a shared
-//! one, against four): 1–3 % faster, within the noise (two alternating runs), so not kept.
-//! Walking two rays interleaved in one thread, so that their misses overlap, traced occlusion
-//! 24 % faster on zdm2 and no faster on Littlest Tokyo (two alternating runs, the same answers);
-//! the bake has few independent queries to pair (a path's rays depend on the one before), so
-//! that waits for a transport that issues them together.
-//! Compiling the AVX2 kernel for POPCNT and LZCNT too (the walk's child index and bit scans
-//! were emulated), loading a child's entry and exit planes by offset instead of choosing them
-//! per axis, and working out the children's traversal bits in lanes: 2–9 % fewer instructions
-//! per closest hit and per occlusion query (callgrind, zdm2, one thread), and lpnnd / Embree over
-//! the eight columns 0.85 → 0.93 zdm2, 0.63 → 0.71 pandora, 0.67 → 0.79 Littlest Tokyo, 0.70 →
-//! 0.77 room (two alternating runs, idle host). Then visiting only a node's triangle groups that
-//! hold a hit leaf, and a ray's frame keeping its origin on the sheared axes for the wide test:
-//! 2.7 % fewer instructions per closest hit, 3.9 % per occlusion query (callgrind, pandora).
-//! Taking the hit inner children from the lanes' signs and a per-octant table
-//! ([`OCTANT_ORDER`]), so that the way to the next node does not wait for the leaves' bits to be
-//! gathered: 1.2 % more instructions, and lpnnd / Embree over the ten rates 0.634 → 0.677 on
-//! pandora and 0.717 → 0.745 on Littlest Tokyo (means of three alternating runs on a loaded
-//! host; pandora ahead in each, and in two earlier ones). Prefetching the next child while a
-//! node's triangles are tested, after it: pandora +2 %, Littlest Tokyo −4 % (three alternating
-//! runs), not kept. mimalloc's large OS pages (Embree asks the kernel for huge pages for its
-//! BVH; two alternating runs on pandora, no faster, whether the kernel granted them not checked)
-//! and obvhs' slower presets (`very_slow_build` about 4 % faster on pandora than the shipped one)
-//! do not close the gap. Nor does the tree Embree builds by default, a top-down binned SAH (16
-//! bins) binary tree, which obvhs then collapses: 3.6 % fewer instructions per closest hit on
-//! pandora and 1.6 % per occlusion query (callgrind; 3.9 % and 2.2 % with obvhs' reinsertion
-//! after it), built on one thread in about the instructions PLOC takes on all of them. Merging subtrees of at most eight triangles into one leaf group would
-//! save less: random rays visit 7.4 nodes on pandora (walked without culling), 0.24 of them such.
-//! obvhs' leaf cost in its wide collapse (`PRIM_COST`, 0.3 of a node) at 0.15 or 0.6, patched in
-//! for a measurement: within 0.5 % of the instructions (leaves stay at three triangles). Where
-//! the closest-hit walk goes (random rays, one run of 40,000 each): zdm2 5.96 nodes and 1.62
-//! triangle groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and
-//! 1.36; of the nodes, 0.70, 0.71, 1.12 and 0.26 are entered beyond the hit found by then, all
-//! that culling at the stack (Embree's) could skip, against what it costs (above).
-//! Working out a node's leaf slots only where a leaf was hit ([`Node::leaf_slots`]; 86 % of the
-//! visits on pandora hit none) instead of in lanes on every visit, and a ray's setup without
-//! branches (its frame by swizzles, not by indexing with its axes; its reciprocal direction in
-//! lanes; the walk's stack left unzeroed): pandora 316 → 273 M instructions per closest-hit
-//! batch and 140 → 124 M per occlusion batch (callgrind, one thread), and lpnnd / Embree over
-//! the ten rates 0.86 → 0.94 zdm2, 0.67 → 0.70 pandora, 0.70 → 0.75 Littlest Tokyo, 0.66 →
-//! 0.74 room (three alternating runs, loaded host).
-//! The box test's entry and exit distances taken pairwise instead of in a chain, which the walk
-//! waits on: lpnnd / Embree 0.91 → 0.94 zdm2, 0.70 → 0.75 pandora, 0.76 → 0.77 Littlest Tokyo,
-//! 0.73 → 0.78 room (three alternating runs; the same instructions).
-//! Each node's links by child ([`Node::child`], 256-byte nodes as Embree's BVH8), the walk pushing
-//! child indices instead of obvhs' groups (a node's first child and the bits left, whose next
-//! child takes a population count to find): pandora 273 → 240 M instructions per closest-hit
-//! batch, 124 → 113 M per occlusion batch, and in time within the noise (lpnnd / Embree over the
-//! ten rates, three alternating runs: 0.98 → 0.97 zdm2, 0.71 → 0.73 pandora, 0.79 → 0.79
-//! Littlest Tokyo, 0.77 → 0.78 room).
-//! With children pushed one by one, culling at the stack became cheap to try again: each
-//! pushed child carrying its entry distance, skipped when popped beyond the closest hit so far.
-//! The same instructions per closest hit (the visits saved pay for the distances kept), 5.7 %
-//! more per occlusion query, and lpnnd / Embree +0.04 pandora, −0.02 room, −0.01 Littlest Tokyo,
-//! −0.04 zdm2 (three alternating runs): not kept. Nor prefetching a pushed child's four cache
-//! lines as it is pushed (a profile's hottest instructions follow a node's first loads): +0.05
-//! zdm2, +0.03 Littlest Tokyo, −0.01 pandora, −0.04 room (three alternating runs). Nor compiling
-//! a query's setup for AVX2 with its walk (one dispatch a query instead of one a BVH): 3 % more
-//! instructions per closest hit on pandora, 1 % per occlusion query. Nor packing the leaf ranges
-//! of nodes that fit into one group of eight together, instead of each from a group's start (less
-//! padding between them, for a shifted mask): the same instructions, and lpnnd / Embree −0.06
-//! zdm2, −0.02 Littlest Tokyo, −0.01 pandora, +0.03 room (three alternating runs). Nor, for
-//! closest hits, testing a node's triangles after the next node's boxes, so that the next box
-//! test need not wait for the lowered `tmax` (it culls against the one before, which is exact,
-//! only looser): +0.04 pandora, −0.03 room, −0.03 Littlest Tokyo, −0.03 zdm2.
-//! Packets of eight rays walked together (one walk over the nodes any of them enters, each node
-//! entered with the lanes whose own box test hit it, so that each ray does exactly its own box
-//! and triangle tests and the answers stay the same bits; checked on every ray of the bench):
-//! only coherent rays gain. Rays from one point with their directions sorted along a curve, a
-//! thousand a point (the bench's "probe, sorted"), lpnnd / Embree for closest hits 0.66 → 0.91
-//! on pandora, and over two alternating runs 0.85–1.03 → 1.02–1.06 zdm2, 0.71–0.78 → 0.85–0.96
-//! Littlest Tokyo, 0.69–0.77 → 0.80–0.90 room. With 128 rays a point (a bake's), within the noise
-//! (pandora 0.77–0.78 → 0.81–0.88); unsorted or scattered rays 5–15 % slower (the union of their
-//! walks is wider than each). The bake does not issue its rays that way: a path's rays wait on
-//! the one before, and an ELP's 128–256 primaries cover a sphere too coarsely for a packet of
-//! neighbours to share nodes. Sorting an ELP's directions along the curve, for single rays:
-//! zdm2's bake (`benches/bake.rs`, trace stage) 4.90 → 5.16 s over eight alternating runs,
-//! within the noise. The references' 1024 rays a point are coherent enough; batching their
-//! primaries through transport's oracle is the change that would take it, for perhaps a tenth of
-//! the references' tracing.
+//! # What was measured
+//! With `benches/trace.rs` unless said otherwise; "lpnnd / Embree" is the ratio of CPU-time rates,
+//! averaged over the bench's columns (eight until the bake column came, ten since); "alternating"
+//! runs took turns with the build before, on a shared host where single rates move by ±10 %.
+//! Instruction counts are callgrind's, one thread, the bench's small batches.
+//!
+//! Kept, in the order they landed:
+//! - The AVX2 box test: 15–25 % faster than the portable one.
+//! - The slack and the sheared edge tests cost 5–10 % (CPU time, `room`) over an unguarded box
+//!   test and 3D triple products: the price of never missing a shared edge, vertex or box edge.
+//! - The build preset. `very_slow_build` traced 3–15 % faster than `medium_build` for 3–4× the
+//!   build time (0.1–0.4 s); within it, a reinsertion batch ratio of 0.25 instead of 1 halved the
+//!   build (zdm2 118 → 61 ms, Littlest Tokyo 360 → 170 ms) for 2–3 % slower closest hits, and 0.05
+//!   reached 41 / 113 ms for 4–7 %. `fast_build` with pre-splits and a ratio of 0.25 built zdm2 in
+//!   82 ms and Littlest Tokyo in 179 ms against `very_slow_build`'s 126 and 391, and baked as fast
+//!   (`benches/bake.rs`, trace stage, three alternating runs: zdm2 at 1 m 10.08–10.62 against
+//!   9.64–10.76 s, Littlest Tokyo 0.46–0.55 against 0.52–0.59 s). With float boxes (below) it
+//!   traced no faster than `fast_build` without pre-splits and a ratio of 0.05 (lpnnd / Embree
+//!   zdm2 0.66 against 0.69, Littlest Tokyo 0.60 against 0.57; no pre-splits and 0.25 or 0.1:
+//!   0.71–0.78 and 0.59–0.60), which builds in about half the time (zdm2 40–52 against 77–85 ms,
+//!   Littlest Tokyo 92–134 against 225–255): that is [`BuildPreset::Tuned`].
+//! - The hit children's traversal bits combined in lanes, not one child at a time: Littlest Tokyo
+//!   9–16 % faster (two alternating runs), the other scenes within the noise.
+//! - A node's hit triangles tested eight at a time ([`TriLanes`]), not one by one as obvhs'
+//!   `traverse!` hands them out: Littlest Tokyo closest hits 10–35 % faster, occlusion 5–10 %,
+//!   zdm2 3–8 % (two alternating runs); the bake 5–7 % (`benches/bake.rs`, trace stage).
+//! - The slack bounded once per ray from the frame, not per node from the node's box: 4–17 %
+//!   (two alternating runs; a few millionths of the scene's size, it culls as well).
+//! - A group's distance (and its division) skipped where no lane hits, and the box test in fused
+//!   multiply-adds with the slack folded into the shift: 2–6 % (three alternating runs).
+//! - Child boxes in floats instead of the CWBVH's 8-bit offsets (then 224 bytes a node against
+//!   80), so the box test loads its planes and the slab shifts are worked out once per ray:
+//!   closest hits 13–52 % faster, occlusion 2–33 % (zdm2 and Littlest Tokyo, one run each, the
+//!   largest gains on the probe and shadow rays); lpnnd / Embree 0.62 → 0.74 zdm2, 0.50 → 0.54
+//!   pandora, 0.54 → 0.58 Littlest Tokyo (one run). Cutting the boxes down to what they hold is
+//!   2–3 % of that (0.71 against 0.70 zdm2, 0.63 against 0.61 Littlest Tokyo).
+//! - The AVX2 kernel compiled for POPCNT and LZCNT too (the bit scans were emulated), a child's
+//!   entry and exit planes loaded by offset instead of chosen per axis, and the traversal bits
+//!   worked out in lanes: 2–9 % fewer instructions (zdm2); lpnnd / Embree 0.85 → 0.93 zdm2,
+//!   0.63 → 0.71 pandora, 0.67 → 0.79 Littlest Tokyo, 0.70 → 0.77 room (two alternating runs).
+//! - Only the triangle groups that hold a hit leaf visited, and the frame keeping its origin on
+//!   the sheared axes: 2.7 % fewer instructions per closest hit, 3.9 % per occlusion query
+//!   (pandora).
+//! - The hit inner children taken from the lanes' signs and [`OCTANT_ORDER`], so that the way to
+//!   the next node does not wait for the leaves' bits: 1.2 % more instructions, lpnnd / Embree
+//!   0.634 → 0.677 pandora, 0.717 → 0.745 Littlest Tokyo (means of three alternating runs).
+//! - A node's leaf slots worked out only where a leaf was hit ([`Node::leaf_slots`]; 86 % of the
+//!   visits on pandora hit none), and a ray's setup without branches (its frame by swizzles, its
+//!   reciprocal direction in lanes, the walk's stack not zeroed): pandora 316 → 273 M
+//!   instructions per closest-hit batch, 140 → 124 M per occlusion batch; lpnnd / Embree 0.86 →
+//!   0.94 zdm2, 0.67 → 0.70 pandora, 0.70 → 0.75 Littlest Tokyo, 0.66 → 0.74 room (three
+//!   alternating runs).
+//! - The box test's entry and exit distances taken pairwise, not in a chain the walk waits on:
+//!   the same instructions, lpnnd / Embree 0.91 → 0.94 zdm2, 0.70 → 0.75 pandora, 0.76 → 0.77
+//!   Littlest Tokyo, 0.73 → 0.78 room (three alternating runs).
+//! - Links by child (256-byte nodes), the walk pushing child indices instead of obvhs' groups (a
+//!   node's first child and the bits left, whose next child takes a population count): pandora
+//!   273 → 240 M instructions per closest-hit batch, 124 → 113 M per occlusion batch; in time
+//!   within the noise (0.98 → 0.97 zdm2, 0.71 → 0.73 pandora, 0.79 → 0.79 Littlest Tokyo, 0.77 →
+//!   0.78 room, three alternating runs).
+//!
+//! Tried, not kept:
+//! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
+//!   eight-wide leaf test over per-coordinate arrays (twelve cache lines for a node's triangles
+//!   instead of one to three): nothing measurable.
+//! - Prefetching again, since: the next child while a node's triangles are tested, pandora +2 %,
+//!   Littlest Tokyo −4 %; a pushed child's four cache lines (a profile's hottest instructions
+//!   follow a node's first loads), +0.05 zdm2, +0.03 Littlest Tokyo, −0.01 pandora, −0.04 room
+//!   (three alternating runs each).
+//! - Four lanes (SSE) instead of eight, for less padding: within the noise (±10 % both ways).
+//! - Culling at the stack (Embree's: skip a child entered beyond the closest hit so far). With
+//!   each stack group carrying its children's entry distances: 5–10 % slower (the octant order
+//!   mostly finds the near hit first). With children pushed one by one: the same instructions per
+//!   closest hit, 5.7 % more per occlusion query, lpnnd / Embree +0.04 pandora, −0.02 room, −0.01
+//!   Littlest Tokyo, −0.04 zdm2.
+//! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
+//!   shared one, against four): 1–3 % faster, within the noise.
+//! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
+//!   zdm2, no faster on Littlest Tokyo (the same answers). The bake has few independent queries to
+//!   pair (a path's rays wait on the one before); it waits for a transport that issues them
+//!   together.
+//! - mimalloc's large OS pages (Embree asks for huge pages for its BVH): no faster on pandora
+//!   (whether the kernel granted them not checked).
+//! - Slower trees. obvhs' `very_slow_build`: about 4 % faster on pandora. The tree Embree builds
+//!   by default, a top-down binned SAH (16 bins) binary tree, collapsed by obvhs: 3.6 % fewer
+//!   instructions per closest hit on pandora, 1.6 % per occlusion query (3.9 % and 2.2 % with
+//!   obvhs' reinsertion after it), built on one thread in about the instructions PLOC takes on
+//!   all of them. obvhs' leaf cost in its wide collapse (`PRIM_COST`, 0.3 of a node) at 0.15 or
+//!   0.6: within 0.5 % of the instructions (leaves stay at three triangles). Merging subtrees of
+//!   at most eight triangles into one leaf group would save little: random rays visit 7.4 nodes
+//!   on pandora (walked without culling), 0.24 of them such.
+//! - A query's setup compiled for AVX2 with its walk (one dispatch a query instead of one a
+//!   BVH): 3 % more instructions per closest hit on pandora, 1 % per occlusion query.
+//! - The leaf ranges of nodes that fit into one group of eight packed together, instead of each
+//!   from a group's start: the same instructions, lpnnd / Embree −0.06 zdm2, −0.02 Littlest
+//!   Tokyo, −0.01 pandora, +0.03 room.
+//! - For closest hits, a node's triangles tested after the next node's boxes, so that the box test
+//!   need not wait for the lowered `tmax` (it culls against the one before, exact, only looser):
+//!   +0.04 pandora, −0.03 room, −0.03 Littlest Tokyo, −0.03 zdm2.
+//! - Packets of eight rays walked together (one walk over the nodes any of them enters, each node
+//!   entered with the lanes whose own box test hit it, so that each ray does exactly its own box
+//!   and triangle tests and the answers stay the same bits; checked on every ray of the bench).
+//!   Only coherent rays gain: rays from one point with their directions sorted along a curve, a
+//!   thousand a point (the bench's "probe, sorted"), closest hits 0.66 → 0.91 on pandora, and over
+//!   two alternating runs 0.85–1.03 → 1.02–1.06 zdm2, 0.71–0.78 → 0.85–0.96 Littlest Tokyo,
+//!   0.69–0.77 → 0.80–0.90 room. With 128 rays a point (a bake's), within the noise (pandora
+//!   0.77–0.78 → 0.81–0.88); unsorted or scattered rays 5–15 % slower (the union of their walks is
+//!   wider than each). The bake does not issue its rays that way: a path's rays wait on the one
+//!   before, and an ELP's 128–256 primaries cover the sphere too coarsely for a packet of
+//!   neighbours to share nodes. The references' 1024 rays a point are coherent enough; batching
+//!   their primaries through transport's oracle is the change that would take that, for perhaps a
+//!   tenth of the references' tracing.
+//! - An ELP's directions sorted along the curve, for single rays: zdm2's bake (`benches/bake.rs`,
+//!   trace stage) 4.90 → 5.16 s over eight alternating runs, within the noise.
+//!
+//! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
+//! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
+//! nodes, 0.70, 0.71, 1.12 and 0.26 are entered beyond the hit found by then, all that culling at
+//! the stack could skip.
+//!
 //! The build is deterministic (`build_is_deterministic`).
 
 use super::{BuildPreset, Hit, Ray};
