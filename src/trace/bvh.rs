@@ -135,9 +135,11 @@
 //!   0.77–0.78 → 0.81–0.88); unsorted or scattered rays 5–15 % slower (the union of their walks is
 //!   wider than each). The bake does not issue its rays that way: a path's rays wait on the one
 //!   before, and an ELP's 128–256 primaries cover the sphere too coarsely for a packet of
-//!   neighbours to share nodes. The references' 1024 rays a point are coherent enough; batching
-//!   their primaries through transport's oracle is the change that would take that, for perhaps a
-//!   tenth of the references' tracing.
+//!   neighbours to share nodes. The references' 1024 rays a point are coherent enough: their
+//!   primaries asked ahead through transport's oracle, sorted along the curve and walked in
+//!   packets (the same probe files), left the stage that traces them within the noise (zdm2 at
+//!   1.5 m, `eval_points`, three alternating runs: 585, 520, 527 ms before, 556, 567, 598 after);
+//!   the bounces and shadow rays after them are most of the work.
 //! - An ELP's directions sorted along the curve, for single rays: zdm2's bake (`benches/bake.rs`,
 //!   trace stage) 4.90 → 5.16 s over eight alternating runs, within the noise.
 //!
