@@ -21,7 +21,7 @@ use std::cmp::Ordering;
 
 use glam::DVec3;
 
-use super::predicates::{colinear, in_sphere_perturbed, orient_sign};
+use super::predicates::{colinear, Gridded};
 
 /// The vertex at infinity.
 pub(crate) const GHOST: u32 = u32::MAX;
@@ -68,7 +68,7 @@ pub(crate) fn tetrahedralize(points: &[DVec3], rank: &[u32]) -> Result<Built, Bu
 }
 
 struct Builder<'a> {
-    points: &'a [DVec3],
+    points: Gridded<'a>,
     rank: &'a [u32],
     /// The four vertices of the first tetrahedron.
     initial: [u32; 4],
@@ -109,24 +109,25 @@ struct BoundaryFace {
 
 impl<'a> Builder<'a> {
     /// Start from the first non-degenerate tetrahedron in insertion order.
-    fn new(points: &'a [DVec3], rank: &'a [u32]) -> Result<Self, BuildError> {
-        let p = |v: u32| points[v as usize];
+    fn new(coordinates: &'a [DVec3], rank: &'a [u32]) -> Result<Self, BuildError> {
+        let points = Gridded::new(coordinates);
+        let p = |v: u32| points.point(v);
         let (a, b) = (0, 1);
-        let n = points.len() as u32;
+        let n = coordinates.len() as u32;
         let c = (2..n)
             .find(|&c| !colinear(p(a), p(b), p(c)))
             .ok_or(BuildError::Colinear)?;
         let d = (2..n)
-            .find(|&d| orient_sign([a, b, c, d].map(p)) != Ordering::Equal)
+            .find(|&d| points.orient_sign([a, b, c, d]) != Ordering::Equal)
             .ok_or(BuildError::Coplanar)?;
-        let first = if orient_sign([a, b, c, d].map(p)) == Ordering::Greater {
+        let first = if points.orient_sign([a, b, c, d]) == Ordering::Greater {
             [a, b, c, d]
         } else {
             [b, a, c, d]
         };
 
         // About 6.5 tetrahedra per point, plus the ghosts.
-        let mut cells = Vec::with_capacity(7 * points.len() + 64);
+        let mut cells = Vec::with_capacity(7 * coordinates.len() + 64);
         cells.extend(
             initial_tets(first)
                 .iter()
@@ -147,11 +148,6 @@ impl<'a> Builder<'a> {
             boundary: Vec::new(),
             edges: EdgeTable::default(),
         })
-    }
-
-    #[inline]
-    fn point(&self, v: u32) -> DVec3 {
-        self.points[v as usize]
     }
 
     /// Insert vertex `v`: find a tetrahedron in conflict, grow the cavity of all
@@ -252,7 +248,7 @@ impl<'a> Builder<'a> {
     fn in_conflict(&self, t: u32, v: u32) -> bool {
         let tet = self.cells[t as usize].verts;
         let behind = if tet[3] == GHOST {
-            match orient_sign([tet[0], tet[1], tet[2], v].map(|x| self.point(x))) {
+            match self.points.orient_sign([tet[0], tet[1], tet[2], v]) {
                 Ordering::Greater => return true,
                 Ordering::Less => return false,
                 Ordering::Equal => {}
@@ -262,10 +258,7 @@ impl<'a> Builder<'a> {
             tet
         };
         let [a, b, c, d] = behind;
-        in_sphere_perturbed(
-            [a, b, c, d, v].map(|x| self.point(x)),
-            [a, b, c, d, v].map(|x| self.rank[x as usize]),
-        )
+        self.points.in_sphere_perturbed([a, b, c, d, v], [a, b, c, d, v].map(|x| self.rank[x as usize]))
     }
 
     /// Walk from `last` towards `v`, crossing any face that has `v` strictly
@@ -274,7 +267,6 @@ impl<'a> Builder<'a> {
     /// The walk terminates because the in-front-of relation of a (perturbed)
     /// Delaunay tetrahedralization is acyclic (Edelsbrunner 1990).
     fn locate(&self, v: u32) -> u32 {
-        let p = self.point(v);
         let mut t = self.last;
         let mut entry = 4; // Face we entered `t` through; none yet.
         'walk: loop {
@@ -282,14 +274,13 @@ impl<'a> Builder<'a> {
             if tet[3] == GHOST {
                 return t;
             }
-            let q = tet.map(|x| self.point(x));
             for i in 0..4 {
                 if i == entry {
                     continue;
                 }
-                let mut r = q;
-                r[i] = p;
-                if orient_sign(r) == Ordering::Less {
+                let mut r = tet;
+                r[i] = v;
+                if self.points.orient_sign(r) == Ordering::Less {
                     let next = self.cells[t as usize].adj[i];
                     t = next >> 2;
                     entry = (next & 3) as usize;

@@ -7,7 +7,8 @@
 //!    with the permanent bounded through the largest coordinate difference);
 //! 2. if the coordinates are integers on a common power-of-two grid of at
 //!    most [`GRID_BITS`] bits (always, for `f32` probes within a range of
-//!    2^16 of their spacing), integer arithmetic in 128 and 256 bits;
+//!    2^16 of their spacing), integer arithmetic in 128 and 256 bits (a
+//!    tetrahedralization finds the grid of all its points once, [`Gridded`]);
 //! 3. otherwise Shewchuk's adaptive predicates from the `robust` crate.
 //!
 //! Lattices make stage 1 fail often (their points are cospherical and
@@ -61,10 +62,16 @@ pub(crate) fn insphere(a: DVec3, b: DVec3, c: DVec3, d: DVec3, e: DVec3) -> f64 
 
 /// The exact sign of `orient(p[0], p[1], p[2], p[3])`.
 pub(crate) fn orient_sign(p: [DVec3; 4]) -> Ordering {
+    orient_sign_with(p, || on_grid(&p))
+}
+
+/// [`orient_sign`], `grid` giving the points on an integer grid if they have one.
+#[inline]
+fn orient_sign_with(p: [DVec3; 4], grid: impl FnOnce() -> Option<[[i64; 3]; 4]>) -> Ordering {
     if let Some(det) = orient_filtered(&p) {
         return det.total_cmp(&0.0);
     }
-    match on_grid(&p) {
+    match grid() {
         Some([a, b, c, d]) => orient_int(a, b, c, d),
         None => orient(p[0], p[1], p[2], p[3]).total_cmp(&0.0),
     }
@@ -82,10 +89,16 @@ pub(crate) fn orient_sign(p: [DVec3; 4]) -> Ordering {
 /// in decreasing rank order. At most two cofactors can vanish, and `e`'s
 /// never does, so the answer is always decided.
 pub(crate) fn in_sphere_perturbed(p: [DVec3; 5], rank: [u32; 5]) -> bool {
+    in_sphere_perturbed_with(p, rank, || on_grid(&p))
+}
+
+/// [`in_sphere_perturbed`], `grid` giving the points on an integer grid if they have one.
+#[inline]
+fn in_sphere_perturbed_with(p: [DVec3; 5], rank: [u32; 5], grid: impl FnOnce() -> Option<[[i64; 3]; 5]>) -> bool {
     if let Some(det) = insphere_filtered(&p) {
         return det > 0.0;
     }
-    let (det, grid) = match on_grid(&p) {
+    let (det, grid) = match grid() {
         Some(q) => (insphere_int(&q), Some(q)),
         None => (insphere(p[0], p[1], p[2], p[3], p[4]).total_cmp(&0.0), None),
     };
@@ -163,6 +176,63 @@ fn insphere_filtered(p: &[DVec3; 5]) -> Option<f64> {
 /// The coordinates of `p` as integers on their finest common power-of-two
 /// grid (`x = k · 2^lo`), if they span at most [`GRID_BITS`] bits.
 fn on_grid<const N: usize>(p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
+    let scale = grid_scale(p)?;
+    Some(p.map(|q| scaled(q, scale)))
+}
+
+/// `q`'s coordinates times `scale`, a power of two that makes them integers.
+#[inline]
+fn scaled(q: DVec3, scale: f64) -> [i64; 3] {
+    q.to_array().map(|x| (x * scale) as i64)
+}
+
+/// Points and, where they have one, their coordinates on their common integer grid
+/// ([`on_grid`] for all of them at once): a tetrahedralization's predicates then skip looking
+/// for a grid of their own in their exact stage, which lattices reach often. The signs are the
+/// same (both stages are exact).
+pub(crate) struct Gridded<'a> {
+    points: &'a [DVec3],
+    grid: Option<Vec<[i64; 3]>>,
+}
+
+impl<'a> Gridded<'a> {
+    pub(crate) fn new(points: &'a [DVec3]) -> Gridded<'a> {
+        let grid = grid_scale(points).map(|scale| points.iter().map(|&q| scaled(q, scale)).collect());
+        Gridded { points, grid }
+    }
+
+    #[inline]
+    pub(crate) fn point(&self, v: u32) -> DVec3 {
+        self.points[v as usize]
+    }
+
+    /// [`orient_sign`] of the points `v`.
+    #[inline]
+    pub(crate) fn orient_sign(&self, v: [u32; 4]) -> Ordering {
+        let p = v.map(|i| self.point(i));
+        orient_sign_with(p, || self.on_grid(v, &p))
+    }
+
+    /// [`in_sphere_perturbed`] of the points `v`.
+    #[inline]
+    pub(crate) fn in_sphere_perturbed(&self, v: [u32; 5], rank: [u32; 5]) -> bool {
+        let p = v.map(|i| self.point(i));
+        in_sphere_perturbed_with(p, rank, || self.on_grid(v, &p))
+    }
+
+    /// The points `v` (at `p`) on the common grid, else on their own.
+    #[inline]
+    fn on_grid<const N: usize>(&self, v: [u32; N], p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
+        match &self.grid {
+            Some(grid) => Some(v.map(|i| grid[i as usize])),
+            None => on_grid(p),
+        }
+    }
+}
+
+/// The power of two that puts the coordinates of `p` on their finest common integer grid, if
+/// they span at most [`GRID_BITS`] bits there.
+fn grid_scale(p: &[DVec3]) -> Option<f64> {
     let (mut lo, mut hi) = (i32::MAX, i32::MIN);
     for q in p {
         for x in [q.x, q.y, q.z] {
@@ -184,8 +254,7 @@ fn on_grid<const N: usize>(p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
     if hi - lo >= GRID_BITS || !(-1000..=1000).contains(&lo) {
         return None;
     }
-    let scale = f64::from_bits(((1023 - lo) as u64) << 52);
-    Some(p.map(|q| q.to_array().map(|x| (x * scale) as i64)))
+    Some(f64::from_bits(((1023 - lo) as u64) << 52))
 }
 
 /// Exact `orient` of integer points (differences < 2^41, so the
@@ -444,6 +513,37 @@ mod tests {
             n_cospherical += (insphere(p[0], p[1], p[2], p[3], p[4]) == 0.0) as usize;
         }
         assert!(n_checked > 10_000 && n_cospherical > 1_000 && n_coplanar > 10_000);
+    }
+
+    /// The predicates of points on their common grid give the signs of the points' own: on a
+    /// lattice (one grid for all), and on points too far apart in magnitude for one.
+    #[test]
+    fn a_common_grid_gives_the_same_signs() {
+        let axis = [0.0f32, 0.3, 0.6, 0.9, 1.7].map(|x| (x + 12.1) as f64);
+        let lattice: Vec<DVec3> = (0..125).map(|i| DVec3::new(axis[i % 5], axis[i / 5 % 5], axis[i / 25])).collect();
+        let mut scattered = lattice.clone();
+        scattered[7] = DVec3::new(1e-9, 3.0e4, 12.1);
+        let mut rng = Lcg(7);
+        for (points, common) in [(&lattice, true), (&scattered, false)] {
+            let gridded = Gridded::new(points);
+            assert_eq!(gridded.grid.is_some(), common);
+            let (mut n_zero, mut n_cospherical) = (0, 0);
+            for _ in 0..50_000 {
+                let v: [u32; 5] = std::array::from_fn(|_| rng.below(points.len()) as u32);
+                let p = v.map(|i| points[i as usize]);
+                let [a, b, c, d, _] = v;
+                let sign = gridded.orient_sign([a, b, c, d]);
+                assert_eq!(sign, orient_sign([p[0], p[1], p[2], p[3]]), "{p:?}");
+                n_zero += (sign == Ordering::Equal) as usize;
+                let distinct = (0..5).all(|i| (0..i).all(|j| p[i] != p[j]));
+                if distinct && sign == Ordering::Greater {
+                    let rank = [0, 1, 2, 3, 4];
+                    assert_eq!(gridded.in_sphere_perturbed(v, rank), in_sphere_perturbed(p, rank), "{p:?}");
+                    n_cospherical += (insphere(p[0], p[1], p[2], p[3], p[4]) == 0.0) as usize;
+                }
+            }
+            assert!(n_zero > 1_000 && n_cospherical > 100, "{n_zero} {n_cospherical}");
+        }
     }
 
     /// The integer stage agrees with `robust` on random f32 points of mixed
