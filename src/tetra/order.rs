@@ -6,8 +6,12 @@
 //! the Hilbert sort inside a round keeps each point close to the previous
 //! one, so the location walk is short. A set of at most one round's size
 //! (greedy tetrahedralizes a probe's 15–30 neighbours for every score) is
-//! inserted in rank order: there, the sort cost more than it saved (greedy
-//! 12 % faster on `cargo bench --bench greedy`'s 10k ELPs).
+//! inserted from the centre of its box outwards: BRIO's sort cost more than it
+//! saved there (greedy 12 % faster in rank order on `cargo bench --bench
+//! greedy`'s 10k ELPs), and starting from the middle, so that fewer points fall
+//! outside the hull built so far, is 5.7 % fewer instructions than rank order
+//! (callgrind, greedy's tetrahedralizations on zdm2 at 3 m). A shuffle is 6 %
+//! more.
 
 use glam::DVec3;
 
@@ -22,6 +26,10 @@ const HILBERT_BITS: u32 = 10;
 pub(crate) fn brio_order(points: &[DVec3]) -> Vec<u32> {
     let mut order: Vec<u32> = (0..points.len() as u32).collect();
     if points.len() <= MIN_ROUND {
+        let (lo, hi) = bounds(points);
+        let centre = (lo + hi) * 0.5;
+        let distance = |i: u32| points[i as usize].distance_squared(centre);
+        order.sort_by(|&i, &j| distance(i).total_cmp(&distance(j)).then(i.cmp(&j)));
         return order;
     }
     shuffle(&mut order);
@@ -62,10 +70,14 @@ fn shuffle(v: &mut [u32]) {
     }
 }
 
+/// The corners of the box around `points`.
+fn bounds(points: &[DVec3]) -> (DVec3, DVec3) {
+    points.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &p| (lo.min(p), hi.max(p)))
+}
+
 /// Hilbert index of every point on a `2^HILBERT_BITS` grid over the bounding box.
 fn hilbert_keys(points: &[DVec3]) -> Vec<u32> {
-    let lo = points.iter().copied().fold(DVec3::INFINITY, DVec3::min);
-    let hi = points.iter().copied().fold(DVec3::NEG_INFINITY, DVec3::max);
+    let (lo, hi) = bounds(points);
     let cells = (1u32 << HILBERT_BITS) as f64;
     let extent = (hi - lo).max(DVec3::splat(f64::MIN_POSITIVE));
     let scale = cells / extent;
