@@ -10,7 +10,7 @@
 //! [`daemon`] keeps probe files up to date as levels are saved, and [`view`] serves a page that shows
 //! them in 3D.
 
-// Module docs explain the code behind them and link its private items: the docs are read built
+// Module docs explain the code behind them and link its private items: they are meant to be built
 // with `cargo doc --document-private-items`, where those links resolve.
 #![allow(rustdoc::private_intra_doc_links)]
 

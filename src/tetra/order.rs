@@ -29,7 +29,7 @@ pub(crate) fn brio_order(points: &[DVec3]) -> Vec<u32> {
         let (lo, hi) = bounds(points);
         let centre = (lo + hi) * 0.5;
         let distance = |i: u32| points[i as usize].distance_squared(centre);
-        order.sort_by(|&i, &j| distance(i).total_cmp(&distance(j)).then(i.cmp(&j)));
+        order.sort_unstable_by(|&i, &j| distance(i).total_cmp(&distance(j)).then(i.cmp(&j)));
         return order;
     }
     shuffle(&mut order);

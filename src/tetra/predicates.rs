@@ -210,19 +210,19 @@ impl<'a> Gridded<'a> {
     #[inline]
     pub(crate) fn orient_sign(&self, v: [u32; 4]) -> Ordering {
         let p = v.map(|i| self.point(i));
-        orient_sign_with(p, || self.on_grid(v, &p))
+        orient_sign_with(p, || self.integers(v, &p))
     }
 
     /// [`in_sphere_perturbed`] of the points `v`.
     #[inline]
     pub(crate) fn in_sphere_perturbed(&self, v: [u32; 5], rank: [u32; 5]) -> bool {
         let p = v.map(|i| self.point(i));
-        in_sphere_perturbed_with(p, rank, || self.on_grid(v, &p))
+        in_sphere_perturbed_with(p, rank, || self.integers(v, &p))
     }
 
-    /// The points `v` (at `p`) on the common grid, else on their own.
+    /// The points `v` (at `p`) on the common grid, else on their own ([`on_grid`]).
     #[inline]
-    fn on_grid<const N: usize>(&self, v: [u32; N], p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
+    fn integers<const N: usize>(&self, v: [u32; N], p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
         match &self.grid {
             Some(grid) => Some(v.map(|i| grid[i as usize])),
             None => on_grid(p),
