@@ -1,6 +1,6 @@
 //! Ray-tracing throughput on real scenes from `../shared/scenes`: BVH build time, and closest-hit
 //! and occlusion rates on 2 threads for 2M rays of each generated kind (fixed seed), and the
-//! bake's own:
+//! bake's own (builds best of ten, batches best of three):
 //! - random: origins uniform in the scene's bounding box, directions uniform on the sphere;
 //! - probe: 2000 origins with 1000 random directions each, a probe's rays next to each other;
 //! - probe, sorted: the same with each probe's directions sorted along a space-filling curve,
@@ -52,6 +52,7 @@ const RAYS_PER_PROBE: usize = 1000;
 const N_LIGHTS: usize = 16;
 const THREADS: usize = 2;
 const REPEATS: usize = 3;
+const BUILD_REPEATS: usize = 10;
 const COLUMNS: [&str; 5] = ["random", "probe", "probe, sorted", "shadow", "bake"];
 const BAKE_ELPS: usize = 4000;
 
@@ -61,7 +62,7 @@ fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(THREADS).build().unwrap();
     println!(
-        "{THREADS} threads, {N_RAYS} rays per batch, best of {REPEATS}. Mrays/s closest / occlusion, \
+        "{THREADS} threads, {N_RAYS} rays per batch, best of {REPEATS} (builds of {BUILD_REPEATS}, taking turns with Embree's). Mrays/s closest / occlusion, \
          by wall-clock time (by CPU time / {THREADS})"
     );
     print!("{:<8} {:>8} {:>9}", "scene", "tris", "build ms");
@@ -83,10 +84,24 @@ fn main() {
 
 fn bench_scene(name: &str, scene: &Scene) {
     let tris = &scene.triangles;
-    let (build_s, tracer) = best_of(|| Tracer::build(tris));
-    let batches = batches(&tracer, scene);
+    // Builds are short and the host noisy: more of them than of the batches, taking turns
+    // with Embree's so that both see the host as it is then.
+    let (mut build_s, mut tracer) = (f64::INFINITY, None);
     #[cfg(feature = "embree-bench")]
-    let (embree_build_s, embree) = best_of(|| embree::Scene::new(tris));
+    let (mut embree_build_s, mut embree) = (f64::INFINITY, None);
+    for _ in 0..BUILD_REPEATS {
+        let (s, built) = timed(|| Tracer::build(tris));
+        (build_s, tracer) = (build_s.min(s), Some(built));
+        #[cfg(feature = "embree-bench")]
+        {
+            let (s, built) = timed(|| embree::Scene::new(tris));
+            (embree_build_s, embree) = (embree_build_s.min(s), Some(built));
+        }
+    }
+    let tracer = tracer.expect("built at least once");
+    #[cfg(feature = "embree-bench")]
+    let embree = embree.expect("built at least once");
+    let batches = batches(&tracer, scene);
     // Each batch timed with both tracers in turn, so that both see the host as it is then.
     let mut ours = Vec::new();
     #[cfg(feature = "embree-bench")]
@@ -261,11 +276,17 @@ fn best_of<T>(mut f: impl FnMut() -> T) -> (f64, T) {
     let mut best = f64::INFINITY;
     let mut out = None;
     for _ in 0..REPEATS {
-        let start = Instant::now();
-        out = Some(f());
-        best = best.min(start.elapsed().as_secs_f64());
+        let (s, o) = timed(&mut f);
+        best = best.min(s);
+        out = Some(o);
     }
-    (best, out.unwrap())
+    (best, out.expect("REPEATS is not zero"))
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (f64, T) {
+    let start = Instant::now();
+    let out = f();
+    (start.elapsed().as_secs_f64(), out)
 }
 
 /// Embree 3 through a minimal FFI, the same queries as `Tracer`.

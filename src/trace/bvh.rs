@@ -1,5 +1,6 @@
-//! The only user of obvhs: builds its compressed wide BVH (CWBVH), keeps its child boxes in
-//! floats with a link per child ([`Node`]), and walks that depth first in the order of obvhs'
+//! With its child [`collapse`], the only user of obvhs: builds its binary BVH, collapses that into
+//! eight-wide nodes as obvhs' compressed wide BVH (CWBVH) builder does, keeps their child boxes in
+//! floats with a link per child ([`Node`]), and walks them depth first in the order of obvhs'
 //! `traverse!` ([`Bvh::walk`]).
 //!
 //! Around that we bring our own
@@ -87,6 +88,16 @@
 //!   within the noise (0.98 → 0.97 zdm2, 0.71 → 0.73 pandora, 0.79 → 0.79 Littlest Tokyo, 0.77 →
 //!   0.78 room, three alternating runs).
 //!
+//! - obvhs' collapse of its binary tree into wide nodes ([`collapse`]) done by our own code, forked
+//!   over subtrees and written straight into [`Node`]s, for the same tree
+//!   (`the_collapse_is_obvhs_own`): obvhs' runs on one thread, through its quantized nodes, and was
+//!   half of a build (Littlest Tokyo on one thread: its costs 21–23 ms and its conversion 25 ms of
+//!   67). Built ten times in turn with Embree's, three alternating runs on a loaded host, our
+//!   build time as a multiple of Embree's: zdm2 2.0, 2.8, 3.8 → 2.0, 1.6, 1.7; pandora 2.9, 2.6,
+//!   2.7 → 2.3, 2.8, 2.2; Littlest Tokyo 2.8, 4.4, 2.7 → 2.7, 2.8, 2.4; room 3.6, 2.2, 2.7 → 2.4,
+//!   2.2, 2.1. On one thread it is slower than obvhs' (67 against 47 ms on Littlest Tokyo: two
+//!   passes more, the subtrees' sizes and the leaf slots); with more cores it gains more.
+//!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
 //!   eight-wide leaf test over per-coordinate arrays (twelve cache lines for a node's triangles
@@ -142,6 +153,15 @@
 //!   the bounces and shadow rays after them are most of the work.
 //! - An ELP's directions sorted along the curve, for single rays: zdm2's bake (`benches/bake.rs`,
 //!   trace stage) 4.90 → 5.16 s over eight alternating runs, within the noise.
+//! - Two walks interleaved in one thread for a batch (`Tracer::closest_hits`, `occluded_batch`),
+//!   each lane taking the batch's next ray when its own is done, so that one walk's loads overlap the
+//!   other's (the earlier pairing of two rays, for a whole batch): over three alternating runs,
+//!   lpnnd / Embree 0.723 → 0.755 pandora, 0.720 → 0.762 room, 0.882 → 0.955 zdm2, but 0.767 →
+//!   0.728 Littlest Tokyo. Occlusion gained most (random rays 0.70 → 0.84 pandora, 0.63 → 0.81
+//!   room), closest hits on shadow rays lost (0.70 → 0.61 pandora, 0.70 → 0.55 Littlest Tokyo):
+//!   a walk kept in memory between steps, not registers, costs what the overlap saves. Four walks
+//!   were slower than two on every scene (two runs: 0.738 against 0.756 pandora, 0.712 against
+//!   0.754 Littlest Tokyo). Not worth a transport that issues its rays in batches.
 //!
 //! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
 //! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
@@ -153,10 +173,9 @@
 use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
 use glam::{Vec3A, Vec3Swizzles};
-use obvhs::{
-    cwbvh::{builder::build_cwbvh_from_tris, node::CwBvhNode, CwBvh},
-    BvhBuildParams,
-};
+use obvhs::{aabb::Aabb, bvh2::reinsertion::ReinsertionOptimizer, bvh2::Bvh2, ploc::PlocBuilder, splits::split_aabbs_preset, Boundable, BvhBuildParams};
+
+mod collapse;
 
 fn build_params(preset: BuildPreset) -> BvhBuildParams {
     match preset {
@@ -171,8 +190,8 @@ fn build_params(preset: BuildPreset) -> BvhBuildParams {
 }
 
 pub(super) struct Bvh {
-    /// obvhs' nodes with their child boxes in floats ([`Node`]), each node's leaf triangles moved
-    /// to a slot range of its own that starts at a multiple of [`LANES`] ([`lay_out_leaves`]).
+    /// The wide nodes ([`Node`]), each node's leaf triangles in a slot range of its own that
+    /// starts at a multiple of [`LANES`] ([`collapse`]).
     nodes: Vec<Node>,
     /// The triangles in BVH leaf order, [`LANES`] slots to an entry ([`Bvh::tri`]), so a leaf's
     /// triangles are adjacent in memory instead of one indirection away; the slots that pad a
@@ -224,12 +243,17 @@ impl Bvh {
     }
 
     fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel, preset: BuildPreset) -> Bvh {
-        let (cwbvh, layout) = build_cwbvh(triangles, kept, preset);
-        let index: Vec<u32> = layout.iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[cwbvh.primitive_indices[p as usize] as usize] }).collect();
+        let params = build_params(preset);
+        let (nodes, layout) = collapse::collapse(&build_bvh2(triangles, kept, &params), params.max_prims_per_leaf.clamp(1, 3));
+        Bvh::of(triangles, kept, nodes, &layout, kernel)
+    }
+
+    /// The BVH of `nodes`, whose leaf slots hold the triangles `kept[layout[slot]]`.
+    fn of(triangles: &[Triangle], kept: &[u32], nodes: Vec<Node>, layout: &[u32], kernel: Kernel) -> Bvh {
+        let index: Vec<u32> = layout.iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[p as usize] }).collect();
         let tris: Vec<Tri> = index.iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
         let tie = index.iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
         let n_padding = layout.iter().filter(|&&p| p == u32::MAX).count();
-        let nodes = Node::of(&cwbvh, &tris);
         Bvh { frame: frame(&nodes), nodes, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
     }
 
@@ -427,9 +451,10 @@ fn octant(direction: Vec3A) -> u32 {
     (if direction.x < 0.0 { 0 } else { 4 }) | (if direction.y < 0.0 { 0 } else { 2 }) | (if direction.z < 0.0 { 0 } else { 1 })
 }
 
-/// obvhs' BVH over `kept` (indices into `triangles`) with its leaves laid out by
-/// [`lay_out_leaves`], and that layout.
-fn build_cwbvh(triangles: &[Triangle], kept: &[u32], preset: BuildPreset) -> (CwBvh, Vec<u32>) {
+/// obvhs' binary BVH over `kept` (indices into `triangles`), as its `build_cwbvh_from_tris`
+/// makes it before the collapse: PLOC (over pre-split boxes where `params` asks for them), then
+/// reinsertion.
+fn build_bvh2(triangles: &[Triangle], kept: &[u32], params: &BvhBuildParams) -> Bvh2 {
     let input: Vec<obvhs::triangle::Triangle> = kept
         .iter()
         .map(|&i| {
@@ -437,43 +462,33 @@ fn build_cwbvh(triangles: &[Triangle], kept: &[u32], preset: BuildPreset) -> (Cw
             obvhs::triangle::Triangle { v0, v1, v2 }
         })
         .collect();
-    let mut cwbvh = build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default());
-    let layout = lay_out_leaves(&mut cwbvh);
-    (cwbvh, layout)
+    let indices = (0..input.len() as u32).collect::<Vec<_>>();
+    let mut ploc = PlocBuilder::with_capacity(input.len());
+    let (search, precision, depth) = (params.ploc_search_distance, params.sort_precision, params.search_depth_threshold);
+    let mut bvh2 = if params.pre_split {
+        let mut aabbs: Vec<Aabb> = input.iter().map(Boundable::aabb).collect();
+        let (largest, sum) = aabbs.iter().fold((0.0f32, 0.0f32), |(largest, sum), a| (a.half_area().max(largest), sum + a.half_area()));
+        let mut indices = indices;
+        split_aabbs_preset(&mut aabbs, &mut indices, &input, sum / input.len() as f32, largest);
+        ploc.build(search, &aabbs, indices, precision, depth)
+    } else {
+        ploc.build(search, &input, indices, precision, depth)
+    };
+    bvh2.uses_spatial_splits = params.pre_split;
+    ReinsertionOptimizer::default().run(&mut bvh2, params.reinsertion_batch_ratio, None);
+    bvh2
 }
 
 /// How many triangles the wide test takes at once, and what each node's slot range is padded to.
 const LANES: usize = 8;
 
-/// Moves each node's leaf triangles to slots of their own starting at a multiple of [`LANES`],
-/// padded to one, so the wide test loads a node's triangles as whole [`TriLanes`]. Returns, for
-/// each new slot, the old one (`u32::MAX` for padding). A node's leaves keep their offsets from
-/// its `primitive_base_idx`, so its child bits still name the same triangles.
-fn lay_out_leaves(cwbvh: &mut CwBvh) -> Vec<u32> {
-    let mut layout = Vec::with_capacity(cwbvh.primitive_indices.len() * 3 / 2);
-    for node in &mut cwbvh.nodes {
-        let end = (0..8).filter(|&c| node.is_leaf(c) && !node.is_child_empty(c)).map(|c| {
-            let (start, count) = node.child_primitives(c);
-            start - node.primitive_base_idx + count
-        });
-        let Some(len) = end.max() else { continue };
-        let start = layout.len();
-        layout.extend(node.primitive_base_idx..node.primitive_base_idx + len);
-        layout.resize(layout.len().next_multiple_of(LANES), u32::MAX);
-        node.primitive_base_idx = start as u32;
-    }
-    layout
-}
-
-/// A CWBVH node as the walk reads it: the child boxes in floats, coordinate by coordinate
-/// (`lo[axis][child]`), so the box test loads its planes instead of converting obvhs' 8-bit
+/// A wide node as the walk reads it: the child boxes in floats, coordinate by coordinate
+/// (`lo[axis][child]`), so the box test loads its planes instead of converting a CWBVH's 8-bit
 /// offsets on every visit, and each child's link ([`Node::child`]). 256 bytes, cache-line
 /// aligned, like an Embree BVH8 node: the planes on three lines, the links on the fourth.
 ///
-/// Each box is obvhs' quantized one (rounded outward to its parent's grid) cut down to the
-/// bounds of what it holds: the triangles of a leaf child, the child boxes of an inner one. So
-/// it is tighter, and still holds every point of its triangles that the quantized box does
-/// (with spatial splits a leaf holds part of a triangle, the quantized box that part).
+/// Each box is the box of the binary node the child was: the bounds of its triangles (with
+/// spatial splits, of the parts of them it holds).
 #[derive(Clone, PartialEq, Debug)]
 #[repr(C, align(64))]
 struct Node {
@@ -499,66 +514,8 @@ impl Node {
         &planes[(row - start) / 8]
     }
 
-    /// `tris` by leaf slot, after [`lay_out_leaves`] ([`Tri::NEVER`] in padding slots).
-    fn of(cwbvh: &CwBvh, tris: &[Tri]) -> Vec<Node> {
-        let mut nodes: Vec<Node> = cwbvh
-            .nodes
-            .iter()
-            .map(|n| Node {
-                lo: [[f32::MAX; 8]; 3],
-                hi: [[f32::MIN; 8]; 3],
-                child: std::array::from_fn(|c| {
-                    if n.is_child_empty(c) {
-                        0
-                    } else if n.is_leaf(c) {
-                        let (start, count) = n.child_primitives(c);
-                        ((1 << count) - 1) << (start - n.primitive_base_idx)
-                    } else {
-                        n.child_node_index(c)
-                    }
-                }),
-                primitive_base_idx: n.primitive_base_idx,
-                imask: n.imask,
-            })
-            .collect();
-        if nodes.is_empty() {
-            return nodes;
-        }
-        // Children before parents: a walk from the root, parents first, taken backwards.
-        let mut order = Vec::with_capacity(nodes.len());
-        let mut pending = vec![0usize];
-        while let Some(n) = pending.pop() {
-            order.push(n);
-            let node = &cwbvh.nodes[n];
-            pending.extend((0..8).filter(|&c| !node.is_leaf(c)).map(|c| node.child_node_index(c) as usize));
-        }
-        for &n in order.iter().rev() {
-            let node = &cwbvh.nodes[n];
-            for c in (0..8).filter(|&c| !node.is_child_empty(c)) {
-                let (mut lo, mut hi) = (Vec3A::INFINITY, Vec3A::NEG_INFINITY);
-                if node.is_leaf(c) {
-                    let (start, count) = node.child_primitives(c);
-                    for tri in &tris[start as usize..(start + count) as usize] {
-                        lo = lo.min(tri.a.min(tri.b).min(tri.c));
-                        hi = hi.max(tri.a.max(tri.b).max(tri.c));
-                    }
-                } else {
-                    let child = &nodes[node.child_node_index(c) as usize];
-                    for k in 0..8 {
-                        let [child_lo, child_hi] = child.child_box(k);
-                        lo = lo.min(child_lo);
-                        hi = hi.max(child_hi);
-                    }
-                }
-                let (q_lo, q_hi) = quantized_box(node, c);
-                for axis in 0..3 {
-                    nodes[n].lo[axis][c] = lo[axis].max(q_lo[axis]);
-                    nodes[n].hi[axis][c] = hi[axis].min(q_hi[axis]);
-                }
-            }
-        }
-        nodes
-    }
+    /// A node with no children.
+    const EMPTY: Node = Node { lo: [[f32::MAX; 8]; 3], hi: [[f32::MIN; 8]; 3], child: [0; 8], primitive_base_idx: 0, imask: 0 };
 
     /// Child `c`'s box (inverted, `f32::MAX` to `f32::MIN`, where the child is empty).
     fn child_box(&self, c: usize) -> [Vec3A; 2] {
@@ -578,16 +535,6 @@ impl Node {
     }
 }
 
-/// Child `c`'s box on its parent's grid, `p + q·2^e`, rounded outward to floats.
-fn quantized_box(node: &CwBvhNode, c: usize) -> (Vec3A, Vec3A) {
-    let e = node.compute_extent().as_dvec3();
-    let p = Vec3A::from(node.p).as_dvec3();
-    let q = |v: [u8; 8]| f64::from(v[c]);
-    let lo = p + glam::DVec3::new(q(node.child_min_x), q(node.child_min_y), q(node.child_min_z)) * e;
-    let hi = p + glam::DVec3::new(q(node.child_max_x), q(node.child_max_y), q(node.child_max_z)) * e;
-    // One step beyond the nearest float covers both roundings (f64's is far below half a step).
-    (lo.as_vec3a().to_array().map(f32::next_down).into(), hi.as_vec3a().to_array().map(f32::next_up).into())
-}
 
 /// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
 /// answers bit for bit.
@@ -1108,6 +1055,7 @@ mod heightfield;
 mod tests {
     use super::*;
     use glam::{vec3, Vec3};
+    use obvhs::cwbvh::{builder::build_cwbvh_from_tris, CwBvh};
 
     fn quad(a: Vec3, b: Vec3, c: Vec3, d: Vec3) -> [Triangle; 2] {
         [Triangle { v: [a, b, c], material: 0 }, Triangle { v: [a, c, d], material: 0 }]
@@ -1299,10 +1247,9 @@ mod tests {
     /// directions, and shadow rays between their hits, closest hit and blocker bit for bit.
     #[test]
     fn kernels_agree_bitwise_on_real_scenes() {
-        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
-        if Kernel::detect() == Kernel::Portable || !root.is_dir() {
+        if Kernel::detect() == Kernel::Portable {
             use std::io::Write;
-            let _ = writeln!(std::io::stderr(), "SKIP kernels_agree_bitwise_on_real_scenes: no AVX2, or {} is absent", root.display());
+            let _ = writeln!(std::io::stderr(), "SKIP kernels_agree_bitwise_on_real_scenes: no AVX2");
             return;
         }
         let mut s = 3u32;
@@ -1310,10 +1257,7 @@ mod tests {
             s = s.wrapping_mul(1664525).wrapping_add(1013904223);
             (s >> 8) as f32 / (1 << 24) as f32
         };
-        // The tracer bench's four scenes: a level, an interior of large axis-aligned walls, a
-        // city of small detail, a furnished room.
-        for scene in ["godot_zdm2/zdm2.glb", "sauerbraten_pandora/pandora.glb", "littlest_tokyo/LittlestTokyo_untextured.glb", "godot_room/room.glb"] {
-            let tris = crate::scene::gltf::load(&root.join(scene), 1.0).unwrap().triangles;
+        for (scene, tris) in real_scenes("kernels_agree_bitwise_on_real_scenes") {
             let [portable, avx2] = [Kernel::Portable, Kernel::detect()].map(|k| build(&tris, k));
             let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
             let mut hits = Vec::new();
@@ -1342,53 +1286,110 @@ mod tests {
         }
     }
 
-    /// The exact bounds of the triangles under child `c` of node `n` (obvhs' `cwbvh` for the
-    /// links, `bvh` for the boxes), and whether every child box holds them.
-    fn subtree_box(cwbvh: &CwBvh, bvh: &Bvh, n: usize, c: usize, bad: &mut Vec<String>) -> (glam::DVec3, glam::DVec3) {
-        let node = &cwbvh.nodes[n];
+    /// The exact bounds of the triangles under child `c` of node `n`; notes where a child box
+    /// misses them, or (where `tight`) is larger.
+    fn subtree_box(bvh: &Bvh, n: usize, c: usize, tight: bool, bad: &mut Vec<String>) -> (glam::DVec3, glam::DVec3) {
+        let node = &bvh.nodes[n];
         let (mut lo, mut hi) = (glam::DVec3::INFINITY, glam::DVec3::NEG_INFINITY);
-        if node.is_leaf(c) {
-            let (start, count) = node.child_primitives(c);
-            for slot in start..start + count {
-                let t = bvh.tri(slot as usize);
+        if node.imask & (1 << c) == 0 {
+            let slots = node.child[c];
+            for bit in (0..32).filter(|&b| slots & (1 << b) != 0) {
+                let t = bvh.tri(node.primitive_base_idx as usize + bit);
                 for v in [t.a, t.b, t.c] {
                     lo = lo.min(v.as_dvec3());
                     hi = hi.max(v.as_dvec3());
                 }
             }
         } else {
-            let child = node.child_node_index(c) as usize;
+            let child = node.child[c] as usize;
             for k in 0..8 {
-                if !cwbvh.nodes[child].is_child_empty(k) {
-                    let (a, b) = subtree_box(cwbvh, bvh, child, k, bad);
+                if bvh.nodes[child].child_box(k)[0].x != f32::MAX {
+                    let (a, b) = subtree_box(bvh, child, k, tight, bad);
                     lo = lo.min(a);
                     hi = hi.max(b);
                 }
             }
         }
-        let [b_lo, b_hi] = bvh.nodes[n].child_box(c).map(Vec3A::as_dvec3);
-        if b_lo.cmpgt(lo).any() || b_hi.cmplt(hi).any() {
+        let [b_lo, b_hi] = node.child_box(c).map(Vec3A::as_dvec3);
+        if b_lo.cmpgt(lo).any() || b_hi.cmplt(hi).any() || (tight && (b_lo != lo || b_hi != hi)) {
             bad.push(format!("node {n} child {c}: box {b_lo}..{b_hi} exact {lo}..{hi}"));
         }
         (lo, hi)
     }
 
-    /// Every child box holds all of its triangles, for every preset, on a heightfield whose
-    /// vertices sit on obvhs' grid lines (where its quantized boxes do too, so cutting them down
-    /// to what they hold must keep that): the box test's slack has only its own rounding to cover.
+    /// The tracer bench's four scenes from `../shared/scenes` (a level, an interior of large
+    /// axis-aligned walls, a city of small detail, a furnished room), or none, with a message
+    /// that `test` skips them, where that folder is absent.
+    fn real_scenes(test: &str) -> Vec<(String, Vec<Triangle>)> {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
+        if !root.is_dir() {
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "SKIP {test} on real scenes: {} is absent", root.display());
+            return Vec::new();
+        }
+        ["godot_zdm2/zdm2.glb", "sauerbraten_pandora/pandora.glb", "littlest_tokyo/LittlestTokyo_untextured.glb", "godot_room/room.glb"]
+            .into_iter()
+            .map(|scene| (scene.to_string(), crate::scene::gltf::load(&root.join(scene), 1.0).unwrap().triangles))
+            .collect()
+    }
+
+    /// Every child box holds all of its triangles, for every preset, and is their bounds where
+    /// no triangle is split, on a heightfield whose vertices sit on obvhs' grid lines: the box
+    /// test's slack has only its own rounding to cover.
     #[test]
     fn child_boxes_hold_their_triangles() {
         let tris: Vec<Triangle> = super::heightfield::heightfield().into_iter().map(|v| Triangle { v, material: 0 }).collect();
         for preset in BuildPreset::ALL {
             let bvh = Bvh::build_with(&tris, &all(&tris), Kernel::Portable, preset);
-            let (cwbvh, _) = build_cwbvh(&tris, &all(&tris), preset);
             let mut bad = Vec::new();
-            for c in 0..8 {
-                if !cwbvh.nodes[0].is_child_empty(c) {
-                    subtree_box(&cwbvh, &bvh, 0, c, &mut bad);
+            for c in (0..8).filter(|&c| bvh.nodes[0].child_box(c)[0].x != f32::MAX) {
+                subtree_box(&bvh, 0, c, !build_params(preset).pre_split, &mut bad);
+            }
+            assert!(bad.is_empty(), "{preset:?}: {} boxes are not their triangles' bounds, {:?}", bad.len(), &bad[..bad.len().min(3)]);
+        }
+    }
+
+    /// obvhs' own collapse of the same binary BVH.
+    fn obvhs_cwbvh(tris: &[Triangle], preset: BuildPreset) -> CwBvh {
+        let input: Vec<obvhs::triangle::Triangle> = tris.iter().map(|t| {
+            let [v0, v1, v2] = t.v.map(Vec3A::from);
+            obvhs::triangle::Triangle { v0, v1, v2 }
+        }).collect();
+        build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default())
+    }
+
+    /// Our collapse gives obvhs' tree: the same nodes in the same order, the same links, and
+    /// the same triangles in each leaf, in order; for every preset on a soup and a heightfield,
+    /// and for the default one on the real scenes present.
+    #[test]
+    fn the_collapse_is_obvhs_own() {
+        let heightfield: Vec<Triangle> = super::heightfield::heightfield().into_iter().map(|v| Triangle { v, material: 0 }).collect();
+        let mut cases: Vec<(String, Vec<Triangle>, Vec<BuildPreset>)> =
+            vec![("soup".into(), soup(3000, 7), BuildPreset::ALL.to_vec()), ("heightfield".into(), heightfield, BuildPreset::ALL.to_vec())];
+        for (name, tris) in real_scenes("the_collapse_is_obvhs_own") {
+            cases.push((name, tris, vec![BuildPreset::default()]));
+        }
+        for (name, tris, presets) in &cases {
+            for &preset in presets {
+                let ours = Bvh::build_with(tris, &all(tris), Kernel::Portable, preset);
+                let theirs = obvhs_cwbvh(tris, preset);
+                assert_eq!(ours.nodes.len(), theirs.nodes.len(), "{name} {preset:?}: node count");
+                for (n, (a, b)) in ours.nodes.iter().zip(&theirs.nodes).enumerate() {
+                    assert_eq!(a.imask, b.imask, "{name} {preset:?}: node {n}'s inner children");
+                    for c in 0..8 {
+                        let at = format!("{name} {preset:?}: node {n} child {c}");
+                        if b.is_child_empty(c) {
+                            assert_eq!((a.child[c], a.child_box(c)), (0, Node::EMPTY.child_box(c)), "{at} is empty");
+                        } else if b.is_leaf(c) {
+                            let (start, count) = b.child_primitives(c);
+                            let mine: Vec<u32> = (0..32).filter(|&k| a.child[c] & (1 << k) != 0).map(|k| ours.index[a.primitive_base_idx as usize + k]).collect();
+                            assert_eq!(mine, theirs.primitive_indices[start as usize..(start + count) as usize], "{at}'s triangles");
+                        } else {
+                            assert_eq!(a.child[c], b.child_node_index(c), "{at}'s link");
+                        }
+                    }
                 }
             }
-            assert!(bad.is_empty(), "{preset:?}: {} boxes miss their triangles, {:?}", bad.len(), &bad[..bad.len().min(3)]);
         }
     }
 
@@ -1397,7 +1398,7 @@ mod tests {
     #[test]
     fn the_walk_octant_is_obvhs_own() {
         let soup = soup(10, 3);
-        let (cwbvh, _) = build_cwbvh(&soup, &all(&soup), BuildPreset::default());
+        let cwbvh = obvhs_cwbvh(&soup, BuildPreset::default());
         for x in [-1.0, -0.0, 0.0, 1.0] {
             for y in [-1.0, -0.0, 0.0, 1.0] {
                 for z in [-1.0, -0.0, 0.0, 1.0] {
