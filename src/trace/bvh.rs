@@ -92,11 +92,13 @@
 //!   over subtrees and written straight into [`Node`]s, for the same tree
 //!   (`the_collapse_is_obvhs_own`): obvhs' runs on one thread, through its quantized nodes, and was
 //!   half of a build (Littlest Tokyo on one thread: its costs 21–23 ms and its conversion 25 ms of
-//!   67). Built ten times in turn with Embree's, three alternating runs on a loaded host, our
-//!   build time as a multiple of Embree's: zdm2 2.0, 2.8, 3.8 → 2.0, 1.6, 1.7; pandora 2.9, 2.6,
-//!   2.7 → 2.3, 2.8, 2.2; Littlest Tokyo 2.8, 4.4, 2.7 → 2.7, 2.8, 2.4; room 3.6, 2.2, 2.7 → 2.4,
-//!   2.2, 2.1. On one thread it is slower than obvhs' (67 against 47 ms on Littlest Tokyo: two
-//!   passes more, the subtrees' sizes and the leaf slots); with more cores it gains more.
+//!   67). Its passes after the tree (the slots' triangles, their tie keys and lanes) run in
+//!   parallel too, and the slack's frame is the root's box (child boxes nest). Built ten times in
+//!   turn with Embree's, alternating runs on a loaded host, our build time as a multiple of
+//!   Embree's, five runs before and seven after: zdm2 2.0–3.8 → 1.6–2.0, pandora 2.6–3.2 →
+//!   2.2–2.8, Littlest Tokyo 2.7–4.4 → 2.4–2.9, room 2.2–3.6 → 1.8–2.4. On one thread it is
+//!   slower than obvhs' (67 against 47 ms on Littlest Tokyo: two passes more, the subtrees' sizes
+//!   and the leaf slots); with more cores it gains more.
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -173,6 +175,7 @@
 use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
 use glam::{Vec3A, Vec3Swizzles};
+use rayon::prelude::*;
 use obvhs::{aabb::Aabb, bvh2::reinsertion::ReinsertionOptimizer, bvh2::Bvh2, ploc::PlocBuilder, splits::split_aabbs_preset, Boundable, BvhBuildParams};
 
 mod collapse;
@@ -250,9 +253,9 @@ impl Bvh {
 
     /// The BVH of `nodes`, whose leaf slots hold the triangles `kept[layout[slot]]`.
     fn of(triangles: &[Triangle], kept: &[u32], nodes: Vec<Node>, layout: &[u32], kernel: Kernel) -> Bvh {
-        let index: Vec<u32> = layout.iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[p as usize] }).collect();
-        let tris: Vec<Tri> = index.iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
-        let tie = index.iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
+        let index: Vec<u32> = layout.par_iter().map(|&p| if p == u32::MAX { u32::MAX } else { kept[p as usize] }).collect();
+        let tris: Vec<Tri> = index.par_iter().map(|&i| if i == u32::MAX { Tri::NEVER } else { Tri::new(&triangles[i as usize]) }).collect();
+        let tie = index.par_iter().map(|&i| if i == u32::MAX { 0 } else { super::tie_key(&triangles[i as usize].v) }).collect();
         let n_padding = layout.iter().filter(|&&p| p == u32::MAX).count();
         Bvh { frame: frame(&nodes), nodes, lanes: TriLanes::of(&tris), index, tie, n_triangles: kept.len(), n_padding, kernel }
     }
@@ -428,8 +431,8 @@ impl Bvh {
     /// those with none left out: their slots hold a triangle no ray hits. The boxes still
     /// bound what is left, so the traversal stays exact. `n_triangles` is the count left.
     pub(super) fn renumbered(&self, current: &[Option<u32>], n_triangles: usize) -> Bvh {
-        let index: Vec<u32> = self.index.iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
-        let tris: Vec<Tri> = index.iter().enumerate().map(|(slot, &i)| if i == u32::MAX { Tri::NEVER } else { self.tri(slot) }).collect();
+        let index: Vec<u32> = self.index.par_iter().map(|&i| current.get(i as usize).copied().flatten().unwrap_or(u32::MAX)).collect();
+        let tris: Vec<Tri> = index.par_iter().enumerate().map(|(slot, &i)| if i == u32::MAX { Tri::NEVER } else { self.tri(slot) }).collect();
         Bvh { nodes: self.nodes.clone(), lanes: TriLanes::of(&tris), index, tie: self.tie.clone(), n_triangles, n_padding: self.n_padding, frame: self.frame, kernel: self.kernel }
     }
 
@@ -804,7 +807,7 @@ struct TriLanes {
 impl TriLanes {
     /// `tris` in groups of [`LANES`] (its length a multiple of it).
     fn of(tris: &[Tri]) -> Vec<TriLanes> {
-        tris.chunks_exact(LANES)
+        tris.par_chunks_exact(LANES)
             .map(|group| {
                 let mut v = [[[0.0; LANES]; 3]; 3];
                 for (lane, tri) in group.iter().enumerate() {
@@ -911,8 +914,11 @@ fn slab_slack(frame: &[Vec3A; 2], ray: &obvhs::ray::Ray) -> Vec3A {
 
 /// The box holding every child box.
 fn frame(nodes: &[Node]) -> [Vec3A; 2] {
+    // The root's: a child box holds its children's boxes (each is the bounds of what it holds).
     // Empty children's inverted boxes move neither bound.
-    nodes.iter().flat_map(|node| (0..8).map(|c| node.child_box(c))).fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], [a, b]| [lo.min(a), hi.max(b)])
+    nodes.first().map_or([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |root| {
+        (0..8).map(|c| root.child_box(c)).fold([Vec3A::INFINITY, Vec3A::NEG_INFINITY], |[lo, hi], [a, b]| [lo.min(a), hi.max(b)])
+    })
 }
 
 /// A ray's slabs for the child-box tests, the same for every node: a plane `b`'s entry and exit
@@ -1346,6 +1352,9 @@ mod tests {
                 subtree_box(&bvh, 0, c, !build_params(preset).pre_split, &mut bad);
             }
             assert!(bad.is_empty(), "{preset:?}: {} boxes are not their triangles' bounds, {:?}", bad.len(), &bad[..bad.len().min(3)]);
+            let [lo, hi] = bvh.frame;
+            let outside = bvh.nodes.iter().flat_map(|n| (0..8).map(|c| n.child_box(c))).filter(|[a, b]| a.x <= b.x && (a.cmplt(lo).any() || b.cmpgt(hi).any()));
+            assert_eq!(outside.count(), 0, "{preset:?}: child boxes outside the frame");
         }
     }
 

@@ -13,6 +13,7 @@
 use super::{Node, LANES};
 use glam::Vec3A;
 use obvhs::bvh2::Bvh2;
+use rayon::prelude::*;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 
 /// Binary-tree levels below which a pass's two subtrees run as separate tasks.
@@ -298,30 +299,46 @@ impl Collapse<'_> {
     /// node's leaves in slot order, a leaf's triangles in the binary tree's order), and sets the
     /// nodes' leaf links; returns each slot's triangle.
     fn lay_out_leaves(&self, nodes: &mut [Node], leaves: &[[u32; 8]]) -> Vec<u32> {
-        let mut slots = Vec::with_capacity(self.bvh2.primitive_indices.len() * 3 / 2);
-        let mut pending = Vec::new();
-        for (node, leaves) in nodes.iter_mut().zip(leaves) {
-            if leaves.iter().all(|&l| l == u32::MAX) {
-                continue;
-            }
-            let base = slots.len();
-            node.primitive_base_idx = base as u32;
-            for (c, &leaf) in leaves.iter().enumerate().filter(|(_, &l)| l != u32::MAX) {
-                let start = slots.len() - base;
-                pending.push(leaf);
-                while let Some(b) = pending.pop() {
-                    let binary = &self.bvh2.nodes[b as usize];
-                    if binary.is_leaf() {
-                        slots.push(self.bvh2.primitive_indices[binary.first_index as usize]);
-                    } else {
-                        pending.extend([binary.first_index + 1, binary.first_index]);
-                    }
-                }
-                node.child[c] = ((1 << (slots.len() - base - start)) - 1) << start;
-            }
-            slots.resize(slots.len().next_multiple_of(LANES), u32::MAX);
+        let sizes: Vec<usize> = leaves
+            .par_iter()
+            .map(|leaves| {
+                let mut n = 0usize;
+                leaves.iter().filter(|&&l| l != u32::MAX).for_each(|&leaf| self.triangles_under(leaf, &mut |_| n += 1));
+                n.next_multiple_of(LANES)
+            })
+            .collect();
+        let mut slots = vec![u32::MAX; sizes.iter().sum()];
+        let mut ranges = Vec::with_capacity(nodes.len());
+        let (mut rest, mut base) = (&mut slots[..], 0);
+        for &size in &sizes {
+            let (range, tail) = std::mem::take(&mut rest).split_at_mut(size);
+            ranges.push((base, range));
+            (rest, base) = (tail, base + size);
         }
+        nodes.par_iter_mut().zip(leaves).zip(ranges).filter(|(_, (_, range))| !range.is_empty()).for_each(|((node, leaves), (base, range))| {
+            node.primitive_base_idx = base as u32;
+            let mut len = 0;
+            for (c, &leaf) in leaves.iter().enumerate().filter(|(_, &l)| l != u32::MAX) {
+                let start = len;
+                self.triangles_under(leaf, &mut |t| {
+                    range[len] = t;
+                    len += 1;
+                });
+                node.child[c] = ((1 << (len - start)) - 1) << start;
+            }
+        });
         slots
+    }
+
+    /// Calls `each` with the triangles under binary node `n`, first child first.
+    fn triangles_under(&self, n: u32, each: &mut impl FnMut(u32)) {
+        let node = &self.bvh2.nodes[n as usize];
+        if node.is_leaf() {
+            each(self.bvh2.primitive_indices[node.first_index as usize]);
+        } else {
+            self.triangles_under(node.first_index, each);
+            self.triangles_under(node.first_index + 1, each);
+        }
     }
 }
 
