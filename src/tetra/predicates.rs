@@ -8,7 +8,10 @@
 //! 2. if the coordinates are integers on a common power-of-two grid of at
 //!    most [`GRID_BITS`] bits (always, for `f32` probes within a range of
 //!    2^16 of their spacing), integer arithmetic in 128 and 256 bits (a
-//!    tetrahedralization finds the grid of all its points once, [`Gridded`]);
+//!    tetrahedralization finds the grid of all its points once, [`Gridded`],
+//!    and where they lie within [`EXACT_SPAN`] steps of each other, as a
+//!    probe's lattice neighbours do, floating point is exact and answers
+//!    alone);
 //! 3. otherwise Shewchuk's adaptive predicates from the `robust` crate.
 //!
 //! Lattices make stage 1 fail often (their points are cospherical and
@@ -139,13 +142,20 @@ fn tie_break(o: impl Fn([usize; 4]) -> Ordering, rank: [u32; 5]) -> bool {
 #[inline]
 fn orient_filtered(p: &[DVec3; 4]) -> Option<f64> {
     const BOUND: f64 = (7.0 + 56.0 * EPS) * EPS * 6.0 * 1.01;
+    let (det, m) = orient_float(p);
+    (det.abs() > BOUND * m * m * m).then_some(det)
+}
+
+/// The orientation determinant in floating point, and the largest coordinate difference.
+#[inline]
+fn orient_float(p: &[DVec3; 4]) -> (f64, f64) {
     let d = p[3];
     let (a, b, c) = (p[0] - d, p[1] - d, p[2] - d);
     let m = a.abs().max(b.abs()).max(c.abs()).max_element();
     let det = a.x * (b.y * c.z - b.z * c.y)
         + b.x * (c.y * a.z - c.z * a.y)
         + c.x * (a.y * b.z - a.z * b.y);
-    (det.abs() > BOUND * m * m * m).then_some(det)
+    (det, m)
 }
 
 /// The in-sphere determinant, if floating point certifies its sign. The
@@ -154,6 +164,14 @@ fn orient_filtered(p: &[DVec3; 4]) -> Option<f64> {
 #[inline]
 fn insphere_filtered(p: &[DVec3; 5]) -> Option<f64> {
     const BOUND: f64 = (16.0 + 224.0 * EPS) * EPS * 72.0 * 1.01;
+    let (det, m) = insphere_float(p);
+    let m2 = m * m;
+    (det.abs() > BOUND * m2 * m2 * m).then_some(det)
+}
+
+/// The in-sphere determinant in floating point, and the largest coordinate difference.
+#[inline]
+fn insphere_float(p: &[DVec3; 5]) -> (f64, f64) {
     let e = p[4];
     let [a, b, c, d] = [p[0] - e, p[1] - e, p[2] - e, p[3] - e];
     let m = a.abs().max(b.abs()).max(c.abs()).max(d.abs()).max_element();
@@ -169,8 +187,7 @@ fn insphere_filtered(p: &[DVec3; 5]) -> Option<f64> {
     let dab = d.z * ab + a.z * bd + b.z * da;
     let det = (d.length_squared() * abc - c.length_squared() * dab)
         + (b.length_squared() * cda - a.length_squared() * bcd);
-    let m2 = m * m;
-    (det.abs() > BOUND * m2 * m2 * m).then_some(det)
+    (det, m)
 }
 
 /// The coordinates of `p` as integers on their finest common power-of-two
@@ -193,12 +210,27 @@ fn scaled(q: DVec3, scale: f64) -> [i64; 3] {
 pub(crate) struct Gridded<'a> {
     points: &'a [DVec3],
     grid: Option<Vec<[i64; 3]>>,
+    /// Whether the points lie within [`EXACT_SPAN`] steps of the grid of each other, so that
+    /// floating point computes both determinants without a rounding: their signs, zero
+    /// included, are then exact without a filter or integers (a probe's lattice neighbours).
+    exact: bool,
 }
+
+/// The most grid steps between points for which floating point is exact: an in-sphere
+/// determinant's terms and partial sums stay below 72 · 512⁵ = 2^51.2 steps⁵ (and an
+/// orientation's below 6 · 512³), within `f64`'s 53 bits.
+const EXACT_SPAN: i64 = 512;
 
 impl<'a> Gridded<'a> {
     pub(crate) fn new(points: &'a [DVec3]) -> Gridded<'a> {
-        let grid = grid_scale(points).map(|scale| points.iter().map(|&q| scaled(q, scale)).collect());
-        Gridded { points, grid }
+        let grid: Option<Vec<[i64; 3]>> = grid_scale(points).map(|scale| points.iter().map(|&q| scaled(q, scale)).collect());
+        let exact = grid.as_ref().is_some_and(|grid| {
+            (0..3).all(|k| {
+                let (lo, hi) = grid.iter().fold((i64::MAX, i64::MIN), |(lo, hi), q| (lo.min(q[k]), hi.max(q[k])));
+                hi.saturating_sub(lo) <= EXACT_SPAN
+            })
+        });
+        Gridded { points, grid, exact }
     }
 
     #[inline]
@@ -210,6 +242,9 @@ impl<'a> Gridded<'a> {
     #[inline]
     pub(crate) fn orient_sign(&self, v: [u32; 4]) -> Ordering {
         let p = v.map(|i| self.point(i));
+        if self.exact {
+            return sign(orient_float(&p).0);
+        }
         orient_sign_with(p, || self.integers(v, &p))
     }
 
@@ -217,6 +252,13 @@ impl<'a> Gridded<'a> {
     #[inline]
     pub(crate) fn in_sphere_perturbed(&self, v: [u32; 5], rank: [u32; 5]) -> bool {
         let p = v.map(|i| self.point(i));
+        if self.exact {
+            let det = insphere_float(&p).0;
+            if det != 0.0 {
+                return det > 0.0;
+            }
+            return tie_break(|[i, j, k, l]| sign(orient_float(&[p[i], p[j], p[k], p[l]]).0), rank);
+        }
         in_sphere_perturbed_with(p, rank, || self.integers(v, &p))
     }
 
@@ -228,6 +270,12 @@ impl<'a> Gridded<'a> {
             None => on_grid(p),
         }
     }
+}
+
+/// The sign of an exact determinant (−0.0 is zero).
+#[inline]
+fn sign(det: f64) -> Ordering {
+    det.partial_cmp(&0.0).unwrap_or(Ordering::Equal)
 }
 
 /// The power of two that puts the coordinates of `p` on their finest common integer grid, if
@@ -516,17 +564,19 @@ mod tests {
     }
 
     /// The predicates of points on their common grid give the signs of the points' own: on a
-    /// lattice (one grid for all), and on points too far apart in magnitude for one.
+    /// lattice (one grid for all), on one a few grid steps across (where floating point is
+    /// exact), and on points too far apart in magnitude for one grid.
     #[test]
     fn a_common_grid_gives_the_same_signs() {
-        let axis = [0.0f32, 0.3, 0.6, 0.9, 1.7].map(|x| (x + 12.1) as f64);
-        let lattice: Vec<DVec3> = (0..125).map(|i| DVec3::new(axis[i % 5], axis[i / 5 % 5], axis[i / 25])).collect();
+        let lattice_of = |axis: [f64; 5]| -> Vec<DVec3> { (0..125).map(|i| DVec3::new(axis[i % 5], axis[i / 5 % 5], axis[i / 25])).collect() };
+        let lattice = lattice_of([0.0f32, 0.3, 0.6, 0.9, 1.7].map(|x| (x + 12.1) as f64));
+        let steps = lattice_of([0.0, 0.5, 1.0, 1.5, 2.5].map(|x| x + 12.0));
         let mut scattered = lattice.clone();
         scattered[7] = DVec3::new(1e-9, 3.0e4, 12.1);
         let mut rng = Lcg(7);
-        for (points, common) in [(&lattice, true), (&scattered, false)] {
+        for (points, common, exact) in [(&lattice, true, false), (&steps, true, true), (&scattered, false, false)] {
             let gridded = Gridded::new(points);
-            assert_eq!(gridded.grid.is_some(), common);
+            assert_eq!((gridded.grid.is_some(), gridded.exact), (common, exact));
             let (mut n_zero, mut n_cospherical) = (0, 0);
             for _ in 0..50_000 {
                 let v: [u32; 5] = std::array::from_fn(|_| rng.below(points.len()) as u32);
