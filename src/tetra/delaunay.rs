@@ -258,7 +258,8 @@ impl<'a> Builder<'a> {
             tet
         };
         let [a, b, c, d] = behind;
-        self.points.in_sphere_perturbed([a, b, c, d, v], [a, b, c, d, v].map(|x| self.rank[x as usize]))
+        let rank = |x: u32| self.rank[x as usize];
+        self.points.in_sphere_perturbed([a, b, c, d, v], [rank(a), rank(b), rank(c), rank(d), rank(v)])
     }
 
     /// Walk from `last` towards `v`, crossing any face that has `v` strictly

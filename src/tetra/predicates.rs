@@ -241,7 +241,8 @@ impl<'a> Gridded<'a> {
     /// [`orient_sign`] of the points `v`.
     #[inline]
     pub(crate) fn orient_sign(&self, v: [u32; 4]) -> Ordering {
-        let p = v.map(|i| self.point(i));
+        // Indexed, not `array::map`, which does not inline here.
+        let p = [self.point(v[0]), self.point(v[1]), self.point(v[2]), self.point(v[3])];
         if self.exact {
             return sign(orient_float(&p).0);
         }
@@ -251,7 +252,7 @@ impl<'a> Gridded<'a> {
     /// [`in_sphere_perturbed`] of the points `v`.
     #[inline]
     pub(crate) fn in_sphere_perturbed(&self, v: [u32; 5], rank: [u32; 5]) -> bool {
-        let p = v.map(|i| self.point(i));
+        let p = [self.point(v[0]), self.point(v[1]), self.point(v[2]), self.point(v[3]), self.point(v[4])];
         if self.exact {
             let det = insphere_float(&p).0;
             if det != 0.0 {
