@@ -2,13 +2,14 @@
 //! Karras and Laine (2017) with obvhs' child order, as its `bvh2_to_cwbvh` runs them, giving
 //! the same tree, node numbering and leaf slots (`the_collapse_is_obvhs_own`), but forked over
 //! subtrees and written straight into our nodes. obvhs' runs on one thread, through its
-//! quantized nodes, and was half of a build (Littlest Tokyo: 38 of 68 ms).
+//! quantized nodes, and was most of a build (Littlest Tokyo: 46–48 of 67 ms).
 //!
 //! Three passes over the binary tree, each forked [`FORK_DEPTH`] levels down: the collapse's
 //! costs bottom-up ([`Collapse::cost`]), the size of each wide node's subtree
 //! ([`Collapse::count`]), and the wide nodes top-down into the slices those sizes split off
-//! ([`Collapse::emit`]). Which subtrees fork depends on the tree alone, and each pass's result
-//! on its inputs alone, so the BVH is the same whatever the thread count.
+//! ([`Collapse::emit`]); then one over the wide nodes in parallel for their leaf slots
+//! ([`Collapse::lay_out_leaves`]). Which subtrees fork depends on the tree alone, and each pass's
+//! result on its inputs alone, so the BVH is the same whatever the thread count.
 
 use super::{Node, LANES};
 use glam::Vec3A;
