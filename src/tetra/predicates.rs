@@ -203,34 +203,46 @@ fn scaled(q: DVec3, scale: f64) -> [i64; 3] {
     q.to_array().map(|x| (x * scale) as i64)
 }
 
-/// Points and, where they have one, their coordinates on their common integer grid
-/// ([`on_grid`] for all of them at once): a tetrahedralization's predicates then skip looking
-/// for a grid of their own in their exact stage, which lattices reach often. The signs are the
-/// same (both stages are exact).
+/// Points and how their predicates are decided exactly ([`Stage`]), worked out once for a
+/// tetrahedralization: lattices reach the exact stages often, and then skip looking for a grid
+/// of their own. The signs are the same whichever stage decides them.
 pub(crate) struct Gridded<'a> {
     points: &'a [DVec3],
-    grid: Option<Vec<[i64; 3]>>,
-    /// Whether the points lie within [`EXACT_SPAN`] steps of the grid of each other, so that
+    stage: Stage,
+}
+
+/// What decides the predicates of a [`Gridded`]'s points where the filter cannot.
+enum Stage {
+    /// The points lie within [`EXACT_SPAN`] steps of each other on their common grid, so that
     /// floating point computes both determinants without a rounding: their signs, zero
-    /// included, are then exact without a filter or integers (a probe's lattice neighbours).
-    exact: bool,
+    /// included, are exact without a filter or integers (a probe's lattice neighbours).
+    Floats,
+    /// The points' coordinates on their common grid ([`on_grid`] for all of them at once).
+    Grid(Vec<[i64; 3]>),
+    /// Each predicate's own points, on their own grid if they have one.
+    Own,
 }
 
 /// The most grid steps between points for which floating point is exact: an in-sphere
 /// determinant's terms and partial sums stay below 72 · 512⁵ = 2^51.2 steps⁵ (and an
 /// orientation's below 6 · 512³), within `f64`'s 53 bits.
-const EXACT_SPAN: i64 = 512;
+const EXACT_SPAN: f64 = 512.0;
 
 impl<'a> Gridded<'a> {
     pub(crate) fn new(points: &'a [DVec3]) -> Gridded<'a> {
-        let grid: Option<Vec<[i64; 3]>> = grid_scale(points).map(|scale| points.iter().map(|&q| scaled(q, scale)).collect());
-        let exact = grid.as_ref().is_some_and(|grid| {
-            (0..3).all(|k| {
-                let (lo, hi) = grid.iter().fold((i64::MAX, i64::MIN), |(lo, hi), q| (lo.min(q[k]), hi.max(q[k])));
-                hi.saturating_sub(lo) <= EXACT_SPAN
-            })
-        });
-        Gridded { points, grid, exact }
+        let stage = match grid_scale(points) {
+            None => Stage::Own,
+            Some(scale) => {
+                let (lo, hi) = points.iter().fold((DVec3::INFINITY, DVec3::NEG_INFINITY), |(lo, hi), &q| (lo.min(q), hi.max(q)));
+                // On the grid, so the span in steps is exact.
+                if ((hi - lo) * scale).max_element() <= EXACT_SPAN {
+                    Stage::Floats
+                } else {
+                    Stage::Grid(points.iter().map(|&q| scaled(q, scale)).collect())
+                }
+            }
+        };
+        Gridded { points, stage }
     }
 
     #[inline]
@@ -243,7 +255,7 @@ impl<'a> Gridded<'a> {
     pub(crate) fn orient_sign(&self, v: [u32; 4]) -> Ordering {
         // Indexed, not `array::map`, which does not inline here.
         let p = [self.point(v[0]), self.point(v[1]), self.point(v[2]), self.point(v[3])];
-        if self.exact {
+        if let Stage::Floats = self.stage {
             return sign(orient_float(&p).0);
         }
         orient_sign_with(p, || self.integers(v, &p))
@@ -253,7 +265,7 @@ impl<'a> Gridded<'a> {
     #[inline]
     pub(crate) fn in_sphere_perturbed(&self, v: [u32; 5], rank: [u32; 5]) -> bool {
         let p = [self.point(v[0]), self.point(v[1]), self.point(v[2]), self.point(v[3]), self.point(v[4])];
-        if self.exact {
+        if let Stage::Floats = self.stage {
             let det = insphere_float(&p).0;
             if det != 0.0 {
                 return det > 0.0;
@@ -266,9 +278,9 @@ impl<'a> Gridded<'a> {
     /// The points `v` (at `p`) on the common grid, else on their own ([`on_grid`]).
     #[inline]
     fn integers<const N: usize>(&self, v: [u32; N], p: &[DVec3; N]) -> Option<[[i64; 3]; N]> {
-        match &self.grid {
-            Some(grid) => Some(v.map(|i| grid[i as usize])),
-            None => on_grid(p),
+        match &self.stage {
+            Stage::Grid(grid) => Some(v.map(|i| grid[i as usize])),
+            Stage::Floats | Stage::Own => on_grid(p),
         }
     }
 }
@@ -577,7 +589,7 @@ mod tests {
         let mut rng = Lcg(7);
         for (points, common, exact) in [(&lattice, true, false), (&steps, true, true), (&scattered, false, false)] {
             let gridded = Gridded::new(points);
-            assert_eq!((gridded.grid.is_some(), gridded.exact), (common, exact));
+            assert_eq!((!matches!(gridded.stage, Stage::Own), matches!(gridded.stage, Stage::Floats)), (common, exact));
             let (mut n_zero, mut n_cospherical) = (0, 0);
             for _ in 0..50_000 {
                 let v: [u32; 5] = std::array::from_fn(|_| rng.below(points.len()) as u32);

@@ -175,8 +175,8 @@
 use super::{BuildPreset, Hit, Ray};
 use crate::scene::Triangle;
 use glam::{Vec3A, Vec3Swizzles};
-use rayon::prelude::*;
 use obvhs::{aabb::Aabb, bvh2::reinsertion::ReinsertionOptimizer, bvh2::Bvh2, ploc::PlocBuilder, splits::split_aabbs_preset, Boundable, BvhBuildParams};
+use rayon::prelude::*;
 
 mod collapse;
 
@@ -465,13 +465,12 @@ fn build_bvh2(triangles: &[Triangle], kept: &[u32], params: &BvhBuildParams) -> 
             obvhs::triangle::Triangle { v0, v1, v2 }
         })
         .collect();
-    let indices = (0..input.len() as u32).collect::<Vec<_>>();
+    let mut indices = (0..input.len() as u32).collect::<Vec<_>>();
     let mut ploc = PlocBuilder::with_capacity(input.len());
     let (search, precision, depth) = (params.ploc_search_distance, params.sort_precision, params.search_depth_threshold);
     let mut bvh2 = if params.pre_split {
         let mut aabbs: Vec<Aabb> = input.iter().map(Boundable::aabb).collect();
         let (largest, sum) = aabbs.iter().fold((0.0f32, 0.0f32), |(largest, sum), a| (a.half_area().max(largest), sum + a.half_area()));
-        let mut indices = indices;
         split_aabbs_preset(&mut aabbs, &mut indices, &input, sum / input.len() as f32, largest);
         ploc.build(search, &aabbs, indices, precision, depth)
     } else {
@@ -537,7 +536,6 @@ impl Node {
         slots
     }
 }
-
 
 /// A node's child-box and triangle tests, one implementation per [`Kernel`]; both give the same
 /// answers bit for bit.
