@@ -164,6 +164,43 @@
 //!   a walk kept in memory between steps, not registers, costs what the overlap saves. Four walks
 //!   were slower than two on every scene (two runs: 0.738 against 0.756 pandora, 0.712 against
 //!   0.754 Littlest Tokyo). Not worth a transport that issues its rays in batches.
+//! - Compiled for AVX-512 (F, VL, BW, DQ, which this host has and Embree uses here) for its 32
+//!   vector registers: lpnnd / Embree 0.888 → 0.949 zdm2, 0.698 → 0.710 pandora, 0.752 → 0.782
+//!   Littlest Tokyo, 0.768 → 0.762 room (three alternating runs), within the noise; LLVM used
+//!   none of the extra registers and still kept the box test's broadcasts on the stack.
+//! - The triangle test called out of line, so that the box test's constants could stay in
+//!   registers: 1.6 % more instructions per closest hit (pandora).
+//! - One walk per ray octant (a table of eight instances), so that the planes a box test loads
+//!   and its children's order are constants, with a stack sized per BVH (the most a walk can
+//!   push: the largest sum of inner children − 1 over a node and its ancestors) whose pushes
+//!   check no bound, and node links followed unchecked: 11 % fewer instructions per closest hit
+//!   and 8 % per occlusion query on pandora's bake rays, 6 % and 9 % on room's, but no faster
+//!   (three alternating runs: 0.950 → 0.908 zdm2, 0.701 → 0.688 pandora, 0.744 → 0.713 Littlest
+//!   Tokyo, 0.755 → 0.758 room). The eight instances made LLVM call the triangle test out of
+//!   line, and random rays' octants defeat the prediction of the table's indirect call. The
+//!   stack alone: 3.5 % fewer instructions per closest hit on room, 2.2 % per occlusion query.
+//! - Leaves of up to four triangles (eight such leaves fill a node's 32 slot bits): 1–6 % fewer
+//!   node visits and triangle groups (nodes + 1.5 × groups, averaged over the ten columns, a
+//!   count that does not depend on the host), in time within the noise (three alternating runs:
+//!   −0.03 pandora, +0.05 zdm2 and Littlest Tokyo, +0.01 room); with obvhs' reinsertion at 0.15
+//!   of the nodes instead of 0.05, 5–15 % fewer (room 15 %) and +0.02 to +0.10, but builds of
+//!   3.1–3.6× Embree's.
+//! - obvhs' other build knobs by that count: sort precision U128, search distance Medium with a
+//!   depth threshold of 1, pre-splits, reinsertion at 0.15: within 3 % on zdm2, pandora and
+//!   Littlest Tokyo; room 3–13 % fewer (`very_slow_build` 23 % fewer on room's bake rays).
+//!
+//! Against Embree, instruction by instruction (callgrind, one thread, the bench's bake rays with
+//! 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86× Embree's
+//! instructions a ray (pandora: a closest hit 880 against 527, an occlusion query 1109 against
+//! 669). Counting the executions of Embree's node test, on pandora's bake shadow rays it enters
+//! 6.4 inner nodes and 1.4 leaves a ray, where lpnnd visits 8.1 nodes and tests 2.1 triangle
+//! groups; on room's, 3.1 and 1.1 against 4.8 and 1.2. Its setup of a ray is about 120
+//! instructions, ours 265–300 (the box test's broadcasts, which LLVM keeps on the stack, the slab
+//! rows and slack, the reciprocal and the shear's divisions); its node visit about 53 with the
+//! pushes, ours about 70. Embree's tree, built top down by binned SAH straight into eight-wide
+//! nodes, its leaves as many blocks of four triangles as the SAH asks, needs 20–40 % fewer visits
+//! there. Fewer instructions alone did not make ours faster (the octant walks above): our loop
+//! runs more instructions a cycle, and what is left is the visits, each a dependent load.
 //!
 //! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
 //! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
