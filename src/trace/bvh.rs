@@ -22,8 +22,9 @@
 //!   eight, stored by coordinate ([`TriLanes`]); a visit tests, eight at a time, the groups that
 //!   hold a hit leaf.
 //! - The walk pushes child indices and visits the hit children in obvhs' octant order
-//!   ([`OCTANT_ORDER`]); closest-hit queries cull boxes against the best `t` so far, nothing is
-//!   culled at the stack.
+//!   ([`OCTANT_ORDER`]), front to back for closest hits and back to front for occlusion (a
+//!   shadow ray leaves a surface); closest-hit queries cull boxes against the best `t` so far,
+//!   nothing is culled at the stack.
 //! - A ray's frame, reciprocal direction, slab shifts and slack are worked out once per query
 //!   ([`Shear`], [`Slabs`]), the slack from a box holding every node ([`frame`]).
 //!
@@ -99,6 +100,17 @@
 //!   2.2–2.8, Littlest Tokyo 2.7–4.4 → 2.4–2.9, room 2.2–3.6 → 1.8–2.4. On one thread it is
 //!   slower than obvhs' (67 against 47 ms on Littlest Tokyo: two passes more, the subtrees' sizes
 //!   and the leaf slots); with more cores it gains more.
+//! - Occlusion walked back to front (the octant order of the opposite direction): a shadow ray
+//!   leaves a surface, where the triangles it only grazes are densest, and whatever is in its
+//!   way is found sooner from the other end. Nodes and triangle groups a ray on the bake's
+//!   shadow rays (300 ELPs): zdm2 6.14 + 1.03 → 5.77 + 0.96, pandora 8.14 + 2.10 → 6.50 + 1.39, Littlest
+//!   Tokyo 7.53 + 2.44 → 6.80 + 1.68, room 4.84 + 1.24 → 3.58 + 0.98; random rays 3–21 % fewer
+//!   nodes; the "shadow" column's rays, which run from the light to the surface, 2–11 % more.
+//!   Three alternating runs, lpnnd / Embree: bake occlusion 0.89 → 0.97 zdm2, 0.67 → 0.70
+//!   pandora, 0.78 → 0.89 Littlest Tokyo, 0.55 → 0.89 room; "shadow" occlusion 0.97 → 0.75,
+//!   0.86 → 0.61, 0.88 → 0.58, 0.77 → 0.71; the mean of the ten rates within 0.02 but on room
+//!   (0.726 → 0.787). The bake's trace stage (`benches/bake.rs`, five alternating runs): zdm2 at 1 m
+//!   5.71 → 5.51 s, Littlest Tokyo 0.290 → 0.278 s.
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -184,23 +196,25 @@
 //!   count that does not depend on the host), in time within the noise (three alternating runs:
 //!   −0.03 pandora, +0.05 zdm2 and Littlest Tokyo, +0.01 room); with obvhs' reinsertion at 0.15
 //!   of the nodes instead of 0.05, 5–15 % fewer (room 15 %) and +0.02 to +0.10, but builds of
-//!   3.1–3.6× Embree's.
+//!   3.1–3.6× Embree's. Leaves of up to six or eight (with 64 slot bits), also with the
+//!   collapse's leaf cost at 0.08–0.6 of a node's instead of 0.3: no fewer than with four (1–8 %).
 //! - obvhs' other build knobs by that count: sort precision U128, search distance Medium with a
 //!   depth threshold of 1, pre-splits, reinsertion at 0.15: within 3 % on zdm2, pandora and
 //!   Littlest Tokyo; room 3–13 % fewer (`very_slow_build` 23 % fewer on room's bake rays).
 //!
-//! Against Embree, instruction by instruction (callgrind, one thread, the bench's bake rays with
-//! 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86× Embree's
+//! Against Embree, instruction by instruction, front to back (callgrind, one thread, the bench's
+//! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86× Embree's
 //! instructions a ray (pandora: a closest hit 880 against 527, an occlusion query 1109 against
 //! 669). Counting the executions of Embree's node test, on pandora's bake shadow rays it enters
 //! 6.4 inner nodes and 1.4 leaves a ray, where lpnnd visits 8.1 nodes and tests 2.1 triangle
 //! groups; on room's, 3.1 and 1.1 against 4.8 and 1.2. Its setup of a ray is about 120
 //! instructions, ours 265–300 (the box test's broadcasts, which LLVM keeps on the stack, the slab
 //! rows and slack, the reciprocal and the shear's divisions); its node visit about 53 with the
-//! pushes, ours about 70. Embree's tree, built top down by binned SAH straight into eight-wide
-//! nodes, its leaves as many blocks of four triangles as the SAH asks, needs 20–40 % fewer visits
-//! there. Fewer instructions alone did not make ours faster (the octant walks above): our loop
-//! runs more instructions a cycle, and what is left is the visits, each a dependent load.
+//! pushes, ours about 70. Embree takes an occlusion query's hit children in slot order; walked
+//! back to front (kept, above), ours visit 6.5 nodes on pandora's and 3.6 on room's, about as
+//! many as Embree's: the trees are alike, the order was the difference. Fewer instructions alone
+//! did not make ours faster (the octant walks above): our loop runs more instructions a cycle,
+//! and what is left is the visits, each a dependent load.
 //!
 //! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
 //! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
@@ -377,7 +391,7 @@ impl Bvh {
         let slabs = Slabs::new(&self.frame, ray);
         let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
         self.walk(
-            ray.direction,
+            octant(ray.direction),
             |node, octant| T::boxes(node, &slabs, tmax.get(), octant),
             |base, mask| {
                 // The smallest key over the hits, in whatever order they come: the same
@@ -401,8 +415,11 @@ impl Bvh {
     fn any_hit<T: Tests>(&self, ray: &obvhs::ray::Ray, shear: &Shear) -> Option<(f32, usize)> {
         let mut found = None;
         let slabs = Slabs::new(&self.frame, ray);
+        // Back to front: a shadow ray leaves a surface, where the triangles it only grazes are
+        // densest, and whatever is in its way is found sooner from the far end (the bake's shadow
+        // rays visit 6–26 % fewer nodes).
         self.walk(
-            ray.direction,
+            octant(ray.direction) ^ 7,
             |node, octant| T::boxes(node, &slabs, ray.tmax, octant),
             |base, mask| {
                 T::triangles(self, base, mask, ray, shear, |slot, t| {
@@ -415,16 +432,16 @@ impl Bvh {
     }
 
     /// A depth-first walk in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
-    /// obvhs' `traverse!` runs it: children in the octant order of `direction` ([`octant_order`]),
+    /// obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`]; a ray's
+    /// own for front to back, its opposite, `^ 7`, for back to front),
     /// each node's hit triangles handed to `triangles` at once (slot base, bit `i` of the mask for
     /// slot `base + i`) before its first child is entered; `triangles` returning true ends the
     /// walk. Children are pushed by index, as Embree does, instead of obvhs' group of a node's
     /// children (its first child and the bits left), so that the way to the next node is a load
     /// from the node, not a population count of the bits before it.
     #[inline(always)]
-    fn walk(&self, direction: Vec3A, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
+    fn walk(&self, octant: u32, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
         let Some(mut node) = self.nodes.first() else { return };
-        let octant = octant(direction);
         let mut stack = Stack::new();
         loop {
             let (inner, leaves) = boxes(node, octant);
