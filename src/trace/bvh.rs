@@ -106,11 +106,13 @@
 //!   shadow rays (300 ELPs): zdm2 6.14 + 1.03 → 5.77 + 0.96, pandora 8.14 + 2.10 → 6.50 + 1.39, Littlest
 //!   Tokyo 7.53 + 2.44 → 6.80 + 1.68, room 4.84 + 1.24 → 3.58 + 0.98; random rays 3–21 % fewer
 //!   nodes; the "shadow" column's rays, which run from the light to the surface, 2–11 % more.
-//!   Three alternating runs, lpnnd / Embree: bake occlusion 0.89 → 0.97 zdm2, 0.67 → 0.70
-//!   pandora, 0.78 → 0.89 Littlest Tokyo, 0.55 → 0.89 room; "shadow" occlusion 0.97 → 0.75,
-//!   0.86 → 0.61, 0.88 → 0.58, 0.77 → 0.71; the mean of the ten rates within 0.02 but on room
-//!   (0.726 → 0.787). The bake's trace stage (`benches/bake.rs`, five alternating runs): zdm2 at 1 m
-//!   5.71 → 5.51 s, Littlest Tokyo 0.290 → 0.278 s.
+//!   Six alternating runs, lpnnd / Embree: bake occlusion 0.90 → 0.93 zdm2, 0.63 → 0.72 pandora,
+//!   0.80 → 0.90 Littlest Tokyo, 0.54 → 0.87 room; random rays' occlusion 0.85 → 0.96, 0.69 →
+//!   0.67, 0.73 → 0.71, 0.67 → 0.80; "shadow" occlusion 1.02 → 0.78, 0.90 → 0.60, 0.85 → 0.58,
+//!   0.84 → 0.72; the mean of the ten rates 0.915 → 0.900, 0.704 → 0.678, 0.774 → 0.736, 0.748
+//!   → 0.801. The bake's own queries are these, not the "shadow" column's: its trace stage
+//!   (`benches/bake.rs`, five alternating runs) zdm2 at 1 m 5.71 → 5.51 s, Littlest Tokyo 0.290 →
+//!   0.278 s.
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
