@@ -1269,6 +1269,33 @@ mod tests {
     }
 
     #[test]
+    fn occlusion_finds_the_far_blocker_first() {
+        // Two walls of 800 triangles each across z, 2 wide and 10 apart: the tree keeps them in
+        // separate subtrees, and a walk back to front meets the far one first. (The walk's order
+        // is obvhs' octant order, which sorts children along the octant's diagonal: walls much
+        // wider than their distance would be ordered by where they lie across the ray.)
+        let wall = |z: f32| -> Vec<Triangle> {
+            (0..400)
+                .flat_map(|k| {
+                    let (x, y) = ((k % 20) as f32 * 0.1, (k / 20) as f32 * 0.1);
+                    quad(vec3(x, y, z), vec3(x + 0.1, y, z), vec3(x + 0.1, y + 0.1, z), vec3(x, y + 0.1, z))
+                })
+                .collect()
+        };
+        let tris = [wall(0.0), wall(10.0)].concat();
+        for kernel in kernels() {
+            let bvh = build(&tris, kernel);
+            for (origin, direction, far) in [(vec3(0.33, 0.76, -5.0), Vec3::Z, 10.0), (vec3(1.27, 0.42, 15.0), -Vec3::Z, 0.0)] {
+                let ray = Ray::new(origin, direction);
+                let (_, index) = bvh.blocker(&ray).expect("both walls block it");
+                assert_eq!(tris[index as usize].v[0].z, far, "{kernel:?} {ray:?}: the blocker found first is the far wall's");
+                let nearest = bvh.closest_hit(&ray).expect("a closest hit");
+                assert_ne!(tris[nearest.triangle as usize].v[0].z, far, "{kernel:?}: the closest hit is the near wall's");
+            }
+        }
+    }
+
+    #[test]
     fn kernels_agree_bitwise() {
         let tris = soup(3000, 7);
         let bvhs: Vec<Bvh> = kernels().into_iter().map(|k| build(&tris, k)).collect();
