@@ -101,18 +101,17 @@
 //!   slower than obvhs' (67 against 47 ms on Littlest Tokyo: two passes more, the subtrees' sizes
 //!   and the leaf slots); with more cores it gains more.
 //! - Occlusion walked back to front (the octant order of the opposite direction): a shadow ray
-//!   leaves a surface, where the triangles it only grazes are densest, and whatever is in its
-//!   way is found sooner from the other end. Nodes and triangle groups a ray on the bake's
-//!   shadow rays (300 ELPs): zdm2 6.14 + 1.03 → 5.77 + 0.96, pandora 8.14 + 2.10 → 6.50 + 1.39, Littlest
-//!   Tokyo 7.53 + 2.44 → 6.80 + 1.68, room 4.84 + 1.24 → 3.58 + 0.98; random rays 3–21 % fewer
-//!   nodes; the "shadow" column's rays, which run from the light to the surface, 2–11 % more.
-//!   Six alternating runs, lpnnd / Embree: bake occlusion 0.90 → 0.93 zdm2, 0.63 → 0.72 pandora,
-//!   0.80 → 0.90 Littlest Tokyo, 0.54 → 0.87 room; random rays' occlusion 0.85 → 0.96, 0.69 →
-//!   0.67, 0.73 → 0.71, 0.67 → 0.80; "shadow" occlusion 1.02 → 0.78, 0.90 → 0.60, 0.85 → 0.58,
-//!   0.84 → 0.72; the mean of the ten rates 0.915 → 0.900, 0.704 → 0.678, 0.774 → 0.736, 0.748
-//!   → 0.801. The bake's own queries are these, not the "shadow" column's: its trace stage
-//!   (`benches/bake.rs`, five alternating runs) zdm2 at 1 m 5.71 → 5.51 s, Littlest Tokyo 0.290 →
-//!   0.278 s.
+//!   leaves a surface, where the triangles it only grazes are densest, and whatever is in its way
+//!   is found sooner from the other end. Nodes and triangle groups a ray on the bake's shadow rays
+//!   (300 ELPs): zdm2 6.14 + 1.03 → 5.77 + 0.96, pandora 8.14 + 2.10 → 6.50 + 1.39, Littlest Tokyo
+//!   7.53 + 2.44 → 6.80 + 1.68, room 4.84 + 1.24 → 3.58 + 0.98; random rays 3–21 % fewer nodes; the
+//!   "shadow" column's rays, which run from the light to the surface, 2–11 % more. Six alternating
+//!   runs, lpnnd / Embree: bake occlusion 0.90 → 0.93 zdm2, 0.63 → 0.72 pandora, 0.80 → 0.90
+//!   Littlest Tokyo, 0.54 → 0.87 room; random rays' occlusion 0.85 → 0.96, 0.69 → 0.67, 0.73 →
+//!   0.71, 0.67 → 0.80; "shadow" occlusion 1.02 → 0.78, 0.90 → 0.60, 0.85 → 0.58, 0.84 → 0.72; the
+//!   mean of the ten rates 0.915 → 0.900, 0.704 → 0.678, 0.774 → 0.736, 0.748 → 0.801. The bake's
+//!   own queries are these, not the "shadow" column's: its trace stage (`benches/bake.rs`, five
+//!   alternating runs) zdm2 at 1 m 5.71 → 5.51 s, Littlest Tokyo 0.290 → 0.278 s.
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -205,18 +204,18 @@
 //!   Littlest Tokyo; room 3–13 % fewer (`very_slow_build` 23 % fewer on room's bake rays).
 //!
 //! Against Embree, instruction by instruction, front to back (callgrind, one thread, the bench's
-//! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86× Embree's
-//! instructions a ray (pandora: a closest hit 880 against 527, an occlusion query 1109 against
-//! 669). Counting the executions of Embree's node test, on pandora's bake shadow rays it enters
-//! 6.4 inner nodes and 1.4 leaves a ray, where lpnnd visits 8.1 nodes and tests 2.1 triangle
+//! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86×
+//! Embree's instructions a ray (pandora: a closest hit 880 against 527, an occlusion query 1109
+//! against 669). Counting the executions of Embree's node test, on pandora's bake shadow rays it
+//! enters 6.4 inner nodes and 1.4 leaves a ray, where lpnnd visits 8.1 nodes and tests 2.1 triangle
 //! groups; on room's, 3.1 and 1.1 against 4.8 and 1.2. Its setup of a ray is about 120
 //! instructions, ours 265–300 (the box test's broadcasts, which LLVM keeps on the stack, the slab
 //! rows and slack, the reciprocal and the shear's divisions); its node visit about 53 with the
-//! pushes, ours about 70. Embree takes an occlusion query's hit children in slot order; walked
-//! back to front (kept, above), ours visit 6.5 nodes on pandora's and 3.6 on room's, about as
-//! many as Embree's: the trees are alike, the order was the difference. Fewer instructions alone
-//! did not make ours faster (the octant walks above): our loop runs more instructions a cycle,
-//! and what is left is the visits, each a dependent load.
+//! pushes, ours about 70. Embree takes an occlusion query's hit children in slot order; walked back
+//! to front (kept, above), ours visit 6.5 nodes on pandora's and 3.6 on room's, about as many as
+//! Embree's: the trees are alike, the order was the difference. Fewer instructions alone did not
+//! make ours faster (the octant walks above): our loop runs more instructions a cycle, and what is
+//! left is the visits, each a dependent load.
 //!
 //! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
 //! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
@@ -434,13 +433,13 @@ impl Bvh {
     }
 
     /// A depth-first walk in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
-    /// obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`]; a ray's
-    /// own for front to back, its opposite, `^ 7`, for back to front),
-    /// each node's hit triangles handed to `triangles` at once (slot base, bit `i` of the mask for
-    /// slot `base + i`) before its first child is entered; `triangles` returning true ends the
-    /// walk. Children are pushed by index, as Embree does, instead of obvhs' group of a node's
-    /// children (its first child and the bits left), so that the way to the next node is a load
-    /// from the node, not a population count of the bits before it.
+    /// obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`]; a ray's own
+    /// for front to back, its opposite, `^ 7`, for back to front), each node's hit triangles handed
+    /// to `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its first
+    /// child is entered; `triangles` returning true ends the walk. Children are pushed by index, as
+    /// Embree does, instead of obvhs' group of a node's children (its first child and the bits
+    /// left), so that the way to the next node is a load from the node, not a population count of
+    /// the bits before it.
     #[inline(always)]
     fn walk(&self, octant: u32, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
         let Some(mut node) = self.nodes.first() else { return };
