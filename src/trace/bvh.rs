@@ -112,6 +112,12 @@
 //!   mean of the ten rates 0.915 → 0.900, 0.704 → 0.678, 0.774 → 0.736, 0.748 → 0.801. The bake's
 //!   own queries are these, not the "shadow" column's: its trace stage (`benches/bake.rs`, five
 //!   alternating runs) zdm2 at 1 m 5.71 → 5.51 s, Littlest Tokyo 0.290 → 0.278 s.
+//! - A closest hit's tie key and index looked up only on an equal `t` and once at the end, not
+//!   for every hit the walk finds (they sit in arrays of their own): callgrind with a simulated
+//!   48 KiB L1 and a 1 MiB last level (this host's L2) on pandora's bench rays, 12.7 → 12.4 L1
+//!   and 4.07 → 3.91 last-level read misses a closest hit, the same instructions; in time within
+//!   the noise (four alternating runs, lpnnd / Embree: +0.03 pandora, +0.02 room, −0.02 Littlest
+//!   Tokyo, +0.005 zdm2).
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -202,6 +208,16 @@
 //! - obvhs' other build knobs by that count: sort precision U128, search distance Medium with a
 //!   depth threshold of 1, pre-splits, reinsertion at 0.15: within 3 % on zdm2, pandora and
 //!   Littlest Tokyo; room 3–13 % fewer (`very_slow_build` 23 % fewer on room's bake rays).
+//! - Less memory a ray (session 28, by callgrind's cache simulation above, pandora, against the
+//!   deferred tie key: 10.95 L1 and 3.18 last-level misses a closest hit's walk, 7.64 and 1.90 an
+//!   occlusion query's). Groups of four triangles (SSE) instead of eight, a node's leaves packed
+//!   as now: 9.75 and 2.61, 6.26 and 1.55, 3 % more instructions. Each leaf in a group of four of
+//!   its own, so that a leaf's test loads only its own 144 bytes: 10.22 and 3.22 (the groups take
+//!   77 % more memory, 57 % of it padding). Groups of four with leaves of up to four triangles and
+//!   the collapse's leaf cost at 0.15 (6296 → 4698 nodes on pandora): 9.49 and 2.45, 5.87 and
+//!   1.41, 2–4 % more instructions. In time, five alternating runs of the last against the
+//!   deferred key, lpnnd / Embree +0.03 pandora, +0.02 room, +0.01 Littlest Tokyo, −0.02 zdm2:
+//!   within the noise, and it would end the collapse's being obvhs' own.
 //!
 //! Against Embree, instruction by instruction, front to back (callgrind, one thread, the bench's
 //! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86×
@@ -215,7 +231,18 @@
 //! to front (kept, above), ours visit 6.5 nodes on pandora's and 3.6 on room's, about as many as
 //! Embree's: the trees are alike, the order was the difference. Fewer instructions alone did not
 //! make ours faster (the octant walks above): our loop runs more instructions a cycle, and what is
-//! left is the visits, each a dependent load.
+//! left is the visits, each a dependent load. In memory (session 28, pandora, the cache simulation
+//! above, the bench's rays): a closest hit misses L1 12.4 times and the 1 MiB level 3.9 times where
+//! Embree's misses 5.1 and 1.3; an occlusion query 9.1 and 2.9 against 5.5 and 1.6. Of the closest
+//! hits' last-level misses 1.27 a ray are node loads, 1.55 triangle groups, 0.37 the hit's index and
+//! tie key. Embree's tree (`verbose=2`) has 3776 nodes (0.97 MB, 66 % of the child slots filled)
+//! and 16,050 blocks of four triangles (84 % filled, 3.18 MB); ours 6296 nodes (1.57 MB), whose
+//! 35,540 leaves hold 1.7 triangles on average, and 2.83 MB of triangle groups and 0.96 MB of
+//! indices and tie keys. A sampled profile (`perf record -e cpu-clock`, the host has no hardware
+//! counters) puts the walk's hottest instructions right after a node's first load. Branch
+//! mispredictions (callgrind's simulation) are alike: 6.8 a closest hit against 6.5, 6.9 an
+//! occlusion query against 7.3. Cutting the misses by a quarter (the groups of four above) did not
+//! show in time either.
 //!
 //! Where the closest-hit walk goes (random rays, 40,000 each): zdm2 5.96 nodes and 1.62 triangle
 //! groups a ray, pandora 5.62 and 0.87, Littlest Tokyo 7.65 and 1.90, room 5.23 and 1.36; of the
@@ -390,7 +417,11 @@ impl Bvh {
         // exactly at that t is still visited, so an equal t with a lower key is found.
         let tmax = std::cell::Cell::new(best.t);
         let slabs = Slabs::new(&self.frame, ray);
-        let (mut t_best, mut index_best, mut tie_best, mut slot_best) = (best.t, best.index, best.tie, best.slot);
+        // The best slot found here; its tie key and index are only looked up on an equal `t`
+        // (rare) and once at the end, not for every hit: they sit in arrays of their own, and
+        // loading them for each hit cost about a cache miss a ray.
+        let (mut t_best, mut slot_best) = (best.t, None);
+        let key = |slot: Option<usize>| slot.map_or((best.tie, best.index), |s| (self.tie[s], self.index[s]));
         self.walk(
             octant(ray.direction),
             |node, octant| T::boxes(node, &slabs, tmax.get(), octant),
@@ -399,9 +430,8 @@ impl Bvh {
                 // whether the tests ran against this `tmax` or a larger one.
                 let r = obvhs::ray::Ray { tmax: tmax.get(), ..*ray };
                 T::triangles(self, base, mask, &r, shear, |slot, t| {
-                    let index = self.index[slot];
-                    if t < t_best || (t == t_best && (self.tie[slot], index) < (tie_best, index_best)) {
-                        (t_best, index_best, tie_best, slot_best) = (t, index, self.tie[slot], Some(slot));
+                    if t < t_best || (t == t_best && key(Some(slot)) < key(slot_best)) {
+                        (t_best, slot_best) = (t, Some(slot));
                     }
                     false
                 });
@@ -409,7 +439,10 @@ impl Bvh {
                 false
             },
         );
-        *best = Best { t: t_best, index: index_best, tie: tie_best, slot: slot_best };
+        if let Some(slot) = slot_best {
+            let (tie, index) = key(slot_best);
+            *best = Best { t: t_best, index, tie, slot: Some(slot) };
+        }
     }
 
     #[inline(always)]
