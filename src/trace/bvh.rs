@@ -1,7 +1,7 @@
 //! With its child [`collapse`], the only user of obvhs: builds its binary BVH, collapses that into
-//! eight-wide nodes as obvhs' compressed wide BVH (CWBVH) builder does, keeps their child boxes in
-//! floats with a link per child ([`Node`]), and walks them depth first in the order of obvhs'
-//! `traverse!` ([`Bvh::walk`]).
+//! eight-wide nodes as obvhs' compressed wide BVH (CWBVH) builder does (with larger leaves), keeps
+//! their child boxes in floats with a link per child ([`Node`]), and walks them depth first in the
+//! order of obvhs' `traverse!` ([`Bvh::walk`]).
 //!
 //! Around that we bring our own
 //! - triangle test ([`Tri`]): watertight at shared edges and vertices (edge tests in the ray's
@@ -17,10 +17,10 @@
 //! # Layout and walk
 //! - A node ([`Node`], 256 bytes, cache-line aligned, as Embree's BVH8) holds its eight child
 //!   boxes as float planes, each cut down to what the child holds, and one link per child: an
-//!   inner child's node index, or a leaf's slot bits ([`Node::child`]).
-//! - A node's leaf triangles (obvhs' leaves hold up to three) sit in slots padded to groups of
-//!   eight, stored by coordinate ([`TriLanes`]); a visit tests, eight at a time, the groups that
-//!   hold a hit leaf.
+//!   inner child's node index, or a leaf's first slot and triangle count ([`Node::leaf_link`]).
+//! - A leaf holds up to eight triangles, twice what obvhs' collapse makes ([`Leaves::TRACER`]). A
+//!   node's leaf triangles sit in slots padded to groups of eight, stored by coordinate
+//!   ([`TriLanes`]); a visit tests, eight at a time, the groups that hold a hit leaf.
 //! - The walk pushes child indices and visits the hit children in obvhs' octant order
 //!   ([`OCTANT_ORDER`]), front to back for closest hits and back to front for occlusion (a
 //!   shadow ray leaves a surface); closest-hit queries cull boxes against the best `t` so far,
@@ -118,6 +118,19 @@
 //!   and 4.07 → 3.91 last-level read misses a closest hit, the same instructions; in time within
 //!   the noise (four alternating runs, lpnnd / Embree: +0.03 pandora, +0.02 room, −0.02 Littlest
 //!   Tokyo, +0.005 zdm2).
+//! - Leaves of up to eight triangles at a leaf cost of 0.1 of a node, not obvhs' three at 0.3
+//!   ([`Leaves::TRACER`]; a leaf's link its first slot and count, the slots of a node's hit leaves
+//!   in 64 bits): pandora 6296 → 2902 nodes (1.6 → 0.7 MB, where this host's L2 is 1 MiB; Embree's
+//!   tree has 3776), 1.7 → 3.1 triangles a leaf, Littlest Tokyo 14,616 → 5906 nodes. By the cache
+//!   simulation below, pandora's bench rays: a closest hit's walk 10.95 → 10.60 L1 and 3.18 →
+//!   2.73 last-level misses, 1.4 % more instructions; an occlusion query's 7.64 → 6.87 and 1.90 →
+//!   1.51, 2.6 % more. Five alternating runs, lpnnd / Embree, the mean of the ten rates: zdm2
+//!   0.955 → 1.003, pandora 0.722 → 0.762, Littlest Tokyo 0.776 → 0.803, room 0.856 → 0.890 (the
+//!   random and probe columns gain most; the bake column moves within the noise). Leaf costs of
+//!   0.05 and 0.2 came out alike (three alternating runs, within ±0.04 of 0.1 on every scene).
+//!   Builds stay 1.2–2.7× Embree's. The bake's trace stage (`benches/bake.rs`, six alternating
+//!   runs): zdm2 at 1 m 4.79 → 4.77 s, Littlest Tokyo 0.258 → 0.242 s. The earlier count of
+//!   such leaves (below, "Leaves of up to four…") weighed visits, where the gain is in memory.
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -217,7 +230,7 @@
 //!   the collapse's leaf cost at 0.15 (6296 → 4698 nodes on pandora): 9.49 and 2.45, 5.87 and
 //!   1.41, 2–4 % more instructions. In time, five alternating runs of the last against the
 //!   deferred key, lpnnd / Embree +0.03 pandora, +0.02 room, +0.01 Littlest Tokyo, −0.02 zdm2:
-//!   within the noise, and it would end the collapse's being obvhs' own.
+//!   within the noise (leaves of eight, kept above, went further).
 //!
 //! Against Embree, instruction by instruction, front to back (callgrind, one thread, the bench's
 //! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86×
@@ -236,9 +249,10 @@
 //! Embree's misses 5.1 and 1.3; an occlusion query 9.1 and 2.9 against 5.5 and 1.6. Of the closest
 //! hits' last-level misses 1.27 a ray are node loads, 1.55 triangle groups, 0.37 the hit's index and
 //! tie key. Embree's tree (`verbose=2`) has 3776 nodes (0.97 MB, 66 % of the child slots filled)
-//! and 16,050 blocks of four triangles (84 % filled, 3.18 MB); ours 6296 nodes (1.57 MB), whose
-//! 35,540 leaves hold 1.7 triangles on average, and 2.83 MB of triangle groups and 0.96 MB of
-//! indices and tie keys. A sampled profile (`perf record -e cpu-clock`, the host has no hardware
+//! and 16,050 blocks of four triangles (84 % filled, 3.18 MB); ours had 6296 nodes (1.57 MB),
+//! whose 35,540 leaves held 1.7 triangles on average, and 2.83 MB of triangle groups and 0.96 MB
+//! of indices and tie keys (before leaves of eight, above). mimalloc's arena, where the BVH lives,
+//! is on transparent huge pages here (350 MB of them in the bench's process). A sampled profile (`perf record -e cpu-clock`, the host has no hardware
 //! counters) puts the walk's hottest instructions right after a node's first load. Branch
 //! mispredictions (callgrind's simulation) are alike: 6.8 a closest hit against 6.5, 6.9 an
 //! occlusion query against 7.3. Cutting the misses by a quarter (the groups of four above) did not
@@ -258,6 +272,7 @@ use obvhs::{aabb::Aabb, bvh2::reinsertion::ReinsertionOptimizer, bvh2::Bvh2, plo
 use rayon::prelude::*;
 
 mod collapse;
+use collapse::Leaves;
 
 fn build_params(preset: BuildPreset) -> BvhBuildParams {
     match preset {
@@ -326,7 +341,13 @@ impl Bvh {
 
     fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel, preset: BuildPreset) -> Bvh {
         let params = build_params(preset);
-        let (nodes, layout) = collapse::collapse(&build_bvh2(triangles, kept, &params), params.max_prims_per_leaf.clamp(1, 3));
+        let leaves = Leaves { max: params.max_prims_per_leaf.clamp(1, Leaves::TRACER.max), ..Leaves::TRACER };
+        Bvh::collapsed(triangles, kept, &params, leaves, kernel)
+    }
+
+    /// obvhs' binary BVH built with `params`, collapsed into `leaves`.
+    fn collapsed(triangles: &[Triangle], kept: &[u32], params: &BvhBuildParams, leaves: Leaves, kernel: Kernel) -> Bvh {
+        let (nodes, layout) = collapse::collapse(&build_bvh2(triangles, kept, params), leaves);
         Bvh::of(triangles, kept, nodes, &layout, kernel)
     }
 
@@ -474,7 +495,7 @@ impl Bvh {
     /// left), so that the way to the next node is a load from the node, not a population count of
     /// the bits before it.
     #[inline(always)]
-    fn walk(&self, octant: u32, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u32) -> bool) {
+    fn walk(&self, octant: u32, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u64) -> bool) {
         let Some(mut node) = self.nodes.first() else { return };
         let mut stack = Stack::new();
         loop {
@@ -584,8 +605,7 @@ const LANES: usize = 8;
 struct Node {
     lo: [[f32; 8]; 3],
     hi: [[f32; 8]; 3],
-    /// An inner child's node index; a leaf child's slots, bit `i` for slot `primitive_base_idx + i`
-    /// (at most 3 of the 24 a node can hold); 0 for an empty child.
+    /// An inner child's node index; a leaf child's [`Node::leaf_link`]; 0 for an empty child.
     child: [u32; 8],
     primitive_base_idx: u32,
     /// Bit `c` set where child `c` is inner.
@@ -612,13 +632,21 @@ impl Node {
         [self.lo, self.hi].map(|planes| Vec3A::from_array(std::array::from_fn(|axis| planes[axis][c])))
     }
 
+    /// A leaf child's link: its `count` (1–8) triangles' first slot, `first` (below 64) past
+    /// `primitive_base_idx`, in the low byte, the count in the next.
+    fn leaf_link(first: usize, count: usize) -> u32 {
+        debug_assert!(first < 64 && (1..=8).contains(&count) && first + count <= 64);
+        (first | count << 8) as u32
+    }
+
     /// The slots (bit `i` for slot `primitive_base_idx + i`) of the leaf children in `leaves`
     /// (bit `c` for child `c`).
     #[inline(always)]
-    fn leaf_slots(&self, mut leaves: u32) -> u32 {
+    fn leaf_slots(&self, mut leaves: u32) -> u64 {
         let mut slots = 0;
         while leaves != 0 {
-            slots |= self.child[(leaves.trailing_zeros() & 7) as usize];
+            let link = self.child[(leaves.trailing_zeros() & 7) as usize];
+            slots |= ((1 << (link >> 8)) - 1) << (link & 0xff);
             leaves &= leaves - 1;
         }
         slots
@@ -632,10 +660,10 @@ trait Tests {
     /// for the ray's `octant` ([`octant_order`]), and the leaves by slot (bit `c` for child `c`).
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32);
 
-    /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` (below 24) and calls
+    /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
     /// returns whether one did.
-    fn triangles(bvh: &Bvh, base: u32, mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, hit: impl FnMut(usize, f32) -> bool) -> bool;
+    fn triangles(bvh: &Bvh, base: u32, mask: u64, ray: &obvhs::ray::Ray, shear: &Shear, hit: impl FnMut(usize, f32) -> bool) -> bool;
 }
 
 /// One child and one triangle at a time.
@@ -648,9 +676,9 @@ impl Tests for Portable {
     }
 
     #[inline(always)]
-    fn triangles(bvh: &Bvh, base: u32, mut mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
+    fn triangles(bvh: &Bvh, base: u32, mut mask: u64, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
         while mask != 0 {
-            let bit = obvhs::cwbvh::firstbithigh(mask);
+            let bit = 63 - mask.leading_zeros();
             mask &= !(1 << bit);
             let slot = (base + bit) as usize;
             let t = bvh.tri(slot).intersect(ray, shear);
@@ -676,12 +704,12 @@ impl Tests for Avx2 {
     }
 
     #[inline(always)]
-    fn triangles(bvh: &Bvh, base: u32, mask: u32, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
+    fn triangles(bvh: &Bvh, base: u32, mask: u64, ray: &obvhs::ray::Ray, shear: &Shear, mut hit: impl FnMut(usize, f32) -> bool) -> bool {
         // The groups of eight that hold a set bit, highest first.
         let mut left = mask;
         while left != 0 {
-            let k = (31 - left.leading_zeros() as usize) / LANES;
-            let lanes = (mask >> (LANES * k)) & 0xff;
+            let k = (63 - left.leading_zeros() as usize) / LANES;
+            let lanes = ((mask >> (LANES * k)) & 0xff) as u32;
             left &= !(0xff << (LANES * k));
             let first = base as usize + LANES * k;
             // SAFETY: as in `boxes`.
@@ -1411,8 +1439,8 @@ mod tests {
         let node = &bvh.nodes[n];
         let (mut lo, mut hi) = (glam::DVec3::INFINITY, glam::DVec3::NEG_INFINITY);
         if node.imask & (1 << c) == 0 {
-            let slots = node.child[c];
-            for bit in (0..32).filter(|&b| slots & (1 << b) != 0) {
+            let slots = node.leaf_slots(1 << c);
+            for bit in (0..64).filter(|&b| slots & (1 << b) != 0) {
                 let t = bvh.tri(node.primitive_base_idx as usize + bit);
                 for v in [t.a, t.b, t.c] {
                     lo = lo.min(v.as_dvec3());
@@ -1480,9 +1508,9 @@ mod tests {
         build_cwbvh_from_tris(&input, build_params(preset), &mut Default::default())
     }
 
-    /// Our collapse gives obvhs' tree: the same nodes in the same order, the same links, and
-    /// the same triangles in each leaf, in order; for every preset on a soup and a heightfield,
-    /// and for the default one on the real scenes present.
+    /// Our collapse with obvhs' leaves gives obvhs' tree: the same nodes in the same order, the
+    /// same links, and the same triangles in each leaf, in order; for every preset on a soup and
+    /// a heightfield, and for the default one on the real scenes present.
     #[test]
     fn the_collapse_is_obvhs_own() {
         let heightfield: Vec<Triangle> = super::heightfield::heightfield().into_iter().map(|v| Triangle { v, material: 0 }).collect();
@@ -1493,7 +1521,9 @@ mod tests {
         }
         for (name, tris, presets) in &cases {
             for &preset in presets {
-                let ours = Bvh::build_with(tris, &all(tris), Kernel::Portable, preset);
+                let params = build_params(preset);
+                let leaves = Leaves { max: params.max_prims_per_leaf.clamp(1, Leaves::OBVHS.max), ..Leaves::OBVHS };
+                let ours = Bvh::collapsed(tris, &all(tris), &params, leaves, Kernel::Portable);
                 let theirs = obvhs_cwbvh(tris, preset);
                 assert_eq!(ours.nodes.len(), theirs.nodes.len(), "{name} {preset:?}: node count");
                 for (n, (a, b)) in ours.nodes.iter().zip(&theirs.nodes).enumerate() {
@@ -1504,7 +1534,7 @@ mod tests {
                             assert_eq!((a.child[c], a.child_box(c)), (0, Node::EMPTY.child_box(c)), "{at} is empty");
                         } else if b.is_leaf(c) {
                             let (start, count) = b.child_primitives(c);
-                            let mine: Vec<u32> = (0..32).filter(|&k| a.child[c] & (1 << k) != 0).map(|k| ours.index[a.primitive_base_idx as usize + k]).collect();
+                            let mine: Vec<u32> = (0..64).filter(|&k| a.leaf_slots(1 << c) & (1 << k) != 0).map(|k| ours.index[a.primitive_base_idx as usize + k]).collect();
                             assert_eq!(mine, theirs.primitive_indices[start as usize..(start + count) as usize], "{at}'s triangles");
                         } else {
                             assert_eq!(a.child[c], b.child_node_index(c), "{at}'s link");

@@ -1,7 +1,8 @@
 //! obvhs' binary BVH collapsed into eight-wide [`Node`]s: the cost-optimal collapse of Ylitie,
 //! Karras and Laine (2017) with obvhs' child order, as its `bvh2_to_cwbvh` runs them, giving
-//! the same tree, node numbering and leaf slots (`the_collapse_is_obvhs_own`), but forked over
-//! subtrees and written straight into our nodes. obvhs' runs on one thread, through its
+//! with obvhs' leaves (`Leaves::OBVHS`, for the test) the same tree, node numbering and leaf slots
+//! (`the_collapse_is_obvhs_own`), but forked over subtrees and written straight into our nodes.
+//! The tracer's leaves are larger ([`Leaves::TRACER`]). obvhs' runs on one thread, through its
 //! quantized nodes, and was most of a build (Littlest Tokyo: 46–48 of 67 ms).
 //!
 //! Three passes over the binary tree, each forked [`FORK_DEPTH`] levels down: the collapse's
@@ -20,8 +21,25 @@ use std::sync::atomic::{AtomicU32, AtomicU64, Ordering::Relaxed};
 /// Binary-tree levels below which a pass's two subtrees run as separate tasks.
 const FORK_DEPTH: u32 = 10;
 
-/// obvhs' cost of a triangle in a leaf, against 1 for a node (its `PRIM_COST`).
-const PRIM_COST: f32 = 0.3;
+/// The leaves a collapse makes: at most `max` triangles, each costing `cost` against 1 for a
+/// node (obvhs' `PRIM_COST`).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Leaves {
+    pub(super) max: u32,
+    pub(super) cost: f32,
+}
+
+impl Leaves {
+    /// obvhs' own: up to three triangles (its CWBVH has three bits for a leaf's count), each at
+    /// 0.3 of a node.
+    #[cfg(test)]
+    pub(super) const OBVHS: Leaves = Leaves { max: 3, cost: 0.3 };
+
+    /// The tracer's: up to eight triangles at 0.1 of a node. The leaves hold about twice as many
+    /// triangles, and the nodes number half (pandora 6296 → 2902, about Embree's 3776): the walk
+    /// waits on each node's load, and a smaller tree stays in the nearer caches.
+    pub(super) const TRACER: Leaves = Leaves { max: 8, cost: 0.1 };
+}
 
 /// A binary node's decisions: the best way to hold its subtree in at most `i + 1` children,
 /// for `i` below this.
@@ -72,16 +90,16 @@ impl Decision {
 /// No slot count: a decision that distributes nothing.
 const NONE: u8 = u8::MAX;
 
-/// The wide nodes of `bvh2`, leaves of at most `max_leaf` (1–3) triangles, and the leaf slots:
+/// The wide nodes of `bvh2` with `leaves` (of at most 8 triangles), and the leaf slots:
 /// each node's triangles from a multiple of [`LANES`], in node order, as indices into the
 /// triangles `bvh2` was built over (`u32::MAX` in the slots that pad a node's range).
-pub(super) fn collapse(bvh2: &Bvh2, max_leaf: u32) -> (Vec<Node>, Vec<u32>) {
+pub(super) fn collapse(bvh2: &Bvh2, leaves: Leaves) -> (Vec<Node>, Vec<u32>) {
     if bvh2.nodes.is_empty() {
         return (Vec::new(), Vec::new());
     }
     let collapse = Collapse {
         bvh2,
-        max_leaf,
+        leaves,
         decisions: std::iter::repeat_with(|| AtomicU64::new(0)).take(bvh2.nodes.len() * WAYS).collect(),
         below: std::iter::repeat_with(|| AtomicU32::new(0)).take(bvh2.nodes.len()).collect(),
     };
@@ -98,7 +116,7 @@ pub(super) fn collapse(bvh2: &Bvh2, max_leaf: u32) -> (Vec<Node>, Vec<u32>) {
 
 struct Collapse<'b> {
     bvh2: &'b Bvh2,
-    max_leaf: u32,
+    leaves: Leaves,
     /// `decisions[WAYS * n + i]`: binary node `n`'s [`Decision`] for at most `i + 1` children.
     decisions: Vec<AtomicU64>,
     /// `below[n]`: the wide nodes under binary node `n` as a wide node, not counting itself.
@@ -130,7 +148,7 @@ impl Collapse<'_> {
         let half_area = node.aabb().half_area();
         if node.is_leaf() {
             assert_eq!(node.prim_count, 1, "the collapse takes a binary tree with a triangle a leaf");
-            let leaf = Decision { cost: half_area * PRIM_COST, kind: Kind::Leaf, left: 0, right: 0 };
+            let leaf = Decision { cost: half_area * self.leaves.cost, kind: Kind::Leaf, left: 0, right: 0 };
             (0..WAYS).for_each(|i| self.decide(n, i, leaf));
             return 1;
         }
@@ -139,7 +157,7 @@ impl Collapse<'_> {
         let n_triangles = a + b;
         let costs = |n: usize| -> [f32; WAYS] { std::array::from_fn(|i| self.decision(n, i).cost) };
         let (first, second) = (costs(first), costs(second));
-        let cost_leaf = if n_triangles <= self.max_leaf { n_triangles as f32 * half_area * PRIM_COST } else { f32::INFINITY };
+        let cost_leaf = if n_triangles <= self.leaves.max { n_triangles as f32 * half_area * self.leaves.cost } else { f32::INFINITY };
         let (mut cost_distribute, mut left, mut right) = (f32::INFINITY, NONE, NONE);
         for k in 0..WAYS {
             let c = first[k] + second[WAYS - 1 - k];
@@ -325,7 +343,7 @@ impl Collapse<'_> {
                     range[len] = t;
                     len += 1;
                 });
-                node.child[c] = ((1 << (len - start)) - 1) << start;
+                node.child[c] = Node::leaf_link(start, len - start);
             }
         });
         slots
