@@ -230,7 +230,9 @@
 //!   the collapse's leaf cost at 0.15 (6296 → 4698 nodes on pandora): 9.49 and 2.45, 5.87 and
 //!   1.41, 2–4 % more instructions. In time, five alternating runs of the last against the
 //!   deferred key, lpnnd / Embree +0.03 pandora, +0.02 room, +0.01 Littlest Tokyo, −0.02 zdm2:
-//!   within the noise (leaves of eight, kept above, went further).
+//!   within the noise (leaves of eight, kept above, went further). Groups of four on top of the
+//!   leaves of eight: slower on every scene (four alternating runs: pandora 0.766 → 0.739, room
+//!   0.936 → 0.885, Littlest Tokyo 0.857 → 0.818, zdm2 1.004 → 0.974).
 //!
 //! Against Embree, instruction by instruction, front to back (callgrind, one thread, the bench's
 //! bake rays with 300 ELPs; under valgrind Embree runs its AVX2 kernels): lpnnd executes 1.66–1.86×
