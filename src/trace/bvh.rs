@@ -343,8 +343,7 @@ impl Bvh {
 
     fn build_with(triangles: &[Triangle], kept: &[u32], kernel: Kernel, preset: BuildPreset) -> Bvh {
         let params = build_params(preset);
-        let leaves = Leaves { max: params.max_prims_per_leaf.clamp(1, Leaves::TRACER.max), ..Leaves::TRACER };
-        Bvh::collapsed(triangles, kept, &params, leaves, kernel)
+        Bvh::collapsed(triangles, kept, &params, Leaves::TRACER.capped(params.max_prims_per_leaf), kernel)
     }
 
     /// obvhs' binary BVH built with `params`, collapsed into `leaves`.
@@ -463,7 +462,7 @@ impl Bvh {
             },
         );
         if let Some(slot) = slot_best {
-            let (tie, index) = key(slot_best);
+            let (tie, index) = key(Some(slot));
             *best = Best { t: t_best, index, tie, slot: Some(slot) };
         }
     }
@@ -1524,8 +1523,7 @@ mod tests {
         for (name, tris, presets) in &cases {
             for &preset in presets {
                 let params = build_params(preset);
-                let leaves = Leaves { max: params.max_prims_per_leaf.clamp(1, Leaves::OBVHS.max), ..Leaves::OBVHS };
-                let ours = Bvh::collapsed(tris, &all(tris), &params, leaves, Kernel::Portable);
+                let ours = Bvh::collapsed(tris, &all(tris), &params, Leaves::OBVHS.capped(params.max_prims_per_leaf), Kernel::Portable);
                 let theirs = obvhs_cwbvh(tris, preset);
                 assert_eq!(ours.nodes.len(), theirs.nodes.len(), "{name} {preset:?}: node count");
                 for (n, (a, b)) in ours.nodes.iter().zip(&theirs.nodes).enumerate() {

@@ -39,6 +39,11 @@ impl Leaves {
     /// triangles, and the nodes number half (pandora 6296 → 2902, about Embree's 3776): the walk
     /// waits on each node's load, and a smaller tree stays in the nearer caches.
     pub(super) const TRACER: Leaves = Leaves { max: 8, cost: 0.1 };
+
+    /// These leaves with at most `max` triangles (a preset's `max_prims_per_leaf`), and at least 1.
+    pub(super) fn capped(self, max: u32) -> Leaves {
+        Leaves { max: max.clamp(1, self.max), ..self }
+    }
 }
 
 /// A binary node's decisions: the best way to hold its subtree in at most `i + 1` children,
