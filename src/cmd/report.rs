@@ -50,14 +50,15 @@ pub struct ModelsArgs {
     /// Probe counts as fractions of each scene's valid ELPs (comma-separated): one row each.
     #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.1")]
     pub fraction: Vec<f64>,
-    /// `--method rounds` at these round fractions (comma-separated; none: no rounds columns).
-    #[arg(long, value_name = "F", value_delimiter = ',', default_value = "0.05,0.1,0.2,0.3")]
+    /// `--method rounds` at these round fractions (comma-separated; the flag with no value: no
+    /// rounds columns).
+    #[arg(long, value_name = "F", value_delimiter = ',', num_args = 0..=1, default_value = "0.05,0.1,0.2,0.3")]
     pub rounds: Vec<f64>,
     /// `--method fast` (at `select.round_fraction`) with greedy from these multiples of the
-    /// probes (comma-separated; none: no fast columns).
-    #[arg(long, value_name = "X", value_delimiter = ',', default_value = "2")]
+    /// probes (comma-separated; the flag with no value: no fast columns).
+    #[arg(long, value_name = "X", value_delimiter = ',', num_args = 0..=1, default_value = "2")]
     pub fast: Vec<f64>,
-    /// Greedy from a pool of F × the probes (comma-separated; none: no such columns), the pool
+    /// Greedy from a pool of F × the probes (comma-separated; absent: no such columns), the pool
     /// chosen by the built-in model and by uniform.
     #[arg(long, value_name = "F", value_delimiter = ',')]
     pub pools: Vec<f64>,
@@ -225,4 +226,28 @@ fn run_picture(args: PictureArgs) -> Result<()> {
     write_png(&out, &image)?;
     eprintln!("lpnnd: wrote {} ({} probes{})", out.display(), probes.len(), if scores.is_some() { ", coloured by score" } else { "" });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Cli, Command};
+    use clap::Parser;
+
+    fn models(args: &[&str]) -> super::ModelsArgs {
+        let cli = Cli::try_parse_from(["lpnnd", "report", "models"].iter().chain(args)).expect("valid arguments");
+        match cli.command {
+            Some(Command::Report(super::ReportArgs { report: super::Report::Models(models) })) => models,
+            other => panic!("not `report models`: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_column_flag_with_no_value_drops_those_columns() {
+        let default = models(&["a.glb"]);
+        assert_eq!((default.rounds, default.fast), (vec![0.05, 0.1, 0.2, 0.3], vec![2.0]));
+        let none = models(&["--rounds", "--fast", "--", "a.glb"]);
+        assert_eq!((none.rounds, none.fast), (vec![], vec![]));
+        let some = models(&["--rounds", "0.3", "--fast", "1.5,3", "a.glb"]);
+        assert_eq!((some.rounds, some.fast, some.scenes.len()), (vec![0.3], vec![1.5, 3.0], 1));
+    }
 }
