@@ -63,6 +63,7 @@ fn max_difference(a: &Bake, reference: &Bake) -> f64 {
 fn main() {
     let dir = tempfile::tempdir().unwrap();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(THREADS).build().unwrap();
+    println!("host: {}", cpu::host());
     println!("light transport of 4913 ELPs × 128 rays; ms of CPU time / {THREADS} threads (wall ms), best of {REPEATS}");
     println!("{:<30} {:>18} {:>18} {:>8} {:>15}", "effect skipped", "planned ms", "forced ms", "saved", "max difference");
     pool.install(|| {

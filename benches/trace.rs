@@ -61,6 +61,7 @@ fn main() {
     let filter: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-') && a != "presets").collect();
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/scenes");
     let pool = rayon::ThreadPoolBuilder::new().num_threads(THREADS).build().unwrap();
+    println!("host: {}", cpu::host());
     println!(
         "{THREADS} threads, {N_RAYS} rays per batch, best of {REPEATS} (builds of {BUILD_REPEATS}, taking turns with Embree's). Mrays/s closest / occlusion, \
          by wall-clock time (by CPU time / {THREADS})"
