@@ -21,10 +21,11 @@
 //! - A leaf holds up to eight triangles, twice what obvhs' collapse makes ([`Leaves::TRACER`]). A
 //!   node's leaf triangles sit in slots padded to groups of eight, stored by coordinate
 //!   ([`TriLanes`]); a visit tests, eight at a time, the groups that hold a hit leaf.
-//! - The walk pushes child indices and visits the hit children in obvhs' octant order
-//!   ([`OCTANT_ORDER`]), front to back for closest hits and back to front for occlusion (a
-//!   shadow ray leaves a surface); closest-hit queries cull boxes against the best `t` so far,
-//!   nothing is culled at the stack.
+//! - Closest hits ([`Bvh::walk_nearest`]) enter a node's nearest hit inner child by its box's
+//!   entry distance and push the others with theirs, farthest first; boxes are culled against
+//!   the best `t` so far, and so is a popped node's entry. Occlusion ([`Bvh::walk`]) pushes child
+//!   indices in obvhs' octant order ([`OCTANT_ORDER`]) run back to front (a shadow ray leaves a
+//!   surface) and culls nothing at the stack.
 //! - A ray's frame, reciprocal direction, slab shifts and slack are worked out once per query
 //!   ([`Shear`], [`Slabs`]), the slack from a box holding every node ([`frame`]).
 //!
@@ -131,6 +132,18 @@
 //!   Builds stay 1.2–2.7× Embree's. The bake's trace stage (`benches/bake.rs`, six alternating
 //!   runs): zdm2 at 1 m 4.79 → 4.77 s, Littlest Tokyo 0.258 → 0.242 s. The earlier count of
 //!   such leaves (below, "Leaves of up to four…") weighed visits, where the gain is in memory.
+//! - Closest hits nearest child first (session 29, on a Zen 3 host: AVX2, no AVX-512, 512 KiB L2,
+//!   where lpnnd / Embree runs lower than on the Zen 5 of the sessions before): a node's hit
+//!   inner children sorted by their boxes' entry distances (the box test had them already), the
+//!   nearest entered, the rest pushed with their distances, and a popped node entered beyond the
+//!   best `t` skipped, as Embree's BVH8 walk does; the octant order approximates near to far by
+//!   the ray's direction alone. Six alternating runs, lpnnd / Embree, the mean of the ten rates
+//!   (only the five closest-hit ones changed): zdm2 0.876 → 0.915, pandora 0.655 → 0.680,
+//!   Littlest Tokyo 0.734 → 0.770, room 0.764 → 0.784; among the closest-hit rates, pandora's
+//!   probe 0.62 → 0.70 and shadow 0.58 → 0.70, Littlest Tokyo's sorted probe 0.71 → 0.78. The
+//!   bake's trace stage (`benches/bake.rs`, five alternating runs): zdm2 at 1 m 4.91 → 4.60 s on
+//!   average (ahead in each pair), Littlest Tokyo 0.264 → 0.236 s. The same probe files
+//!   (two_rooms; zdm2 at 3 m).
 //!
 //! Tried, not kept:
 //! - Before the float boxes: prefetching children, a 48-byte triangle, smaller leaves, and an
@@ -141,11 +154,11 @@
 //!   follow a node's first loads), +0.05 zdm2, +0.03 Littlest Tokyo, −0.01 pandora, −0.04 room
 //!   (three alternating runs each).
 //! - Four lanes (SSE) instead of eight, for less padding: within the noise (±10 % both ways).
-//! - Culling at the stack (Embree's: skip a child entered beyond the closest hit so far). With
-//!   each stack group carrying its children's entry distances: 5–10 % slower (the octant order
-//!   mostly finds the near hit first). With children pushed one by one: the same instructions per
-//!   closest hit, 5.7 % more per occlusion query, lpnnd / Embree +0.04 pandora, −0.02 room, −0.01
-//!   Littlest Tokyo, −0.04 zdm2.
+//! - Culling at the stack alone, in the octant order (Embree's: skip a child entered beyond the
+//!   closest hit so far). With each stack group carrying its children's entry distances: 5–10 %
+//!   slower. With children pushed one by one: the same instructions per closest hit, 5.7 % more
+//!   per occlusion query, lpnnd / Embree +0.04 pandora, −0.02 room, −0.01 Littlest Tokyo, −0.04
+//!   zdm2. With the children sorted by distance as well it gains (kept, above).
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
 //!   shared one, against four): 1–3 % faster, within the noise.
 //! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
@@ -444,9 +457,9 @@ impl Bvh {
         // loading them for each hit cost about a cache miss a ray.
         let (mut t_best, mut slot_best) = (best.t, None);
         let key = |slot: Option<usize>| slot.map_or((best.tie, best.index), |s| (self.tie[s], self.index[s]));
-        self.walk(
-            octant(ray.direction),
-            |node, octant| T::boxes(node, &slabs, tmax.get(), octant),
+        self.walk_nearest(
+            &tmax,
+            |node, tmax| T::entries(node, &slabs, tmax),
             |base, mask| {
                 // The smallest key over the hits, in whatever order they come: the same
                 // whether the tests ran against this `tmax` or a larger one.
@@ -458,7 +471,6 @@ impl Bvh {
                     false
                 });
                 tmax.set(t_best);
-                false
             },
         );
         if let Some(slot) = slot_best {
@@ -487,7 +499,7 @@ impl Bvh {
         found
     }
 
-    /// A depth-first walk in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
+    /// Occlusion's walk: depth first in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
     /// obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`]; a ray's own
     /// for front to back, its opposite, `^ 7`, for back to front), each node's hit triangles handed
     /// to `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its first
@@ -519,6 +531,58 @@ impl Bvh {
                     Some(next) => next,
                     None => return,
                 }
+            };
+            node = &self.nodes[next as usize];
+        }
+    }
+
+    /// A depth-first walk for closest hits: a node's hit leaves handed to `triangles` first (which
+    /// lowers `tmax`), then its nearest hit inner child entered and the others pushed with their
+    /// entry distances, farthest first; a popped node entered beyond `tmax` is skipped (every hit
+    /// in its box is farther than the best so far).
+    #[inline(always)]
+    fn walk_nearest(&self, tmax: &std::cell::Cell<f32>, mut boxes: impl FnMut(&Node, f32) -> (u32, [f32; 8]), mut triangles: impl FnMut(u32, u64)) {
+        let Some(mut node) = self.nodes.first() else { return };
+        let mut stack = Stack::<(u32, f32)>::new();
+        loop {
+            let (hits, enter) = boxes(node, tmax.get());
+            let inner = hits & u32::from(node.imask);
+            let leaves = hits & !inner;
+            if leaves != 0 {
+                triangles(node.primitive_base_idx, node.leaf_slots(leaves));
+            }
+            let next = if inner & inner.wrapping_sub(1) == 0 && inner != 0 {
+                Some(node.child[inner.trailing_zeros() as usize])
+            } else if inner != 0 {
+                // Two to eight: sorted by entry, the farthest pushed first.
+                let mut order = [(0.0f32, 0u32); 8];
+                let mut n = 0;
+                let mut rest = inner;
+                while rest != 0 {
+                    let c = rest.trailing_zeros() as usize;
+                    rest &= rest - 1;
+                    let mut at = n;
+                    while at > 0 && order[at - 1].0 < enter[c] {
+                        order[at] = order[at - 1];
+                        at -= 1;
+                    }
+                    order[at] = (enter[c], node.child[c]);
+                    n += 1;
+                }
+                order[..n - 1].iter().for_each(|&(d, child)| stack.push((child, d)));
+                Some(order[n - 1].1)
+            } else {
+                None
+            };
+            let next = match next {
+                Some(next) => next,
+                None => loop {
+                    match stack.pop() {
+                        Some((next, d)) if d <= tmax.get() => break next,
+                        Some(_) => continue,
+                        None => return,
+                    }
+                },
             };
             node = &self.nodes[next as usize];
         }
@@ -661,6 +725,10 @@ trait Tests {
     /// for the ray's `octant` ([`octant_order`]), and the leaves by slot (bit `c` for child `c`).
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32);
 
+    /// The children of `node` the ray meets in `[tmin, tmax]` by slot (bit `c` for child `c`),
+    /// and where it enters each box (a lower bound, exact where a hit's box is).
+    fn entries(node: &Node, slabs: &Slabs, tmax: f32) -> (u32, [f32; 8]);
+
     /// Tests the triangles in slots `base + i` for the set bits `i` of `mask` and calls
     /// `hit(slot, t)` for each hit in `[tmin, tmax]`, highest bit first, until it returns true;
     /// returns whether one did.
@@ -673,7 +741,12 @@ struct Portable;
 impl Tests for Portable {
     #[inline(always)]
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32) {
-        split_children(node, node_portable(node, slabs, tmax), octant)
+        split_children(node, node_portable(node, slabs, tmax).0, octant)
+    }
+
+    #[inline(always)]
+    fn entries(node: &Node, slabs: &Slabs, tmax: f32) -> (u32, [f32; 8]) {
+        node_portable(node, slabs, tmax)
     }
 
     #[inline(always)]
@@ -701,7 +774,17 @@ impl Tests for Avx2 {
     #[inline(always)]
     fn boxes(node: &Node, slabs: &Slabs, tmax: f32, octant: u32) -> (u32, u32) {
         // SAFETY: `Avx2` runs only where `Kernel::detect` found AVX2, FMA, POPCNT and LZCNT.
-        split_children(node, unsafe { node_avx2(node, slabs, tmax) }, octant)
+        split_children(node, unsafe { node_avx2(node, slabs, tmax) }.0, octant)
+    }
+
+    #[inline(always)]
+    fn entries(node: &Node, slabs: &Slabs, tmax: f32) -> (u32, [f32; 8]) {
+        // SAFETY: as in `boxes`.
+        let (hits, enter) = unsafe { node_avx2(node, slabs, tmax) };
+        let mut entries = [0.0; 8];
+        // SAFETY: eight floats into eight.
+        unsafe { std::arch::x86_64::_mm256_storeu_ps(entries.as_mut_ptr(), enter) };
+        (hits, entries)
     }
 
     #[inline(always)]
@@ -734,26 +817,26 @@ impl Tests for Avx2 {
     }
 }
 
-/// The walk's stack of node indices: on the call stack up to a depth few walks reach, on the
+/// A walk's stack (node indices; for closest hits, with their entry distances): on the call stack up to a depth few walks reach, on the
 /// heap beyond (obvhs' own overwrites its top entry there, and so would skip a subtree). Left
 /// uninitialised, not zeroed, which would cost writes on every ray.
-struct Stack {
-    inline: [std::mem::MaybeUninit<u32>; 64],
+struct Stack<T = u32> {
+    inline: [std::mem::MaybeUninit<T>; 64],
     len: usize,
-    spilled: Vec<u32>,
+    spilled: Vec<T>,
 }
 
-impl Stack {
+impl<T: Copy> Stack<T> {
     #[inline(always)]
-    fn new() -> Stack {
+    fn new() -> Stack<T> {
         // SAFETY: an array of `MaybeUninit` needs no initialisation. (`[MaybeUninit::uninit(); 64]`
         // compiles to zeroing it.)
-        let inline = unsafe { std::mem::MaybeUninit::<[std::mem::MaybeUninit<u32>; 64]>::uninit().assume_init() };
+        let inline = unsafe { std::mem::MaybeUninit::<[std::mem::MaybeUninit<T>; 64]>::uninit().assume_init() };
         Stack { inline, len: 0, spilled: Vec::new() }
     }
 
     #[inline(always)]
-    fn push(&mut self, node: u32) {
+    fn push(&mut self, node: T) {
         match self.inline.get_mut(self.len) {
             Some(top) => *top = std::mem::MaybeUninit::new(node),
             None => self.spilled.push(node),
@@ -762,7 +845,7 @@ impl Stack {
     }
 
     #[inline(always)]
-    fn pop(&mut self) -> Option<u32> {
+    fn pop(&mut self) -> Option<T> {
         self.len = self.len.checked_sub(1)?;
         match self.inline.get(self.len) {
             // SAFETY: entries below `len` were written by `push`.
@@ -1071,10 +1154,12 @@ impl Slabs {
 
 /// Child-box test of one node, one child at a time: each slab widened by [`slab_slack`] and
 /// entered at `tmin` (≥ 0) where obvhs enters at its own epsilon, so a box closer than that is
-/// not skipped; boxes beyond `tmax` are culled. Bit `c` is set for a hit child `c`.
-fn node_portable(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
+/// not skipped; boxes beyond `tmax` are culled. Bit `c` is set for a hit child `c`; beside the
+/// bits, where the ray enters each box (no later than it truly does, the slabs being widened).
+fn node_portable(node: &Node, slabs: &Slabs, tmax: f32) -> (u32, [f32; 8]) {
     let mut hits = 0;
-    for child in 0..8 {
+    let mut entries = [0.0; 8];
+    for (child, entry) in entries.iter_mut().enumerate() {
         let (mut enter, mut leave) = (slabs.tmin, tmax);
         for axis in 0..3 {
             let (near, far) = (node.row(slabs.near_row[axis])[child], node.row(slabs.far_row[axis])[child]);
@@ -1085,8 +1170,9 @@ fn node_portable(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
             leave = leave.min(far * slabs.inv[axis] + slabs.far_shift[axis]);
         }
         hits |= u32::from(enter <= leave) << child;
+        *entry = enter;
     }
-    hits
+    (hits, entries)
 }
 
 /// The hit children `hits` (bit `c` for child `c`) as [`Tests::boxes`] gives them.
@@ -1129,7 +1215,7 @@ fn octant_order(octant: u32, hits: u32) -> u32 {
 /// [`node_portable`] for 8 children at once, each plane's distance in one fused multiply-add.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma,popcnt,lzcnt")]
-fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
+fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> (u32, std::arch::x86_64::__m256) {
     use std::arch::x86_64::*;
     let planes = (node as *const Node).cast::<f32>();
     // SAFETY: the rows are `Node::LO` or `Node::HI` plus 8 × axis, each 32 aligned bytes inside
@@ -1145,7 +1231,7 @@ fn node_avx2(node: &Node, slabs: &Slabs, tmax: f32) -> u32 {
     // does not change the result).
     let enter = _mm256_max_ps(_mm256_max_ps(_mm256_set1_ps(slabs.tmin), nx), _mm256_max_ps(ny, nz));
     let leave = _mm256_min_ps(_mm256_min_ps(_mm256_set1_ps(tmax), fx), _mm256_min_ps(fy, fz));
-    _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32
+    (_mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(enter, leave)) as u32, enter)
 }
 
 /// obvhs' `Ray::new` clamps each reciprocal direction to ±1/f32::EPSILON (8.4e6) and takes the
@@ -1431,6 +1517,39 @@ mod tests {
                 }
             }
             assert!(n_hits > n_rays / 4, "{scene}: {n_hits} of {n_rays} rays hit: the rays should mostly meet the scene");
+        }
+    }
+
+    /// The closest-hit walk's answer, whatever order it visits in (nearest child first, culling
+    /// at the stack), is the smallest `(t, tie key, index)` over every triangle slot tested
+    /// alone with the same test, on real scenes, for both kernels.
+    #[test]
+    fn closest_hits_are_the_least_key_over_every_triangle() {
+        let mut s = 11u32;
+        let mut rnd = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1 << 24) as f32
+        };
+        for (scene, tris) in real_scenes("closest_hits_are_the_least_key_over_every_triangle") {
+            let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
+            let rays: Vec<Ray> = (0..60).map(|_| Ray::new(lo + (hi - lo) * Vec3::new(rnd(), rnd(), rnd()), (Vec3::new(rnd(), rnd(), rnd()) - 0.5).normalize_or(Vec3::Y))).collect();
+            for kernel in kernels() {
+                let bvh = build(&tris, kernel);
+                let mut hits = 0;
+                for ray in &rays {
+                    let r = to_obvhs(ray);
+                    let shear = Shear::new(&r);
+                    let brute = (0..bvh.index.len())
+                        .filter(|&slot| bvh.index[slot] != u32::MAX)
+                        .map(|slot| (bvh.tri(slot).intersect(&r, &shear), slot))
+                        .filter(|&(t, _)| t != f32::INFINITY)
+                        .min_by(|a, b| a.0.total_cmp(&b.0).then((bvh.tie[a.1], bvh.index[a.1]).cmp(&(bvh.tie[b.1], bvh.index[b.1]))));
+                    let walked = bvh.closest_hit(ray).map(|h| (h.t.to_bits(), h.triangle));
+                    assert_eq!(walked, brute.map(|(t, slot)| (t.to_bits(), bvh.index[slot])), "{scene} {kernel:?}: {ray:?}");
+                    hits += usize::from(walked.is_some());
+                }
+                assert!(hits > rays.len() / 4, "{scene}: {hits} of {} rays hit", rays.len());
+            }
         }
     }
 
