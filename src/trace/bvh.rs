@@ -159,6 +159,12 @@
 //!   slower. With children pushed one by one: the same instructions per closest hit, 5.7 % more
 //!   per occlusion query, lpnnd / Embree +0.04 pandora, −0.02 room, −0.01 Littlest Tokyo, −0.04
 //!   zdm2. With the children sorted by distance as well it gains (kept, above).
+//! - On top of that, a node's hit leaves deferred where an inner child is nearer (pushed as one
+//!   entry at their nearest entry distance, tested on popping it unless the best `t` has fallen
+//!   below it, as Embree sorts leaves among a node's children): slower on every scene (three
+//!   alternating runs, the mean of the ten rates: zdm2 0.917 → 0.873, pandora 0.673 → 0.671,
+//!   Littlest Tokyo 0.773 → 0.744, room 0.797 → 0.758): a node's leaves share one group of eight
+//!   lanes, and testing them at once is cheaper than what deferring saves.
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
 //!   shared one, against four): 1–3 % faster, within the noise.
 //! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
