@@ -165,6 +165,11 @@
 //!   alternating runs, the mean of the ten rates: zdm2 0.917 → 0.873, pandora 0.673 → 0.671,
 //!   Littlest Tokyo 0.773 → 0.744, room 0.797 → 0.758): a node's leaves share one group of eight
 //!   lanes, and testing them at once is cheaper than what deferring saves.
+//! - Occlusion by the same sort, farthest entry first (the back-to-front idea by distance
+//!   instead of by octant): slower (three alternating runs, the five occlusion rates: zdm2
+//!   0.92 → 0.86, pandora 0.69 → 0.68, Littlest Tokyo 0.75 → 0.70, room 0.79 → 0.80; the
+//!   shadow column's occlusion lost most, zdm2 0.83 → 0.73): an occlusion query needs no
+//!   order's tightening `tmax`, only the sort's cost.
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
 //!   shared one, against four): 1–3 % faster, within the noise.
 //! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
