@@ -167,7 +167,7 @@
 //!   lanes, and testing them at once is cheaper than what deferring saves.
 //! - Occlusion by the same sort, farthest entry first (the back-to-front idea by distance
 //!   instead of by octant): slower (three alternating runs, the five occlusion rates: zdm2
-//!   0.92 → 0.86, pandora 0.69 → 0.68, Littlest Tokyo 0.75 → 0.70, room 0.79 → 0.80; the
+//!   0.90 → 0.84, pandora 0.69 → 0.68, Littlest Tokyo 0.75 → 0.70, room 0.79 → 0.81; the
 //!   shadow column's occlusion lost most, zdm2 0.83 → 0.73): an occlusion query needs no
 //!   order's tightening `tmax`, only the sort's cost.
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
