@@ -173,7 +173,9 @@
 //! - With the nearest-first walk, the second-nearest child's four cache lines prefetched when the
 //!   others are pushed (it is the next popped unless the nearest's subtree pushes more): closest
 //!   hits within the noise (three alternating runs, the five closest-hit rates: zdm2 0.92 → 0.91,
-//!   pandora 0.68 → 0.66, Littlest Tokyo 0.82 → 0.82, room 0.76 → 0.78).
+//!   pandora 0.68 → 0.66, Littlest Tokyo 0.82 → 0.82, room 0.76 → 0.78). Two hit inner children
+//!   ordered by one comparison instead of the insertion sort: within the noise too (+0.01, +0.00,
+//!   +0.02, −0.02).
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
 //!   shared one, against four): 1–3 % faster, within the noise.
 //! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
