@@ -13,14 +13,11 @@ pub fn cpu_seconds() -> f64 {
 
 /// The host's CPU in a line (model, family and model numbers, AVX-512, L2 and L3 sizes): lpnnd /
 /// Embree ratios differ between hosts (Embree runs AVX-512 kernels where the CPU has them, and
-/// the walk waits on memory), so a table says where it was measured (the benches print it first). Linux; "unknown" elsewhere.
+/// the walk waits on memory), so the benches print it first. "unknown" without `/proc/cpuinfo`.
 pub fn host() -> String {
-    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let field = |key: &str| info.lines().find(|l| l.split(':').next().is_some_and(|k| k.trim() == key)).and_then(|l| l.split_once(':')).map_or("?", |(_, v)| v.trim());
+    let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else { return "unknown".into() };
+    let field = |key: &str| info.lines().filter_map(|l| l.split_once(':')).find(|(k, _)| k.trim() == key).map_or("?", |(_, v)| v.trim());
     let avx512 = field("flags").split_whitespace().any(|f| f == "avx512f");
     let cache = |index: u32| std::fs::read_to_string(format!("/sys/devices/system/cpu/cpu0/cache/index{index}/size")).map_or("?".into(), |s| s.trim().to_string());
-    if info.is_empty() {
-        return "unknown".into();
-    }
     format!("{} (family {} model {}), AVX-512 {}, L2 {}, L3 {}", field("model name"), field("cpu family"), field("model"), if avx512 { "yes" } else { "no" }, cache(2), cache(3))
 }

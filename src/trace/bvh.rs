@@ -1305,12 +1305,22 @@ mod tests {
     }
 
     /// Small random triangles in a 20 m box, fixed seed.
-    fn soup(n: usize, seed: u32) -> Vec<Triangle> {
+    /// Uniform numbers in [0, 1) from `seed` (a linear congruential generator: no dependency).
+    fn uniform(seed: u32) -> impl FnMut() -> f32 {
         let mut s = seed;
-        let mut rnd = move || {
+        move || {
             s = s.wrapping_mul(1664525).wrapping_add(1013904223);
             (s >> 8) as f32 / (1 << 24) as f32
-        };
+        }
+    }
+
+    /// The box of `tris`' vertices.
+    fn bounds(tris: &[Triangle]) -> (Vec3, Vec3) {
+        tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)))
+    }
+
+    fn soup(n: usize, seed: u32) -> Vec<Triangle> {
+        let mut rnd = uniform(seed);
         (0..n)
             .map(|_| {
                 let [p, a, b] = [(); 3].map(|_| vec3(rnd(), rnd(), rnd()));
@@ -1413,11 +1423,8 @@ mod tests {
         let h = 2.25;
         let tris = cube(Vec3::splat(-h), Vec3::splat(h));
         let corners: Vec<Vec3> = (0..8).map(|i| vec3([-h, h][i & 1], [-h, h][(i >> 1) & 1], [-h, h][(i >> 2) & 1])).collect();
-        let mut s = 5u32;
-        let mut rnd = move || {
-            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-            (s >> 8) as f32 / (1 << 24) as f32 - 0.5
-        };
+        let mut next = uniform(5);
+        let mut rnd = move || next() - 0.5;
         for kernel in kernels() {
             let bvh = build(&tris, kernel);
             for _ in 0..2000 {
@@ -1463,11 +1470,8 @@ mod tests {
     fn kernels_agree_bitwise() {
         let tris = soup(3000, 7);
         let bvhs: Vec<Bvh> = kernels().into_iter().map(|k| build(&tris, k)).collect();
-        let mut s = 99u32;
-        let mut rnd = move || {
-            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-            (s >> 8) as f32 / (1 << 24) as f32 - 0.5
-        };
+        let mut next = uniform(99);
+        let mut rnd = move || next() - 0.5;
         for _ in 0..5000 {
             let o = vec3(rnd(), rnd(), rnd()) * 24.0 + 10.0;
             let d = vec3(rnd(), rnd(), rnd()).normalize_or(Vec3::X);
@@ -1503,14 +1507,10 @@ mod tests {
             let _ = writeln!(std::io::stderr(), "SKIP kernels_agree_bitwise_on_real_scenes: no AVX2");
             return;
         }
-        let mut s = 3u32;
-        let mut rnd = move || {
-            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-            (s >> 8) as f32 / (1 << 24) as f32
-        };
+        let mut rnd = uniform(3);
         for (scene, tris) in real_scenes("kernels_agree_bitwise_on_real_scenes") {
             let [portable, avx2] = [Kernel::Portable, Kernel::detect()].map(|k| build(&tris, k));
-            let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
+            let (lo, hi) = bounds(&tris);
             let mut hits = Vec::new();
             let (mut n_rays, mut n_hits) = (0, 0);
             let mut check = |ray: &Ray| {
@@ -1542,13 +1542,9 @@ mod tests {
     /// alone with the same test, on real scenes, for both kernels.
     #[test]
     fn closest_hits_are_the_least_key_over_every_triangle() {
-        let mut s = 11u32;
-        let mut rnd = move || {
-            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-            (s >> 8) as f32 / (1 << 24) as f32
-        };
+        let mut rnd = uniform(11);
         for (scene, tris) in real_scenes("closest_hits_are_the_least_key_over_every_triangle") {
-            let (lo, hi) = tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)));
+            let (lo, hi) = bounds(&tris);
             let rays: Vec<Ray> = (0..60).map(|_| Ray::new(lo + (hi - lo) * Vec3::new(rnd(), rnd(), rnd()), (Vec3::new(rnd(), rnd(), rnd()) - 0.5).normalize_or(Vec3::Y))).collect();
             for kernel in kernels() {
                 let bvh = build(&tris, kernel);
