@@ -175,7 +175,25 @@
 //!   hits within the noise (three alternating runs, the five closest-hit rates: zdm2 0.92 → 0.91,
 //!   pandora 0.68 → 0.66, Littlest Tokyo 0.82 → 0.82, room 0.76 → 0.78). Two hit inner children
 //!   ordered by one comparison instead of the insertion sort: within the noise too (+0.01, +0.00,
-//!   +0.02, −0.02).
+//!   +0.02, −0.02). The nearest child found first without branches (a select a child) and its
+//!   four lines prefetched before the sort, whose comparisons the predictor misses: the five
+//!   closest-hit rates 0.929 → 0.909 zdm2, 0.698 → 0.687 pandora, 0.793 → 0.775 Littlest Tokyo,
+//!   0.780 → 0.780 room (session 30, three alternating runs).
+//! - Nodes of 128 bytes, two cache lines instead of four (session 30, on the Zen 3 host): the child
+//!   boxes as half-precision offsets from the node's lower corner in units of a power of two,
+//!   rounded outwards by the decoding's own arithmetic (a half times a power of two is exact, so
+//!   one rounding whether fused or not), the inner children one after another from a first index
+//!   (a population count a link), and the leaves' triangle counts in a byte each (where each range
+//!   ends, by one multiplication of the eight bytes); the slack's frame then over every node's
+//!   decoded boxes. Pandora's nodes 0.7 → 0.36 MB, under this host's 512 KiB L2. Decoded to floats
+//!   before the box test (a conversion and a fused multiply-add a row): slower on every scene
+//!   (three alternating runs, the mean of the ten rates: zdm2 0.916 → 0.858, pandora 0.696 →
+//!   0.665, Littlest Tokyo 0.786 → 0.746, room 0.797 → 0.750). Folded into the slab's
+//!   multiply-add instead (per node and axis, the scale times the reciprocal and the corner's
+//!   shift; then one fused multiply-add a row, as with floats): slower still (0.887 → 0.807,
+//!   0.685 → 0.642, 0.782 → 0.728, 0.791 → 0.733). Builds took 1.2–1.4× as long (the outward
+//!   rounding found by search). The walk waits on each visit's chain of dependent operations,
+//!   which both decodings lengthen, more than on the size of what it loads.
 //! - The links in an array of their own beside 192-byte boxes (three cache lines a node and a
 //!   shared one, against four): 1–3 % faster, within the noise.
 //! - Two rays interleaved in one thread, so that their misses overlap: occlusion 24 % faster on
