@@ -185,7 +185,7 @@
 //!   one rounding whether fused or not), the inner children one after another from a first index
 //!   (a population count a link), and the leaves' triangle counts in a byte each (where each range
 //!   ends, by one multiplication of the eight bytes); the slack's frame then over every node's
-//!   decoded boxes. Pandora's nodes 0.7 → 0.36 MB, under this host's 512 KiB L2. Decoded to floats
+//!   decoded boxes. Pandora's nodes 0.7 → 0.37 MB, under this host's 512 KiB L2. Decoded to floats
 //!   before the box test (a conversion and a fused multiply-add a row): slower on every scene
 //!   (three alternating runs, the mean of the ten rates: zdm2 0.916 → 0.858, pandora 0.696 →
 //!   0.665, Littlest Tokyo 0.786 → 0.746, room 0.797 → 0.750). Folded into the slab's
