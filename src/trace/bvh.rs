@@ -534,14 +534,14 @@ impl Bvh {
         found
     }
 
-    /// Occlusion's walk: depth first in the order of Ylitie, Karras and Laine's CWBVH traversal (2017), as
-    /// obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`]; a ray's own
-    /// for front to back, its opposite, `^ 7`, for back to front), each node's hit triangles handed
-    /// to `triangles` at once (slot base, bit `i` of the mask for slot `base + i`) before its first
-    /// child is entered; `triangles` returning true ends the walk. Children are pushed by index, as
-    /// Embree does, instead of obvhs' group of a node's children (its first child and the bits
-    /// left), so that the way to the next node is a load from the node, not a population count of
-    /// the bits before it.
+    /// Occlusion's walk: depth first in the order of Ylitie, Karras and Laine's CWBVH traversal
+    /// (2017), as obvhs' `traverse!` runs it: children in the order of `octant` ([`octant_order`];
+    /// a ray's own for front to back, its opposite, `^ 7`, for back to front), each node's hit
+    /// triangles handed to `triangles` at once (slot base, bit `i` of the mask for slot `base + i`)
+    /// before its first child is entered; `triangles` returning true ends the walk. Children are
+    /// pushed by index, as Embree does, instead of obvhs' group of a node's children (its first
+    /// child and the bits left), so that the way to the next node is a load from the node, not a
+    /// population count of the bits before it.
     #[inline(always)]
     fn walk(&self, octant: u32, mut boxes: impl FnMut(&Node, u32) -> (u32, u32), mut triangles: impl FnMut(u32, u64) -> bool) {
         let Some(mut node) = self.nodes.first() else { return };
@@ -852,9 +852,10 @@ impl Tests for Avx2 {
     }
 }
 
-/// A walk's stack (node indices; for closest hits, with their entry distances): on the call stack up to a depth few walks reach, on the
-/// heap beyond (obvhs' own overwrites its top entry there, and so would skip a subtree). Left
-/// uninitialised, not zeroed, which would cost writes on every ray.
+/// A walk's stack (node indices; for closest hits, with their entry distances): on the call stack
+/// up to a depth few walks reach, on the heap beyond (obvhs' own overwrites its top entry there,
+/// and so would skip a subtree). Left uninitialised, not zeroed, which would cost writes on every
+/// ray.
 struct Stack<T = u32> {
     inline: [std::mem::MaybeUninit<T>; 64],
     len: usize,
@@ -1322,7 +1323,6 @@ mod tests {
         k
     }
 
-    /// Small random triangles in a 20 m box, fixed seed.
     /// Uniform numbers in [0, 1) from `seed` (a linear congruential generator: no dependency).
     fn uniform(seed: u32) -> impl FnMut() -> f32 {
         let mut s = seed;
@@ -1337,6 +1337,7 @@ mod tests {
         tris.iter().flat_map(|t| t.v).fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), p| (lo.min(p), hi.max(p)))
     }
 
+    /// Small random triangles in a 20 m box, fixed seed.
     fn soup(n: usize, seed: u32) -> Vec<Triangle> {
         let mut rnd = uniform(seed);
         (0..n)
